@@ -1,0 +1,190 @@
+"""Rigid-body dynamics by Lagrange's equations.
+
+``M(q) q̈ + C(q, dq) dq + G(q) + Fv dq = τ + w``
+
+Everything stays symbolic in the physical parameters (``m1, L1, r1, I1, fv1, …, g``) so that the
+checks can compare with closed forms and hand-written models for any parameter values, and the
+generated plant can take the parameters as an input vector. :func:`numeric` substitutes the model
+file's values (as exact rationals, so that symbolic identities stay exact).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from .errors import ModelError
+from .spec import ChainRobot, ModelSpec, SymbolicRobot
+
+
+def state_symbols(n: int) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
+    """The canonical state symbols ``q1..qn`` (rad) and ``dq1..dqn`` (rad/s), real-valued."""
+    q = tuple(sp.Symbol(f"q{j + 1}", real=True) for j in range(n))
+    dq = tuple(sp.Symbol(f"dq{j + 1}", real=True) for j in range(n))
+    return q, dq
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """``M q̈ + Cdq + G + Fv dq = τ + w`` with symbolic parameters.
+
+    Attributes
+    ----------
+    q, dq : tuple of Symbol
+        Joint angles and speeds, ``q1..qn``, ``dq1..dqn``.
+    params : tuple of (Symbol, Rational)
+        Physical parameters in the order of the generated plant's parameter vector ``p``, with the
+        model file's values as exact rationals.
+    M : Matrix (n x n)
+        Inertia matrix M(q).
+    Cdq : Matrix (n x 1)
+        Coriolis and centrifugal torques C(q, dq) dq.
+    G : Matrix (n x 1)
+        Gravity torques G(q) = ∂V/∂q.
+    Fv : Matrix (n x n)
+        Viscous friction.
+    """
+
+    q: tuple[sp.Symbol, ...]
+    dq: tuple[sp.Symbol, ...]
+    params: tuple[tuple[sp.Symbol, sp.Rational], ...]
+    M: sp.Matrix
+    Cdq: sp.Matrix
+    G: sp.Matrix
+    Fv: sp.Matrix
+
+    @property
+    def n(self) -> int:
+        return len(self.q)
+
+    @property
+    def values(self) -> dict[sp.Symbol, sp.Rational]:
+        """Parameter symbol → value, for ``expr.subs(dyn.values)``."""
+        return dict(self.params)
+
+    def christoffel_C(self) -> sp.Matrix:
+        """The Christoffel-symbol factorization C(q, dq) of ``Cdq`` (Ṁ − 2C skew-symmetric)."""
+        n, q, dq, M = self.n, self.q, self.dq, self.M
+        C = sp.zeros(n, n)
+        for k in range(n):
+            for j in range(n):
+                C[k, j] = sp.expand(sum(
+                    sp.Rational(1, 2) * (M[k, j].diff(q[i]) + M[k, i].diff(q[j]) - M[i, j].diff(q[k])) * dq[i]
+                    for i in range(n)
+                ))
+        return C
+
+
+def exact(value: float) -> sp.Rational:
+    """The simplest rational whose double is exactly ``value`` (so 0.1 → 1/10, 1/48 stays 1/48)."""
+    simple = sp.nsimplify(value, rational=True)
+    return simple if float(simple) == value else sp.Rational(repr(value))
+
+
+def lagrange(T: sp.Expr, V: sp.Expr, q, dq) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix]:
+    """M, C·dq and G from the kinetic energy ``T(q, dq)`` and the potential ``V(q)``.
+
+    With ``p = ∂T/∂dq = M dq``: ``d/dt p − ∂T/∂q = M q̈ + (Σ_j ∂p/∂q_j dq_j − ∂T/∂q)``, so
+    ``Cdq = Σ_j ∂(M dq)/∂q_j dq_j − ∂T/∂q``, and ``G = ∂V/∂q``.
+    """
+    n = len(q)
+    M = sp.Matrix(n, n, lambda a, b: sp.expand(T.diff(dq[a], dq[b])))
+    p = M * sp.Matrix(dq)
+    Cdq = sp.Matrix(n, 1, lambda k, _: sp.expand(
+        sum(p[k].diff(q[j]) * dq[j] for j in range(n)) - T.diff(q[k])
+    ))
+    G = sp.Matrix(n, 1, lambda k, _: sp.expand(V.diff(q[k])))
+    return M, Cdq, G
+
+
+def energy_dynamics(T: sp.Expr, V: sp.Expr, q, dq, where: str):
+    """:func:`lagrange` for user-written energies, with the trigonometry of M simplified.
+
+    Users write positions with products such as ``sin q1 sin(q1+q2) + cos q1 cos(q1+q2)``; ``trigsimp``
+    turns M into ``cos q2`` form so that premises stay few and their bounds tight. C·dq is then
+    rebuilt from the simplified M by Christoffel symbols, which equals Lagrange's C·dq because T is
+    ``½ dqᵀ M dq`` (checked; otherwise the model is rejected).
+    """
+    n = len(q)
+    M, _, G = lagrange(T, V, q, dq)
+    M = M.applyfunc(lambda e: sp.expand(sp.trigsimp(e)))
+    dqv = sp.Matrix(dq)
+    if sp.simplify(T - (dqv.T * M * dqv)[0, 0] / 2) != 0:
+        raise ModelError("T must be a quadratic form ½ dqᵀ M(q) dq in the joint speeds", where=f"{where}: T")
+    dyn = Dynamics(tuple(q), tuple(dq), (), M, sp.zeros(n, 1), G, sp.zeros(n, n))
+    Cdq = (dyn.christoffel_C() * dqv).applyfunc(sp.expand)
+    return M, Cdq, G.applyfunc(lambda e: sp.expand(sp.trigsimp(e)))
+
+
+def chain_energies(robot: ChainRobot) -> tuple[sp.Expr, sp.Expr, tuple, tuple, tuple]:
+    """Kinetic and potential energy of a planar chain, with its parameter symbols.
+
+    Link i has absolute angle ``θ_i = q1 + … + qi`` from the downward vertical; its unit vector is
+    ``e(θ) = (sin θ, −cos θ)``. The centre of mass of link i is ``Σ_{a<i} L_a e(θ_a) + r_i e(θ_i)``,
+    so its velocity is ``Σ_a c_a θ̇_a e'(θ_a)`` with ``c_a = L_a`` (a < i) or ``r_i`` (a = i), and
+    ``e'(θ_a)·e'(θ_b) = cos(θ_a − θ_b)``. Then
+    ``T = Σ_i ½ m_i |v_i|² + ½ I_i θ̇_i²`` and ``V = −g Σ_i m_i (Σ_{a<i} L_a cos θ_a + r_i cos θ_i)``.
+    """
+    n = len(robot.links)
+    q, dq = state_symbols(n)
+    sym = lambda base: tuple(sp.Symbol(f"{base}{i + 1}", positive=True) for i in range(n))  # noqa: E731
+    m, L, r, I = sym("m"), sym("L"), sym("r"), sym("I")
+    fv = tuple(sp.Symbol(f"fv{i + 1}", nonnegative=True) for i in range(n))
+    g = sp.Symbol("g", nonnegative=True)
+    theta = [sum(q[: i + 1]) for i in range(n)]
+    omega = [sum(dq[: i + 1]) for i in range(n)]
+    T = sp.Integer(0)
+    V = sp.Integer(0)
+    for i in range(n):
+        lever = [L[a] for a in range(i)] + [r[i]]
+        speed2 = sum(
+            lever[a] * lever[b] * omega[a] * omega[b] * sp.cos(theta[a] - theta[b])
+            for a in range(i + 1) for b in range(i + 1)
+        )
+        T += sp.Rational(1, 2) * m[i] * speed2 + sp.Rational(1, 2) * I[i] * omega[i] ** 2
+        V += -g * m[i] * sum(lever[a] * sp.cos(theta[a]) for a in range(i + 1))
+    links = robot.links
+    params = tuple(
+        [(s, exact(getattr(links[i], attr))) for i in range(n)
+         for s, attr in ((m[i], "mass"), (L[i], "length"), (r[i], "com"), (I[i], "inertia"), (fv[i], "friction"))]
+        + [(g, exact(robot.gravity))]
+    )
+    return T, V, q, dq, params
+
+
+def derive(spec: ModelSpec) -> Dynamics:
+    """Lagrange's equations for the model file's robot.
+
+    Parameters
+    ----------
+    spec : ModelSpec
+        A validated model (chain or sympy model).
+
+    Returns
+    -------
+    Dynamics
+        M, C·dq, G and Fv, symbolic in the parameters.
+
+    Examples
+    --------
+    >>> from modelgen.spec import load_model
+    >>> dyn = derive(load_model("models/two_link.toml"))
+    >>> dyn.M[1, 1]
+    I2 + m2*r2**2
+    """
+    robot = spec.robot
+    if isinstance(robot, ChainRobot):
+        T, V, q, dq, params = chain_energies(robot)
+        M, Cdq, G = lagrange(T, V, q, dq)
+        fv = [s for s, _ in params if s.name.startswith("fv")]
+        return Dynamics(q, dq, params, M, Cdq, G, sp.diag(*fv))
+    assert isinstance(robot, SymbolicRobot)
+    q, dq = state_symbols(spec.n)
+    rename = {**dict(zip(robot.q, q)), **dict(zip(robot.dq, dq))}
+    params = tuple((s, exact(v)) for s, v in robot.params)
+    Fv = robot.Fv.xreplace(rename)
+    if robot.T is not None:
+        M, Cdq, G = energy_dynamics(robot.T.xreplace(rename), robot.V.xreplace(rename), q, dq, spec.path)
+    else:
+        M, Cdq, G = (sp.expand(x.xreplace(rename)) for x in (robot.M, robot.Cdq, robot.G))
+    return Dynamics(q, dq, params, M, Cdq, G, Fv)

@@ -1,0 +1,206 @@
+"""The model stage: model file → dynamics → descriptor form → premises → bounds → T-S model.
+
+:func:`build` is a pure function from a :class:`~modelgen.spec.ModelSpec` to a :class:`TSModel`;
+:func:`to_json` gives the model part of ``design.json`` (the keys of DESIGN.md, plus what the later
+stages need to regenerate every expression without typing it again).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import sympy as sp
+
+from .bounds import PremiseBound, certify_range
+from .descriptor import Descriptor, descriptor_form
+from .dynamics import Dynamics, derive
+from .premises import AffineSplit, affine_split, functional_rank
+from .spec import ModelSpec
+from .ts import RULE_ORDER, TSPart, ts_part
+
+SCHEMA = "tsfuzzy-model/1"
+
+
+@dataclass(frozen=True)
+class StandardForm:
+    """Premise and rule counts of the standard (non-descriptor) form ``ẋ = E⁻¹A x``."""
+
+    premises: int
+    rules: int
+
+
+@dataclass(frozen=True)
+class TSModel:
+    """Everything the model stage derives from one model file."""
+
+    spec: ModelSpec
+    dynamics: Dynamics
+    descriptor: Descriptor
+    E_split: AffineSplit
+    A_split: AffineSplit
+    E_ts: TSPart
+    A_ts: TSPart
+    standard: StandardForm
+    minimal: dict  # {"A": (premises, functional lower bound), "E": (...)}
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def states(self) -> tuple[sp.Symbol, ...]:
+        return self.dynamics.q + self.dynamics.dq
+
+    @property
+    def premises(self):
+        """A premises first (``z1 … z_pA``), then E premises, as numbered in design.json."""
+        return self.A_ts.premises + self.E_ts.premises
+
+    @property
+    def E_num(self) -> sp.Matrix:
+        """E(x) with the model file's parameter values (exact rationals)."""
+        return self.descriptor.E.subs(self.dynamics.values)
+
+    @property
+    def A_num(self) -> sp.Matrix:
+        """A(x) with the model file's parameter values (exact rationals)."""
+        return self.descriptor.A.subs(self.dynamics.values)
+
+
+def _box(spec: ModelSpec, states) -> dict[sp.Symbol, tuple[float, float]]:
+    return {s: spec.domain[s.name] for s in states if s.name in spec.domain}
+
+
+def standard_form_count(dyn: Dynamics, desc: Descriptor, box, *, samples: int = 300) -> StandardForm:
+    """Premises of ``ẋ = E⁻¹A x``: the functional rank of the entries of ``M⁻¹[A21 A22]``.
+
+    Evaluated numerically at seeded points of the domain (speeds in [-3, 3] where unbounded), so no
+    symbolic inverse of M is needed.
+    """
+    n, states = dyn.n, dyn.q + dyn.dq
+    vals = dyn.values
+    fM = sp.lambdify(states, dyn.M.subs(vals), modules="numpy")
+    lower = desc.A[n:, :].subs(vals)
+    fA = sp.lambdify(states, lower, modules=[{"sinc": lambda x: np.sinc(x / np.pi)}, "numpy"])
+    rng = np.random.default_rng(1)
+    rows = []
+    for _ in range(samples):
+        x = [rng.uniform(*box.get(s, (-3.0, 3.0))) for s in states]
+        rows.append(np.linalg.solve(np.array(fM(*x), float), np.array(fA(*x), float)).ravel())
+    p = functional_rank([], states, values=np.array(rows))
+    return StandardForm(premises=p, rules=2 ** p)
+
+
+def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> TSModel:
+    """Derive the certified T-S descriptor model of a model file.
+
+    Parameters
+    ----------
+    spec : ModelSpec
+        A validated model (:func:`modelgen.spec.load_model`).
+    progress : callable, optional
+        Called with one line per finished step (name and seconds).
+
+    Returns
+    -------
+    TSModel
+
+    Raises
+    ------
+    ModelError
+        A premise without a bound on the domain, G(0) ≠ 0, unsupported expressions.
+
+    Examples
+    --------
+    >>> from modelgen.spec import load_model
+    >>> m = build(load_model("models/two_link.toml"))
+    >>> m.A_ts.rules, m.E_ts.rules
+    (16, 2)
+    """
+    timings: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def step(name: str, detail: str = "") -> None:
+        now = time.perf_counter()
+        timings[name] = now - clock[0]
+        clock[0] = now
+        if progress:
+            progress(f"  {name:<12} {timings[name]:6.2f} s  {detail}")
+
+    dyn = derive(spec)
+    step("lagrange", f"M, C·dq, G for n = {dyn.n}")
+    desc = descriptor_form(dyn, spec.path)
+    step("descriptor", f"gravity: {desc.gravity}; Coriolis: {desc.coriolis}")
+    states = dyn.q + dyn.dq
+    box = _box(spec, states)
+    E_num, A_num = desc.E.subs(dyn.values), desc.A.subs(dyn.values)
+    A_split, E_split = affine_split(A_num, states), affine_split(E_num, states)
+    pA, pE = len(A_split.premises), len(E_split.premises)
+    minimal = {
+        "A": (pA, functional_rank(list(A_num), states, box)),
+        "E": (pE, functional_rank(list(E_num), states, box)),
+    }
+    step("premises", f"{pA} in A, {pE} in E")
+    names = [f"z{j + 1}" for j in range(pA + pE)]
+    bounds: list[PremiseBound] = [
+        certify_range(expr, box, name=name)
+        for name, expr in zip(names, A_split.premises + E_split.premises)
+    ]
+    step("bounds", f"{len(bounds)} premises certified")
+    A_ts = ts_part(A_split, bounds[:pA], names[:pA], "A")
+    E_ts = ts_part(E_split, bounds[pA:], names[pA:], "E")
+    std = standard_form_count(dyn, desc, box)
+    step("vertices", f"{A_ts.rules} A rules x {E_ts.rules} E rules; standard form {std.rules} rules")
+    return TSModel(spec, dyn, desc, E_split, A_split, E_ts, A_ts, std, minimal, timings)
+
+
+def _mat(M) -> list:
+    return [[float(v) for v in row] for row in np.asarray(M, dtype=float)]
+
+
+def _smat(M: sp.Matrix) -> list:
+    return [[str(M[r, c]) for c in range(M.shape[1])] for r in range(M.shape[0])]
+
+
+def to_json(model: TSModel) -> dict:
+    """The model part of ``design.json`` (keys of DESIGN.md first, then the stage's extras)."""
+    spec, dyn, desc = model.spec, model.dynamics, model.descriptor
+    n = dyn.n
+    prem = []
+    for p in model.premises:
+        b = p.bound
+        prem.append({
+            "name": p.name, "expr": str(p.expr), "min": b.lo, "max": b.hi, "matrix": p.matrix,
+            "entry": [p.entry[0] + 1, p.entry[1] + 1],
+            "coeff": _mat(np.array(p.coeff.tolist(), dtype=float)),
+            "method": b.method, "sampled_min": b.sampled_lo, "sampled_max": b.sampled_hi,
+        })
+    return {
+        "schema": SCHEMA,
+        "name": spec.name,
+        "model_file": spec.path,
+        "model_sha256": spec.sha256,
+        "n": n,
+        "state": [s.name for s in model.states],
+        "inputs": [f"tau{j + 1}" for j in range(n)],
+        "disturbances": [f"w{j + 1}" for j in range(n)],
+        "params": {s.name: float(v) for s, v in dyn.params},
+        "domain": {s.name: list(spec.domain[s.name]) for s in model.states if s.name in spec.domain},
+        "premises": prem,
+        "rule_order": RULE_ORDER,
+        "E_vertices": [_mat(V) for V in model.E_ts.vertices],
+        "A_vertices": [_mat(V) for V in model.A_ts.vertices],
+        "B": _mat(np.array(desc.B.tolist(), dtype=float)),
+        "D": _mat(np.array(desc.D.tolist(), dtype=float)),
+        "E0": _mat(np.array(model.E_split.X0.tolist(), dtype=float)),
+        "A0": _mat(np.array(model.A_split.X0.tolist(), dtype=float)),
+        "rules": {"A": model.A_ts.rules, "E": model.E_ts.rules,
+                  "standard_form": model.standard.rules, "standard_form_premises": model.standard.premises},
+        "descriptor": {"E": _smat(model.E_num), "A": _smat(model.A_num),
+                       "coriolis": desc.coriolis, "gravity": desc.gravity},
+        # Symbolic in the parameters, for the generated plant (its parameter vector p in this order).
+        "dynamics": {"params": [s.name for s, _ in dyn.params], "M": _smat(dyn.M),
+                     "Cdq": [str(v) for v in dyn.Cdq], "G": [str(v) for v in dyn.G], "Fv": _smat(dyn.Fv)},
+        "design": dict(spec.design),
+        "scenario": dict(spec.scenario),
+        "timings": {k: round(v, 4) for k, v in model.timings.items()},
+    }
