@@ -9,6 +9,7 @@ file's values (as exact rationals, so that symbolic identities stay exact).
 """
 from __future__ import annotations
 
+import random
 from dataclasses import dataclass
 
 import sympy as sp
@@ -109,7 +110,11 @@ def energy_dynamics(T: sp.Expr, V: sp.Expr, q, dq, where: str):
     M, _, G = lagrange(T, V, q, dq)
     M = M.applyfunc(lambda e: sp.expand(sp.trigsimp(e)))
     dqv = sp.Matrix(dq)
-    if sp.simplify(T - (dqv.T * M * dqv)[0, 0] / 2) != 0:
+    residual = sp.lambdify(list(q) + list(dq) + sorted(T.free_symbols - set(q) - set(dq), key=str),
+                           T - (dqv.T * M * dqv)[0, 0] / 2, modules="math")
+    rng = random.Random(0)
+    nargs = residual.__code__.co_argcount
+    if any(abs(residual(*[rng.uniform(0.2, 2.0) for _ in range(nargs)])) > 1e-9 for _ in range(20)):
         raise ModelError("T must be a quadratic form ½ dqᵀ M(q) dq in the joint speeds", where=f"{where}: T")
     dyn = Dynamics(tuple(q), tuple(dq), (), M, sp.zeros(n, 1), G, sp.zeros(n, n))
     Cdq = (dyn.christoffel_C() * dqv).applyfunc(sp.expand)

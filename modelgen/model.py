@@ -16,6 +16,7 @@ import sympy as sp
 from .bounds import PremiseBound, certify_range
 from .descriptor import Descriptor, descriptor_form
 from .dynamics import Dynamics, derive
+from .errors import ModelError
 from .premises import AffineSplit, affine_split, functional_rank
 from .spec import ModelSpec
 from .ts import RULE_ORDER, TSPart, ts_part
@@ -80,7 +81,7 @@ def standard_form_count(dyn: Dynamics, desc: Descriptor, box, *, samples: int = 
     vals = dyn.values
     fM = sp.lambdify(states, dyn.M.subs(vals), modules="numpy")
     lower = desc.A[n:, :].subs(vals)
-    fA = sp.lambdify(states, lower, modules=[{"sinc": lambda x: np.sinc(x / np.pi)}, "numpy"])
+    fA = sp.lambdify(states, lower, modules="numpy")
     rng = np.random.default_rng(1)
     rows = []
     for _ in range(samples):
@@ -141,10 +142,13 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
     }
     step("premises", f"{pA} in A, {pE} in E")
     names = [f"z{j + 1}" for j in range(pA + pE)]
-    bounds: list[PremiseBound] = [
-        certify_range(expr, box, name=name)
-        for name, expr in zip(names, A_split.premises + E_split.premises)
-    ]
+    try:
+        bounds: list[PremiseBound] = [
+            certify_range(expr, box, name=name)
+            for name, expr in zip(names, A_split.premises + E_split.premises)
+        ]
+    except ModelError as exc:
+        raise ModelError(str(exc), where=f"{spec.path}: domain") from None
     step("bounds", f"{len(bounds)} premises certified")
     A_ts = ts_part(A_split, bounds[:pA], names[:pA], "A")
     E_ts = ts_part(E_split, bounds[pA:], names[pA:], "E")

@@ -137,7 +137,7 @@ def functional_rank(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol],
         pts = np.column_stack([
             rng.uniform(*(box or {}).get(s, (-3.0, 3.0)), size=samples) for s in states
         ])
-        f = sp.lambdify(states, list(exprs), modules=[{"sinc": lambda x: np.sinc(x / np.pi)}, "numpy"])
+        f = sp.lambdify(states, list(exprs), modules="numpy")
         values = np.column_stack([np.broadcast_to(np.asarray(v, float), (samples,)) for v in f(*pts.T)])
     F = np.column_stack([np.ones(values.shape[0]), values])
     F = F / np.maximum(np.linalg.norm(F, axis=0), 1e-300)
