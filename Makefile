@@ -10,7 +10,7 @@ PY    := .venv/bin/python
 export PYTHONPATH := $(CURDIR)
 export MPLBACKEND := Agg
 
-.PHONY: setup pipeline model check test bench clean
+.PHONY: setup pipeline model design code report check test bench clean
 .DEFAULT_GOAL := pipeline
 
 # Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op.
@@ -22,13 +22,32 @@ setup: .venv/.installed
 	@echo "setup: .venv ready (pinned in requirements.lock)"
 
 MODELGEN_SRC := $(wildcard modelgen/*.py)
+LMI_SRC      := $(wildcard lmi/*.py)
+CODEGEN_SRC  := $(wildcard codegen/*.py)
+GEN          := generated/$(NAME)
 
+# Stage 1, modelgen: model file -> certified T-S descriptor model.
 $(BUILD)/model.json: $(MODEL) $(MODELGEN_SRC) .venv/.installed
 	@$(PY) -m modelgen build $(MODEL) --out $(BUILD)
 
-model: $(BUILD)/model.json
+# Stage 2, lmi: T-S model + [design] -> certified gains (design.json).
+$(BUILD)/design.json: $(BUILD)/model.json $(LMI_SRC)
+	@$(PY) -m lmi $(BUILD)/model.json --out $(BUILD)
 
-pipeline: $(BUILD)/model.json
+# Stage 3, codegen: design.json -> dependency-free C in generated/<name>/.
+$(GEN)/$(NAME).h: $(BUILD)/design.json $(CODEGEN_SRC)
+	@$(PY) -m codegen $(BUILD)/design.json --out $(GEN)
+
+# Stage 4, the C harness: closed loop for every controller -> report.json.
+$(BUILD)/report.json: $(GEN)/$(NAME).h codegen/harness.c $(CODEGEN_SRC)
+	@$(PY) -m codegen.harness $(BUILD)/design.json
+
+model: $(BUILD)/model.json
+design: $(BUILD)/design.json
+code: $(GEN)/$(NAME).h
+report: $(BUILD)/report.json
+
+pipeline: $(BUILD)/report.json
 
 check: .venv/.installed
 	@$(PY) -m modelgen check $(MODEL)

@@ -196,9 +196,16 @@ def _parse_chain(raw: Any, file: str) -> ChainRobot:
 
 
 def _name(raw: Any, path: Path, where: str) -> str:
+    """The model's name: the file's stem, a C identifier (it prefixes the generated C symbols).
+
+    A ``name`` field may repeat it but not differ, so that ``make`` can find every output from the
+    file name alone (``build/<name>/``, ``generated/<name>/``).
+    """
     name = path.stem if raw is None else raw
     if not isinstance(name, str) or not name.isidentifier():
         raise ModelError(f"must be a C identifier (letters, digits, _), got {name!r}", where=where)
+    if name != path.stem:
+        raise ModelError(f"{name!r} differs from the file name {path.name!r}; rename one of them", where=where)
     return name
 
 

@@ -39,6 +39,8 @@ CASES = {
                              r"domain\.dq: expected 2 intervals"),
     "no speed bound": (lambda t: _edit(t, "dq = [[-4.0, 4.0], [-4.0, 4.0]]", ""),
                        r"premise z3 = .* depends on dq2, which has no bound"),
+    "name differs from file": (lambda t: _edit(t, 'name = "two_link"', 'name = "arm"'),
+                               r"name: 'arm' differs from the file name 'two_link.toml'"),
     "not a number": (lambda t: _edit(t, "gravity = 9.81", 'gravity = "lots"'),
                      r"robot\.gravity: expected a number"),
 }
@@ -47,7 +49,7 @@ CASES = {
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_toml(case, tmp_path, capsys):
     edit, pattern = CASES[case]
-    model = tmp_path / "bad.toml"
+    model = tmp_path / "two_link.toml"
     model.write_text(edit(BASE))
     out = tmp_path / "out"
     out.mkdir()

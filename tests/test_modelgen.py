@@ -155,7 +155,7 @@ def test_seed_printed_model_flags_only_E33(two):
 
 
 def test_seed_printed_model_flagged_numerically_when_r1L2_ne_L1r2(tmp_path):
-    text = open("models/two_link.toml").read().replace("com = 0.25", "com = 0.2", 1)
+    text = open("models/two_link.toml").read().replace("com = 0.25", "com = 0.2", 1).replace("two_link", "lopsided")
     path = tmp_path / "lopsided.toml"
     path.write_text(text)
     model = build(load_model(path))
