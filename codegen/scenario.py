@@ -1,0 +1,335 @@
+"""The closed-loop scenario: the plain keys of a model file's ``[scenario]`` table.
+
+The C harness (``codegen/harness.c``) and the Python reference simulation (``codegen/simulate.py``) run
+the same scenario. Every key is optional; the defaults are DESIGN.md's default scenario (the seed's
+Sec. 5 path over 20 s, 1 ms, zero initial error, ``w = [0.5 sin 2t, 0.5 cos 3t]`` N·m, 50 N·m torque
+limit, plant parameters equal to the model's).
+
+=========================  ===========  ==========================================================
+key                        unit         meaning (default)
+=========================  ===========  ==========================================================
+``duration``               s            length of the run (20.0); a whole number of ``dt`` steps
+``dt``                     s            controller sample period, zero-order hold (0.001)
+``substeps``               —            RK4 steps of the plant per ``dt`` (1); the plant is stepped
+                                        ``substeps`` times with ``dt / substeps``, u and w held
+``initial_error``          rad, rad/s   ``x(0) - x_r(0)``: a number or 2n numbers ``[q..., dq...]`` (0)
+``torque_limit``           N·m          saturation ``|u_j| <= limit_j``: a number or n numbers (50);
+                                        ``inf`` switches saturation off
+``disturbance_amplitude``  N·m          ``A_j`` of ``w_j = A_j sin(omega_j t + phi_j)``: number or n (0.5)
+``disturbance_frequency``  rad/s        ``omega_j``: a number or n numbers (``2, 3, 4, ...``)
+``disturbance_phase``      rad          ``phi_j``: a number or n numbers (``0, pi/2, 0, pi/2, ...``)
+``noise_amplitude``        N·m          bound of the added band-limited noise, number or n (0 = off)
+``noise_bandwidth``        Hz           highest noise frequency (5.0); at most the Nyquist 1/(2 dt)
+``noise_seed``             —            seed of the noise, integer in [0, 2^63) (0)
+``mismatch``               —            plant parameter factors by name, an inline table such as
+                                        ``{ m2 = 1.5, fv1 = 2.0 }``; names are those of
+                                        ``design["dynamics"]["params"]`` ({} = plant equals model)
+=========================  ===========  ==========================================================
+
+The default sinusoid generalises the seed's two joints to n: joint j (1-based) gets ``0.5 sin((j+1) t)``
+for odd j and ``0.5 cos((j+1) t)`` for even j.
+
+Disturbance samples, generated in one place
+-------------------------------------------
+The disturbance is held over each step, so only its samples ``w[k] = w(k dt)``, k = 0 … steps−1,
+matter. :meth:`Scenario.disturbance` computes them here, once, with numpy; the harness writes them to
+a binary file that the C program reads, and the Python simulation uses the same array. C and Python
+therefore see bit-identical disturbances, noise included.
+
+The noise is band-limited and bounded (the seed's Assumption 1): for joint j,
+``noise_j(t) = N_j / K * sum_m sin(2 pi f_jm t + theta_jm)`` with K = 8 components, frequencies
+``f_jm`` uniform in ``(0, noise_bandwidth]`` and phases uniform in ``[0, 2 pi)``. Hence
+``|noise_j| <= N_j`` and its RMS is ``N_j / sqrt(2 K) = N_j / 4``. The frequencies and phases come
+from SplitMix64 seeded with ``noise_seed`` (implemented below in a few lines of integer arithmetic,
+so the sequence depends on no library version). Because the noise is a function of time, changing
+``dt`` resamples the same noise.
+
+The sub-tables ``[scenario.reference]`` and ``[scenario.baselines]`` belong to the CasADi functions
+(``codegen/functions.py``); they are passed over here.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from modelgen.errors import ModelError
+
+#: Sub-tables of ``[scenario]`` read by other modules (skipped here).
+FOREIGN_KEYS = frozenset({"reference", "baselines"})
+KEYS = (
+    "duration", "dt", "substeps", "initial_error", "torque_limit",
+    "disturbance_amplitude", "disturbance_frequency", "disturbance_phase",
+    "noise_amplitude", "noise_bandwidth", "noise_seed", "mismatch",
+)
+NOISE_COMPONENTS = 8
+MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded trajectory gets silly
+
+DEFAULTS: dict[str, Any] = {
+    "duration": 20.0,
+    "dt": 0.001,
+    "substeps": 1,
+    "initial_error": 0.0,
+    "torque_limit": 50.0,
+    "disturbance_amplitude": 0.5,
+    "noise_amplitude": 0.0,
+    "noise_bandwidth": 5.0,
+    "noise_seed": 0,
+}
+
+
+def default_frequency(n: int) -> list[float]:
+    """``omega_j = j + 1`` rad/s for joint j = 1..n (the seed's 2 and 3 for two joints)."""
+    return [float(j + 2) for j in range(n)]
+
+
+def default_phase(n: int) -> list[float]:
+    """Alternating sin and cos: ``0, pi/2, 0, ...`` (the seed's ``sin 2t, cos 3t`` for two joints)."""
+    return [0.0 if j % 2 == 0 else math.pi / 2 for j in range(n)]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated ``[scenario]`` table for a robot with n joints (all per-joint values expanded)."""
+
+    n: int
+    duration: float
+    dt: float
+    substeps: int
+    initial_error: tuple[float, ...]  # 2n, rad and rad/s
+    torque_limit: tuple[float, ...]  # n, N m
+    disturbance_amplitude: tuple[float, ...]  # n, N m
+    disturbance_frequency: tuple[float, ...]  # n, rad/s
+    disturbance_phase: tuple[float, ...]  # n, rad
+    noise_amplitude: tuple[float, ...]  # n, N m
+    noise_bandwidth: float  # Hz
+    noise_seed: int
+    mismatch: tuple[tuple[str, float], ...] = field(default=())  # (param name, factor)
+
+    @property
+    def steps(self) -> int:
+        """Number of controller steps: ``duration / dt`` (validated to be whole)."""
+        return int(round(self.duration / self.dt))
+
+    @property
+    def h(self) -> float:
+        """Plant integration step ``dt / substeps`` (the same double in C and Python)."""
+        return self.dt / self.substeps
+
+    def times(self) -> np.ndarray:
+        """``t_k = k * dt`` for k = 0 … steps−1, computed exactly as the C harness does."""
+        return np.arange(self.steps, dtype=np.float64) * self.dt
+
+    def plant_params(self, names: Sequence[str], nominal: Sequence[float]) -> list[float]:
+        """The plant's parameter vector: ``nominal`` (in the order of ``names``) times the factors."""
+        factors = dict(self.mismatch)
+        return [float(v) * factors.get(name, 1.0) for name, v in zip(names, nominal, strict=True)]
+
+    def disturbance(self) -> np.ndarray:
+        """Samples ``w[k, j] = w_j(k dt)``, shape (steps, n), float64 (see the module docstring)."""
+        t = self.times()
+        A = np.asarray(self.disturbance_amplitude)
+        om = np.asarray(self.disturbance_frequency)
+        ph = np.asarray(self.disturbance_phase)
+        w = A[None, :] * np.sin(t[:, None] * om[None, :] + ph[None, :])
+        if any(a > 0 for a in self.noise_amplitude):
+            w = w + noise_samples(t, self.noise_amplitude, self.noise_bandwidth, self.noise_seed)
+        return np.ascontiguousarray(w, dtype=np.float64)
+
+    def disturbance_bound(self) -> list[float]:
+        """``|w_j(t)| <= A_j + N_j`` for all t (the seed's Assumption 1)."""
+        return [a + b for a, b in zip(self.disturbance_amplitude, self.noise_amplitude)]
+
+    def to_json(self) -> dict:
+        """The resolved scenario (every default filled in), for report.json."""
+        return {
+            "duration": self.duration, "dt": self.dt, "steps": self.steps, "substeps": self.substeps,
+            "initial_error": list(self.initial_error), "torque_limit": [_json_num(v) for v in self.torque_limit],
+            "disturbance_amplitude": list(self.disturbance_amplitude),
+            "disturbance_frequency": list(self.disturbance_frequency),
+            "disturbance_phase": list(self.disturbance_phase),
+            "noise_amplitude": list(self.noise_amplitude), "noise_bandwidth": self.noise_bandwidth,
+            "noise_seed": self.noise_seed, "noise_components": NOISE_COMPONENTS,
+            "disturbance_bound": self.disturbance_bound(),
+            "mismatch": dict(self.mismatch),
+        }
+
+
+def _json_num(v: float):
+    return v if math.isfinite(v) else None  # JSON has no inf: null = no saturation
+
+
+# ----------------------------------------------------------------------------------------------
+# noise
+
+
+_MASK64 = (1 << 64) - 1
+
+
+def splitmix64(seed: int):
+    """SplitMix64 (Steele, Lea, Flood 2014): yields 64-bit integers from a 64-bit seed."""
+    state = seed & _MASK64
+    while True:
+        state = (state + 0x9E3779B97F4A7C15) & _MASK64
+        z = state
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+        yield z ^ (z >> 31)
+
+
+def _unit(gen) -> float:
+    """A double uniform in [0, 1) from the top 53 bits."""
+    return (next(gen) >> 11) * (1.0 / (1 << 53))
+
+
+def noise_samples(t: np.ndarray, amplitude: Sequence[float], bandwidth: float, seed: int) -> np.ndarray:
+    """Band-limited bounded noise at times ``t``, shape (len(t), n); ``|noise_j| <= amplitude_j``."""
+    gen = splitmix64(seed)
+    out = np.zeros((len(t), len(amplitude)))
+    for j, amp in enumerate(amplitude):
+        f = np.array([bandwidth * (1.0 - _unit(gen)) for _ in range(NOISE_COMPONENTS)])  # (0, B]
+        th = np.array([2.0 * math.pi * _unit(gen) for _ in range(NOISE_COMPONENTS)])
+        if amp > 0:
+            out[:, j] = amp / NOISE_COMPONENTS * np.sin(
+                2.0 * math.pi * t[:, None] * f[None, :] + th[None, :]).sum(axis=1)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# parsing
+
+
+def _where(file: str, key: str) -> str:
+    return f"{file}: [scenario].{key}" if file else f"[scenario].{key}"
+
+
+def _number(value: Any, where: str, *, allow_inf: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelError(f"expected a number, got {value!r}", where=where)
+    v = float(value)
+    if math.isnan(v) or (math.isinf(v) and not allow_inf):
+        raise ModelError(f"expected a finite number, got {value!r}", where=where)
+    return v
+
+
+def _per_joint(value: Any, count: int, where: str, what: str, *, allow_inf: bool = False) -> tuple[float, ...]:
+    """A number (the same for every entry) or a list of exactly ``count`` numbers."""
+    if isinstance(value, list):
+        if len(value) != count:
+            raise ModelError(f"expected a number or {count} numbers ({what}), got {len(value)}", where=where)
+        return tuple(_number(v, f"{where}[{i}]", allow_inf=allow_inf) for i, v in enumerate(value))
+    v = _number(value, where, allow_inf=allow_inf)
+    return (v,) * count
+
+
+def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[str], file: str = "") -> Scenario:
+    """Validate the plain keys of a ``[scenario]`` table.
+
+    Parameters
+    ----------
+    raw : mapping or None
+        The table as read from TOML (``design["scenario"]``). ``reference`` and ``baselines`` are
+        skipped (they belong to ``codegen/functions.py``).
+    n : int
+        Number of joints.
+    params : sequence of str
+        The plant parameter names, ``design["dynamics"]["params"]`` (the keys ``mismatch`` may use).
+    file : str
+        The model file, for messages.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ModelError
+        An unknown key or a bad value; the message names ``[scenario].<key>`` (exit 2).
+
+    Examples
+    --------
+    >>> s = parse_scenario({"duration": 2.0}, n=2, params=["m1", "m2"])
+    >>> s.steps, s.torque_limit, s.disturbance_frequency
+    (2000, (50.0, 50.0), (2.0, 3.0))
+    """
+    raw = dict(raw or {})
+    for key in raw:
+        if key not in KEYS and key not in FOREIGN_KEYS:
+            known = ", ".join(KEYS)
+            raise ModelError(f"unknown key (known: {known}; sub-tables reference, baselines)",
+                             where=_where(file, key))
+    get = lambda key, default=None: raw.get(key, DEFAULTS.get(key, default))  # noqa: E731
+    w = lambda key: _where(file, key)  # noqa: E731
+
+    dt = _number(get("dt"), w("dt"))
+    if dt <= 0:
+        raise ModelError(f"must be positive, got {dt}", where=w("dt"))
+    duration = _number(get("duration"), w("duration"))
+    if duration <= 0:
+        raise ModelError(f"must be positive, got {duration}", where=w("duration"))
+    steps = round(duration / dt)
+    if steps < 1 or abs(steps * dt - duration) > 1e-9 * duration:
+        raise ModelError(f"{duration} s is not a whole number of dt = {dt} s steps", where=w("duration"))
+    if steps > MAX_STEPS:
+        raise ModelError(f"{steps} steps is more than {MAX_STEPS}; shorten the run or raise dt",
+                         where=w("duration"))
+
+    substeps = get("substeps")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
+        raise ModelError(f"expected an integer from 1 to 1000, got {substeps!r}", where=w("substeps"))
+
+    e0 = _per_joint(get("initial_error"), 2 * n, w("initial_error"), "q errors in rad, then dq errors in rad/s")
+
+    lim = _per_joint(get("torque_limit"), n, w("torque_limit"), "N m per joint", allow_inf=True)
+    if any(v <= 0 for v in lim):
+        raise ModelError(f"must be positive (inf = no saturation), got {list(lim)}", where=w("torque_limit"))
+
+    amp = _per_joint(get("disturbance_amplitude"), n, w("disturbance_amplitude"), "N m per joint")
+    if any(v < 0 for v in amp):
+        raise ModelError(f"must be non-negative, got {list(amp)}", where=w("disturbance_amplitude"))
+    freq = _per_joint(raw.get("disturbance_frequency", default_frequency(n)), n,
+                      w("disturbance_frequency"), "rad/s per joint")
+    if any(v < 0 for v in freq):
+        raise ModelError(f"must be non-negative, got {list(freq)}", where=w("disturbance_frequency"))
+    phase = _per_joint(raw.get("disturbance_phase", default_phase(n)), n, w("disturbance_phase"), "rad per joint")
+
+    namp = _per_joint(get("noise_amplitude"), n, w("noise_amplitude"), "N m per joint")
+    if any(v < 0 for v in namp):
+        raise ModelError(f"must be non-negative (0 = no noise), got {list(namp)}", where=w("noise_amplitude"))
+    bw = _number(get("noise_bandwidth"), w("noise_bandwidth"))
+    nyquist = 0.5 / dt
+    if not 0 < bw <= nyquist:
+        raise ModelError(f"must be in (0, {nyquist:g}] Hz (the Nyquist frequency of dt), got {bw}",
+                         where=w("noise_bandwidth"))
+    seed = get("noise_seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise ModelError(f"expected an integer in [0, 2^63), got {seed!r}", where=w("noise_seed"))
+
+    mism = raw.get("mismatch", {})
+    if not isinstance(mism, Mapping):
+        raise ModelError(f"expected an inline table of factors such as {{ m2 = 1.5 }}, got {mism!r}",
+                         where=w("mismatch"))
+    factors = []
+    for name, val in mism.items():
+        where = f"{w('mismatch')}.{name}"
+        if name not in params:
+            raise ModelError(f"unknown plant parameter (known: {', '.join(params)})", where=where)
+        f = _number(val, where)
+        if f <= 0:
+            raise ModelError(f"a factor on the model's value, must be positive, got {f}", where=where)
+        factors.append((name, f))
+    factors.sort(key=lambda nf: list(params).index(nf[0]))
+
+    return Scenario(n=n, duration=duration, dt=dt, substeps=substeps, initial_error=e0, torque_limit=lim,
+                    disturbance_amplitude=amp, disturbance_frequency=freq, disturbance_phase=phase,
+                    noise_amplitude=namp, noise_bandwidth=bw, noise_seed=seed, mismatch=tuple(factors))
+
+
+def scenario_of(design: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """The scenario of a design (``design["scenario"]``), with optional key overrides (e.g. ``--set``)."""
+    raw = dict(design.get("scenario") or {})
+    raw.update(overrides or {})
+    return parse_scenario(raw, n=int(design["n"]), params=list(design["dynamics"]["params"]),
+                          file=str(design.get("model_file", "")))
