@@ -1,0 +1,535 @@
+"""The CasADi functions behind the generated C: controller, baselines, plant and reference.
+
+Stable Python API (used by ``codegen/export.py``, ``codegen/simulate.py`` and the tests)::
+
+    from codegen.functions import build_functions
+    fns = build_functions(design)          # design: the dict of build/<name>/design.json
+    u, status = fns.controller(x, xr, dxr) # casadi DM; float(status) is the status word
+    x_next = fns.plant_step(x, u, w, fns.p_nominal, dt)
+
+``Functions`` fields (every one a SX-based ``casadi.Function``, ready for code generation; inputs
+and outputs are dense column vectors, SI units):
+
+=================  ================================  =============================================
+field              signature                         meaning
+=================  ================================  =============================================
+controller         (x[2n], xr[2n], dxr[2n])          certified T-S PDC + feedforward (DESIGN 5–6):
+                   -> (u[n], status[1])              ``u = u_ff − Σ_i Σ_k h_i(x) v_k(x) F_ik (x − xr)``
+pd                 same                              feedforward + PD baseline, ``F = [Kp I, Kd I]``
+computed_torque    same                              computed torque with the model's parameters
+plant_rhs          (x[2n], u[n], w[n], p[np])        exact nonlinear ``ẋ``: ``q̈ = M⁻¹(τ + w − C·dq
+                   -> xdot[2n]                       − G − Fv dq)`` (a solve with M, not the T-S model)
+plant_step         (x, u, w, p, dt[1]) -> x_next     RK4 over ``dt`` with ``substeps`` equal substeps
+reference          (t[1]) -> (xr[2n], dxr[2n])       ``xr = [q_r; dq_r]``, ``dxr = [dq_r; ddq_r]``
+=================  ================================  =============================================
+
+``p_nominal`` is the model file's parameter values in the order of ``dynamics.params``
+(``param_names``); the plant may run with another vector (mismatch scenarios). ``substeps`` and
+``reference_info`` (the reference's resolved options, for reports) are plain values.
+
+Status word (a double holding an integer; the C wrapper returns it as ``int``):
+
+* ``STATUS_OUTSIDE = 1``: a state is outside the model's operating domain; the memberships are
+  clamped to [0, 1] and the output is still finite and usable.
+* ``STATUS_NONFINITE = 2``: an input is NaN or ±Inf; then ``u = 0`` and bit 1 is not reported.
+
+Options read from the model file (``design["scenario"]``):
+
+* ``[scenario.reference]``: see :func:`reference_options` (path geometry, timing, elbow).
+* ``[scenario.baselines]``: ``pd_kp``, ``pd_kd`` (default 1000, 30), ``ct_kp``, ``ct_kd``
+  (default 900, 60: ωn = 30 rad/s, critically damped); scalars or lists of n.
+* ``plant_substeps`` (``[scenario]``, default 1) is only a fallback for ``build_functions(substeps=)``.
+
+Bad options raise :class:`~modelgen.errors.ModelError` (exit 2) naming ``[scenario.reference].<key>``
+or ``[scenario.baselines].<key>``; an inconsistent design.json raises
+:class:`~modelgen.errors.CodegenError` (exit 4).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from modelgen.errors import CodegenError, ModelError
+
+from .translate import translate, translate_matrix
+
+STATUS_OUTSIDE = 1
+STATUS_NONFINITE = 2
+DBL_MAX = float(np.finfo(float).max)
+
+BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0}
+
+# Defaults of [scenario.reference] for a planar two-link arm (see reference_options()).
+PATH_DEFAULTS = {
+    "kind": "path",
+    "start": [-0.25, -0.6],      # m, end-effector start (base at the origin, y up, arm hanging down)
+    "sideways": 0.5,             # m, segment 1: move along +x by this much
+    "perpendicular": 0.25,       # m, segment 2: then along +y
+    "radius": 0.15,              # m, segment 3: one counter-clockwise circle, centre `radius` to -x
+    "t_start": 1.0,              # s, hold at the start before moving
+    "durations": [5.0, 3.0, 10.0],  # s, of the three segments (quintic time scaling each), then hold
+    "elbow": "up",               # "up" or "down": which inverse-kinematics branch
+    "singularity_margin": 0.02,  # m, minimum distance from the workspace boundaries |L1-L2|, L1+L2
+}
+SINES_DEFAULTS = {"kind": "sines", "offset": 0.0, "amplitude": 0.3, "frequency": 0.2, "phase": 0.0}
+
+
+@dataclass(frozen=True)
+class Functions:
+    """The CasADi functions of one design (see the module docstring for signatures)."""
+
+    controller: ca.Function
+    pd: ca.Function
+    computed_torque: ca.Function
+    plant_rhs: ca.Function
+    plant_step: ca.Function
+    reference: ca.Function
+    p_nominal: list[float]
+    name: str = ""
+    n: int = 0
+    param_names: list[str] = field(default_factory=list)
+    substeps: int = 1
+    reference_info: dict = field(default_factory=dict)
+    baselines: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+# helpers
+
+
+def _where(design: dict, table: str, key: str | None = None) -> str:
+    f = design.get("model_file", "model file")
+    return f"{f}: [scenario.{table}]" + (f".{key}" if key else "")
+
+
+def _mat(value, shape, what) -> np.ndarray:
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise CodegenError(f"design.json: {what} is not a numeric array") from None
+    if a.shape != tuple(shape):
+        raise CodegenError(f"design.json: {what} has shape {a.shape}, expected {tuple(shape)}")
+    if not np.all(np.isfinite(a)):
+        raise CodegenError(f"design.json: {what} is not finite")
+    return a
+
+
+def _const(a) -> ca.SX:
+    return ca.SX(ca.DM(np.asarray(a, dtype=float)))
+
+
+def _blend(weights, vertices: np.ndarray) -> ca.SX:
+    """``Σ_i weights[i] · vertices[i]`` entry by entry; an entry equal at every vertex is constant."""
+    nv, r, c = vertices.shape
+    out = ca.SX(r, c)
+    for a in range(r):
+        for b in range(c):
+            col = vertices[:, a, b]
+            if np.all(col == col[0]):
+                out[a, b] = float(col[0])
+            else:
+                s = 0
+                for i in range(nv):
+                    if col[i] != 0.0:
+                        s = s + weights[i] * float(col[i])
+                out[a, b] = s
+    return out
+
+
+def _rule_weights(w0: list) -> list:
+    """Rule weights ``h_i = Π_j w_j^{i_j}`` (premise 1 = most significant digit, digit 0 = w⁰)."""
+    p = len(w0)
+    h = []
+    for i in range(2 ** p):
+        prod = None
+        for j in range(p):
+            digit = (i >> (p - 1 - j)) & 1
+            f = w0[j] if digit == 0 else 1.0 - w0[j]
+            prod = f if prod is None else prod * f
+        h.append(prod if prod is not None else ca.SX(1.0))
+    return h
+
+
+class _Model:
+    """design.json parsed once: sizes, state symbols, vertices, gains (numbers only from the file)."""
+
+    def __init__(self, design: dict):
+        try:
+            self.name = str(design["name"])
+            self.n = n = int(design["n"])
+            self.state = list(design["state"])
+            premises = list(design["premises"])
+            self.domain = {k: (float(v[0]), float(v[1])) for k, v in design["domain"].items()}
+            Ev, Av = design["E_vertices"], design["A_vertices"]
+            B = design["B"]
+            dyn = design["dynamics"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CodegenError(f"design.json: missing or malformed key {exc}") from None
+        if len(self.state) != 2 * n:
+            raise CodegenError(f"design.json: state has {len(self.state)} names, expected 2n = {2 * n}")
+        self.premA = [p for p in premises if p.get("matrix") == "A"]
+        self.premE = [p for p in premises if p.get("matrix") == "E"]
+        if len(self.premA) + len(self.premE) != len(premises):
+            raise CodegenError("design.json: every premise needs matrix 'A' or 'E'")
+        nA, nE = 2 ** len(self.premA), 2 ** len(self.premE)
+        self.Av = _mat(Av, (nA, 2 * n, 2 * n), "A_vertices")
+        self.Ev = _mat(Ev, (nE, 2 * n, 2 * n), "E_vertices")
+        self.B = _mat(B, (2 * n, n), "B")
+        B2 = self.B[n:, :]
+        if abs(np.linalg.det(B2)) < 1e-12 * max(1.0, np.abs(B2).max() ** n):
+            raise CodegenError("design.json: the actuated rows B[n+1..2n] are singular")
+        self.B2inv = np.linalg.inv(B2)
+        for p in premises:
+            lo, hi = float(p["min"]), float(p["max"])
+            if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+                raise CodegenError(f"design.json: premise {p.get('name')} has bounds [{lo}, {hi}]")
+        self.gains = None
+        if "gains" in design:
+            self.gains = _mat(design["gains"], (nA, nE, n, 2 * n), "gains")
+        self.params = list(dyn["params"])
+        try:
+            self.p_nominal = [float(design["params"][k]) for k in self.params]
+        except KeyError as exc:
+            raise CodegenError(f"design.json: params has no value for {exc}") from None
+        self.dyn = dyn
+        scen = design.get("scenario") or {}
+        if not isinstance(scen, dict):
+            raise ModelError("must be a table", where=f"{design.get('model_file')}: [scenario]")
+        self.scenario = scen
+
+
+# ----------------------------------------------------------------------------------------------
+# controller and baselines
+
+
+def _inputs(m: _Model):
+    n2 = 2 * m.n
+    return ca.SX.sym("x", n2), ca.SX.sym("xr", n2), ca.SX.sym("dxr", n2)
+
+
+def _status(m: _Model, x, xr, dxr):
+    """(ok, status): ok = 1 when every input is finite; status per the module docstring."""
+    allin = ca.vertcat(x, xr, dxr)
+    finite = 1
+    for j in range(allin.shape[0]):
+        finite = ca.logic_and(finite, ca.fabs(allin[j]) <= DBL_MAX)
+    outside = 0
+    for j, s in enumerate(m.state):
+        if s in m.domain:
+            lo, hi = m.domain[s]
+            outside = ca.logic_or(outside, ca.logic_not(ca.logic_and(x[j] >= lo, x[j] <= hi)))
+    status = ca.if_else(finite, ca.if_else(outside, STATUS_OUTSIDE, 0), STATUS_NONFINITE)
+    return finite, status
+
+
+def _memberships(m: _Model, x):
+    """(h, v): A-rule and E-rule weights at the measured state, memberships clamped to [0, 1]."""
+    sym = {s: x[j] for j, s in enumerate(m.state)}
+    cache: dict = {}
+
+    def w0(p):
+        z = translate(p["expr"], sym, cache)
+        lo, hi = float(p["min"]), float(p["max"])
+        return ca.fmin(ca.fmax((hi - z) / (hi - lo), 0.0), 1.0)
+
+    return _rule_weights([w0(p) for p in m.premA]), _rule_weights([w0(p) for p in m.premE])
+
+
+def _feedforward(m: _Model, h, v, xr, dxr):
+    """``u_ff = B₂⁻¹ [E_v ẋ_r − A_h x_r]_{n+1..2n}`` (DESIGN item 5), blended at the measured state."""
+    n = m.n
+    Eb, Ab = _blend(v, m.Ev), _blend(h, m.Av)
+    r = (ca.mtimes(Eb, dxr) - ca.mtimes(Ab, xr))[n:]
+    return ca.mtimes(_const(m.B2inv), r)
+
+
+def _finish(m: _Model, fname, x, xr, dxr, u):
+    ok, status = _status(m, x, xr, dxr)
+    u = ca.if_else(ok, u, ca.SX.zeros(m.n))  # (c ? u : 0) + (!c ? 0 : 0): a NaN in u is dropped
+    return ca.Function(fname, [x, xr, dxr], [u, status], ["x", "xr", "dxr"], ["u", "status"])
+
+
+def _pdc(m: _Model, fname: str, gains: np.ndarray) -> ca.Function:
+    """u = u_ff − Σ_i Σ_k h_i v_k F_ik (x − x_r) with gains[i][k] (n × 2n)."""
+    x, xr, dxr = _inputs(m)
+    h, v = _memberships(m, x)
+    nA, nE = gains.shape[:2]
+    hv = [h[i] * v[k] for i in range(nA) for k in range(nE)]
+    F = _blend(hv, gains.reshape(nA * nE, m.n, 2 * m.n))
+    u = _feedforward(m, h, v, xr, dxr) - ca.mtimes(F, x - xr)
+    return _finish(m, fname, x, xr, dxr, u)
+
+
+def _gain_option(design, m: _Model, opts: dict, key: str) -> np.ndarray:
+    val = opts.get(key, BASELINE_DEFAULTS[key])
+    arr = np.atleast_1d(np.array(val, dtype=object))
+    try:
+        arr = arr.astype(float)
+    except (TypeError, ValueError):
+        raise ModelError(f"must be a number or a list of {m.n} numbers, got {val!r}",
+                         where=_where(design, "baselines", key)) from None
+    if arr.ndim != 1 or arr.size not in (1, m.n) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ModelError(f"must be a non-negative number or a list of {m.n}, got {val!r}",
+                         where=_where(design, "baselines", key))
+    return np.broadcast_to(arr, (m.n,)).astype(float)
+
+
+def baseline_options(design: dict, m: _Model | None = None) -> dict:
+    """The resolved ``[scenario.baselines]`` gains (lists of n floats), validated."""
+    m = m or _Model(design)
+    opts = m.scenario.get("baselines", {})
+    if not isinstance(opts, dict):
+        raise ModelError("must be a table", where=_where(design, "baselines"))
+    for key in opts:
+        if key not in BASELINE_DEFAULTS:
+            raise ModelError(f"unknown key (known: {', '.join(BASELINE_DEFAULTS)})",
+                             where=_where(design, "baselines", key))
+    return {k: _gain_option(design, m, opts, k).tolist() for k in BASELINE_DEFAULTS}
+
+
+def _dynamics_sx(m: _Model, q, dq, p):
+    """M, C·dq, G, Fv as SX in (q, dq, p) from the ``dynamics`` strings (one translator)."""
+    n = m.n
+    sym = {s: (q[j] if j < n else dq[j - n]) for j, s in enumerate(m.state)}
+    sym.update({name: p[j] for j, name in enumerate(m.params)})
+    cache: dict = {}
+    try:
+        M = translate_matrix(m.dyn["M"], sym, cache)
+        Cdq = translate_matrix(m.dyn["Cdq"], sym, cache)
+        G = translate_matrix(m.dyn["G"], sym, cache)
+        Fv = translate_matrix(m.dyn["Fv"], sym, cache)
+    except KeyError as exc:
+        raise CodegenError(f"design.json: dynamics has no {exc}") from None
+    if M.shape != (n, n) or Cdq.shape != (n, 1) or G.shape != (n, 1) or Fv.shape != (n, n):
+        raise CodegenError("design.json: dynamics M, Cdq, G, Fv have the wrong sizes")
+    return M, Cdq, G, Fv
+
+
+def _computed_torque(m: _Model, fname: str, kp, kd) -> ca.Function:
+    """u = M(q)(q̈_r + Kd(dq_r − dq) + Kp(q_r − q)) + C·dq + G + Fv dq, nominal parameters."""
+    n = m.n
+    x, xr, dxr = _inputs(m)
+    q, dq = x[:n], x[n:]
+    M, Cdq, G, Fv = _dynamics_sx(m, q, dq, _const(m.p_nominal))
+    a = dxr[n:] + _const(np.diag(kd)) @ (xr[n:] - dq) + _const(np.diag(kp)) @ (xr[:n] - q)
+    u = ca.mtimes(M, a) + Cdq + G + ca.mtimes(Fv, dq)
+    return _finish(m, fname, x, xr, dxr, u)
+
+
+# ----------------------------------------------------------------------------------------------
+# plant
+
+
+def _plant(m: _Model, substeps: int):
+    n = m.n
+    x, u, w = ca.SX.sym("x", 2 * n), ca.SX.sym("u", n), ca.SX.sym("w", n)
+    p = ca.SX.sym("p", len(m.params))
+    q, dq = x[:n], x[n:]
+    M, Cdq, G, Fv = _dynamics_sx(m, q, dq, p)
+    ddq = ca.solve(M, u + w - Cdq - G - ca.mtimes(Fv, dq))
+    rhs = ca.Function(f"{m.name}_plant_rhs", [x, u, w, p], [ca.vertcat(dq, ddq)],
+                      ["x", "u", "w", "p"], ["xdot"])
+    dt = ca.SX.sym("dt")
+    hstep = dt / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = rhs(xk, u, w, p)
+        k2 = rhs(xk + hstep / 2 * k1, u, w, p)
+        k3 = rhs(xk + hstep / 2 * k2, u, w, p)
+        k4 = rhs(xk + hstep * k3, u, w, p)
+        xk = xk + hstep / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function(f"{m.name}_plant_step", [x, u, w, p, dt], [xk],
+                       ["x", "u", "w", "p", "dt"], ["x_next"])
+    return rhs, step
+
+
+# ----------------------------------------------------------------------------------------------
+# reference
+
+
+def _quintic(t, t0: float, T: float):
+    """Smooth 0→1 time scaling ``10τ³ − 15τ⁴ + 6τ⁵``, τ = clamp((t − t0)/T): C² (zero speed and
+    acceleration at both ends), so q̈_r exists and is continuous everywhere."""
+    tau = ca.fmin(ca.fmax((t - t0) / T, 0.0), 1.0)
+    return tau ** 3 * (10.0 + tau * (-15.0 + 6.0 * tau))
+
+
+def _num(design, val, key, *, positive=False, nonneg=False) -> float:
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+        raise ModelError(f"must be a finite number, got {val!r}", where=_where(design, "reference", key))
+    if positive and val <= 0 or nonneg and val < 0:
+        raise ModelError(f"must be {'positive' if positive else 'non-negative'}, got {val!r}",
+                         where=_where(design, "reference", key))
+    return float(val)
+
+
+def _nums(design, val, key, length, **kw) -> list[float]:
+    if not isinstance(val, (list, tuple)):
+        val = [val] * length if length and not isinstance(val, (list, tuple)) else val
+    if len(val) != length:
+        raise ModelError(f"must have {length} entries, got {len(val)}", where=_where(design, "reference", key))
+    return [_num(design, v, key, **kw) for v in val]
+
+
+def reference_options(design: dict, m: _Model | None = None) -> dict:
+    """The resolved ``[scenario.reference]`` table (defaults filled in, validated).
+
+    ``kind = "path"`` (default for n = 2): the seed's Cartesian path through analytic inverse
+    kinematics — keys ``start`` [x, y] m, ``sideways`` m (+x), ``perpendicular`` m (+y), ``radius`` m
+    (one counter-clockwise circle whose centre lies ``radius`` to −x of its start), ``t_start`` s,
+    ``durations`` [3] s, ``elbow`` ("up": the elbow above the shoulder–hand line, "down"),
+    ``singularity_margin`` m, and ``link_lengths`` [L1, L2] m (default: the model's ``L1``, ``L2``).
+
+    ``kind = "sines"`` (default otherwise): ``q_r,j(t) = offset_j + amplitude_j sin(2π frequency_j t +
+    phase_j)`` (rad, rad, Hz, rad; scalars or lists of n).
+    """
+    m = m or _Model(design)
+    raw = m.scenario.get("reference", {})
+    if not isinstance(raw, dict):
+        raise ModelError("must be a table", where=_where(design, "reference"))
+    have_lengths = "L1" in design.get("params", {}) and "L2" in design.get("params", {})
+    kind = raw.get("kind", "path" if m.n == 2 and (have_lengths or "link_lengths" in raw) else "sines")
+    if kind not in ("path", "sines"):
+        raise ModelError(f"must be 'path' or 'sines', got {kind!r}", where=_where(design, "reference", "kind"))
+    if kind == "path":
+        if m.n != 2:
+            raise ModelError(f"'path' needs a two-link arm, this model has n = {m.n}",
+                             where=_where(design, "reference", "kind"))
+        known = set(PATH_DEFAULTS) | {"link_lengths"}
+    else:
+        known = set(SINES_DEFAULTS)
+    for key in raw:
+        if key not in known:
+            raise ModelError(f"unknown key for kind = {kind!r} (known: {', '.join(sorted(known))})",
+                             where=_where(design, "reference", key))
+    if kind == "sines":
+        o = {**SINES_DEFAULTS, **raw}
+        return {"kind": "sines",
+                "offset": _nums(design, o["offset"], "offset", m.n),
+                "amplitude": _nums(design, o["amplitude"], "amplitude", m.n),
+                "frequency": _nums(design, o["frequency"], "frequency", m.n, nonneg=True),
+                "phase": _nums(design, o["phase"], "phase", m.n)}
+    o = {**PATH_DEFAULTS, **raw}
+    if "link_lengths" in raw:
+        lengths = _nums(design, raw["link_lengths"], "link_lengths", 2, positive=True)
+    elif have_lengths:
+        lengths = [float(design["params"]["L1"]), float(design["params"]["L2"])]
+    else:
+        raise ModelError("the model has no parameters L1, L2; give link_lengths = [L1, L2]",
+                         where=_where(design, "reference", "link_lengths"))
+    if o["elbow"] not in ("up", "down"):
+        raise ModelError(f"must be 'up' or 'down', got {o['elbow']!r}", where=_where(design, "reference", "elbow"))
+    return {"kind": "path",
+            "start": _nums(design, o["start"], "start", 2),
+            "sideways": _num(design, o["sideways"], "sideways"),
+            "perpendicular": _num(design, o["perpendicular"], "perpendicular"),
+            "radius": _num(design, o["radius"], "radius", nonneg=True),
+            "t_start": _num(design, o["t_start"], "t_start", nonneg=True),
+            "durations": _nums(design, o["durations"], "durations", 3, positive=True),
+            "elbow": o["elbow"],
+            "singularity_margin": _num(design, o["singularity_margin"], "singularity_margin", nonneg=True),
+            "link_lengths": lengths}
+
+
+def _path_point(o: dict, t):
+    """End-effector point P(t) = start + s1·sideways·e_x + s2·perpendicular·e_y + circle(s3)."""
+    t1 = o["t_start"]
+    d1, d2, d3 = o["durations"]
+    s1, s2, s3 = _quintic(t, t1, d1), _quintic(t, t1 + d1, d2), _quintic(t, t1 + d1 + d2, d3)
+    R, th = o["radius"], 2 * math.pi * s3
+    px = o["start"][0] + o["sideways"] * s1 + R * (ca.cos(th) - 1.0)
+    py = o["start"][1] + o["perpendicular"] * s2 + R * ca.sin(th)
+    return px, py
+
+
+def _ik(o: dict, px, py):
+    """Analytic inverse kinematics, angles from the downward vertical (a = x, b = −y frame)."""
+    L1, L2 = o["link_lengths"]
+    a, b = px, -py
+    c2 = (a * a + b * b - L1 * L1 - L2 * L2) / (2 * L1 * L2)
+    sgn = -1.0 if o["elbow"] == "up" else 1.0
+    s2 = sgn * ca.sqrt(ca.fmax(1.0 - c2 * c2, 0.0))
+    q2 = ca.atan2(s2, c2)
+    q1 = ca.atan2(a, b) - ca.atan2(L2 * s2, L1 + L2 * c2)
+    return ca.vertcat(q1, q2)
+
+
+def _check_path(design: dict, m: _Model, o: dict, t_end: float) -> None:
+    """Dense check: every point reachable and away from singularities, joint path continuous."""
+    L1, L2 = o["link_lengths"]
+    margin = o["singularity_margin"]
+    rmin, rmax = abs(L1 - L2) + margin, L1 + L2 - margin
+    t = ca.SX.sym("t")
+    px, py = _path_point(o, t)
+    f = ca.Function("path", [t], [ca.vertcat(px, py, _ik(o, px, py))])
+    ts = np.arange(0.0, t_end + 5e-4, 1e-3)
+    vals = np.array(f.map(len(ts))(ts.reshape(1, -1)))
+    r = np.hypot(vals[0], vals[1])
+    bad = np.nonzero((r < rmin) | (r > rmax))[0]
+    if bad.size:
+        k = bad[0]
+        why = (f"unreachable: distance {r[k]:.4g} m from the shoulder exceeds L1 + L2 - margin = {rmax:.4g} m"
+               if r[k] > rmax else
+               f"at or near the singularity: distance {r[k]:.4g} m from the shoulder is below "
+               f"|L1 - L2| + margin = {rmin:.4g} m")
+        raise ModelError(f"the path at t = {ts[k]:.3f} s, point ({vals[0, k]:.4g}, {vals[1, k]:.4g}) m, is {why}",
+                         where=_where(design, "reference"))
+    jump = np.nonzero(np.abs(np.diff(vals[2:4], axis=1)).max(axis=0) > 0.5)[0]
+    if jump.size:
+        k = jump[0] + 1
+        raise ModelError(f"the joint path jumps at t = {ts[k]:.3f} s, point ({vals[0, k]:.4g}, "
+                         f"{vals[1, k]:.4g}) m (it crosses the branch cut straight above the shoulder)",
+                         where=_where(design, "reference"))
+
+
+def _reference(design: dict, m: _Model) -> tuple[ca.Function, dict]:
+    o = reference_options(design, m)
+    n = m.n
+    t = ca.SX.sym("t")
+    if o["kind"] == "path":
+        t_end = o["t_start"] + sum(o["durations"])
+        _check_path(design, m, o, t_end)
+        q = _ik(o, *_path_point(o, t))
+        o = {**o, "t_end": t_end}
+    else:
+        q = ca.vertcat(*[o["offset"][j] + o["amplitude"][j] *
+                         ca.sin(2 * math.pi * o["frequency"][j] * t + o["phase"][j]) for j in range(n)])
+    dq = ca.jacobian(q, t)
+    ddq = ca.jacobian(dq, t)
+    f = ca.Function(f"{m.name}_reference", [t], [ca.vertcat(q, dq), ca.vertcat(dq, ddq)],
+                    ["t"], ["xr", "dxr"])
+    return f, o
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
+    """All CasADi functions of one design.json (``design`` is the parsed dict).
+
+    ``substeps``: RK4 substeps of ``plant_step`` (default ``[scenario].plant_substeps`` or 1).
+    Without ``gains`` in ``design`` (a bare model.json) the controller raises CodegenError.
+    """
+    m = _Model(design)
+    if m.gains is None:
+        raise CodegenError("design.json has no 'gains' (run the lmi stage first)")
+    if substeps is None:
+        substeps = m.scenario.get("plant_substeps", 1)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ModelError(f"must be a positive integer, got {substeps!r}",
+                         where=f"{design.get('model_file')}: [scenario].plant_substeps")
+    base = baseline_options(design, m)
+    n = m.n
+    pd_gain = np.hstack([np.diag(base["pd_kp"]), np.diag(base["pd_kd"])])
+    nA, nE = m.gains.shape[:2]
+    controller = _pdc(m, f"{m.name}_controller", m.gains)
+    pd = _pdc(m, f"{m.name}_pd_controller", np.broadcast_to(pd_gain, (nA, nE, n, 2 * n)).copy())
+    ct = _computed_torque(m, f"{m.name}_ct_controller", base["ct_kp"], base["ct_kd"])
+    rhs, step = _plant(m, substeps)
+    ref, info = _reference(design, m)
+    return Functions(controller=controller, pd=pd, computed_torque=ct, plant_rhs=rhs, plant_step=step,
+                     reference=ref, p_nominal=list(m.p_nominal), name=m.name, n=n,
+                     param_names=list(m.params), substeps=substeps, reference_info=info, baselines=base)
