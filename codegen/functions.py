@@ -38,7 +38,10 @@ Options read from the model file (``design["scenario"]``):
 * ``[scenario.reference]``: see :func:`reference_options` (path geometry, timing, elbow).
 * ``[scenario.baselines]``: ``pd_kp``, ``pd_kd`` (default 1000, 30), ``ct_kp``, ``ct_kd``
   (default 900, 60: ωn = 30 rad/s, critically damped); scalars or lists of n.
-* ``plant_substeps`` (``[scenario]``, default 1) is only a fallback for ``build_functions(substeps=)``.
+
+``plant_step`` does ``substeps`` RK4 steps of ``dt/substeps`` (``build_functions(substeps=)``, default 1).
+The scenario's own ``[scenario].substeps`` is applied by the harness/simulation (they call
+``plant_step`` that many times with ``dt/substeps``), so the default here stays 1: never both.
 
 Bad options raise :class:`~modelgen.errors.ModelError` (exit 2) naming ``[scenario.reference].<key>``
 or ``[scenario.baselines].<key>``; an inconsistent design.json raises
@@ -510,17 +513,15 @@ def _reference(design: dict, m: _Model) -> tuple[ca.Function, dict]:
 def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
     """All CasADi functions of one design.json (``design`` is the parsed dict).
 
-    ``substeps``: RK4 substeps of ``plant_step`` (default ``[scenario].plant_substeps`` or 1).
+    ``substeps``: RK4 substeps inside one ``plant_step`` call (default 1; see the module docstring).
     Without ``gains`` in ``design`` (a bare model.json) the controller raises CodegenError.
     """
     m = _Model(design)
     if m.gains is None:
         raise CodegenError("design.json has no 'gains' (run the lmi stage first)")
-    if substeps is None:
-        substeps = m.scenario.get("plant_substeps", 1)
+    substeps = 1 if substeps is None else substeps
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ModelError(f"must be a positive integer, got {substeps!r}",
-                         where=f"{design.get('model_file')}: [scenario].plant_substeps")
+        raise CodegenError(f"substeps must be a positive integer, got {substeps!r}")
     base = baseline_options(design, m)
     n = m.n
     pd_gain = np.hstack([np.diag(base["pd_kp"]), np.diag(base["pd_kd"])])
