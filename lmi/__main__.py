@@ -1,0 +1,85 @@
+"""Command line: ``python -m lmi MODEL_JSON --out DIR [--set KEY=VALUE ...]``.
+
+Reads ``model.json`` (from ``python -m modelgen build``), designs and certifies the gains, checks the
+sampled loop, and writes ``DIR/design.json`` atomically (nothing is written on failure, so an earlier
+design stays). ``--set`` overrides one ``[design]`` key (the value is parsed as TOML, e.g.
+``--set alpha=2``, ``--set variant='"as_printed"'`` or ``--set variant=as_printed``), for experiments
+without editing the model file. Exit codes: 0 ok, 2 bad input or option, 3 infeasible / certificate
+or sampled check failed / solver failure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from modelgen.errors import ModelError, ToolchainError
+from modelgen.fileio import atomic_write_json
+
+
+def _parse_set(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ModelError(f"expected KEY=VALUE, got {item!r}", where="--set")
+        try:
+            out[key] = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = text  # a bare word such as as_printed
+    return out
+
+
+def summary(d: dict) -> str:
+    c, s, sol = d["certificate"], d["sampled"], d["solver"]
+    lines = [
+        f"lmi: {d.get('name', '?')}: {d['variant']} Theorem 1, {d['mode']}, "
+        f"{c['rule_pairs']} rule pairs — certificate holds",
+        f"  zeta = {d['zeta']:.6g}   alpha = {d['alpha']:.6g}   max ||F_ik|| = {d['gain_norm_max']:.6g}",
+        f"  worst certificate margin = {c['worst_margin']:.3g} (pair {c['worst_pair']}, scaled "
+        f"eigenvalue; raw {c['worst_max_eig_unscaled']:.3g})",
+        f"  worst sampled-loop |eig| = {s['worst_modulus']:.6f} at dt = {s['dt']} s (pair {s['worst_pair']}, "
+        f"limit {s['rho_max']}); static disturbance gain {s['static_disturbance_gain']:.3g} rad/(N m)",
+        f"  solver {sol['name']}: {sol['status']}, build {sol['build_time']:.3f} s, solve {sol['time']:.3f} s",
+    ]
+    if d["variant"] == "as_printed":
+        h = c["hinf_true_channel"]
+        lines.append(f"  as printed: the H-inf bound for the real disturbance channel "
+                     f"{'holds' if h['holds_at_zeta'] else 'does NOT hold'} at this zeta; "
+                     f"smallest zeta proven for it: {h['smallest_zeta']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m lmi", description=__doc__.splitlines()[0])
+    ap.add_argument("model", help="model.json written by `python -m modelgen build`")
+    ap.add_argument("--out", required=True, help="folder for design.json")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [design] key (TOML value)")
+    args = ap.parse_args(argv)
+    try:
+        t0 = time.perf_counter()
+        path = Path(args.model)
+        try:
+            model = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ModelError(f"cannot read: {exc}", where=str(path)) from None
+        if not isinstance(model, dict):
+            raise ModelError("not a JSON object", where=str(path))
+        from .synthesis import design  # imports cvxpy: after the cheap checks
+        d = design(model, _parse_set(args.set))
+        dest = atomic_write_json(Path(args.out) / "design.json", d)
+        print(summary(d))
+        print(f"  wrote {dest} ({time.perf_counter() - t0:.2f} s in total)")
+        return 0
+    except ToolchainError as exc:
+        print(f"lmi: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,219 @@
+"""Independent certificate check of a Theorem 1 solution, with plain numpy (no cvxpy, no solver).
+
+From the numbers alone (``P1, P3, P4``, the gains ``F_ik``, α, ζ, C_z) it rebuilds
+``P = [P1 0; −P3 P4]`` and checks, for every rule pair (i, k):
+
+1. ``E* P⁻¹ = P⁻ᵀ E*`` is symmetric positive semidefinite (it equals ``diag(P1⁻¹, 0)``, so this needs
+   ``P1 ≻ 0`` and P invertible), so ``V = e*ᵀ E* P⁻¹ e* = eᵀ P1⁻¹ e`` is a Lyapunov candidate;
+2. the *un-congruenced* inequality (eq. 36 with the H∞ terms), with ``A*_ik = [0 I; A_i − BF_ik  −E_k]``,
+   ``D* = [0; D]``::
+
+       Ω_ik = ⎡ A*ᵀP⁻¹ + P⁻ᵀA* + α(E*P⁻¹ + P⁻ᵀE*) + C_zᵀC_z    P⁻ᵀD* ⎤  ≺ 0
+              ⎣ D*ᵀP⁻¹                                        −ζ²I  ⎦
+
+   which is exactly ``V̇ + 2αV + pᵀp − ζ²wᵀw < 0`` for the vertex loop. The blended closed loop is a
+   convex combination of the vertex loops (B is constant, so no cross terms), hence the condition holds
+   along every trajectory that stays in the domain.
+
+``P⁻¹`` is formed with its exact structure ``[P1⁻¹ 0; P4⁻¹P3P1⁻¹ P4⁻¹]`` (so ``E*P⁻¹`` is exactly
+symmetric); any such matrix works as the Lyapunov multiplier, so small errors in the inverse do not
+weaken the proof. Ω mixes physical scales (rad, rad/s, closed-loop speeds of 10³ rad/s), so its raw
+eigenvalues are ill-conditioned; definiteness is judged on ``SΩS`` with ``S`` the diagonal of powers of
+two that brings Ω's diagonal to magnitude ≈ 1 (a congruence, computed without rounding, so it changes no
+signs: Sylvester's law of inertia). A pair passes when ``λ_max(SΩS) < −REL_TOL``; both the scaled margin
+and the raw ``λ_max(Ω)`` are recorded. The congruenced LMI the solver saw is also rebuilt from the
+formulas and its worst eigenvalue reported.
+
+For ``variant = "as_printed"`` the printed eq. 29 is rebuilt and checked instead. Its upper-left 2×2 block
+(plus the Schur terms) is the α-stability condition, so it *does* prove exponential stability with rate α;
+its ``Dᵀ`` sits under the first block column, i.e. the disturbance it accounts for enters the kinematic
+row ``ė = v + D w``, not the robot's torque channel ``D* = [0; D]``, so its ζ is *not* a bound on the
+real disturbance. The check therefore also evaluates ``Ω_ik`` at the same ζ (``hinf_true_channel``) and
+the smallest ζ the solution proves for the true channel.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+REL_TOL = 1e-9  # margin the diagonally scaled matrix must show (its diagonal is of magnitude ~1)
+SYM_TOL = 1e-9  # relative asymmetry allowed in E* P^-1
+
+PROVES_CORRECTED = [
+    "E*P^-1 >= 0: V = e^T P1^-1 e is a Lyapunov function of the descriptor error system",
+    "for every rule pair, V' + 2 alpha V + |C_z e*|^2 - zeta^2 |w|^2 < 0, so for the blended T-S loop "
+    "(any memberships) the tracking error decays with rate alpha and the L2 gain from w to C_z e* is < zeta",
+]
+PROVES_AS_PRINTED = [
+    "E*P^-1 >= 0: V = e^T P1^-1 e is a Lyapunov function of the descriptor error system",
+    "the printed eq. 29 holds at every rule pair; its leading principal block gives V' + 2 alpha V < 0 "
+    "for w = 0: exponential stability with rate alpha of the blended T-S loop",
+]
+DOES_NOT_PROVE = [
+    "anything outside the modelled domain (the sector bounds and the T-S model are exact only inside it)",
+    "the sampled-data loop: the controller runs with zero-order hold at dt; only the frozen vertex loops "
+    "are checked for that (see 'sampled'), which is evidence, not a proof, for the time-varying blend",
+    "robustness to plant parameters other than the model's, torque saturation, or feedforward errors",
+]
+NOT_PROVED_AS_PRINTED = [
+    "the H-infinity bound for the robot's disturbance: eq. 29 puts D^T under the first block column "
+    "(a disturbance entering e' = v + D w), adds a -zeta^2 I row coupled to nothing and a [0 P4 ... -I] "
+    "row that matches no output; see hinf_true_channel for what this solution proves for D* = [0; D]",
+]
+
+
+def _lam_max(S: np.ndarray) -> float:
+    return float(np.linalg.eigvalsh((S + S.T) / 2)[-1])
+
+
+def _scaled_lam_max(S: np.ndarray) -> float:
+    """λ_max of S·diag(d)·S with d powers of two normalising the diagonal (exact congruence)."""
+    S = (S + S.T) / 2
+    dg = np.abs(np.diag(S))
+    d = np.exp2(-np.round(np.log2(np.sqrt(np.where(dg > 0, dg, 1.0)))))
+    return float(np.linalg.eigvalsh(S * d[:, None] * d[None, :])[-1])
+
+
+def _omega_parts(A, E, B, D, F, Pinv, EP, Cz, alpha):
+    """(Q, R) with Ω = [[Q, R], [Rᵀ, −ζ²I]]."""
+    N, n = B.shape
+    Astar = np.block([[np.zeros((N, N)), np.eye(N)], [A - B @ F, -E]])
+    Dstar = np.vstack([np.zeros((N, n)), D])
+    Q = Astar.T @ Pinv + Pinv.T @ Astar + alpha * (EP + EP.T) + Cz.T @ Cz
+    R = Pinv.T @ Dstar
+    return (Q + Q.T) / 2, R
+
+
+def _zeta_min(Q, R) -> float | None:
+    """Smallest ζ with [[Q, R], [Rᵀ, −ζ²I]] ≺ 0, or None when Q is not negative definite."""
+    if _lam_max(Q) >= 0:
+        return None
+    S = R.T @ np.linalg.solve(-Q, R)
+    return float(np.sqrt(max(_lam_max(S), 0.0)))
+
+
+def _printed(A, E, B, D, P1, P3, P4, M, alpha, zeta):
+    N, n = B.shape
+    Xi = -P3 - P3.T + 2 * alpha * P1
+    Phi = A @ P1 - B @ M + E @ P3 + P4.T
+    Pi = -E @ P4 - (E @ P4).T
+    z = np.zeros
+    g = zeta ** 2 * np.eye(n)
+    return np.block([
+        [Xi, Phi.T, D, z((N, n)), P1, z((N, N))],
+        [Phi, Pi, z((N, n)), z((N, n)), z((N, N)), P4.T],
+        [D.T, z((n, N)), -g, z((n, n)), z((n, N)), z((n, N))],
+        [z((n, N)), z((n, N)), z((n, n)), -g, z((n, N)), z((n, N))],
+        [P1, z((N, N)), z((N, n)), z((N, n)), -np.eye(N), z((N, N))],
+        [z((N, N)), P4, z((N, n)), z((N, n)), z((N, N)), -np.eye(N)]])
+
+
+def _congruenced(A, E, B, D, P1, P3, P4, M, alpha, zeta, Cz):
+    N, n = B.shape
+    p = Cz.shape[0]
+    Cz1, Cz2 = Cz[:, :N], Cz[:, N:]
+    Xi = -P3 - P3.T + 2 * alpha * P1
+    Phi = A @ P1 - B @ M + E @ P3 + P4.T
+    Pi = -E @ P4 - (E @ P4).T
+    Z1, Z2 = Cz1 @ P1 - Cz2 @ P3, Cz2 @ P4
+    return np.block([[Xi, Phi.T, np.zeros((N, n)), Z1.T],
+                     [Phi, Pi, D, Z2.T],
+                     [np.zeros((n, N)), D.T, -zeta ** 2 * np.eye(n), np.zeros((n, p))],
+                     [Z1, Z2, np.zeros((p, n)), -np.eye(p)]])
+
+
+def check(A_vertices, E_vertices, B, D, gains, P1, P3, P4, alpha: float, zeta: float,
+          Cz: np.ndarray, variant: str = "corrected") -> dict:
+    """Check a solution; returns a JSON-ready dict whose ``holds`` is the verdict."""
+    B, D = np.asarray(B, float), np.asarray(D, float)
+    P1, P3, P4 = (np.asarray(X, float) for X in (P1, P3, P4))
+    Cz = np.asarray(Cz, float)
+    N, n = B.shape
+    P = np.block([[P1, np.zeros((N, N))], [-P3, P4]])
+    Estar = np.diag([1.0] * N + [0.0] * N)
+    out: dict = {"variant": variant}
+    try:
+        P1inv = np.linalg.inv((P1 + P1.T) / 2)
+        P1inv = (P1inv + P1inv.T) / 2
+        P4inv = np.linalg.inv(P4)
+        Pinv = np.block([[P1inv, np.zeros((N, N))], [P4inv @ P3 @ P1inv, P4inv]])
+        cond = float(np.linalg.cond(P))
+    except np.linalg.LinAlgError:
+        out.update(holds=False, reason="P = [P1 0; -P3 P4] is singular")
+        return out
+    EP = Estar @ Pinv
+    asym = float(np.linalg.norm(EP - EP.T) / max(np.linalg.norm(EP), 1e-300))
+    p1_min = float(np.linalg.eigvalsh((P1 + P1.T) / 2)[0])
+    ep_min = float(np.linalg.eigvalsh((EP[:N, :N] + EP[:N, :N].T) / 2)[0])
+    lyap_ok = bool(p1_min > 0 and ep_min > 0 and asym <= SYM_TOL and np.isfinite(cond))
+    out["lyapunov"] = {"P1_min_eig": p1_min, "EP_min_eig": ep_min, "EP_asymmetry": asym,
+                       "P_condition": cond, "holds": lyap_ok}
+
+    worst = {"scaled": -np.inf, "max_eig": -np.inf, "pair": None}
+    worst_lmi, worst_lmi_pair = -np.inf, None
+    zeta_true = 0.0
+    true_ok = True
+    all_ok = True
+    for i, A in enumerate(A_vertices):
+        A = np.asarray(A, float)
+        for k, E in enumerate(E_vertices):
+            E = np.asarray(E, float)
+            F = np.asarray(gains[i][k], float)
+            Q, R = _omega_parts(A, E, B, D, F, Pinv, EP, Cz, alpha)
+            zt = _zeta_min(Q, R)
+            zeta_true = None if (zt is None or zeta_true is None) else max(zeta_true, zt)
+            Omega = np.block([[Q, R], [R.T, -zeta ** 2 * np.eye(n)]])
+            true_ok &= _scaled_lam_max(Omega) < -REL_TOL
+            M = F @ P1
+            if variant == "corrected":
+                S = Omega
+                L = _congruenced(A, E, B, D, P1, P3, P4, M, alpha, zeta, Cz)
+            else:
+                # The inequality the printed Theorem claims (stability part), un-congruenced:
+                Qs, _ = _omega_parts(A, E, B, D, F, Pinv, EP, np.zeros((0, 2 * N)), alpha)
+                S = Qs
+                L = _printed(A, E, B, D, P1, P3, P4, M, alpha, zeta)
+            lam = _lam_max(S)
+            scaled = _scaled_lam_max(S)
+            ok = scaled < -REL_TOL
+            lam_L = _lam_max(L)
+            if variant != "corrected":
+                ok &= _scaled_lam_max(L) < -REL_TOL
+            all_ok &= bool(ok)
+            if scaled > worst["scaled"]:
+                worst = {"scaled": scaled, "max_eig": lam, "pair": [i, k]}
+            if lam_L > worst_lmi:
+                worst_lmi, worst_lmi_pair = lam_L, [i, k]
+
+    out["inequality"] = ("un-congruenced eq. 36 with the H-infinity terms (Omega_ik < 0)"
+                         if variant == "corrected" else
+                         "printed eq. 29 (Psi_iik < 0) and its un-congruenced stability part "
+                         "(A*^T P^-1 + P^-T A* + 2 alpha E* P^-1 < 0)")
+    out["rule_pairs"] = len(A_vertices) * len(E_vertices)
+    out["worst_margin"] = -worst["scaled"]  # > REL_TOL means proven; from the scaled matrix
+    out["worst_pair"] = worst["pair"]
+    out["worst_max_eig_unscaled"] = worst["max_eig"]
+    out["lmi_worst_max_eig"] = worst_lmi
+    out["lmi_worst_pair"] = worst_lmi_pair
+    out["rel_tol"] = REL_TOL
+    out["alpha"] = alpha
+    out["zeta"] = zeta
+    out["zeta_proven_true_channel"] = zeta_true
+    out["holds"] = bool(lyap_ok and all_ok)
+    if variant == "corrected":
+        out["proves"] = PROVES_CORRECTED if out["holds"] else []
+        out["does_not_prove"] = DOES_NOT_PROVE
+    else:
+        out["hinf_true_channel"] = {
+            "holds_at_zeta": bool(true_ok),
+            "smallest_zeta": zeta_true,
+            "meaning": "the corrected inequality Omega_ik < 0 evaluated with this P, F: "
+                       "the L2 gain from the robot's torque disturbance to C_z e* that this solution proves "
+                       "(null: it proves none)",
+        }
+        proves = list(PROVES_AS_PRINTED) if out["holds"] else []
+        if out["holds"] and true_ok:
+            proves.append("with the same P and F, the corrected inequality also holds at this zeta: "
+                          "an L2 gain < zeta from the real disturbance")
+        out["proves"] = proves
+        out["does_not_prove"] = DOES_NOT_PROVE + ([] if true_ok else NOT_PROVED_AS_PRINTED)
+    return out

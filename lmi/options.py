@@ -1,0 +1,242 @@
+"""The ``[design]`` section of a model file: every key the ``lmi`` stage reads, parsed and validated.
+
+A wrong key, type or range is a :class:`~modelgen.errors.ModelError` (exit 2) whose ``where`` names
+``[design].<key>`` (or ``[scenario].dt``). Defaults are chosen so that the shipped two-link model gives
+a certified design that is stable with margin when sampled at the model's ``dt`` (see
+:mod:`lmi.synthesis` for why).
+
+=================  =======================  ==========================================================
+key                default                  meaning
+=================  =======================  ==========================================================
+``mode``           ``"synthesis"``          ``"synthesis"``: find PDC gains; ``"analysis"``: certify the
+                                            given ``fixed_gain`` and report the best ζ
+``variant``        ``"corrected"``          ``"corrected"`` (DESIGN.md item 6) or ``"as_printed"`` (eq. 29)
+``alpha``          ``0.5``                  decay rate α ≥ 0 (1/s): ``V̇ ≤ −2αV``
+``zeta``           ``"minimize"``           attenuation ζ > 0 (fixed) or ``"minimize"``
+``C_z``            ``[I 0]``                performance output ``p = C_z e*``: p×4n, or p×2n (then
+                                            ``C_z2 = 0``)
+``shaping``        ``"zoh_disk"``           ``"zoh_disk"``: every vertex loop, ZOH-sampled at ``dt``,
+                                            has its eigenvalues in ``|z| ≤ zoh_radius`` (an LMI with the
+                                            same P1 and M_ik); ``"none"``: the paper's LMIs alone
+``zoh_radius``     ``0.95``                 radius of that disk, in (0, 1); also forces every frozen
+                                            vertex loop to decay at least ``−ln(zoh_radius)/dt``
+``zoh_rho_max``    ``0.99``                 acceptance: the largest ZOH eigenvalue modulus over all
+                                            vertex pairs must not exceed it, in (0, 1)
+``gain_structure`` ``"pdc"``                ``"pdc"`` F_ik per rule pair; ``"E_rules"`` F_k per E rule;
+                                            ``"common"`` one F
+``fixed_gain``     (none)                   analysis mode only: n×2n matrix, or ``{kp = .., kd = ..}``
+                                            (scalars or n-lists) meaning ``F = [diag(kp) diag(kd)]``
+``multiplier_bound`` ``1e4``              ``|P3_ij|, |P4_ij| ≤ bound`` (a number > 0, or ``false``): makes the
+                                            ζ minimisation well-posed (see :mod:`lmi.synthesis`)
+``strictness``     ``1e-6``                 every LMI is imposed as ``⪯ −strictness·I`` (and P1 ⪰ it)
+``solver``         ``"clarabel"``           ``"clarabel"`` or ``"scs"``
+``fallback_scs``   ``false``                retry with SCS when Clarabel raises an exception
+``max_rule_pairs`` ``1024``                 size guard: refuse before building above this many pairs
+``max_lmi_rows``   ``40000``                size guard: refuse above this many LMI rows in total
+=================  =======================  ==========================================================
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+import numpy as np
+
+from modelgen.errors import ModelError
+
+VARIANTS = ("corrected", "as_printed")
+MODES = ("synthesis", "analysis")
+SHAPINGS = ("zoh_disk", "none")
+STRUCTURES = ("pdc", "E_rules", "common")
+SOLVERS = ("clarabel", "scs")
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """Validated ``[design]`` options plus the sample period ``dt`` of ``[scenario]``."""
+
+    dt: float
+    mode: str = "synthesis"
+    variant: str = "corrected"
+    alpha: float = 0.5
+    zeta: float | None = None          # None = minimize
+    C_z: tuple | None = None           # p×4n as nested tuples; None = default [I 0]
+    shaping: str = "zoh_disk"
+    zoh_radius: float = 0.95
+    zoh_rho_max: float = 0.99
+    gain_structure: str = "pdc"
+    fixed_gain: tuple | None = None    # n×2n nested tuples (analysis mode)
+    multiplier_bound: float | None = 1e4
+    strictness: float = 1e-6
+    solver: str = "clarabel"
+    fallback_scs: bool = False
+    max_rule_pairs: int = 1024
+    max_lmi_rows: int = 40000
+
+    def cz_matrix(self, n: int) -> np.ndarray:
+        """C_z as a p×4n array (the default is ``[I_2n 0]``)."""
+        if self.C_z is None:
+            return np.hstack([np.eye(2 * n), np.zeros((2 * n, 2 * n))])
+        return np.array(self.C_z, dtype=float)
+
+    def as_dict(self) -> dict:
+        """The resolved options, JSON-ready (ζ ``None`` becomes ``"minimize"``)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["zeta"] = "minimize" if self.zeta is None else self.zeta
+        for key in ("C_z", "fixed_gain"):
+            if out[key] is not None:
+                out[key] = [list(r) for r in out[key]]
+        return out
+
+
+def _where(key: str) -> str:
+    return f"[design].{key}"
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelError(f"must be a number, got {type(value).__name__} {value!r}", where=_where(key))
+    value = float(value)
+    if not math.isfinite(value):
+        raise ModelError(f"must be finite, got {value!r}", where=_where(key))
+    return value
+
+
+def _int(key: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ModelError(f"must be an integer, got {type(value).__name__} {value!r}", where=_where(key))
+    if value < 1:
+        raise ModelError(f"must be ≥ 1, got {value}", where=_where(key))
+    return value
+
+
+def _choice(key: str, value: Any, choices: tuple) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise ModelError(f"must be one of {', '.join(map(repr, choices))}, got {value!r}",
+                         where=_where(key))
+    return value
+
+
+def _matrix(key: str, value: Any, rows: int | None, cols: tuple[int, ...]) -> np.ndarray:
+    bad = ModelError(f"must be a matrix (list of equal-length lists of numbers) with "
+                     f"{'' if rows is None else f'{rows} rows and '}"
+                     f"{' or '.join(map(str, cols))} columns, got {value!r}", where=_where(key))
+    if not isinstance(value, (list, tuple)) or not value:
+        raise bad
+    out = []
+    for row in value:
+        if not isinstance(row, (list, tuple)):
+            raise bad
+        out.append([_number(key, v) for v in row])
+    if len({len(r) for r in out}) != 1 or len(out[0]) not in cols or (rows is not None and len(out) != rows):
+        raise bad
+    return np.array(out, dtype=float)
+
+
+def _diag_entries(key: str, value: Any, n: int) -> list[float]:
+    if isinstance(value, (list, tuple)):
+        if len(value) != n:
+            raise ModelError(f"must be a number or a list of {n} numbers, got {value!r}", where=_where(key))
+        return [_number(key, v) for v in value]
+    return [_number(key, value)] * n
+
+
+def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
+                 n: int) -> DesignOptions:
+    """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints."""
+    design = dict(design or {})
+    scenario = dict(scenario or {})
+    if "dt" not in scenario:
+        raise ModelError("missing: the controller's sample period (s) is needed for the ZOH check",
+                         where="[scenario].dt")
+    dt = scenario["dt"]
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise ModelError(f"must be a positive number of seconds, got {dt!r}", where="[scenario].dt")
+
+    known = {f.name for f in fields(DesignOptions)} - {"dt"}
+    for key in design:
+        if key not in known:
+            raise ModelError(f"unknown option (known: {', '.join(sorted(known))})", where=_where(str(key)))
+
+    kw: dict[str, Any] = {"dt": float(dt)}
+    if "mode" in design:
+        kw["mode"] = _choice("mode", design["mode"], MODES)
+    if "variant" in design:
+        kw["variant"] = _choice("variant", design["variant"], VARIANTS)
+    if "alpha" in design:
+        kw["alpha"] = _number("alpha", design["alpha"])
+        if kw["alpha"] < 0:
+            raise ModelError(f"the decay rate must be ≥ 0, got {kw['alpha']}", where=_where("alpha"))
+    if "zeta" in design:
+        z = design["zeta"]
+        if z != "minimize":
+            z = _number("zeta", z) if not isinstance(z, str) else None
+            if z is None:
+                raise ModelError(f"must be a number > 0 or \"minimize\", got {design['zeta']!r}",
+                                 where=_where("zeta"))
+            if z <= 0:
+                raise ModelError(f"the attenuation must be > 0, got {z}", where=_where("zeta"))
+            kw["zeta"] = z
+    if "C_z" in design:
+        cz = _matrix("C_z", design["C_z"], None, (2 * n, 4 * n))
+        if cz.shape[1] == 2 * n:
+            cz = np.hstack([cz, np.zeros_like(cz)])
+        kw["C_z"] = tuple(tuple(r) for r in cz.tolist())
+    if "shaping" in design:
+        kw["shaping"] = _choice("shaping", design["shaping"], SHAPINGS)
+    for key in ("zoh_radius", "zoh_rho_max"):
+        if key in design:
+            v = _number(key, design[key])
+            if not 0 < v < 1:
+                raise ModelError(f"must lie in (0, 1), got {v}", where=_where(key))
+            kw[key] = v
+    if "gain_structure" in design:
+        kw["gain_structure"] = _choice("gain_structure", design["gain_structure"], STRUCTURES)
+    if "multiplier_bound" in design:
+        v = design["multiplier_bound"]
+        if v is False:
+            kw["multiplier_bound"] = None
+        else:
+            v = _number("multiplier_bound", v)
+            if v <= 0:
+                raise ModelError(f"must be > 0 (or false), got {v}", where=_where("multiplier_bound"))
+            kw["multiplier_bound"] = v
+    if "strictness" in design:
+        v = _number("strictness", design["strictness"])
+        if v <= 0:
+            raise ModelError(f"must be > 0, got {v}", where=_where("strictness"))
+        kw["strictness"] = v
+    if "solver" in design:
+        kw["solver"] = _choice("solver", design["solver"], SOLVERS)
+    if "fallback_scs" in design:
+        if not isinstance(design["fallback_scs"], bool):
+            raise ModelError(f"must be true or false, got {design['fallback_scs']!r}",
+                             where=_where("fallback_scs"))
+        kw["fallback_scs"] = design["fallback_scs"]
+    for key in ("max_rule_pairs", "max_lmi_rows"):
+        if key in design:
+            kw[key] = _int(key, design[key])
+    if "fixed_gain" in design:
+        g = design["fixed_gain"]
+        if isinstance(g, Mapping):
+            extra = set(g) - {"kp", "kd"}
+            if extra or not {"kp", "kd"} <= set(g):
+                raise ModelError(f"a table must have exactly the keys kp and kd, got {sorted(g)}",
+                                 where=_where("fixed_gain"))
+            F = np.hstack([np.diag(_diag_entries("fixed_gain", g["kp"], n)),
+                           np.diag(_diag_entries("fixed_gain", g["kd"], n))])
+        else:
+            F = _matrix("fixed_gain", g, n, (2 * n,))
+        kw["fixed_gain"] = tuple(tuple(r) for r in F.tolist())
+
+    opts = DesignOptions(**kw)
+    if opts.mode == "analysis" and opts.fixed_gain is None:
+        raise ModelError("analysis mode certifies a given gain: set fixed_gain (an n×2n matrix or "
+                         "{kp = .., kd = ..})", where=_where("fixed_gain"))
+    if opts.mode == "synthesis" and opts.fixed_gain is not None:
+        raise ModelError("only used with mode = \"analysis\"", where=_where("fixed_gain"))
+    if opts.zoh_radius > opts.zoh_rho_max:
+        raise ModelError(f"the design disk ({opts.zoh_radius}) must not be wider than the acceptance "
+                         f"limit zoh_rho_max ({opts.zoh_rho_max})", where=_where("zoh_radius"))
+    return opts

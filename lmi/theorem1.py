@@ -1,0 +1,119 @@
+"""Theorem 1 of the seed paper as LMIs, one per rule pair (i, k), plus the sampled-loop disk.
+
+Notation (DESIGN.md items 4 and 6): ``N = 2n`` states, ``P = [P1 0; −P3 P4]`` with ``P1 = P1ᵀ``,
+``M_ik = F_ik P1``, γ = ζ², and ``C_z = [C_z1 C_z2]`` (p×4n) so that ``C_z P = [C_z1 P1 − C_z2 P3,
+C_z2 P4]``. Every LMI below is written as ``L ≺ 0`` and imposed as ``L ⪯ −strictness·I``.
+
+``corrected`` (DESIGN.md item 6; size 2N + n + p, i.e. 7n for the default C_z)::
+
+    ⎡ −P3 − P3ᵀ + 2αP1              ⋆                  ⋆      ⋆  ⎤
+    ⎢ A_iP1 − BM_ik + E_kP3 + P4ᵀ   −E_kP4 − (E_kP4)ᵀ  ⋆      ⋆  ⎥
+    ⎢ 0                             Dᵀ                 −γI    ⋆  ⎥
+    ⎣ C_z1P1 − C_z2P3               C_z2P4             0      −I ⎦
+
+``as_printed`` (eq. 29 exactly as printed; size 10n): block rows ``[Ξ ⋆ …]``, ``[Φ Π ⋆ …]``,
+``[Dᵀ 0 −γI …]`` (Dᵀ under the *first* block column), ``[0 0 0 −γI …]`` (coupled to nothing),
+``[P1 0 0 0 −I …]`` and ``[0 P4 0 0 0 −I]``.
+
+``zoh_disk`` (the gain shaping of :mod:`lmi.synthesis`; size 2N): with ``(Ad, Bd)`` the zero-order-hold
+discretisation at ``dt`` of the frozen vertex plant ``ẋ = E_k⁻¹A_i x + E_k⁻¹B u``::
+
+    ⎡ −ρP1                ⋆    ⎤
+    ⎣ (Ad P1 − Bd M_ik)ᵀ  −ρP1 ⎦  ≺ 0   ⇔   Φ P1 Φᵀ ≺ ρ² P1  with  Φ = Ad − Bd F_ik,
+
+so the spectral radius of the sampled vertex loop is below ρ (P1 is a common Lyapunov matrix).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .affine import Aff, Space, bmat, const
+from .sampled import zoh  # noqa: F401  (re-exported: the disk LMI uses the same discretisation)
+
+
+def _scaled_identity(g: Aff | float, n: int, m: int) -> Aff:
+    if isinstance(g, Aff):
+        return Aff(np.eye(n) * g.const[0, 0], np.eye(n)[:, :, None] * g.coef[0, 0, :][None, None, :])
+    return const(np.eye(n) * g, m)
+
+
+def corrected_lmi(A, E, B, D, Cz, alpha, P1: Aff, P3: Aff, P4: Aff, M: Aff, gamma, m: int) -> Aff:
+    """The corrected Theorem 1 block matrix for one rule pair (must be ≺ 0)."""
+    N, n = B.shape
+    p = Cz.shape[0]
+    Cz1, Cz2 = Cz[:, :N], Cz[:, N:]
+    Xi = -P3 - P3.T + 2 * alpha * P1
+    Phi = A @ P1 - B @ M + E @ P3 + P4.T
+    Pi = -(E @ P4) - (E @ P4).T
+    Z1 = Cz1 @ P1 - Cz2 @ P3
+    Z2 = Cz2 @ P4
+    L = bmat([[Xi, Phi.T, np.zeros((N, n)), Z1.T],
+              [Phi, Pi, D, Z2.T],
+              [np.zeros((n, N)), D.T, -_scaled_identity(gamma, n, m), np.zeros((n, p))],
+              [Z1, Z2, np.zeros((p, n)), -np.eye(p)]], m)
+    return L.sym()
+
+
+def as_printed_lmi(A, E, B, D, alpha, P1: Aff, P3: Aff, P4: Aff, M: Aff, gamma, m: int) -> Aff:
+    """Eq. 29 exactly as printed, with its errors (must be ≺ 0)."""
+    N, n = B.shape
+    Xi = -P3 - P3.T + 2 * alpha * P1
+    Phi = A @ P1 - B @ M + E @ P3 + P4.T
+    Pi = -(E @ P4) - (E @ P4).T
+    g = _scaled_identity(gamma, n, m)
+    zN, zn, zNn = np.zeros((N, N)), np.zeros((n, n)), np.zeros((N, n))
+    L = bmat([[Xi, Phi.T, D, zNn, P1, zN],
+              [Phi, Pi, zNn, zNn, zN, P4.T],
+              [D.T, zNn.T, -g, zn, zNn.T, zNn.T],
+              [zNn.T, zNn.T, zn, -g, zNn.T, zNn.T],
+              [P1, zN, zNn, zNn, -np.eye(N), zN],
+              [zN, P4, zNn, zNn, zN, -np.eye(N)]], m)
+    return L.sym()
+
+
+def zoh_disk_lmi(Ad, Bd, rho, P1: Aff, M: Aff, m: int) -> Aff:
+    """Sampled vertex loop ``Ad − Bd F`` has spectral radius < ρ (must be ≺ 0)."""
+    X = Ad @ P1 - Bd @ M
+    return bmat([[-rho * P1, X], [X.T, -rho * P1]], m).sym()
+
+
+def lmi_size(variant: str, n: int, p: int) -> int:
+    """Rows of one Theorem 1 LMI."""
+    return 4 * n + n + p if variant == "corrected" else 10 * n
+
+
+@dataclass(frozen=True)
+class SizeEstimate:
+    rule_pairs: int
+    lmis: int
+    lmi_rows: int
+    variables: int
+
+    def as_dict(self) -> dict:
+        return {"rule_pairs": self.rule_pairs, "lmis": self.lmis, "lmi_rows": self.lmi_rows,
+                "variables": self.variables}
+
+
+def estimate(n_a: int, n_e: int, n: int, p: int, variant: str, shaping: bool, gain_vars: int) -> SizeEstimate:
+    """Count rule pairs, LMIs, LMI rows and decision variables before anything is built."""
+    N = 2 * n
+    pairs = n_a * n_e
+    per = lmi_size(variant, n, p) + (2 * N if shaping else 0)
+    lmis = pairs * (2 if shaping else 1) + 1
+    variables = N * (N + 1) // 2 + 2 * N * N + 1 + gain_vars * n * N
+    return SizeEstimate(pairs, lmis, pairs * per + N, variables)
+
+
+def shared_space(N: int, n: int, with_gamma: bool, with_M: bool) -> Space:
+    """The local variable space of one rule pair: P1, P3, P4, [γ], [M]. Shared blocks come first."""
+    s = Space()
+    s.sym("P1", N)
+    s.full("P3", N, N)
+    s.full("P4", N, N)
+    if with_gamma:
+        s.scalar("gamma")
+    if with_M:
+        s.full("M", n, N)
+    return s
