@@ -1,0 +1,347 @@
+"""The C closed-loop harness, its scenario options and the Python reference simulation.
+
+Everything is built fresh in a temporary folder through the stages' command lines (modelgen → lmi →
+codegen), so the tests see the committed sources, not whatever lies in build/. Set
+``HARNESS_TEST_DESIGN=path/to/design.json`` to test another design (its C is regenerated).
+Runs are 2 s (2000 steps at 1 ms) to keep the suite short.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.harness import CONTROLLERS, ENTRY_KEYS, main, read_trajectory, run_harness, scenario_with
+from codegen.scenario import DEFAULTS, noise_samples, parse_scenario, splitmix64
+from modelgen.cli import run
+
+MODEL = "models/two_link.toml"
+SHORT = {"duration": 2.0}
+TOL = 1e-9  # C vs Python, max abs over the whole run
+
+
+def _cli(*args, cwd=None):
+    env = {**os.environ, "PYTHONPATH": str(Path.cwd())}
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """(design dict, design.json path, generated C folder, shared harness binary path)."""
+    tmp = tmp_path_factory.mktemp("pipeline")
+    given = os.environ.get("HARNESS_TEST_DESIGN")
+    if given:
+        design_path = Path(given)
+    else:
+        r = _cli("-m", "modelgen", "build", MODEL, "--out", str(tmp / "build"))
+        assert r.returncode == 0, r.stderr
+        try:
+            import lmi.__main__  # noqa: F401
+        except ImportError as exc:
+            pytest.skip(f"the lmi stage is not available yet ({exc}); no design.json to run")
+        r = _cli("-m", "lmi", str(tmp / "build" / "model.json"), "--out", str(tmp / "build"))
+        assert r.returncode == 0, r.stdout + r.stderr
+        design_path = tmp / "build" / "design.json"
+    gen = tmp / "generated"
+    r = _cli("-m", "codegen", str(design_path), "--out", str(gen))
+    if r.returncode != 0 and "No module named codegen.__main__" in r.stderr:
+        pytest.skip("the C export (python -m codegen) is not available yet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    design = json.loads(design_path.read_text())
+    return design, design_path, gen, tmp / "bin" / "harness"
+
+
+@pytest.fixture(scope="module")
+def fns(built):
+    from codegen.functions import build_functions
+    return build_functions(built[0])
+
+
+def _run(built, out, overrides=None, **kw):
+    design, _, gen, binary = built
+    scn = scenario_with(design, {**SHORT, **(overrides or {})})
+    return scn, run_harness(design, scn, out_dir=out, gen_dir=gen, binary=binary, **kw)
+
+
+def _entry(report, controller):
+    return next(e for e in report["controllers"] if e["controller"] == controller)
+
+
+# ----------------------------------------------------------------------------------------------
+# C equals the Python reference simulation
+
+
+@pytest.fixture(scope="module")
+def default_run(built, tmp_path_factory):
+    return _run(built, tmp_path_factory.mktemp("default"))
+
+
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
+def test_c_matches_python(controller, built, fns, default_run):
+    from codegen.simulate import metrics, simulate
+    scn, res = default_run
+    c = read_trajectory(res.out_dir / f"trajectory_{controller}.csv")
+    py = simulate(fns, scn, controller)
+    assert len(c["t"]) == scn.steps == len(py.t)
+    for key in ("t", "x", "xr", "u"):
+        err = float(np.abs(c[key] - getattr(py, key)).max())
+        assert err <= TOL, f"{controller}: {key} differs by {err:.3e} between C and Python"
+    assert np.array_equal(c["status"], py.status)
+    ce, pe = _entry(res.report, controller), metrics(py)
+    for key in ("rmse_q", "rmse_dq", "max_abs_u"):
+        np.testing.assert_allclose(ce[key], pe[key], rtol=1e-9, atol=1e-12, err_msg=key)
+    for key in ("steps", "domain_exits", "saturated_steps", "nonfinite_steps", "diverged"):
+        assert ce[key] == pe[key], key
+
+
+def test_c_matches_python_off_nominal(built, fns, tmp_path):
+    """Initial error, saturation, noise, mismatch and RK4 substeps: still the same loop to 1e-9."""
+    from codegen.simulate import simulate
+    over = {"initial_error": [0.05, -0.05, 0.0, 0.2], "torque_limit": [8.0, 3.0], "substeps": 2,
+            "noise_amplitude": 0.3, "noise_seed": 7, "mismatch": {"m2": 1.3, "fv1": 2.0}}
+    scn, res = _run(built, tmp_path, over, controllers=["ts_pdc", "pd"])
+    for controller in ("ts_pdc", "pd"):
+        assert _entry(res.report, controller)["saturated_steps"] > 0  # the limit is exercised
+        c = read_trajectory(tmp_path / f"trajectory_{controller}.csv")
+        py = simulate(fns, scn, controller)
+        for key in ("x", "xr", "u"):
+            err = float(np.abs(c[key] - getattr(py, key)).max())
+            assert err <= TOL, f"{controller}: {key} differs by {err:.3e}"
+
+
+# ----------------------------------------------------------------------------------------------
+# report.json and the CSVs
+
+
+def test_report_keys_and_csv(default_run):
+    scn, res = default_run
+    rep = json.loads((res.out_dir / "report.json").read_text())
+    assert [e["controller"] for e in rep["controllers"]] == list(CONTROLLERS)
+    n = scn.n
+    for e in rep["controllers"]:
+        assert set(ENTRY_KEYS) <= set(e)
+        assert e["dt"] == scn.dt and e["duration"] == pytest.approx(2.0) and e["steps"] == scn.steps
+        assert len(e["rmse_q"]) == len(e["rmse_dq"]) == len(e["max_abs_u"]) == n
+        assert e["wall_s"] > 0
+    assert rep["scenario"]["steps"] == scn.steps
+    header = (res.out_dir / "trajectory_pd.csv").read_text().splitlines()[0].split(",")
+    assert header == ["t", "q1", "q2", "dq1", "dq2", "q1_r", "q2_r", "dq1_r", "dq2_r", "u1", "u2", "status"]
+
+
+def test_tracking_default_design(built, default_run):
+    """Every controller tracks the default 2 s run; the certified design within its H∞ bound."""
+    design = built[0]
+    scn, res = default_run
+    w = scn.disturbance()
+    w_rms = float(np.sqrt((w ** 2).sum(axis=1).mean()))
+    for e in res.report["controllers"]:
+        assert not e["diverged"] and e["domain_exits"] == 0 and e["saturated_steps"] == 0, e
+        # bound scaled to the run: 1e-2 rad over 2 s (the reference barely starts moving at 1 s)
+        assert max(e["rmse_q"]) < 1e-2, e
+        assert max(e["max_abs_u"]) < min(scn.torque_limit)
+    e = _entry(res.report, "ts_pdc")
+    zeta = design.get("zeta")
+    if zeta is not None:
+        # ∫|e|² <= ζ² ∫|w|² for the continuous design from zero error; 2x margin for the sampling
+        e_rms = math.sqrt(sum(v * v for v in e["rmse_q"]))
+        assert e_rms <= 2 * zeta * w_rms, (e_rms, zeta, w_rms)
+
+
+# ----------------------------------------------------------------------------------------------
+# noise and mismatch
+
+
+def test_splitmix64_reference_vector():
+    gen = splitmix64(0)  # the published first outputs of SplitMix64 seeded with 0
+    assert [next(gen) for _ in range(2)] == [0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4]
+
+
+def test_noise_reproducible_bounded_band_limited():
+    t = np.arange(20000) * 1e-3
+    a = noise_samples(t, [0.3, 0.2], 5.0, seed=11)
+    assert np.array_equal(a, noise_samples(t, [0.3, 0.2], 5.0, seed=11))
+    assert not np.allclose(a, noise_samples(t, [0.3, 0.2], 5.0, seed=12))
+    assert np.all(np.abs(a) <= np.array([0.3, 0.2]) + 1e-15)
+    assert a.std() > 0.02
+    spec = np.abs(np.fft.rfft(a[:, 0] * np.hanning(len(t)))) ** 2
+    f = np.fft.rfftfreq(len(t), 1e-3)
+    assert spec[f > 6.0].sum() < 1e-6 * spec.sum()  # nothing beyond the 5 Hz band (window leakage)
+
+
+def test_noise_same_seed_same_c_run(built, tmp_path):
+    over = {"noise_amplitude": 0.4, "noise_seed": 3}
+    _run(built, tmp_path / "a", over, controllers=["pd"])
+    _run(built, tmp_path / "b", over, controllers=["pd"])
+    _run(built, tmp_path / "c", {**over, "noise_seed": 4}, controllers=["pd"])
+    a, b, c = (read_trajectory(tmp_path / d / "trajectory_pd.csv")["x"] for d in "abc")
+    assert np.array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-7
+
+
+def test_mismatch_changes_plant_not_controller(built, default_run, tmp_path):
+    design = built[0]
+    _, nominal = default_run
+    binary = built[3]
+    stamp = binary.stat().st_mtime_ns
+    _, res = _run(built, tmp_path, {"mismatch": {"m2": 1.5, "I2": 1.5}})
+    assert binary.stat().st_mtime_ns == stamp  # same compiled controller and plant, new p only
+    names = design["dynamics"]["params"]
+    pp = res.report["plant_params"]
+    assert pp["m2"] == 1.5 * design["params"]["m2"] and pp["m1"] == design["params"]["m1"]
+    assert list(pp) == names
+    for controller in CONTROLLERS:
+        a = read_trajectory(nominal.out_dir / f"trajectory_{controller}.csv")
+        b = read_trajectory(tmp_path / f"trajectory_{controller}.csv")
+        assert np.array_equal(a["u"][0], b["u"][0])  # same state, same controller -> same torque
+        assert np.abs(a["x"] - b["x"]).max() > 1e-6  # but the plant moves differently
+
+
+def test_mismatch_does_not_touch_controller_python(fns, built):
+    """In Python too: the controller function is built from design.json alone, the plant gets p."""
+    from codegen.simulate import simulate
+    design = built[0]
+    scn = scenario_with(design, {"duration": 0.2, "mismatch": {"g": 1.2}})
+    tr = simulate(fns, scn, "ts_pdc")
+    k = 100
+    u, _ = fns.controller(tr.x[k], tr.xr[k], fns.reference(tr.t[k])[1])
+    np.testing.assert_array_equal(np.asarray(u).ravel(), tr.u[k])
+
+
+# ----------------------------------------------------------------------------------------------
+# scenario validation: exit 2 naming the key, nothing written
+
+
+def test_defaults_are_design_md_default_scenario():
+    from modelgen.spec import load_model
+    spec = load_model(MODEL)
+    names = ["m1", "L1", "r1", "I1", "fv1", "m2", "L2", "r2", "I2", "fv2", "g"]
+    from_file = parse_scenario(spec.scenario, n=2, params=names)
+    assert from_file == parse_scenario({}, n=2, params=names)
+    s = from_file
+    assert (s.duration, s.dt, s.steps, s.substeps) == (20.0, 0.001, 20000, 1)
+    assert s.initial_error == (0.0,) * 4 and s.torque_limit == (50.0, 50.0) and s.mismatch == ()
+    t = s.times()
+    w = s.disturbance()
+    np.testing.assert_allclose(w[:, 0], 0.5 * np.sin(2 * t), atol=1e-15)
+    np.testing.assert_allclose(w[:, 1], 0.5 * np.cos(3 * t), atol=1e-15)
+    assert DEFAULTS["torque_limit"] == 50.0
+
+
+BAD = {
+    "unknown key": ("colour", "'red'", r"[scenario].colour"),
+    "dt zero": ("dt", "0", r"[scenario].dt"),
+    "dt text": ("dt", "'fast'", r"[scenario].dt"),
+    "dt nan": ("dt", "nan", r"[scenario].dt"),
+    "duration negative": ("duration", "-1", r"[scenario].duration"),
+    "duration not whole steps": ("duration", "0.0015", r"[scenario].duration"),
+    "substeps zero": ("substeps", "0", r"[scenario].substeps"),
+    "substeps fraction": ("substeps", "1.5", r"[scenario].substeps"),
+    "initial error length": ("initial_error", "[0.1, 0.0]", r"[scenario].initial_error"),
+    "torque limit zero": ("torque_limit", "0", r"[scenario].torque_limit"),
+    "torque limit length": ("torque_limit", "[1, 2, 3]", r"[scenario].torque_limit"),
+    "amplitude negative": ("disturbance_amplitude", "-0.5", r"[scenario].disturbance_amplitude"),
+    "frequency length": ("disturbance_frequency", "[1, 2, 3]", r"[scenario].disturbance_frequency"),
+    "phase text": ("disturbance_phase", "['a', 'b']", r"[scenario].disturbance_phase[0]"),
+    "noise negative": ("noise_amplitude", "-0.1", r"[scenario].noise_amplitude"),
+    "bandwidth beyond nyquist": ("noise_bandwidth", "600.0", r"[scenario].noise_bandwidth"),
+    "seed negative": ("noise_seed", "-1", r"[scenario].noise_seed"),
+    "seed float": ("noise_seed", "1.5", r"[scenario].noise_seed"),
+    "mismatch not a table": ("mismatch", "2.0", r"[scenario].mismatch"),
+    "mismatch unknown param": ("mismatch", "{ payload = 1.5 }", r"[scenario].mismatch.payload"),
+    "mismatch zero": ("mismatch", "{ m2 = 0.0 }", r"[scenario].mismatch.m2"),
+}
+
+
+@pytest.fixture(scope="module")
+def earlier(built, tmp_path_factory):
+    """A build folder holding design.json (scenario editable) and an earlier report.json."""
+    d = tmp_path_factory.mktemp("earlier")
+    shutil.copy(built[1], d / "design.json")
+    (d / "report.json").write_text('{"earlier": true}\n')
+    return d
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenario_option(case, earlier, capsys):
+    key, value, where = BAD[case]
+    design = json.loads((earlier / "design.json").read_text())
+    import tomllib
+    design["scenario"] = {**design.get("scenario", {}), **tomllib.loads(f"{key} = {value}")}
+    bad = earlier / f"bad_{key}"
+    bad.mkdir(exist_ok=True)
+    (bad / "design.json").write_text(json.dumps(design))
+    shutil.copy(earlier / "report.json", bad / "report.json")
+    before = sorted(p.name for p in bad.parent.rglob("*"))
+    # in the model file (design.json's scenario) ...
+    assert run(main, [str(bad / "design.json")]) == 2
+    err = capsys.readouterr().err
+    assert where in err, err
+    # ... and as a command-line override of a valid scenario
+    assert run(main, [str(earlier / "design.json"), "--set", f"{key}={value}"]) == 2
+    err = capsys.readouterr().err
+    assert where in err, err
+    assert sorted(p.name for p in bad.parent.rglob("*")) == before  # nothing written anywhere
+    assert (bad / "report.json").read_text() == '{"earlier": true}\n'
+    assert (earlier / "report.json").read_text() == '{"earlier": true}\n'
+
+
+def test_sub_tables_are_not_ours():
+    s = parse_scenario({"reference": {"elbow": "down"}, "baselines": {"pd_kp": 500}}, n=2, params=[])
+    assert s == parse_scenario({}, n=2, params=[])
+
+
+# ----------------------------------------------------------------------------------------------
+# failures of the C side: exit 4, nothing written
+
+
+def test_compile_failure_is_exit_4_and_keeps_outputs(built, earlier, tmp_path, capsys):
+    broken = tmp_path / "gen"
+    shutil.copytree(built[2], broken)
+    name = built[0]["name"]
+    with open(broken / f"{name}.c", "a") as fh:
+        fh.write("\n#error deliberately broken\n")
+    before = sorted(p.name for p in earlier.iterdir())
+    rc = run(main, [str(earlier / "design.json"), "--generated", str(broken), "--set", "duration=0.1"])
+    assert rc == 4
+    assert "deliberately broken" in capsys.readouterr().err
+    assert sorted(p.name for p in earlier.iterdir()) == before
+    assert (earlier / "report.json").read_text() == '{"earlier": true}\n'
+    rc = run(main, [str(earlier / "design.json"), "--generated", str(tmp_path / "none")])
+    assert rc == 4
+    assert "generate the C first" in capsys.readouterr().err
+
+
+def test_cli_prints_table_and_writes(built, tmp_path):
+    design, design_path, gen, _ = built
+    shutil.copy(design_path, tmp_path / "design.json")
+    r = _cli("-m", "codegen.harness", str(tmp_path / "design.json"), "--generated", str(gen),
+             "--set", "duration=0.5")
+    assert r.returncode == 0, r.stderr
+    for c in CONTROLLERS:
+        assert any(line.split()[:1] == [c] for line in r.stdout.splitlines()), r.stdout
+        assert (tmp_path / f"trajectory_{c}.csv").is_file()
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["scenario"]["duration"] == 0.5
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_harness_under_sanitizers(built, tmp_path):
+    """The harness and the generated C under AddressSanitizer + UBSan: a clean short run."""
+    design, _, gen, _ = built
+    scn = scenario_with(design, {"duration": 0.2, "noise_amplitude": 0.2, "torque_limit": 2.0,
+                                 "initial_error": [0.1, 0, 0, 0], "substeps": 2})
+    try:
+        res = run_harness(design, scn, out_dir=tmp_path, gen_dir=gen,
+                          cflags="-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all")
+    except Exception as exc:  # a toolchain without the sanitizer runtimes
+        if "asan" in str(exc).lower() and "cannot find" in str(exc).lower():
+            pytest.skip(f"no sanitizer runtime: {exc}")
+        raise
+    assert all(not e["diverged"] for e in res.report["controllers"])
