@@ -154,7 +154,8 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
               "/* Status bits returned by the controllers (0 = normal operation). */",
               f"#define {N}_STATUS_OUTSIDE {STATUS_OUTSIDE}    /* a state is outside the operating domain: memberships",
               "                                    clamped to [0, 1], u is still finite and applied */",
-              f"#define {N}_STATUS_NONFINITE {STATUS_NONFINITE}  /* an input is NaN or +-Inf: u is set to 0 */", "",
+              f"#define {N}_STATUS_NONFINITE {STATUS_NONFINITE}  /* an input or u is NaN, +-Inf or beyond +-FLT_MAX",
+              "                                    (3.4e38, same test in the float build): u is set to 0 */", "",
               "/* Layout of the plant parameter vector p (the model's values in "
               f"{N}_P_NOMINAL). */",
               f"enum {name}_param {{"]

@@ -31,7 +31,9 @@ Status word (a double holding an integer; the C wrapper returns it as ``int``):
 
 * ``STATUS_OUTSIDE = 1``: a state is outside the model's operating domain; the memberships are
   clamped to [0, 1] and the output is still finite and usable.
-* ``STATUS_NONFINITE = 2``: an input is NaN or ±Inf; then ``u = 0`` and bit 1 is not reported.
+* ``STATUS_NONFINITE = 2``: an input or the computed u is NaN, ±Inf or beyond ±``FINITE_MAX``
+  (FLT_MAX ≈ 3.4e38, so that the float build detects exactly the same); then ``u = 0`` and bit 1
+  is not reported.
 
 Options read from the model file (``design["scenario"]``):
 
@@ -61,7 +63,8 @@ from .translate import translate, translate_matrix
 
 STATUS_OUTSIDE = 1
 STATUS_NONFINITE = 2
-DBL_MAX = float(np.finfo(float).max)
+#: |value| above this counts as non-finite: FLT_MAX, exactly representable in float and double.
+FINITE_MAX = float(np.finfo(np.float32).max)
 
 BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0}
 
@@ -213,12 +216,12 @@ def _inputs(m: _Model):
     return ca.SX.sym("x", n2), ca.SX.sym("xr", n2), ca.SX.sym("dxr", n2)
 
 
-def _status(m: _Model, x, xr, dxr):
-    """(ok, status): ok = 1 when every input is finite; status per the module docstring."""
-    allin = ca.vertcat(x, xr, dxr)
+def _status(m: _Model, x, xr, dxr, u):
+    """(ok, status): ok = 1 when every input and u are finite; status per the module docstring."""
+    allin = ca.vertcat(x, xr, dxr, u)
     finite = 1
     for j in range(allin.shape[0]):
-        finite = ca.logic_and(finite, ca.fabs(allin[j]) <= DBL_MAX)
+        finite = ca.logic_and(finite, ca.fabs(allin[j]) <= FINITE_MAX)
     outside = 0
     for j, s in enumerate(m.state):
         if s in m.domain:
@@ -250,7 +253,7 @@ def _feedforward(m: _Model, h, v, xr, dxr):
 
 
 def _finish(m: _Model, fname, x, xr, dxr, u):
-    ok, status = _status(m, x, xr, dxr)
+    ok, status = _status(m, x, xr, dxr, u)
     u = ca.if_else(ok, u, ca.SX.zeros(m.n))  # (c ? u : 0) + (!c ? 0 : 0): a NaN in u is dropped
     return ca.Function(fname, [x, xr, dxr], [u, status], ["x", "xr", "dxr"], ["u", "status"])
 

@@ -1,0 +1,686 @@
+"""Tests of the codegen stage's CasADi functions and C export (issue 4: functions, export, reliability).
+
+The design is built as a user would: ``models/two_link.toml`` → modelgen → ``python -m lmi``. While the
+lmi stage is not there, the design-dependent tests skip with that reason. ``TSFUZZY_DESIGN=path`` runs
+them against a given design.json instead (a development aid; the committed-folder test then skips,
+because that folder belongs to the real design).
+
+Tolerances (relative to the size of u: |Δu| ≤ tol · (1 + |u|), u in N·m):
+C vs CasADi VM 1e-12; C vs the independent numpy implementation 1e-10 (10,000 points); float build vs
+double 1e-4 (float rounding of x, xr times the gains); plant step C vs VM 1e-12; sinc ≤ 1 ulp against mpmath (50 digits).
+"""
+from __future__ import annotations
+
+import copy
+import ctypes
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
+HAVE_GCC = shutil.which("gcc") is not None
+needs_gcc = pytest.mark.skipif(not HAVE_GCC, reason="gcc not installed")
+
+
+# ----------------------------------------------------------------------------------------------
+# inputs, built through the stages (helpers shared with tests/bench_controller.py)
+
+
+@lru_cache(maxsize=None)
+def model_json(model: str = "models/two_link.toml") -> dict:
+    """model.json of a model file, straight from modelgen (in-process)."""
+    from modelgen.model import build, to_json
+    from modelgen.spec import load_model
+
+    return json.loads(json.dumps(to_json(build(load_model(ROOT / model if not Path(model).is_absolute() else model)))))
+
+
+def design_source() -> tuple[str | None, str]:
+    """('env'|'lmi'|None, reason)."""
+    if os.environ.get("TSFUZZY_DESIGN"):
+        return "env", os.environ["TSFUZZY_DESIGN"]
+    if (ROOT / "lmi" / "__main__.py").is_file():
+        return "lmi", "python -m lmi"
+    return None, "the lmi stage (lmi/__main__.py) is not there yet: no design.json with certified gains"
+
+
+@lru_cache(maxsize=None)
+def design_json(tmp: str = "") -> dict:
+    """design.json for models/two_link.toml: TSFUZZY_DESIGN, else modelgen + ``python -m lmi``."""
+    kind, info = design_source()
+    if kind is None:
+        pytest.skip(info)
+    if kind == "env":
+        return json.loads(Path(info).read_text())
+    import tempfile
+
+    out = Path(tempfile.mkdtemp(prefix="codegen_design_"))
+    (out / "model.json").write_text(json.dumps(model_json(), indent=1))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([PY, "-m", "lmi", str(out / "model.json"), "--out", str(out)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        pytest.fail(f"python -m lmi failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return json.loads((out / "design.json").read_text())
+
+
+def write_generated(design: dict, folder: Path, **kw) -> dict:
+    from codegen.export import generate
+    from codegen.functions import build_functions
+
+    files = generate(design, build_functions(design, **kw))
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    return files
+
+
+def compile_shared(folder: Path, name: str, extra=(), out: str = "lib.so") -> Path:
+    srcs = sorted(str(p) for p in folder.glob("*.c"))
+    lib = folder / out
+    cmd = ["gcc", *CFLAGS, "-fPIC", "-shared", *extra, "-o", str(lib), *srcs, "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return lib
+
+
+class CLib:
+    """ctypes view of the generated API."""
+
+    def __init__(self, lib: Path, name: str, n: int, npar: int):
+        self.dll = ctypes.CDLL(str(lib))
+        self.n, self.nx, self.np = n, 2 * n, npar
+        D = ctypes.POINTER(ctypes.c_double)
+        for fn in ("controller", "pd_controller", "ct_controller"):
+            f = getattr(self.dll, f"{name}_{fn}")
+            f.argtypes, f.restype = [D, D, D, D], ctypes.c_int
+            setattr(self, fn, self._ctrl(f))
+        f = getattr(self.dll, f"{name}_reference")
+        f.argtypes, f.restype = [ctypes.c_double, D, D], ctypes.c_int
+        self._ref = f
+        f = getattr(self.dll, f"{name}_plant_step")
+        f.argtypes, f.restype = [D, D, D, D, ctypes.c_double, D], ctypes.c_int
+        self._step = f
+
+    @staticmethod
+    def _p(a):
+        return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+    def _ctrl(self, f):
+        def call(x, xr, dxr):
+            x, xr, dxr = (np.ascontiguousarray(a, dtype=float) for a in (x, xr, dxr))
+            u = np.zeros(self.n)
+            s = f(self._p(x), self._p(xr), self._p(dxr), self._p(u))
+            return u, s
+        return call
+
+    def reference(self, t):
+        xr, dxr = np.zeros(self.nx), np.zeros(self.nx)
+        s = self._ref(float(t), self._p(xr), self._p(dxr))
+        return xr, dxr, s
+
+    def plant_step(self, x, u, w, p, dt):
+        x, u, w, p = (np.ascontiguousarray(a, dtype=float) for a in (x, u, w, p))
+        xn = np.zeros(self.nx)
+        s = self._step(self._p(x), self._p(u), self._p(w), self._p(p), float(dt), self._p(xn))
+        return xn, s
+
+
+def random_points(design: dict, count: int, seed: int, *, inside: bool = True):
+    """x uniform in the domain box (or a 1.5x-wider box), xr near x, dxr moderate."""
+    rng = np.random.default_rng(seed)
+    dom = design["domain"]
+    lo = np.array([dom[s][0] for s in design["state"]])
+    hi = np.array([dom[s][1] for s in design["state"]])
+    if not inside:
+        mid, half = (lo + hi) / 2, (hi - lo) / 2
+        lo, hi = mid - 1.5 * half, mid + 1.5 * half
+    X = rng.uniform(lo, hi, size=(count, lo.size))
+    XR = np.clip(X + rng.normal(0, 0.05, size=X.shape), lo, hi) if inside else X + rng.normal(0, 0.05, X.shape)
+    DXR = rng.normal(0, 2.0, size=X.shape)
+    return X, XR, DXR
+
+
+# ----------------------------------------------------------------------------------------------
+# fixtures
+
+
+@pytest.fixture(scope="module")
+def design():
+    return design_json()
+
+
+@pytest.fixture(scope="module")
+def fns(design):
+    from codegen.functions import build_functions
+
+    return build_functions(design)
+
+
+@pytest.fixture(scope="module")
+def gen(design, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("generated")
+    files = write_generated(design, folder)
+    return folder, files
+
+
+@pytest.fixture(scope="module")
+def clib(gen, fns):
+    if not HAVE_GCC:
+        pytest.skip("gcc not installed")
+    folder, _ = gen
+    return CLib(compile_shared(folder, fns.name), fns.name, fns.n, len(fns.p_nominal))
+
+
+@pytest.fixture(scope="module")
+def clib_float(gen, fns, tmp_path_factory):
+    if not HAVE_GCC:
+        pytest.skip("gcc not installed")
+    folder = tmp_path_factory.mktemp("generated_float")
+    for f in gen[0].glob("*.[ch]"):
+        shutil.copy(f, folder / f.name)
+    lib = compile_shared(folder, fns.name, extra=["-Dcasadi_real=float"], out="libf.so")
+    return CLib(lib, fns.name, fns.n, len(fns.p_nominal))
+
+
+def _vm(f, *args):
+    out = f(*args)
+    out = [out] if isinstance(out, ca.DM) else out
+    return [np.array(o, dtype=float).ravel() for o in out]
+
+
+# ----------------------------------------------------------------------------------------------
+# sinc and the translator (need no design)
+
+
+SINC_POINTS = [0.0, -0.0, 5e-324, 1e-300, -1e-300, 1e-8, -1e-8, 1e-4, -1e-4, 1e-3, -1e-3, 0.5, 3.0,
+               4.4934094579, -4.4934094579, 10.0, 1e3]
+
+
+def _sinc_points():
+    sw = 1e-3
+    near = [np.nextafter(sw, 0), np.nextafter(sw, 1), -np.nextafter(sw, 0), sw * (1 - 1e-9), sw * (1 + 1e-9)]
+    return SINC_POINTS + near + list(np.linspace(-3e-3, 3e-3, 601)) + list(np.geomspace(1e-20, 10, 400))
+
+
+def _sinc_exact(x):
+    import mpmath as mp
+
+    with mp.workdps(50):
+        return 1.0 if x == 0 else float(mp.sin(mp.mpf(x)) / mp.mpf(x))
+
+
+def _ulps(got, want):
+    return abs(got - want) / np.spacing(abs(want))
+
+
+def test_sinc_vm_accuracy_and_no_nan():
+    from codegen.translate import sinc
+
+    x = ca.SX.sym("x")
+    f = ca.Function("sinc", [x], [sinc(x)])
+    for p in _sinc_points():
+        got = float(f(p))
+        assert np.isfinite(got), p
+        assert _ulps(got, _sinc_exact(p)) <= 1.0, (p, got)
+    assert float(f(0.0)) == 1.0 and float(f(1e-300)) == 1.0 and float(f(-1e-300)) == 1.0
+
+
+@needs_gcc
+def test_sinc_c_accuracy_and_no_nan(tmp_path):
+    """The generated C of sinc (both if_else branches are evaluated) at 0, ±1e-300, ±1e-8, ±1e-4,
+    around the switch point and beyond: never NaN, at most 1 ulp from mpmath."""
+    from codegen.translate import sinc
+
+    x = ca.SX.sym("x")
+    f = ca.Function("t_sinc", [x], [sinc(x)])
+    cg = ca.CodeGenerator("t_sinc_cg", {"with_header": False, "verbose": False})
+    cg.add(f)
+    cg.generate(str(tmp_path) + "/")
+    lib = tmp_path / "sinc.so"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", str(lib),
+                    str(tmp_path / "t_sinc_cg.c"), "-lm"], check=True)
+    dll = ctypes.CDLL(str(lib))
+    D, DP = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
+    dll.t_sinc.argtypes = [ctypes.POINTER(DP), ctypes.POINTER(DP), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    for p in _sinc_points():
+        xin, yout = D(p), D(np.nan)
+        arg, res = (DP * 1)(ctypes.pointer(xin)), (DP * 1)(ctypes.pointer(yout))
+        assert dll.t_sinc(arg, res, None, None, 0) == 0
+        assert np.isfinite(yout.value), p
+        assert _ulps(yout.value, _sinc_exact(p)) <= 1.0, (p, yout.value)
+
+
+def test_translator_matches_sympy():
+    """Every descriptor and dynamics string of model.json: translate() vs sympy at random points."""
+    import sympy as sp
+
+    from codegen.translate import translate
+
+    m = model_json()
+    names = m["state"] + m["dynamics"]["params"]
+    rng = np.random.default_rng(3)
+    texts = [t for row in m["descriptor"]["E"] + m["descriptor"]["A"] for t in row]
+    texts += [p["expr"] for p in m["premises"]] + [t for row in m["dynamics"]["M"] for t in row]
+    texts += m["dynamics"]["Cdq"] + m["dynamics"]["G"]
+    syms = {n: ca.SX.sym(n) for n in names}
+    for text in texts:
+        e = sp.sympify(text, locals={"sinc": sp.Function("sinc"), **{n: sp.Symbol(n) for n in names}})
+        f_sp = sp.lambdify([sp.Symbol(n) for n in names], e, modules=[{"sinc": lambda v: np.sinc(v / np.pi)}, "numpy"])
+        f_ca = ca.Function("f", [syms[n] for n in names], [translate(text, syms)])
+        for _ in range(20):
+            vals = rng.uniform(-3, 3, len(names))
+            want = float(f_sp(*vals))
+            assert abs(float(f_ca(*vals)) - want) <= 1e-13 * (1 + abs(want)), text
+    from modelgen.errors import CodegenError
+
+    with pytest.raises(CodegenError):
+        translate("foo(q1)", {"q1": ca.SX.sym("q1")})
+    with pytest.raises(CodegenError):
+        translate("q1 + zz", {"q1": ca.SX.sym("q1")})
+
+
+# ----------------------------------------------------------------------------------------------
+# C controller vs CasADi VM vs numpy
+
+
+@needs_gcc
+def test_c_controller_equals_vm(fns, clib, design):
+    X, XR, DXR = random_points(design, 2000, seed=1)
+    for which, cf in (("controller", clib.controller), ("pd", clib.pd_controller),
+                      ("computed_torque", clib.ct_controller)):
+        f = getattr(fns, which)
+        for x, xr, dxr in zip(X, XR, DXR):
+            u_vm, s_vm = _vm(f, x, xr, dxr)
+            u_c, s_c = cf(x, xr, dxr)
+            assert s_c == int(s_vm[0]) == 0
+            assert np.all(np.abs(u_c - u_vm) <= 1e-12 * (1 + np.abs(u_vm))), (which, x, u_c, u_vm)
+
+
+@needs_gcc
+def test_c_controller_equals_numpy_reference(design, clib):
+    from codegen.reference_np import NumpyController
+
+    ref = NumpyController(design)
+    X, XR, DXR = random_points(design, 10_000, seed=2)
+    worst = 0.0
+    for x, xr, dxr in zip(X, XR, DXR):
+        u_np, s_np = ref(x, xr, dxr)
+        u_c, s_c = clib.controller(x, xr, dxr)
+        assert s_c == s_np == 0
+        worst = max(worst, float(np.max(np.abs(u_c - u_np) / (1 + np.abs(u_np)))))
+    assert worst <= 1e-10, worst
+    # outside the domain both clamp the same way
+    X, XR, DXR = random_points(design, 500, seed=5, inside=False)
+    for x, xr, dxr in zip(X, XR, DXR):
+        u_np, s_np = ref(x, xr, dxr)
+        u_c, s_c = clib.controller(x, xr, dxr)
+        assert s_c == s_np
+        assert np.all(np.abs(u_c - u_np) <= 1e-10 * (1 + np.abs(u_np)))
+
+
+@needs_gcc
+def test_status_nonfinite_and_outside(design, clib, fns):
+    X, XR, DXR = random_points(design, 50, seed=4)
+    rng = np.random.default_rng(9)
+    fcs = (clib.controller, clib.pd_controller, clib.ct_controller)
+    for x, xr, dxr in zip(X, XR, DXR):
+        for bad in (np.nan, np.inf, -np.inf, 1e39):
+            args = [x.copy(), xr.copy(), dxr.copy()]
+            args[rng.integers(3)][rng.integers(x.size)] = bad
+            for cf in fcs:
+                u, s = cf(*args)
+                assert s == 2 and np.all(u == 0.0)
+            u, s = _vm(fns.controller, *args)
+            assert s[0] == 2 and np.all(u == 0.0)
+    lo = np.array([design["domain"][s][0] for s in design["state"]])
+    hi = np.array([design["domain"][s][1] for s in design["state"]])
+    for j in range(lo.size):
+        for edge, sign in ((hi, 1), (lo, -1)):
+            x = (lo + hi) / 2
+            x[j] = edge[j] + sign * 0.3 * (hi[j] - lo[j])
+            for cf in fcs:
+                u, s = cf(x, x, np.zeros_like(x))
+                assert s == 1 and np.all(np.isfinite(u))
+            x[j] = edge[j]  # on the boundary: inside
+            assert clib.controller(x, x, np.zeros_like(x))[1] == 0
+
+
+@needs_gcc
+def test_float_build_within_tolerance(design, clib, clib_float):
+    X, XR, DXR = random_points(design, 2000, seed=6)
+    worst = 0.0
+    for x, xr, dxr in zip(X, XR, DXR):
+        ud, sd = clib.controller(x, xr, dxr)
+        uf, sf = clib_float.controller(x, xr, dxr)
+        assert sd == sf
+        worst = max(worst, float(np.max(np.abs(uf - ud)) / (1 + np.max(np.abs(ud)))))
+    # float rounds x and xr to 6e-8 relative (2e-7 rad near pi); times the ~1e3 gains that alone is
+    # ~2e-4 N m on |u| ~ 10: the tolerance 1e-4 relative to (1 + max|u|) is that, with margin 3
+    assert worst <= 1e-4, worst
+    for t in np.linspace(0, 20, 50):
+        a, b = clib.reference(t)[0], clib_float.reference(t)[0]
+        assert np.max(np.abs(a - b)) <= 2e-5
+
+
+# ----------------------------------------------------------------------------------------------
+# plant and reference
+
+
+@needs_gcc
+def test_plant_step_c_equals_vm_and_mismatch(fns, clib, design):
+    rng = np.random.default_rng(7)
+    p0 = np.array(fns.p_nominal)
+    X, _, _ = random_points(design, 300, seed=8)
+    for x in X:
+        u, w = rng.normal(0, 5, fns.n), rng.normal(0, 0.5, fns.n)
+        p = p0 * rng.uniform(0.5, 1.5, p0.size)
+        xn_vm = _vm(fns.plant_step, x, u, w, p, 1e-3)[0]
+        xn_c, s = clib.plant_step(x, u, w, p, 1e-3)
+        assert s == 0 and np.all(np.abs(xn_c - xn_vm) <= 1e-12 * (1 + np.abs(xn_vm)))
+    # the plant is the exact dynamics: M q̈ = u + w − C·dq − G − Fv·dq
+    x, u, w = X[0], np.array([1.0, -2.0]), np.array([0.3, 0.1])
+    xd = _vm(fns.plant_rhs, x, u, w, p0)[0]
+    assert np.allclose(xd[:fns.n], x[fns.n:], rtol=0, atol=0)
+    # RK4 is 4th order: halving dt shrinks the one-step error (against 16 substeps) towards 2^5 = 32x
+    fine = fns.plant_step  # 1 substep
+    from codegen.functions import build_functions
+
+    ref16 = build_functions(design, substeps=16).plant_step
+    e1 = np.abs(_vm(fine, x, u, w, p0, 0.005)[0] - _vm(ref16, x, u, w, p0, 0.005)[0]).max()
+    e2 = np.abs(_vm(fine, x, u, w, p0, 0.0025)[0] - _vm(ref16, x, u, w, p0, 0.0025)[0]).max()
+    assert e1 / e2 > 20
+
+
+def test_reference_consistency_and_kinematics(fns, design):
+    """ẋ_r[1..n] = x_r[n+1..2n] exactly; ẋ_r matches finite differences of x_r; the path is the
+    forward kinematics of q_r; the reference stays inside the domain."""
+    info = fns.reference_info
+    n = fns.n
+    ts = np.linspace(-0.5, info.get("t_end", 20.0) + 1.0, 1500)
+    h = 1e-5
+    lo = np.array([design["domain"][s][0] for s in design["state"]])
+    hi = np.array([design["domain"][s][1] for s in design["state"]])
+    for t in ts:
+        xr, dxr = _vm(fns.reference, t)
+        assert np.array_equal(dxr[:n], xr[n:])
+        xp, xm = _vm(fns.reference, t + h)[0], _vm(fns.reference, t - h)[0]
+        assert np.allclose((xp - xm) / (2 * h), dxr, atol=1e-6)
+        assert np.all(xr >= lo) and np.all(xr <= hi)
+    assert np.allclose(_vm(fns.reference, 0.0)[1], 0.0)  # starts at rest (zero initial error possible)
+    if info["kind"] == "path":
+        L1, L2 = info["link_lengths"]
+        from codegen.functions import _path_point
+
+        t = ca.SX.sym("t")
+        P = ca.Function("P", [t], [ca.vertcat(*_path_point(info, t))])
+        for tk in ts[::10]:
+            q = _vm(fns.reference, tk)[0][:2]
+            fk = np.array([L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1]),
+                           -L1 * np.cos(q[0]) - L2 * np.cos(q[0] + q[1])])
+            assert np.allclose(fk, np.array(P(tk)).ravel(), atol=1e-12)
+            assert (q[1] < 0) == (info["elbow"] == "up")
+
+
+@needs_gcc
+def test_reference_c_equals_vm(fns, clib):
+    for t in np.linspace(-1, 21, 400):
+        xr, dxr = _vm(fns.reference, t)
+        cx, cd, s = clib.reference(t)
+        assert s == 0 and np.allclose(cx, xr, rtol=1e-12, atol=1e-12) and np.allclose(cd, dxr, rtol=1e-12, atol=1e-12)
+    assert clib.reference(np.nan)[2] == 2
+
+
+def test_sines_reference_for_three_links():
+    """n ≠ 2: the joint-space sines reference; consistent and differentiated by CasADi."""
+    from codegen.functions import _Model, _reference
+
+    m3 = copy.deepcopy(model_json("models/three_link.toml"))
+    m3["scenario"]["reference"] = {"amplitude": [0.3, 0.2, 0.1], "frequency": 0.25, "phase": [0, 1, 2]}
+    f, info = _reference(m3, _Model(m3))
+    assert info["kind"] == "sines"
+    for t in np.linspace(0, 5, 30):
+        xr, dxr = _vm(f, t)
+        assert np.array_equal(dxr[:3], xr[3:])
+        assert np.isclose(xr[0], 0.3 * np.sin(2 * np.pi * 0.25 * t))
+        assert np.isclose(dxr[3], -0.3 * (2 * np.pi * 0.25) ** 2 * np.sin(2 * np.pi * 0.25 * t))
+
+
+def _run_cli(design: dict, tmp_path: Path, *extra):
+    (tmp_path / "d.json").write_text(json.dumps(design))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([PY, "-m", "codegen", str(tmp_path / "d.json"), "--out", str(tmp_path / "out"), *extra],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+
+
+def _with_scenario(design: dict, table: str, values: dict) -> dict:
+    d = copy.deepcopy(design)
+    d.setdefault("scenario", {})[table] = {**d["scenario"].get(table, {}), **values}
+    return d
+
+
+def test_bad_reference_and_baseline_options_exit_2(tmp_path):
+    """Unreachable path, a path through the singularity, unknown keys, bad values: exit 2, named.
+    Checked on a model.json with placeholder zero gains (the options are read before any C)."""
+    m = copy.deepcopy(model_json())
+    m["gains"] = np.zeros((m["rules"]["A"], m["rules"]["E"], m["n"], 2 * m["n"])).tolist()
+    cases = [
+        (_with_scenario(m, "reference", {"start": [0.9, -0.6]}), r"t = 0\.000 s, point \(0\.9, -0\.6\) m, is unreachable"),
+        (_with_scenario(m, "reference", {"start": [0.0, -0.01], "sideways": 0.0, "perpendicular": 0.0,
+                                         "radius": 0.0}), r"singularity"),
+        (_with_scenario(m, "reference", {"radius": 0.6}), r"unreachable|singularity"),
+        (_with_scenario(m, "reference", {"bogus": 1}), r"\[scenario\.reference\]\.bogus"),
+        (_with_scenario(m, "reference", {"elbow": "left"}), r"\[scenario\.reference\]\.elbow"),
+        (_with_scenario(m, "reference", {"durations": [1, 0, 1]}), r"\[scenario\.reference\]\.durations"),
+        (_with_scenario(m, "baselines", {"pd_kq": 3}), r"\[scenario\.baselines\]\.pd_kq"),
+        (_with_scenario(m, "baselines", {"pd_kp": "a lot"}), r"\[scenario\.baselines\]\.pd_kp"),
+    ]
+    from codegen.functions import build_functions
+    from modelgen.errors import ModelError
+
+    for d, pattern in cases:
+        with pytest.raises(ModelError, match=pattern):
+            build_functions(d)
+    proc = _run_cli(cases[0][0], tmp_path, "--no-compile")
+    assert proc.returncode == 2 and "unreachable" in proc.stderr and "t = 0.000 s" in proc.stderr
+    assert not (tmp_path / "out").exists()
+    proc = _run_cli(m | {"gains": [[[[0.0]]]]}, tmp_path, "--no-compile")
+    assert proc.returncode == 4 and "gains" in proc.stderr
+
+
+# ----------------------------------------------------------------------------------------------
+# the generated folder
+
+
+def test_generation_is_deterministic(design, gen, tmp_path):
+    """A second generation in a fresh process (other hash seed) gives byte-identical files."""
+    _, files = gen
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONHASHSEED": "12345"}
+    (tmp_path / "d.json").write_text(json.dumps(design))
+    proc = subprocess.run([PY, "-m", "codegen", str(tmp_path / "d.json"), "--out", str(tmp_path / "out"),
+                           "--no-compile"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    fresh = {p.name: p.read_text() for p in sorted((tmp_path / "out").iterdir())}
+    assert fresh == files
+    text = "".join(files.values())
+    assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", text)  # no timestamps
+
+
+def test_committed_generated_folder_is_fresh(tmp_path):
+    """generated/two_link/ (committed) equals a fresh generation from models/two_link.toml."""
+    kind, info = design_source()
+    if kind != "lmi":
+        pytest.skip(info if kind is None else "TSFUZZY_DESIGN set: the committed folder is of the real design")
+    committed = ROOT / "generated" / "two_link"
+    assert committed.is_dir(), "generated/two_link/ is not committed; run make pipeline"
+    files = write_generated(design_json(), tmp_path / "fresh")
+    have = {p.name: p.read_text() for p in committed.iterdir() if p.is_file()}
+    assert sorted(have) == sorted(files)
+    for name in files:
+        assert have[name] == files[name], f"{name} differs from a fresh generation"
+
+
+@needs_gcc
+def test_every_file_compiles_cleanly_without_mutable_state(gen, tmp_path):
+    folder, files = gen
+    for src in sorted(folder.glob("*.c")):
+        for extra in ([], ["-Dcasadi_real=float"]):
+            obj = tmp_path / (src.stem + ("_f" if extra else "") + ".o")
+            proc = subprocess.run(["gcc", *CFLAGS, *extra, "-c", str(src), "-o", str(obj)],
+                                  capture_output=True, text=True)
+            assert proc.returncode == 0, proc.stderr
+            assert proc.stderr == ""
+            syms = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True).stdout
+            writable = [ln for ln in syms.splitlines() if re.search(r" [BbDdCc] ", ln)]
+            assert not writable, f"mutable static data in {src.name}: {writable}"
+            undefined = {ln.split()[-1] for ln in syms.splitlines() if " U " in ln}
+            assert not undefined & {"malloc", "calloc", "realloc", "free"}, f"heap use in {src.name}"
+    # every internal CasADi symbol carries its file's name: the objects link together
+    objs = [str(p) for p in tmp_path.glob("*.o") if not p.stem.endswith("_f")]
+    main = tmp_path / "main.c"
+    name = next(f for f in files if f.endswith(".h") and "_cg_" not in f)[:-2]
+    main.write_text(f'#include "{name}.h"\nint main(void) {{ double t = 0.0, xr[{name.upper()}_NX], '
+                    f'dxr[{name.upper()}_NX]; return {name}_reference(t, xr, dxr); }}\n')
+    proc = subprocess.run(["gcc", *CFLAGS, f"-I{folder}", str(main), *objs, "-lm", "-o", str(tmp_path / "m")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert subprocess.run([str(tmp_path / "m")]).returncode == 0
+
+
+def stack_usage(folder: Path, tmp: Path, name: str) -> dict[str, int]:
+    """Bytes of stack per API function (gcc -O2 -fstack-usage): wrapper frame + CasADi frames."""
+    su: dict[str, int] = {}
+    for src in sorted(folder.glob("*.c")):
+        subprocess.run(["gcc", *CFLAGS, "-fstack-usage", "-c", str(src), "-o", str(tmp / (src.stem + ".o"))],
+                       check=True, cwd=tmp)
+        for line in (tmp / (src.stem + ".su")).read_text().splitlines():
+            loc, size, kind = line.rsplit("\t", 2)
+            su[loc.rsplit(":", 1)[-1]] = int(size)
+    out = {}
+    for fn in ("controller", "pd_controller", "ct_controller", "reference", "plant_step"):
+        cg = f"{name}_cg_{fn}"
+        out[fn] = su.get(f"{name}_{fn}", 0) + su.get(cg, 0) + su.get(f"{cg}_f0", 0)
+    return out
+
+
+@needs_gcc
+def test_stack_and_work_sizes_under_4k(gen, fns, tmp_path):
+    folder, files = gen
+    sizes = stack_usage(folder, tmp_path, fns.name)
+    work = int(re.search(rf"#define {fns.name.upper()}_WORK_BYTES (\d+)", files[f"{fns.name}.h"]).group(1))
+    assert work < 4096
+    for fn, b in sizes.items():
+        assert b < 4096, (fn, b)
+
+
+@needs_gcc
+def test_asan_ubsan_fuzz(gen, fns, design, tmp_path):
+    """The C API under -fsanitize=address,undefined with 3000 random inputs (in and far outside the
+    domain, huge, tiny, NaN, Inf): no sanitizer report, status and finiteness as documented."""
+    folder, _ = gen
+    name, N, nx, n = fns.name, fns.name.upper(), 2 * fns.n, fns.n
+    lo = [design["domain"][s][0] for s in design["state"]]
+    hi = [design["domain"][s][1] for s in design["state"]]
+    fuzz = tmp_path / "fuzz.c"
+    fuzz.write_text(f"""
+#include "{name}.h"
+#include <math.h>
+#include <stdio.h>
+#include <stdint.h>
+static uint64_t s = 88172645463325252ULL;
+static double rnd(void) {{ s ^= s << 13; s ^= s >> 7; s ^= s << 17; return (double)(s >> 11) / 9007199254740992.0; }}
+static double pick(double lo, double hi, int mode) {{
+  double r = rnd();
+  switch (mode) {{
+    case 0: return lo + (hi - lo) * r;
+    case 1: return 10.0 * (lo + (hi - lo) * r);
+    case 2: return (r - 0.5) * 1e30;
+    case 3: return (r - 0.5) * 1e-300;
+    default: return r < 0.3 ? NAN : (r < 0.6 ? INFINITY : -INFINITY);
+  }}
+}}
+int main(void) {{
+  static const double lo[{nx}] = {{ {", ".join(map(repr, lo))} }}, hi[{nx}] = {{ {", ".join(map(repr, hi))} }};
+  const double p[{N}_NP] = {N}_P_NOMINAL;
+  int k, j, bad = 0;
+  for (k = 0; k < 3000; ++k) {{
+    double x[{nx}], xr[{nx}], dxr[{nx}], u[{n}], xn[{nx}], t;
+    int mode = k % 5, nonfinite = 0, outside = 0, st, f;
+    for (j = 0; j < {nx}; ++j) {{
+      int mj = (mode == 4 && rnd() < 0.7) ? 0 : mode;
+      x[j] = pick(lo[j], hi[j], mj); xr[j] = pick(lo[j], hi[j], mj); dxr[j] = pick(-5, 5, mj);
+      if (!(fabs(x[j]) <= 3.4028234663852886e38) || !(fabs(xr[j]) <= 3.4028234663852886e38)
+          || !(fabs(dxr[j]) <= 3.4028234663852886e38)) nonfinite = 1;
+      if (!(x[j] >= lo[j] && x[j] <= hi[j])) outside = 1;
+    }}
+    for (f = 0; f < 3; ++f) {{
+      st = f == 0 ? {name}_controller(x, xr, dxr, u) : f == 1 ? {name}_pd_controller(x, xr, dxr, u)
+                                                             : {name}_ct_controller(x, xr, dxr, u);
+      for (j = 0; j < {n}; ++j) if (!isfinite(u[j])) {{ printf("non-finite u at %d\\n", k); bad = 1; }}
+      if (nonfinite && st != {N}_STATUS_NONFINITE) {{ printf("status %d for non-finite input at %d\\n", st, k); bad = 1; }}
+      if (!nonfinite && mode <= 1 && st != (outside ? {N}_STATUS_OUTSIDE : 0)) {{ printf("status %d at %d\\n", st, k); bad = 1; }}
+      if (st == {N}_STATUS_NONFINITE) for (j = 0; j < {n}; ++j) if (u[j] != 0.0) bad = 1;
+    }}
+    t = pick(-5, 25, mode);
+    st = {name}_reference(t, xr, dxr);
+    if (isfinite(t) && st != 0) bad = 1;
+    if (!isfinite(t) && st != {N}_STATUS_NONFINITE) bad = 1;
+    {name}_plant_step(x, u, u, p, 1e-3, xn);
+  }}
+  return bad;
+}}
+""")
+    exe = tmp_path / "fuzz"
+    srcs = sorted(str(p) for p in folder.glob("*.c"))
+    proc = subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror",
+                           "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+                           "-fno-omit-frame-pointer", f"-I{folder}", str(fuzz), *srcs, "-lm", "-o", str(exe)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"}
+    run = subprocess.run([str(exe)], capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr, run.stderr
+
+
+@needs_gcc
+def test_cmake_and_makefile_fragment(gen, fns, tmp_path):
+    folder, _ = gen
+    name, N = fns.name, fns.name.upper()
+    main = tmp_path / "app.c"
+    main.write_text(f'#include "{name}.h"\n#include <stdio.h>\nint main(void) {{ double x[{N}_NX] = {{0}}, '
+                    f'u[{N}_N]; int s = {name}_controller(x, x, x, u); printf("%d %g\\n", s, u[0]); return s; }}\n')
+    mk = tmp_path / "Makefile"
+    mk.write_text(f"include {folder}/{name}.mk\nCFLAGS += $({N}_CFLAGS) -O2 -Wall -Wextra -Werror\n"
+                  f"app: app.o $({N}_OBJS)\n\t$(CC) -o $@ $^ $({N}_LDLIBS)\n")
+    proc = subprocess.run(["make", "-s", "-C", str(tmp_path), "app"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert subprocess.run([str(tmp_path / "app")], capture_output=True).returncode == 0
+    for o in folder.glob("*.o"):
+        o.unlink()
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake not installed (the Makefile fragment was checked)")
+    proj = tmp_path / "cm"
+    proj.mkdir()
+    shutil.copy(main, proj / "app.c")
+    (proj / "CMakeLists.txt").write_text(f"cmake_minimum_required(VERSION 3.10)\nproject(app C)\n"
+                                         f"add_subdirectory({folder} gen)\nadd_executable(app app.c)\n"
+                                         f"target_link_libraries(app PRIVATE {name})\n")
+    for opt in ("OFF", "ON"):
+        b = proj / f"build_{opt}"
+        r = subprocess.run(["cmake", "-S", str(proj), "-B", str(b), f"-D{N}_FLOAT={opt}", "-DCMAKE_BUILD_TYPE=Release"],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+        r = subprocess.run(["cmake", "--build", str(b)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert subprocess.run([str(b / "app")], capture_output=True).returncode == 0
