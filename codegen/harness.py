@@ -308,7 +308,7 @@ def _fmt_vec(v) -> str:
 def print_report(report: Mapping) -> None:
     sc = report["scenario"]
     say(f"harness: {report['name']}, {sc['duration']:g} s at dt = {sc['dt'] * 1e3:g} ms "
-        f"({sc['steps']} steps, {sc['substeps']} RK4 substep(s)), torque limit {sc['torque_limit']} N m, "
+        f"({sc['steps']} steps, {sc['substeps']} RK4 substep(s)), torque limit {['inf' if v is None else v for v in sc['torque_limit']]} N m, "
         f"|w| <= {sc['disturbance_bound']} N m" + (f", mismatch {sc['mismatch']}" if sc["mismatch"] else ""))
     n = len(report["controllers"][0]["rmse_q"]) if report["controllers"] else 0
     w = 9 * n
@@ -345,6 +345,9 @@ def main(argv: Sequence[str]) -> int:
     result = run_harness(design, scn, out_dir=out, gen_dir=args.generated,
                          controllers=[c.strip() for c in args.controllers.split(",") if c.strip()],
                          repeats=args.repeats, csv=not args.no_csv, cflags=args.cflags)
+    checked = (design.get("sampled") or {}).get("dt")
+    if isinstance(checked, (int, float)) and abs(checked - scn.dt) > 1e-12 * checked:
+        say(f"  note: dt = {scn.dt:g} s, but the design's sampled loop was checked at dt = {checked:g} s")
     print_report(result.report)
     files = "report.json" + ("" if args.no_csv else ", trajectory_<controller>.csv")
     say(f"  wrote {out}/{files}")

@@ -116,6 +116,18 @@ def test_c_matches_python_off_nominal(built, fns, tmp_path):
             assert err <= TOL, f"{controller}: {key} differs by {err:.3e}"
 
 
+def test_divergence_reported_alike(built, fns, tmp_path):
+    """At 10x the design's dt the high-gain loops blow up: both sides stop at the same step."""
+    from codegen.simulate import metrics, simulate
+    scn, res = _run(built, tmp_path, {"dt": 0.01, "duration": 1.0, "torque_limit": math.inf},
+                    controllers=["ts_pdc"])
+    ce, pe = _entry(res.report, "ts_pdc"), metrics(simulate(fns, scn, "ts_pdc"))
+    assert ce["diverged"] and pe["diverged"]
+    assert ce["steps"] == pe["steps"] < scn.steps
+    assert ce["diverged_at"] == pytest.approx(pe["diverged_at"], abs=1e-12)
+    assert ce["rmse_q"] == [None, None] == pe["rmse_q"]
+
+
 # ----------------------------------------------------------------------------------------------
 # report.json and the CSVs
 
