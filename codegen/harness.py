@@ -11,7 +11,8 @@ and only when everything succeeded (earlier outputs stay intact otherwise):
   (``controller``, ``dt``, ``duration``, ``steps``, ``rmse_q``, ``rmse_dq``, ``max_abs_u``,
   ``domain_exits``, ``wall_s``; ``rmse_*`` and ``max_abs_u`` per joint) plus ``saturated_steps``,
   ``nonfinite_steps``, ``diverged``, ``diverged_at``, ``repeats``, ``wall_s_min``;
-* ``build/<name>/trajectory_<controller>.csv``: ``t, q.., dq.., q_r.., dq_r.., u.., status``.
+* ``build/<name>/trajectory_<controller>.csv``: ``t, q.., dq.., q_r.., dq_r.., u.., status``;
+* ``build/<name>/tracking.png``: the reference, the tracking error per joint and the torques.
 
 The loop itself is documented at the top of ``codegen/harness.c``; ``codegen/simulate.py`` is the
 same loop in Python.
@@ -24,7 +25,8 @@ Options
                      --set duration=2 --set 'initial_error=[0.1,0,0,0]' --set mismatch.m2=1.5
 --controllers LIST   comma-separated subset of ts_pdc,pd,computed_torque (default: all)
 --repeats R          run each loop R times and report the median wall time (default 1)
---no-csv             skip the trajectory files
+--no-csv             skip the trajectory files (and the plot)
+--no-plot            skip build/<name>/tracking.png (reference, error per joint, torques)
 --cflags FLAGS       compiler flags instead of -O2 (e.g. "-O2 -fsanitize=address,undefined")
 
 Exit codes: 0 success; 2 bad design.json or scenario option (nothing written); 4 the C does not
@@ -236,10 +238,11 @@ class HarnessRun:
 def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
                 gen_dir: str | os.PathLike | None = None, controllers: Sequence[str] = tuple(CONTROLLERS),
                 repeats: int = 1, csv: bool = True, cflags: str = DEFAULT_CFLAGS,
-                binary: str | os.PathLike | None = None, timeout: float = 600.0) -> HarnessRun:
+                binary: str | os.PathLike | None = None, timeout: float = 600.0, plot: bool = False) -> HarnessRun:
     """Compile (if needed) and run the C harness; write report.json (+ CSVs) into ``out_dir``.
 
     Everything is written to a temporary folder first and moved into ``out_dir`` only on success.
+    ``plot`` also writes ``tracking.png`` (needs the CSVs).
     """
     name = str(design["name"])
     out_dir = Path(out_dir)
@@ -285,7 +288,41 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
             "controllers": entries,
         }
         (stage / "report.json").write_text(dumps_json(report), encoding="utf-8")
+        if plot and csv:
+            plot_trajectories(report, {c: read_trajectory(stage / f"trajectory_{c}.csv") for c in controllers},
+                              stage / "tracking.png")
     return HarnessRun(report, out_dir, exe)
+
+
+def plot_trajectories(report: Mapping, trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path) -> None:
+    """``tracking.png``: the reference, the tracking error per joint and the torques per controller."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first = next(iter(trajs.values()))
+    n = first["u"].shape[1]
+    fig, axes = plt.subplots(1 + 2 * n, 1, figsize=(9, 2.0 * (1 + 2 * n)), sharex=True, constrained_layout=True)
+    ax = axes[0]
+    for j in range(n):
+        ax.plot(first["t"], first["xr"][:, j], label=f"$q_{{r,{j + 1}}}$")
+    ax.set_ylabel("reference [rad]")
+    ax.legend(loc="upper right", fontsize=8, ncol=n)
+    ax.set_title(f"{report['name']}: {report['scenario']['duration']:g} s at dt = {report['scenario']['dt'] * 1e3:g} ms")
+    for c, tr in trajs.items():
+        e = tr["x"][:, :n] - tr["xr"][:, :n]
+        for j in range(n):
+            axes[1 + j].plot(tr["t"], e[:, j], lw=0.8, label=c)
+            axes[1 + n + j].plot(tr["t"], tr["u"][:, j], lw=0.8, label=c)
+    for j in range(n):
+        axes[1 + j].set_ylabel(f"$q_{j + 1} - q_{{r,{j + 1}}}$ [rad]")
+        axes[1 + n + j].set_ylabel(f"$u_{j + 1}$ [N m]")
+    axes[1].legend(loc="upper right", fontsize=8, ncol=len(trajs))
+    axes[-1].set_xlabel("t [s]")
+    for a in axes:
+        a.grid(True, lw=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def read_trajectory(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -336,6 +373,7 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--no-csv", action="store_true")
     ap.add_argument("--cflags", default=DEFAULT_CFLAGS)
+    ap.add_argument("--no-plot", action="store_true", help="skip tracking.png")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         raise ModelError("must be at least 1", where="command line: --repeats")
@@ -344,12 +382,14 @@ def main(argv: Sequence[str]) -> int:
     out = Path(args.out) if args.out else Path(args.design).parent
     result = run_harness(design, scn, out_dir=out, gen_dir=args.generated,
                          controllers=[c.strip() for c in args.controllers.split(",") if c.strip()],
-                         repeats=args.repeats, csv=not args.no_csv, cflags=args.cflags)
+                         repeats=args.repeats, csv=not args.no_csv, cflags=args.cflags,
+                         plot=not (args.no_plot or args.no_csv))
     checked = (design.get("sampled") or {}).get("dt")
     if isinstance(checked, (int, float)) and abs(checked - scn.dt) > 1e-12 * checked:
         say(f"  note: dt = {scn.dt:g} s, but the design's sampled loop was checked at dt = {checked:g} s")
     print_report(result.report)
-    files = "report.json" + ("" if args.no_csv else ", trajectory_<controller>.csv")
+    files = "report.json" + ("" if args.no_csv else ", trajectory_<controller>.csv") + \
+        ("" if args.no_plot or args.no_csv else ", tracking.png")
     say(f"  wrote {out}/{files}")
     return 0
 

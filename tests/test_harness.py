@@ -341,6 +341,7 @@ def test_cli_prints_table_and_writes(built, tmp_path):
         assert (tmp_path / f"trajectory_{c}.csv").is_file()
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rep["scenario"]["duration"] == 0.5
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
