@@ -358,3 +358,68 @@ def test_harness_under_sanitizers(built, tmp_path):
             pytest.skip(f"no sanitizer runtime: {exc}")
         raise
     assert all(not e["diverged"] for e in res.report["controllers"])
+
+
+TOY_H = """#ifndef TOY_H
+#define TOY_H
+#define TOY_N 1
+#define TOY_NX 2
+#define TOY_NP 2
+#define TOY_STATUS_OUTSIDE 1
+#define TOY_STATUS_NONFINITE 2
+int toy_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]);
+int toy_pd_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]);
+int toy_ct_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]);
+int toy_reference(double t, double xr[2], double dxr[2]);
+int toy_plant_step(const double x[2], const double u[1], const double w[1], const double p[2], double dt,
+                   double x_next[2]);
+#endif
+"""
+TOY_C = """#include <math.h>
+#include "toy.h"
+/* a unit point mass with friction p[1], mass p[0]; semi-implicit Euler */
+static int pd(const double *x, const double *xr, const double *dxr, double *u, double kp, double kd) {
+  u[0] = dxr[1] + kp * (xr[0] - x[0]) + kd * (xr[1] - x[1]);
+  return fabs(x[0]) > 1.0 ? TOY_STATUS_OUTSIDE : 0;
+}
+int toy_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]) { return pd(x, xr, dxr, u, 100, 20); }
+int toy_pd_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]) { return pd(x, xr, dxr, u, 50, 10); }
+int toy_ct_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]) { return pd(x, xr, dxr, u, 25, 10); }
+int toy_reference(double t, double xr[2], double dxr[2]) {
+  xr[0] = sin(t); xr[1] = cos(t); dxr[0] = cos(t); dxr[1] = -sin(t); return 0;
+}
+int toy_plant_step(const double x[2], const double u[1], const double w[1], const double p[2], double dt,
+                   double x_next[2]) {
+  double v = x[1] + dt * (u[0] + w[0] - p[1] * x[1]) / p[0];
+  x_next[0] = x[0] + dt * v; x_next[1] = v; return 0;
+}
+"""
+
+
+def test_one_harness_source_serves_any_model(tmp_path):
+    """The model's name and size come from the generated header alone: a hand-written 1-joint toy."""
+    gen = tmp_path / "generated" / "toy"
+    gen.mkdir(parents=True)
+    (gen / "toy.h").write_text(TOY_H)
+    (gen / "toy.c").write_text(TOY_C)
+    design = {"name": "toy", "n": 1, "params": {"m": 1.0, "c": 0.5}, "dynamics": {"params": ["m", "c"]},
+              "scenario": {"duration": 3.0, "dt": 0.01, "initial_error": [0.5, 0.0], "torque_limit": 20.0,
+                           "mismatch": {"m": 2.0}}}
+    scn = scenario_with(design, None)
+    res = run_harness(design, scn, out_dir=tmp_path / "out", gen_dir=gen)
+    assert [e["controller"] for e in res.report["controllers"]] == list(CONTROLLERS)
+    e = _entry(res.report, "ts_pdc")
+    assert len(e["rmse_q"]) == 1 and e["steps"] == 300 and e["domain_exits"] > 0  # q_r = sin t reaches the toy domain edge 1
+    assert res.report["plant_params"] == {"m": 2.0, "c": 0.5}
+    tr = read_trajectory(tmp_path / "out" / "trajectory_ts_pdc.csv")
+    assert tr["x"].shape == (300, 2) and tr["u"].shape == (300, 1)
+    assert (tmp_path / "out" / "trajectory_pd.csv").read_text().startswith("t,q1,dq1,q1_r,dq1_r,u1,status\n")
+    # replay the toy loop in numpy from the documented semantics: same numbers
+    x = np.array([np.sin(0.0) + 0.5, np.cos(0.0)])
+    w = scn.disturbance()
+    for k in range(300):
+        t = k * 0.01
+        assert np.array_equal(tr["x"][k], x), k
+        u = min(max(-np.sin(t) + 100 * (np.sin(t) - x[0]) + 20 * (np.cos(t) - x[1]), -20.0), 20.0)
+        v = x[1] + 0.01 * (u + w[k, 0] - 0.5 * x[1]) / 2.0
+        x = np.array([x[0] + 0.01 * v, v])
