@@ -23,7 +23,8 @@ setup: .venv/.installed
 
 MODELGEN_SRC := $(wildcard modelgen/*.py)
 LMI_SRC      := $(wildcard lmi/*.py)
-CODEGEN_SRC  := $(wildcard codegen/*.py)
+CODEGEN_SRC  := codegen/__init__.py codegen/__main__.py codegen/translate.py codegen/functions.py codegen/export.py
+HARNESS_SRC  := codegen/harness.c codegen/harness.py codegen/scenario.py
 GEN          := generated/$(NAME)
 
 # Stage 1, modelgen: model file -> certified T-S descriptor model.
@@ -39,7 +40,7 @@ $(GEN)/$(NAME).h: $(BUILD)/design.json $(CODEGEN_SRC)
 	@$(PY) -m codegen $(BUILD)/design.json --out $(GEN)
 
 # Stage 4, the C harness: closed loop for every controller -> report.json.
-$(BUILD)/report.json: $(GEN)/$(NAME).h codegen/harness.c $(CODEGEN_SRC)
+$(BUILD)/report.json: $(GEN)/$(NAME).h $(HARNESS_SRC)
 	@$(PY) -m codegen.harness $(BUILD)/design.json
 
 model: $(BUILD)/model.json
