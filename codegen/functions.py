@@ -127,36 +127,37 @@ def _const(a) -> ca.SX:
     return ca.SX(ca.DM(np.asarray(a, dtype=float)))
 
 
-def _blend(weights, vertices: np.ndarray) -> ca.SX:
-    """``Σ_i weights[i] · vertices[i]`` entry by entry; an entry equal at every vertex is constant."""
+def _blend(t: list, vertices: np.ndarray) -> ca.SX:
+    """``Σ_i h_i(t) V_i`` for rule weights ``h_i = Π_j w_j^{i_j}`` (premise 1 the most significant
+    digit; digit 0 weighs ``w_j^0 = 1 − t_j``, digit 1 weighs ``w_j^1 = t_j``), evaluated exactly as
+    the nested multilinear form ``B(V) = B(V_{0…}) + t_1 · B(V_{1…} − V_{0…})``.
+
+    The differences are constants computed here from the vertices, so each entry costs one
+    multiply-add per non-zero difference: an entry that depends on one premise only is ``a + t·b``,
+    an entry equal at every vertex is a constant. Mathematically identical to the rule sum (the
+    weights sum to one); rounding differs by a few ulps.
+    """
+    p = len(t)
     nv, r, c = vertices.shape
+    if nv != 2 ** p:
+        raise CodegenError(f"design.json: {nv} vertices for {p} premises")
+    V = vertices.reshape((2,) * p + (r, c))
+
+    def rec(j, T):
+        if j == p:
+            return float(T)
+        if not np.any(T):
+            return 0.0
+        a, d = rec(j + 1, T[0]), T[1] - T[0]
+        if not np.any(d):
+            return a
+        return a + t[j] * rec(j + 1, d)
+
     out = ca.SX(r, c)
     for a in range(r):
         for b in range(c):
-            col = vertices[:, a, b]
-            if np.all(col == col[0]):
-                out[a, b] = float(col[0])
-            else:
-                s = 0
-                for i in range(nv):
-                    if col[i] != 0.0:
-                        s = s + weights[i] * float(col[i])
-                out[a, b] = s
+            out[a, b] = rec(0, V[(slice(None),) * p + (a, b)])
     return out
-
-
-def _rule_weights(w0: list) -> list:
-    """Rule weights ``h_i = Π_j w_j^{i_j}`` (premise 1 = most significant digit, digit 0 = w⁰)."""
-    p = len(w0)
-    h = []
-    for i in range(2 ** p):
-        prod = None
-        for j in range(p):
-            digit = (i >> (p - 1 - j)) & 1
-            f = w0[j] if digit == 0 else 1.0 - w0[j]
-            prod = f if prod is None else prod * f
-        h.append(prod if prod is not None else ca.SX(1.0))
-    return h
 
 
 class _Model:
@@ -232,22 +233,26 @@ def _status(m: _Model, x, xr, dxr, u):
 
 
 def _memberships(m: _Model, x):
-    """(h, v): A-rule and E-rule weights at the measured state, memberships clamped to [0, 1]."""
+    """(tA, tE): per premise ``t_j = w_j^1 = 1 − w_j^0 = (z − z_min)/(z_max − z_min)`` at the
+    measured state, clamped to [0, 1] (outside the domain), for the A and the E premises."""
     sym = {s: x[j] for j, s in enumerate(m.state)}
     cache: dict = {}
 
-    def w0(p):
+    def t1(p):
         z = translate(p["expr"], sym, cache)
         lo, hi = float(p["min"]), float(p["max"])
-        return ca.fmin(ca.fmax((hi - z) / (hi - lo), 0.0), 1.0)
+        r = (z - lo) * (1.0 / (hi - lo))
+        # clamp with comparisons (branch-free selects in C) rather than fmin/fmax, which are libm
+        # calls at -O2; a NaN r stays NaN and is caught by the finiteness test of u
+        return ca.if_else(r < 0.0, 0.0, ca.if_else(r > 1.0, 1.0, r))
 
-    return _rule_weights([w0(p) for p in m.premA]), _rule_weights([w0(p) for p in m.premE])
+    return [t1(p) for p in m.premA], [t1(p) for p in m.premE]
 
 
-def _feedforward(m: _Model, h, v, xr, dxr):
+def _feedforward(m: _Model, tA, tE, xr, dxr):
     """``u_ff = B₂⁻¹ [E_v ẋ_r − A_h x_r]_{n+1..2n}`` (DESIGN item 5), blended at the measured state."""
     n = m.n
-    Eb, Ab = _blend(v, m.Ev), _blend(h, m.Av)
+    Eb, Ab = _blend(tE, m.Ev), _blend(tA, m.Av)
     r = (ca.mtimes(Eb, dxr) - ca.mtimes(Ab, xr))[n:]
     return ca.mtimes(_const(m.B2inv), r)
 
@@ -261,11 +266,11 @@ def _finish(m: _Model, fname, x, xr, dxr, u):
 def _pdc(m: _Model, fname: str, gains: np.ndarray) -> ca.Function:
     """u = u_ff − Σ_i Σ_k h_i v_k F_ik (x − x_r) with gains[i][k] (n × 2n)."""
     x, xr, dxr = _inputs(m)
-    h, v = _memberships(m, x)
+    tA, tE = _memberships(m, x)
     nA, nE = gains.shape[:2]
-    hv = [h[i] * v[k] for i in range(nA) for k in range(nE)]
-    F = _blend(hv, gains.reshape(nA * nE, m.n, 2 * m.n))
-    u = _feedforward(m, h, v, xr, dxr) - ca.mtimes(F, x - xr)
+    # pair (i, k) = digits of i (A premises) then of k (E premises): weight h_i v_k
+    F = _blend(tA + tE, gains.reshape(nA * nE, m.n, 2 * m.n))
+    u = _feedforward(m, tA, tE, xr, dxr) - ca.mtimes(F, x - xr)
     return _finish(m, fname, x, xr, dxr, u)
 
 

@@ -7,7 +7,7 @@ because that folder belongs to the real design).
 
 Tolerances (relative to the size of u: |Δu| ≤ tol · (1 + |u|), u in N·m):
 C vs CasADi VM 1e-12; C vs the independent numpy implementation 1e-10 (10,000 points); float build vs
-double 1e-4 (float rounding of x, xr times the gains); plant step C vs VM 1e-12; sinc ≤ 1 ulp against mpmath (50 digits).
+double 8 eps_float (1 + ‖F‖∞‖x‖∞ + 10‖dxr‖∞ + |u|) (input rounding times the gains); plant step C vs VM 1e-12; sinc ≤ 1 ulp against mpmath (50 digits).
 """
 from __future__ import annotations
 
@@ -43,7 +43,12 @@ def model_json(model: str = "models/two_link.toml") -> dict:
     from modelgen.model import build, to_json
     from modelgen.spec import load_model
 
-    return json.loads(json.dumps(to_json(build(load_model(ROOT / model if not Path(model).is_absolute() else model)))))
+    here = os.getcwd()
+    os.chdir(ROOT)  # model_file is recorded as given, relative to the repository like `make` does
+    try:
+        return json.loads(json.dumps(to_json(build(load_model(model)))))
+    finally:
+        os.chdir(here)
 
 
 def design_source() -> tuple[str | None, str]:
@@ -358,16 +363,20 @@ def test_status_nonfinite_and_outside(design, clib, fns):
 
 @needs_gcc
 def test_float_build_within_tolerance(design, clib, clib_float):
+    """Tolerance: float rounds every input to eps = 2^-24 relative, so u moves by about
+    eps (‖F‖∞ ‖(x, xr)‖∞ + ‖E‖ ‖dxr‖ + |u|) even with exact arithmetic; allow 8x that."""
     X, XR, DXR = random_points(design, 2000, seed=6)
+    eps = 2.0 ** -24
+    gain = np.abs(np.array(design["gains"])).sum(axis=-1).max()  # max row sum over all F_ik
     worst = 0.0
     for x, xr, dxr in zip(X, XR, DXR):
         ud, sd = clib.controller(x, xr, dxr)
         uf, sf = clib_float.controller(x, xr, dxr)
         assert sd == sf
-        worst = max(worst, float(np.max(np.abs(uf - ud)) / (1 + np.max(np.abs(ud)))))
-    # float rounds x and xr to 6e-8 relative (2e-7 rad near pi); times the ~1e3 gains that alone is
-    # ~2e-4 N m on |u| ~ 10: the tolerance 1e-4 relative to (1 + max|u|) is that, with margin 3
-    assert worst <= 1e-4, worst
+        scale = eps * (1 + gain * max(np.abs(x).max(), np.abs(xr).max()) + 10 * np.abs(dxr).max()
+                       + np.abs(ud).max())
+        worst = max(worst, float(np.abs(uf - ud).max() / scale))
+    assert worst <= 8.0, worst
     for t in np.linspace(0, 20, 50):
         a, b = clib.reference(t)[0], clib_float.reference(t)[0]
         assert np.max(np.abs(a - b)) <= 2e-5
