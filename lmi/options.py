@@ -26,8 +26,8 @@ key                default                  meaning
                                             ``"common"`` one F
 ``fixed_gain``     (none)                   analysis mode only: n×2n matrix, or ``{kp = .., kd = ..}``
                                             (scalars or n-lists) meaning ``F = [diag(kp) diag(kd)]``
-``multiplier_bound`` ``1e4``              ``|P3_ij|, |P4_ij| ≤ bound`` (a number > 0, or ``false``): makes the
-                                            ζ minimisation well-posed (see :mod:`lmi.synthesis`)
+``multiplier_bound`` ``1e4`` (synthesis),  ``|P3_ij|, |P4_ij| ≤ bound`` (a number > 0, or ``false``): makes the
+                   ``false`` (analysis)     ζ minimisation well-posed (see :mod:`lmi.synthesis`)
 ``strictness``     ``1e-6``                 every LMI is imposed as ``⪯ −strictness·I`` (and P1 ⪰ it)
 ``solver``         ``"clarabel"``           ``"clarabel"`` or ``"scs"``
 ``fallback_scs``   ``false``                retry with SCS when Clarabel raises an exception
@@ -67,7 +67,7 @@ class DesignOptions:
     zoh_rho_max: float = 0.99
     gain_structure: str = "pdc"
     fixed_gain: tuple | None = None    # n×2n nested tuples (analysis mode)
-    multiplier_bound: float | None = 1e4
+    multiplier_bound: float | None = None
     strictness: float = 1e-6
     solver: str = "clarabel"
     fallback_scs: bool = False
@@ -230,6 +230,8 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
             F = _matrix("fixed_gain", g, n, (2 * n,))
         kw["fixed_gain"] = tuple(tuple(r) for r in F.tolist())
 
+    if "multiplier_bound" not in design and kw.get("mode", "synthesis") == "synthesis":
+        kw["multiplier_bound"] = 1e4
     opts = DesignOptions(**kw)
     if opts.mode == "analysis" and opts.fixed_gain is None:
         raise ModelError("analysis mode certifies a given gain: set fixed_gain (an n×2n matrix or "

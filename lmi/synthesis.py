@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Any, Mapping
 
 import numpy as np
@@ -224,6 +225,11 @@ class _Problem:
         return out
 
 
+SCS_EPS = 1e-6         # SCS is first order: tighter costs minutes on the two-link problem
+SCS_MAX_ITERS = 50000
+SCS_TIME_LIMIT = 60.0  # s
+
+
 def _solve(prob: _Problem, solver: str) -> tuple[np.ndarray, dict]:
     import cvxpy as cp
 
@@ -241,12 +247,20 @@ def _solve(prob: _Problem, solver: str) -> tuple[np.ndarray, dict]:
     problem = cp.Problem(obj, cons)
     kwargs: dict[str, Any] = {}
     if solver == "scs":
-        kwargs = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 200000}
+        kwargs = {"eps_abs": SCS_EPS, "eps_rel": SCS_EPS, "max_iters": SCS_MAX_ITERS,
+                  "time_limit_secs": SCS_TIME_LIMIT}
     t1 = time.perf_counter()
     try:
-        problem.solve(solver=cp.CLARABEL if solver == "clarabel" else cp.SCS, **kwargs)
+        with warnings.catch_warnings():  # "solution may be inaccurate": the status and certificate say it
+            warnings.simplefilter("ignore", UserWarning)
+            problem.solve(solver=cp.CLARABEL if solver == "clarabel" else cp.SCS, **kwargs)
     except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
-        raise DesignError(f"the solver {solver} failed: {exc}", where="lmi solve") from None
+        raise DesignError(f"the solver {solver} failed on {_describe(prob.opts)} over "
+                          f"{len(prob.ar['A']) * len(prob.ar['E'])} rule pairs: {exc}. This usually means "
+                          f"the LMIs are infeasible or numerically borderline. To relax: "
+                          f"{_relax_hint(prob.opts)}"
+                          f"{'' if prob.opts.fallback_scs or solver == 'scs' else '; or set [design].fallback_scs = true'}.",
+                          where="lmi solve") from None
     t2 = time.perf_counter()
     comp = float(problem.compilation_time or 0.0)
     info = {"name": solver, "status": problem.status,
