@@ -256,7 +256,7 @@ def _solve(prob: _Problem, solver: str) -> tuple[np.ndarray, dict]:
             problem.solve(solver=cp.CLARABEL if solver == "clarabel" else cp.SCS, **kwargs)
     except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
         raise DesignError(f"the solver {solver} failed on {_describe(prob.opts)} over "
-                          f"{len(prob.ar['A']) * len(prob.ar['E'])} rule pairs: {exc}. This usually means "
+                          f"{len(prob.ar['A']) * len(prob.ar['E'])} rule pairs: {str(exc).rstrip('.')}. This usually means "
                           f"the LMIs are infeasible or numerically borderline. To relax: "
                           f"{_relax_hint(prob.opts)}"
                           f"{'' if prob.opts.fallback_scs or solver == 'scs' else '; or set [design].fallback_scs = true'}.",

@@ -1,0 +1,220 @@
+"""Tests of the lmi stage (issue 3). They read the model through modelgen's CLI, never a hand-typed copy.
+
+Properties, not recorded outputs: the certificate holds, every vertex loop decays at rate ≥ α, its ZOH
+discretisation at dt is stable with margin, and the design is at least as stiff against a torque
+disturbance as the PD baseline of DESIGN.md.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from modelgen.errors import DesignError, ModelError
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+PD = {"kp": 1000.0, "kd": 30.0}
+
+
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def build_model(toml: str, out: Path) -> dict:
+    r = run("-m", "modelgen", "build", toml, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "model.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def two_link(tmp_path_factory):
+    out = tmp_path_factory.mktemp("two_link")
+    build_model("models/two_link.toml", out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(two_link):
+    return json.loads((two_link / "model.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def designed(two_link):
+    """The default design through the CLI, exactly as the Makefile runs it."""
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(two_link))
+    assert r.returncode == 0, r.stderr
+    assert "zeta" in r.stdout and "sampled-loop" in r.stdout
+    return json.loads((two_link / "design.json").read_text())
+
+
+def _zoh_radius(A, E, B, F, dt):
+    N, n = B.shape
+    Z = np.zeros((N + n, N + n))
+    Z[:N, :N] = np.linalg.solve(E, A)
+    Z[:N, N:] = np.linalg.solve(E, B)
+    X = sla.expm(Z * dt)
+    return max(abs(np.linalg.eigvals(X[:N, :N] - X[:N, N:] @ F)))
+
+
+def _static_gain(A, B, F):
+    n = B.shape[1]
+    return np.linalg.norm(np.linalg.solve(A - B @ F, B)[:n], 2)
+
+
+def test_two_link_design_feasible_certified_and_sampled_stable(designed, model):
+    d = designed
+    for key in model:  # every key of model.json is kept
+        assert key in d
+    for key in ("gains", "P1", "P3", "P4", "alpha", "zeta", "variant", "certificate", "solver", "sampled"):
+        assert key in d
+    assert "C_z" not in d  # default performance output
+    assert d["variant"] == "corrected" and d["certificate"]["holds"]
+    assert d["certificate"]["worst_margin"] > d["certificate"]["rel_tol"]
+    assert d["solver"]["status"] in ("optimal", "optimal_inaccurate")
+    assert d["zeta"] > 0
+
+    # Independent check, from the numbers in design.json only.
+    A_v = [np.array(a) for a in d["A_vertices"]]
+    E_v = [np.array(e) for e in d["E_vertices"]]
+    B, dt, alpha = np.array(d["B"]), d["scenario"]["dt"], d["alpha"]
+    n = B.shape[1]
+    assert np.all(np.linalg.eigvalsh(np.array(d["P1"])) > 0)
+    worst_rho, worst_static = 0.0, 0.0
+    for i, A in enumerate(A_v):
+        for k, E in enumerate(E_v):
+            F = np.array(d["gains"][i][k])
+            assert F.shape == (n, 2 * n)
+            re = np.linalg.eigvals(np.linalg.solve(E, A - B @ F)).real
+            assert re.max() <= -alpha * (1 - 1e-9), (i, k, re.max())
+            worst_rho = max(worst_rho, _zoh_radius(A, E, B, F, dt))
+            worst_static = max(worst_static, _static_gain(A, B, F))
+    assert worst_rho < 1
+    assert worst_rho <= d["sampled"]["rho_max"]
+    assert abs(worst_rho - d["sampled"]["worst_modulus"]) < 1e-9
+
+    # At least as stiff against a constant torque disturbance as feedforward + PD [1000 I, 30 I]
+    # (which tracks at ~3.5e-4 rad RMSE): the error per N·m is the main driver of tracking RMSE.
+    F_pd = np.hstack([PD["kp"] * np.eye(n), PD["kd"] * np.eye(n)])
+    pd_static = max(_static_gain(A, B, F_pd) for A in A_v)
+    assert worst_static <= pd_static
+
+
+def test_certificate_is_independent_of_the_solver(designed):
+    """Tampering with the solution must break the numpy certificate."""
+    from lmi import certificate
+
+    d = designed
+    args = (d["A_vertices"], d["E_vertices"], d["B"], d["D"])
+    Cz = np.hstack([np.eye(4), np.zeros((4, 4))])
+    ok = certificate.check(*args, d["gains"], d["P1"], d["P3"], d["P4"], d["alpha"], d["zeta"], Cz)
+    assert ok["holds"]
+    weak = [[(0.01 * np.array(F)).tolist() for F in row] for row in d["gains"]]
+    bad = certificate.check(*args, weak, d["P1"], d["P3"], d["P4"], d["alpha"], d["zeta"], Cz)
+    assert not bad["holds"]
+    tight = certificate.check(*args, d["gains"], d["P1"], d["P3"], d["P4"], d["alpha"], 0.5 * d["zeta"], Cz)
+    assert not tight["holds"]  # half the certified attenuation is not proven by this P
+
+
+def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    earlier = out / "design.json"
+    earlier.write_text('{"earlier": true}\n')
+    # α = 3000 1/s asks every vertex loop to decay faster than the ZOH disk (|z| ≤ 0.95 at dt = 1 ms,
+    # i.e. speeds below ~2000 rad/s) allows: no gain can satisfy both.
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "alpha=3000")
+    assert r.returncode == 3, r.stderr
+    assert "alpha" in r.stderr and "relax" in r.stderr.lower()
+    assert earlier.read_text() == '{"earlier": true}\n'
+    assert sorted(p.name for p in out.iterdir()) == ["design.json"]  # no temporary files left
+
+
+def test_unshaped_design_is_refused_by_the_sampled_check(model):
+    """The paper's LMIs alone (shaping = "none") give huge gains that diverge at 1 kHz."""
+    from lmi import design
+
+    with pytest.raises(DesignError) as exc:
+        design(model, {"shaping": "none"})
+    assert exc.value.exit_code == 3
+    assert "zoh_disk" in str(exc.value) and "sampled" in str(exc.value)
+
+
+def test_as_printed_variant(model):
+    from lmi import design
+
+    d = design(model, {"variant": "as_printed"})
+    c = d["certificate"]
+    assert d["variant"] == "as_printed"
+    # The printed eq. 29 holds at every pair and its leading block is the α-stability condition, so the
+    # certificate holds for what it claims: stability with rate α.
+    assert c["holds"]
+    assert any("stability" in s for s in c["proves"])
+    # But its Dᵀ sits under the first block column: the ζ it minimises bounds a disturbance entering the
+    # kinematic row ė = v + D w, not the robot's torque channel D* = [0; D]. With the same P and F the
+    # corrected inequality fails at that ζ, and the ζ it does prove for the real channel is much larger.
+    assert not c["hinf_true_channel"]["holds_at_zeta"]
+    smallest = c["hinf_true_channel"]["smallest_zeta"]
+    assert smallest is None or smallest > d["zeta"]
+    assert any("H-infinity bound for the robot's disturbance" in s for s in c["does_not_prove"])
+
+
+def test_analysis_mode_certifies_the_pd_baseline(model):
+    from lmi import design
+
+    d = design(model, {"mode": "analysis", "fixed_gain": PD})
+    assert d["mode"] == "analysis" and d["certificate"]["holds"]
+    F = np.array(d["gains"][0][0])
+    assert all(np.array_equal(np.array(G), F) for row in d["gains"] for G in row)
+    assert d["zeta"] > 0 and d["sampled"]["passes"]
+
+
+@pytest.mark.parametrize("key, value", [
+    ("alpha", -1.0), ("zeta", 0.0), ("zeta", -2), ("zeta", "small"), ("variant", "printed"),
+    ("zoh_radius", 1.5), ("zoh_rho_max", 1.0), ("alpha", "fast"), ("strictness", 0), ("max_rule_pairs", 0),
+    ("C_z", [[1, 0]]), ("fixed_gain", {"kp": 1}), ("no_such_option", 1), ("fallback_scs", "yes"),
+])
+def test_bad_options_name_the_key(key, value):
+    from lmi import parse_design
+
+    with pytest.raises(ModelError) as exc:
+        parse_design({key: value}, {"dt": 0.001}, 2)
+    assert exc.value.exit_code == 2
+    assert f"[design].{key}" in str(exc.value)
+
+
+@pytest.mark.parametrize("scenario", [{}, {"dt": 0.0}, {"dt": -1e-3}, {"dt": "1ms"}])
+def test_bad_dt_names_the_scenario_key(scenario):
+    from lmi import parse_design
+
+    with pytest.raises(ModelError) as exc:
+        parse_design({}, scenario, 2)
+    assert "[scenario].dt" in str(exc.value)
+
+
+def test_cli_bad_option_exits_2_and_writes_nothing(two_link, tmp_path):
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(tmp_path / "o"), "--set", "alpha=-1")
+    assert r.returncode == 2 and "[design].alpha" in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_three_link_goes_through_the_stage(tmp_path):
+    toml = ROOT / "models" / "three_link.toml"
+    if not toml.exists():
+        pytest.skip("models/three_link.toml is not there yet (written by the lead)")
+    build_model("models/three_link.toml", tmp_path)
+    r = run("-m", "lmi", str(tmp_path / "model.json"), "--out", str(tmp_path), timeout=600)
+    # Solved, cleanly infeasible, or refused before building by the size guard: never a crash.
+    assert r.returncode in (0, 3), r.stderr
+    if r.returncode == 3:
+        assert "rule pairs" in r.stderr
+        assert not (tmp_path / "design.json").exists()
+        if "size guard" in r.stderr:  # it must say what would shrink the problem
+            assert "premises" in r.stderr and "domain" in r.stderr
