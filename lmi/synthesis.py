@@ -5,8 +5,8 @@ README section (paste as is)
 
 **Gain shaping: the sampled-loop disk.** Theorem 1 alone is the wrong problem for a digital
 controller. The torque disturbance is matched (``D = B``), so minimising ζ is achieved by ever larger
-gains: Clarabel returns ‖F‖ ≈ 1.4·10⁶ with ζ ≈ 0.004, whose vertex loops, sampled with a zero-order
-hold at 1 kHz, have eigenvalues of modulus ≈ 10³. Bounding ‖M_ik‖ and P1 from below (the naive gain
+gains: Clarabel returns ‖F‖ ≈ 10⁶ with ζ ≈ 0.004, whose vertex loops, sampled with a zero-order
+hold at 1 kHz, have eigenvalues of modulus 10²–10³ (``shaping = "none"`` shows it). Bounding ‖M_ik‖ and P1 from below (the naive gain
 bound) keeps the loop stable but weak (≈ 4·10⁻² rad RMSE), and a continuous-time pole disk sized from
 ``dt`` with α = 0.5 gives position gains of a few hundred: ≈ 5× the disturbance error of the PD
 baseline.
@@ -24,9 +24,16 @@ default 0.95) with a common Lyapunov matrix. The disk does two things at once: i
 ≈ (1+ρ)/dt) and, because ``|z| ≤ ρ`` means ``Re λ ≤ ln ρ / dt``, it makes every frozen vertex loop decay at
 least at ≈ 51 rad/s at 1 kHz. ζ is then minimised inside that region, which pushes the gains to the
 sampling limit instead of to infinity. On the shipped two-link model (α = 0.5, default C_z) this gives
-a certified ζ below the PD baseline's (0.096 vs 0.110), a static disturbance-to-angle gain about 1.6×
-smaller than the PD's (≈ 6·10⁻⁴ vs 1.0·10⁻³ rad per N·m, i.e. better tracking under the seed
-scenario), and a worst sampled eigenvalue modulus ≤ 0.95.
+a certified ζ below the PD baseline's (0.0999 vs 0.110), a static disturbance-to-angle gain about 1.7×
+smaller than the PD's (6.0·10⁻⁴ vs 1.0·10⁻³ rad per N·m, so it should track the seed scenario at
+least as well), max ‖F_ik‖ ≈ 1.9·10⁴, and a worst sampled eigenvalue modulus of 0.948.
+
+**Well-posedness.** Without a bound, the infimum of ζ is approached only as the descriptor multipliers
+P3, P4 grow without limit: Clarabel then stops at an arbitrary, ill-conditioned point (a *larger*
+strictness even gave a *smaller* ζ). ``[design].multiplier_bound`` (default 10⁴ in synthesis) caps
+``|P3_ij|, |P4_ij|``; ζ depends on it (0.100 at 10⁴, 0.057 at 10⁶) but the stiffness that matters for
+tracking does not (static gain 5.9–6.2·10⁻⁴ for 10⁴–10⁶, set by the ZOH disk), and at 10⁴ Clarabel
+reports ``optimal`` with a certificate margin far above round-off.
 
 Why this rather than the alternatives: the gain-norm bound needs a bisection against the ZOH check and
 still couples position and velocity gains crudely; a continuous disk is only an approximation of the

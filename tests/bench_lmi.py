@@ -1,0 +1,77 @@
+"""Benchmark of the lmi stage: ``python -m tests.bench_lmi [--scs-time-limit S] [--skip-scs]``.
+
+For each shipped model (two-link; three-link if present) it builds the model through modelgen's CLI,
+then runs the design with Clarabel and with SCS and prints build time (LMI assembly + cvxpy compile),
+solve time, status, ζ, max ‖F‖, the certificate margin and the worst sampled-loop modulus. Nothing is
+asserted: a failed certificate or a size-guard refusal is printed as the outcome.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _model(toml: str, out: Path) -> dict | None:
+    if not (ROOT / toml).exists():
+        return None
+    r = subprocess.run([sys.executable, "-m", "modelgen", "build", toml, "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True)
+    if r.returncode:
+        print(f"{toml}: modelgen failed: {r.stderr.strip()[:300]}")
+        return None
+    return json.loads((out / "model.json").read_text())
+
+
+def _row(label: str, fn) -> None:
+    from modelgen.errors import ToolchainError
+
+    t0 = time.perf_counter()
+    try:
+        d = fn()
+    except ToolchainError as exc:
+        print(f"  {label:<34} -> exit {exc.exit_code} after {time.perf_counter() - t0:.2f} s: "
+              f"{str(exc)[:220]}")
+        return
+    s, c, sol = d["solver"], d["certificate"], d["sampled"]
+    print(f"  {label:<34} build {s['build_time']:6.3f} s  solve {s['time']:7.3f} s  {s['status']:<18} "
+          f"zeta {d['zeta']:.4g}  max|F| {d['gain_norm_max']:.4g}  cert margin {c['worst_margin']:.3g}  "
+          f"ZOH |eig| {sol['worst_modulus']:.4f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scs-time-limit", type=float, default=30.0)
+    ap.add_argument("--skip-scs", action="store_true")
+    args = ap.parse_args()
+    from lmi import synthesis
+    from lmi.synthesis import design
+
+    synthesis.SCS_TIME_LIMIT = args.scs_time_limit
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("two_link", "three_link"):
+            m = _model(f"models/{name}.toml", Path(tmp) / name)
+            if m is None:
+                print(f"{name}: no model")
+                continue
+            print(f"{name}: {len(m['A_vertices'])} A rules x {len(m['E_vertices'])} E rules")
+            runs = [("clarabel synthesis", {}),
+                    ("clarabel as_printed", {"variant": "as_printed"}),
+                    ("clarabel analysis PD[1000,30]", {"mode": "analysis",
+                                                       "fixed_gain": {"kp": 1000.0, "kd": 30.0}})]
+            if not args.skip_scs:
+                runs.append((f"scs synthesis (<= {args.scs_time_limit:g} s)", {"solver": "scs"}))
+            for label, ov in runs:
+                _row(label, lambda: design(m, ov))
+                if name == "three_link":
+                    break  # the size guard answers the same for every variant
+
+
+if __name__ == "__main__":
+    main()
