@@ -1,0 +1,361 @@
+"""The figures of the experiment report (matplotlib, headless Agg), one PNG each.
+
+Every function takes plain data (trajectories as returned by :func:`codegen.harness.read_trajectory`,
+the design dict, numpy arrays) and a destination path, writes one PNG and returns the path. Nothing
+here runs a simulation; :mod:`codegen.experiment` does that and calls :func:`make_all`.
+
+===========================  =================================================================
+file                         content (seed figure)
+===========================  =================================================================
+``path.png``                 end-effector path vs the reference, and the Cartesian error (Fig. 2)
+``joint_angles.png``         q_j and q_r,j (Figs. 3–4)
+``angle_errors.png``         q_j − q_r,j, one column per controller (Figs. 5–6)
+``joint_velocities.png``     dq_j and dq_r,j (Figs. 7–8)
+``velocity_errors.png``      dq_j − dq_r,j, one column per controller (Figs. 9–10)
+``torques.png``              applied torques per controller (Fig. 11)
+``memberships.png``          each premise's w⁰, w¹ over its certified range and along the run
+``eigenvalues.png``          vertex closed-loop eigenvalues: continuous (with −α) and ZOH (unit disc)
+===========================  =================================================================
+
+Forward kinematics (:func:`planar_fk`) follow DESIGN.md's convention: angles from the downward
+vertical, joint i+1 relative to link i, x horizontal, y up, so the hand of an n-link chain is at
+``sum_i L_i (sin θ_i, −cos θ_i)`` with ``θ_i = q_1 + … + q_i``.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+#: Controller -> (label, colour, line width, z-order): the certified design drawn on top.
+STYLE = {
+    "ts_pdc": ("certified T-S PDC", "tab:blue", 1.1, 3),
+    "pd": ("feedforward + PD", "tab:orange", 0.9, 2),
+    "computed_torque": ("computed torque", "tab:green", 0.9, 1),
+}
+REF_STYLE = {"color": "k", "ls": "--", "lw": 1.0, "label": "reference"}
+DPI = 110
+
+FIGURES = {
+    "path": "path.png",
+    "joint_angles": "joint_angles.png",
+    "angle_errors": "angle_errors.png",
+    "joint_velocities": "joint_velocities.png",
+    "velocity_errors": "velocity_errors.png",
+    "torques": "torques.png",
+    "memberships": "memberships.png",
+    "eigenvalues": "eigenvalues.png",
+}
+CAPTIONS = {
+    "path": "End-effector path against the reference (seed Fig. 2) and the Cartesian tracking error",
+    "joint_angles": "Joint angles and their references (seed Figs. 3–4)",
+    "angle_errors": "Joint-angle tracking errors, one column per controller (seed Figs. 5–6)",
+    "joint_velocities": "Joint velocities and their references (seed Figs. 7–8)",
+    "velocity_errors": "Joint-velocity tracking errors, one column per controller (seed Figs. 9–10)",
+    "torques": "Applied joint torques (seed Fig. 11)",
+    "memberships": "Membership functions w⁰, w¹ of each premise over its certified range, and along the run",
+    "eigenvalues": "Vertex closed-loop eigenvalues: continuous time with the −α line, and ZOH-sampled in the unit disc",
+}
+
+
+def _style(c: str):
+    return STYLE.get(c, (c, None, 0.9, 1))
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# kinematics and premises
+
+
+def link_lengths(design: Mapping) -> list[float] | None:
+    """``[L1, ..., Ln]`` from design.json's params, or None when the model does not name them."""
+    n = int(design["n"])
+    params = design.get("params", {})
+    try:
+        return [float(params[f"L{i + 1}"]) for i in range(n)]
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def planar_fk(q: np.ndarray, lengths: Sequence[float]) -> np.ndarray:
+    """Hand position of a planar chain, shape (rows, 2), for joint angles ``q`` (rows, n)."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    th = np.cumsum(q, axis=1)
+    L = np.asarray(lengths, dtype=float)[None, :]
+    return np.stack([(L * np.sin(th)).sum(axis=1), (-L * np.cos(th)).sum(axis=1)], axis=1)
+
+
+def premise_functions(design: Mapping):
+    """``[(premise dict, f(X) -> z)]`` with X of shape (rows, 2n) in design["state"] order."""
+    import sympy as sp
+
+    names = list(design["state"])
+    syms = sp.symbols(names)
+    sinc = sp.Function("sinc")
+    local = {nm: s for nm, s in zip(names, syms)}
+    local["sinc"] = sinc
+    np_sinc = {"sinc": lambda x: np.sinc(np.asarray(x, dtype=float) / math.pi)}
+    out = []
+    for p in design["premises"]:
+        expr = sp.sympify(p["expr"], locals=local)
+        f = sp.lambdify(syms, expr, modules=[np_sinc, "numpy"])
+
+        def fn(X, f=f):
+            X = np.asarray(X, dtype=float)
+            return np.broadcast_to(np.asarray(f(*X.T), dtype=float), X.shape[:1]).copy()
+        out.append((p, fn))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# figures
+
+
+def fig_path(trajs: Mapping[str, Mapping], lengths: Sequence[float] | None, path, *, title: str = "") -> Path | None:
+    """Seed Fig. 2: the hand path of every controller over the reference, and |p − p_r| over time."""
+    first = next(iter(trajs.values()))
+    n = first["u"].shape[1]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True,
+                                  gridspec_kw={"width_ratios": [1.0, 1.25]})
+    if lengths is None:
+        ax.text(0.5, 0.5, "the model names no link lengths L1..Ln:\nno forward kinematics",
+                ha="center", va="center", transform=ax.transAxes)
+        ax2.set_axis_off()
+        ax.set_axis_off()
+        return _save(fig, path)
+    pr = planar_fk(first["xr"][:, :n], lengths)
+    ax.plot(pr[:, 0], pr[:, 1], **{**REF_STYLE, "lw": 2.4, "color": "0.75", "ls": "-"})
+    for c, tr in trajs.items():
+        lab, col, lw, z = _style(c)
+        p = planar_fk(tr["x"][:, :n], lengths)
+        ax.plot(p[:, 0], p[:, 1], color=col, lw=lw, zorder=z, label=lab, ls=":" if c != "ts_pdc" else "-")
+        err = np.linalg.norm(p - planar_fk(tr["xr"][:, :n], lengths), axis=1)
+        ax2.semilogy(tr["t"], np.maximum(err, 1e-12), color=col, lw=0.8, zorder=z,
+                     label=f"{lab} (RMS {np.sqrt(np.mean(err ** 2)):.2e} m)")
+    # the arm at the start, to show the geometry
+    q0 = first["xr"][0, :n]
+    joints = np.vstack([[0.0, 0.0]] + [planar_fk(q0[None, :k + 1], lengths[:k + 1])[0] for k in range(n)])
+    ax.plot(joints[:, 0], joints[:, 1], "-o", color="0.4", lw=2, ms=4, zorder=0, label="arm at t = 0")
+    ax.plot([pr[0, 0]], [pr[0, 1]], "k>", ms=7, label="start of path")
+    ax.plot([0], [0], "ks", ms=6)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("end-effector path (shoulder at the origin)")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, lw=0.3)
+    ax2.set_xlabel("t [s]")
+    ax2.set_ylabel("|p − p_r| [m]")
+    ax2.set_title("Cartesian tracking error")
+    ax2.legend(loc="lower right", fontsize=8)
+    ax2.grid(True, which="both", lw=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def fig_joint(trajs: Mapping[str, Mapping], path, *, velocity: bool = False, title: str = "") -> Path:
+    """Seed Figs. 3–4 (angles) or 7–8 (velocities): one panel per joint, reference dashed."""
+    first = next(iter(trajs.values()))
+    n = first["u"].shape[1]
+    off = n if velocity else 0
+    unit = "rad/s" if velocity else "rad"
+    sym = r"\dot q" if velocity else "q"
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n + 0.6), sharex=True, constrained_layout=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        for c, tr in trajs.items():
+            lab, col, lw, z = _style(c)
+            ax.plot(tr["t"], tr["x"][:, off + j], color=col, lw=lw + 0.6 if c == "ts_pdc" else lw, zorder=z, label=lab)
+        ax.plot(first["t"], first["xr"][:, off + j], zorder=5, **REF_STYLE)
+        ax.set_ylabel(f"${sym}_{j + 1}$ [{unit}]")
+        ax.grid(True, lw=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8, ncol=len(trajs) + 1)
+    axes[-1, 0].set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def fig_errors(trajs: Mapping[str, Mapping], path, *, velocity: bool = False, title: str = "") -> Path:
+    """Seed Figs. 5–6 / 9–10: rows = joints, columns = controllers, each with its own scale and RMSE."""
+    first = next(iter(trajs.values()))
+    n = first["u"].shape[1]
+    off = n if velocity else 0
+    unit = "rad/s" if velocity else "rad"
+    sym = r"\dot q" if velocity else "q"
+    cs = list(trajs)
+    fig, axes = plt.subplots(n, len(cs), figsize=(4.2 * len(cs), 2.3 * n + 0.8), sharex=True,
+                             constrained_layout=True, squeeze=False)
+    for col_i, c in enumerate(cs):
+        tr = trajs[c]
+        lab, col, lw, _ = _style(c)
+        for j in range(n):
+            e = tr["x"][:, off + j] - tr["xr"][:, off + j]
+            ax = axes[j, col_i]
+            ax.plot(tr["t"], e, color=col, lw=0.7)
+            ax.axhline(0.0, color="k", lw=0.4)
+            ax.set_title(f"{lab}: RMSE {np.sqrt(np.mean(e ** 2)):.3e} {unit}", fontsize=9)
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+            ax.grid(True, lw=0.3)
+            if col_i == 0:
+                ax.set_ylabel(f"${sym}_{j + 1} - {sym}_{{r,{j + 1}}}$ [{unit}]")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def fig_torques(trajs: Mapping[str, Mapping], path, *, limits: Sequence[float | None] | None = None,
+                title: str = "") -> Path:
+    """Seed Fig. 11: applied torques per joint for every controller (after saturation)."""
+    first = next(iter(trajs.values()))
+    n = first["u"].shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n + 0.6), sharex=True, constrained_layout=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        for c, tr in trajs.items():
+            lab, col, lw, z = _style(c)
+            ax.plot(tr["t"], tr["u"][:, j], color=col, lw=lw, zorder=z,
+                    label=f"{lab} (max |u| {np.max(np.abs(tr['u'][:, j])):.2f} N m)")
+        lim = None if limits is None else limits[j]
+        ylab = f"$u_{j + 1}$ [N m]"
+        if lim is not None and math.isfinite(lim):
+            ylab += f"\n(limit ±{lim:g})"
+        ax.set_ylabel(ylab)
+        ax.grid(True, lw=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def fig_memberships(design: Mapping, traj: Mapping, path, *, title: str = "") -> Path:
+    """Per premise: w⁰(z), w¹(z) over [z_min, z_max] with the range the run visited, and w⁰(t), w¹(t)."""
+    prem = premise_functions(design)
+    p = len(prem)
+    fig, axes = plt.subplots(p, 2, figsize=(11, 1.9 * p + 0.8), constrained_layout=True, squeeze=False,
+                             gridspec_kw={"width_ratios": [1.0, 1.8]})
+    for r, (pd, fn) in enumerate(prem):
+        lo, hi = float(pd["min"]), float(pd["max"])
+        z = fn(traj["x"])
+        zz = np.linspace(lo, hi, 200)
+        w0 = (hi - zz) / (hi - lo)
+        ax = axes[r, 0]
+        ax.plot(zz, w0, color="tab:purple", label="$w^0$")
+        ax.plot(zz, 1 - w0, color="tab:red", label="$w^1$")
+        ax.axvspan(float(np.min(z)), float(np.max(z)), color="0.85", zorder=0, label="visited")
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel(f"{pd['name']} [{pd.get('matrix', '?')}]")
+        ax.set_title(_short(pd["expr"]), fontsize=8)
+        ax.grid(True, lw=0.3)
+        zt0 = np.clip((hi - z) / (hi - lo), 0.0, 1.0)
+        ax = axes[r, 1]
+        ax.plot(traj["t"], zt0, color="tab:purple", lw=0.9, label="$w^0(z(t))$")
+        ax.plot(traj["t"], 1 - zt0, color="tab:red", lw=0.9, label="$w^1(z(t))$")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(True, lw=0.3)
+        ax.set_title(f"along the run: z in [{np.min(z):.3g}, {np.max(z):.3g}] of [{lo:.3g}, {hi:.3g}]", fontsize=8)
+    axes[0, 0].legend(loc="center left", fontsize=7)
+    axes[0, 1].legend(loc="center right", fontsize=7)
+    axes[-1, 0].set_xlabel("premise value z")
+    axes[-1, 1].set_xlabel("t [s] (certified design's run)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _short(expr: str, limit: int = 60) -> str:
+    s = re.sub(r"\s+", " ", str(expr))
+    return s if len(s) <= limit else s[:limit - 1] + "…"
+
+
+def fig_eigenvalues(cont: np.ndarray, disc: np.ndarray, alpha: float, path, *, dt: float,
+                    radius: float | None = None, rho_max: float | None = None, title: str = "") -> Path:
+    """Left: eig E_k⁻¹(A_i − B F_ik) for all pairs with the −α line (symlog real axis);
+    right: the ZOH-sampled eigenvalues eig(Ad − Bd F_ik) in the unit disc."""
+    cont = np.asarray(cont).ravel()
+    disc = np.asarray(disc).ravel()
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
+    ax.plot(cont.real, cont.imag, "x", color="tab:blue", ms=5, label=f"vertex eigenvalues ({cont.size})")
+    ax.axvline(-alpha, color="tab:red", lw=1.2, label=f"Re s = −α = {-alpha:g}")
+    ax.axvline(0.0, color="k", lw=0.6)
+    ax.axvspan(-alpha, max(1.0, 0.05 * np.max(np.abs(cont.real))), color="tab:red", alpha=0.08)
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlabel("Re s [1/s]  (symlog: linear in [−1, 1])")
+    ax.set_ylabel("Im s [rad/s]")
+    ax.set_title(f"continuous time: slowest Re s = {np.max(cont.real):.4g} (certified decay rate α = {alpha:g})",
+                 fontsize=9)
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+
+    th = np.linspace(0, 2 * np.pi, 400)
+    ax2.plot(np.cos(th), np.sin(th), "k", lw=0.8, label="unit circle")
+    if radius is not None:
+        ax2.plot(radius * np.cos(th), radius * np.sin(th), color="tab:gray", ls="--", lw=0.8,
+                 label=f"design shaping radius {radius:g}")
+    if rho_max is not None:
+        ax2.plot(rho_max * np.cos(th), rho_max * np.sin(th), color="tab:red", ls=":", lw=0.8,
+                 label=f"check limit ρ_max = {rho_max:g}")
+    ax2.plot(disc.real, disc.imag, "x", color="tab:blue", ms=5, label="sampled vertex eigenvalues")
+    ax2.set_aspect("equal")
+    ax2.set_xlim(-1.1, 1.1)
+    ax2.set_ylim(-1.1, 1.1)
+    ax2.set_xlabel("Re z")
+    ax2.set_ylabel("Im z")
+    ax2.set_title(f"ZOH at dt = {dt * 1e3:g} ms: largest |z| = {np.max(np.abs(disc)):.4f}", fontsize=9)
+    ax2.grid(True, lw=0.3)
+    ax2.legend(loc="lower left", fontsize=8)
+    # inset: the cluster near z = 1 (the slow modes)
+    ins = ax2.inset_axes([0.58, 0.58, 0.4, 0.4])
+    ins.plot(np.cos(th), np.sin(th), "k", lw=0.8)
+    if radius is not None:
+        ins.plot(radius * np.cos(th), radius * np.sin(th), color="tab:gray", ls="--", lw=0.8)
+    ins.plot(disc.real, disc.imag, "x", color="tab:blue", ms=4)
+    near = disc[np.abs(disc - 1) < 0.5]
+    if near.size:
+        span = max(0.02, float(np.max(np.abs(near - 1))) * 1.3)
+        ins.set_xlim(1 - span, 1 + 0.2 * span)
+        ins.set_ylim(-0.6 * span, 0.6 * span)
+    ins.set_title("near z = 1", fontsize=7)
+    ins.tick_params(labelsize=6)
+    ins.grid(True, lw=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def make_all(design: Mapping, trajs: Mapping[str, Mapping], out_dir, *, eig: Mapping, scenario: Mapping) -> dict:
+    """Write every figure of :data:`FIGURES` into ``out_dir``; returns ``{key: file name}``."""
+    out_dir = Path(out_dir)
+    name = design["name"]
+    sub = f"{name}: {scenario['duration']:g} s at dt = {scenario['dt'] * 1e3:g} ms"
+    fig_path(trajs, link_lengths(design), out_dir / FIGURES["path"], title=sub)
+    fig_joint(trajs, out_dir / FIGURES["joint_angles"], title=sub)
+    fig_errors(trajs, out_dir / FIGURES["angle_errors"], title=sub)
+    fig_joint(trajs, out_dir / FIGURES["joint_velocities"], velocity=True, title=sub)
+    fig_errors(trajs, out_dir / FIGURES["velocity_errors"], velocity=True, title=sub)
+    fig_torques(trajs, out_dir / FIGURES["torques"], limits=scenario.get("torque_limit"), title=sub)
+    main = trajs.get("ts_pdc") or next(iter(trajs.values()))
+    fig_memberships(design, main, out_dir / FIGURES["memberships"], title=f"{name}: premises and memberships")
+    fig_eigenvalues(eig["continuous"], eig["sampled"], float(design["alpha"]), out_dir / FIGURES["eigenvalues"],
+                    dt=float(eig["dt"]), radius=eig.get("radius"), rho_max=eig.get("rho_max"),
+                    title=f"{name}: closed-loop eigenvalues of the {eig['pairs']} vertex pairs (i, k)")
+    return dict(FIGURES)
