@@ -158,6 +158,11 @@ def fig_path(trajs: Mapping[str, Mapping], lengths: Sequence[float] | None, path
     ax.set_title("end-effector path (shoulder at the origin)")
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, lw=0.3)
+    med = [float(np.median(np.linalg.norm(planar_fk(tr["x"][:, :n], lengths) - planar_fk(tr["xr"][:, :n], lengths),
+                                          axis=1))) for tr in trajs.values()]
+    pos = [m for m in med if m > 0]
+    if pos:
+        ax2.set_ylim(bottom=10 ** (math.floor(math.log10(min(pos))) - 2))
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("|p − p_r| [m]")
     ax2.set_title("Cartesian tracking error")
@@ -184,7 +189,7 @@ def fig_joint(trajs: Mapping[str, Mapping], path, *, velocity: bool = False, tit
         ax.plot(first["t"], first["xr"][:, off + j], zorder=5, **REF_STYLE)
         ax.set_ylabel(f"${sym}_{j + 1}$ [{unit}]")
         ax.grid(True, lw=0.3)
-    axes[0, 0].legend(loc="best", fontsize=8, ncol=len(trajs) + 1)
+    axes[0, 0].legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, ncol=len(trajs) + 1, frameon=False)
     axes[-1, 0].set_xlabel("t [s]")
     if title:
         fig.suptitle(title)
@@ -210,6 +215,14 @@ def fig_errors(trajs: Mapping[str, Mapping], path, *, velocity: bool = False, ti
             ax.plot(tr["t"], e, color=col, lw=0.7)
             ax.axhline(0.0, color="k", lw=0.4)
             ax.set_title(f"{lab}: RMSE {np.sqrt(np.mean(e ** 2)):.3e} {unit}", fontsize=9)
+            # a short initial transient (the first ZOH steps) would squash the rest: clip it, say so
+            body = np.abs(e[len(e) // 50:]) if len(e) >= 100 else np.abs(e)
+            top = 1.15 * float(np.max(body)) if body.size else 0.0
+            peak = float(np.max(np.abs(e)))
+            if top > 0 and peak > 1.5 * top:
+                ax.set_ylim(-top, top)
+                ax.text(0.99, 0.03, f"initial transient clipped (peak {peak:.2e})", transform=ax.transAxes,
+                        ha="right", va="bottom", fontsize=7, color="0.3")
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
             ax.grid(True, lw=0.3)
             if col_i == 0:
@@ -223,23 +236,42 @@ def fig_errors(trajs: Mapping[str, Mapping], path, *, velocity: bool = False, ti
 
 def fig_torques(trajs: Mapping[str, Mapping], path, *, limits: Sequence[float | None] | None = None,
                 title: str = "") -> Path:
-    """Seed Fig. 11: applied torques per joint for every controller (after saturation)."""
+    """Seed Fig. 11: applied torques per joint for every controller (after saturation); below, each
+    baseline's torque minus the certified design's (the feedforward is common, so the curves above
+    coincide at plotting scale)."""
     first = next(iter(trajs.values()))
     n = first["u"].shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n + 0.6), sharex=True, constrained_layout=True, squeeze=False)
+    ref = trajs.get("ts_pdc")
+    rows = n + (n if ref is not None and len(trajs) > 1 else 0)
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 0.8), sharex=True, constrained_layout=True,
+                             squeeze=False)
     for j in range(n):
         ax = axes[j, 0]
         for c, tr in trajs.items():
             lab, col, lw, z = _style(c)
             ax.plot(tr["t"], tr["u"][:, j], color=col, lw=lw, zorder=z,
-                    label=f"{lab} (max |u| {np.max(np.abs(tr['u'][:, j])):.2f} N m)")
+                    label=f"{lab} (max |u{j + 1}| {np.max(np.abs(tr['u'][:, j])):.2f} N m)")
         lim = None if limits is None else limits[j]
         ylab = f"$u_{j + 1}$ [N m]"
         if lim is not None and math.isfinite(lim):
             ylab += f"\n(limit ±{lim:g})"
         ax.set_ylabel(ylab)
         ax.grid(True, lw=0.3)
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, ncol=len(trajs), frameon=False)
+    if rows > n:
+        for j in range(n):
+            ax = axes[n + j, 0]
+            for c, tr in trajs.items():
+                if c == "ts_pdc":
+                    continue
+                lab, col, lw, z = _style(c)
+                m = min(len(tr["u"]), len(ref["u"]))
+                ax.plot(tr["t"][:m], tr["u"][:m, j] - ref["u"][:m, j], color=col, lw=0.8, label=lab)
+            ax.axhline(0.0, color="k", lw=0.4)
+            ax.set_ylabel(f"$u_{j + 1}$ − certified's\n[N m]")
+            ax.grid(True, lw=0.3)
+            if j == 0:
+                ax.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
     if title:
         fig.suptitle(title)
@@ -297,14 +329,16 @@ def fig_eigenvalues(cont: np.ndarray, disc: np.ndarray, alpha: float, path, *, d
     ax.plot(cont.real, cont.imag, "x", color="tab:blue", ms=5, label=f"vertex eigenvalues ({cont.size})")
     ax.axvline(-alpha, color="tab:red", lw=1.2, label=f"Re s = −α = {-alpha:g}")
     ax.axvline(0.0, color="k", lw=0.6)
-    ax.axvspan(-alpha, max(1.0, 0.05 * np.max(np.abs(cont.real))), color="tab:red", alpha=0.08)
+    right = max(2.0, 2.0 * float(np.max(cont.real)))
+    ax.axvspan(-alpha, right, color="tab:red", alpha=0.08, label="decay slower than α")
     ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlim(min(-10.0, 2.0 * float(np.min(cont.real))), right)
     ax.set_xlabel("Re s [1/s]  (symlog: linear in [−1, 1])")
     ax.set_ylabel("Im s [rad/s]")
     ax.set_title(f"continuous time: slowest Re s = {np.max(cont.real):.4g} (certified decay rate α = {alpha:g})",
                  fontsize=9)
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="center right", fontsize=8)
 
     th = np.linspace(0, 2 * np.pi, 400)
     ax2.plot(np.cos(th), np.sin(th), "k", lw=0.8, label="unit circle")
@@ -322,9 +356,9 @@ def fig_eigenvalues(cont: np.ndarray, disc: np.ndarray, alpha: float, path, *, d
     ax2.set_ylabel("Im z")
     ax2.set_title(f"ZOH at dt = {dt * 1e3:g} ms: largest |z| = {np.max(np.abs(disc)):.4f}", fontsize=9)
     ax2.grid(True, lw=0.3)
-    ax2.legend(loc="lower left", fontsize=8)
+    ax2.legend(loc="upper left", fontsize=8)
     # inset: the cluster near z = 1 (the slow modes)
-    ins = ax2.inset_axes([0.58, 0.58, 0.4, 0.4])
+    ins = ax2.inset_axes([0.58, 0.04, 0.4, 0.4])
     ins.plot(np.cos(th), np.sin(th), "k", lw=0.8)
     if radius is not None:
         ins.plot(radius * np.cos(th), radius * np.sin(th), color="tab:gray", ls="--", lw=0.8)
@@ -334,7 +368,7 @@ def fig_eigenvalues(cont: np.ndarray, disc: np.ndarray, alpha: float, path, *, d
         span = max(0.02, float(np.max(np.abs(near - 1))) * 1.3)
         ins.set_xlim(1 - span, 1 + 0.2 * span)
         ins.set_ylim(-0.6 * span, 0.6 * span)
-    ins.set_title("near z = 1", fontsize=7)
+    ins.text(0.03, 0.95, "near z = 1", transform=ins.transAxes, fontsize=7, va="top")
     ins.tick_params(labelsize=6)
     ins.grid(True, lw=0.3)
     if title:
