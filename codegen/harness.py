@@ -44,13 +44,13 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from modelgen import cli
 from modelgen.cli import run, say
 from modelgen.errors import CodegenError, ModelError
 from modelgen.fileio import dumps_json, staged_files
@@ -92,33 +92,14 @@ def load_design(path: str | os.PathLike) -> dict:
 
 
 def parse_overrides(items: Sequence[str]) -> dict:
-    """``KEY=VALUE`` strings (TOML values, dotted keys allowed) -> a nested dict of [scenario] keys."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ModelError(f"expected KEY=VALUE, got {item!r}", where="command line: --set")
-        try:
-            table = tomllib.loads(f"{key} = {value}")
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelError(f"not a TOML value: {value!r} ({exc})", where=f"command line: [scenario].{key}") from None
-        _merge(out, table)
-    return out
-
-
-def _merge(dst: dict, src: Mapping) -> None:
-    for k, v in src.items():
-        if isinstance(v, Mapping) and isinstance(dst.get(k), Mapping):
-            _merge(dst[k], v)
-        else:
-            dst[k] = dict(v) if isinstance(v, Mapping) else v
+    """``--set KEY=VALUE`` strings (TOML values, dotted keys allowed) -> a nested dict of [scenario] keys."""
+    return cli.parse_overrides(items, "[scenario]")
 
 
 def scenario_with(design: Mapping, overrides: Mapping | None) -> Scenario:
     """:func:`scenario_of` with dotted overrides merged into the design's table first."""
     raw = json.loads(json.dumps(design.get("scenario") or {}))
-    _merge(raw, overrides or {})
+    cli.merge(raw, overrides or {})
     return scenario_of({**design, "scenario": raw})
 
 

@@ -13,25 +13,11 @@ import argparse
 import json
 import sys
 import time
-import tomllib
 from pathlib import Path
 
+from modelgen.cli import parse_overrides
 from modelgen.errors import ModelError, ToolchainError
 from modelgen.fileio import atomic_write_json
-
-
-def _parse_set(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ModelError(f"expected KEY=VALUE, got {item!r}", where="--set")
-        try:
-            out[key] = tomllib.loads(f"v = {text}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key] = text  # a bare word such as as_printed
-    return out
 
 
 def summary(d: dict) -> str:
@@ -71,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         if not isinstance(model, dict):
             raise ModelError("not a JSON object", where=str(path))
         from .synthesis import design  # imports cvxpy: after the cheap checks
-        d = design(model, _parse_set(args.set))
+        d = design(model, parse_overrides(args.set, "[design]"))
         dest = atomic_write_json(Path(args.out) / "design.json", d)
         print(summary(d))
         print(f"  wrote {dest} ({time.perf_counter() - t0:.2f} s in total)")

@@ -1,10 +1,12 @@
 """Shared command-line plumbing: errors become a message on stderr and the exit code of DESIGN.md."""
 from __future__ import annotations
 
+import json
 import sys
-from typing import Callable, Sequence
+import tomllib
+from typing import Any, Callable, Mapping, Sequence
 
-from .errors import ToolchainError
+from .errors import ModelError, ToolchainError
 
 
 def run(main: Callable[[Sequence[str]], int], argv: Sequence[str] | None = None) -> int:
@@ -19,3 +21,37 @@ def run(main: Callable[[Sequence[str]], int], argv: Sequence[str] | None = None)
 def say(line: str) -> None:
     """Progress output (flushed, so that long stages show where they are)."""
     print(line, flush=True)
+
+
+def merge(dst: dict, src: Mapping) -> dict:
+    """Merge nested table ``src`` into ``dst`` in place (sub-tables merge, other values replace)."""
+    for key, value in src.items():
+        if isinstance(value, Mapping) and isinstance(dst.get(key), Mapping):
+            merge(dst[key], value)
+        else:
+            dst[key] = dict(value) if isinstance(value, Mapping) else value
+    return dst
+
+
+def parse_overrides(items: Sequence[str], section: str) -> dict:
+    """``--set KEY=VALUE`` strings → a nested dict of overrides for the model file's ``section``.
+
+    VALUE is TOML (``2``, ``[0.1, 0, 0, 0]``, ``{kp = 1000, kd = 30}``); a bare word such as
+    ``as_printed`` is taken as a string. Dotted keys (``mismatch.m2=1.5``) reach into sub-tables.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ModelError(f"expected KEY=VALUE, got {item!r}", where="command line: --set")
+        try:
+            table = tomllib.loads(f"{key} = {value}")
+        except tomllib.TOMLDecodeError:
+            try:
+                table = tomllib.loads(f"{key} = {json.dumps(value.strip())}")
+            except tomllib.TOMLDecodeError as exc:
+                raise ModelError(f"not a TOML key and value: {item!r} ({exc})",
+                                 where=f"command line: {section}.{key}") from None
+        merge(out, table)
+    return out
