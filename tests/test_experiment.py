@@ -1,0 +1,245 @@
+"""The experiment stage (codegen/experiment.py, codegen/figures.py): the seed's scenario at a short
+duration, the H∞ check, the figures, the Monte Carlo's determinism and the command line.
+
+Everything is built fresh in a temporary folder through the stages' command lines (modelgen → lmi →
+codegen), like tests/test_harness.py; ``HARNESS_TEST_DESIGN=path/to/design.json`` tests another design.
+Runs are 2 s at the model's dt; the Monte Carlo has 4 runs.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen import experiment as X
+from codegen.figures import FIGURES, planar_fk
+from codegen.harness import compile_harness, scenario_with
+
+MODEL = "models/two_link.toml"
+DURATION = 2.0
+SET = [f"duration={DURATION}"]
+
+
+def _cli(*args, cwd=None):
+    env = {**os.environ, "PYTHONPATH": str(Path.cwd()), "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """(design dict, design.json path, generated C folder, harness binary)."""
+    tmp = tmp_path_factory.mktemp("experiment")
+    given = os.environ.get("HARNESS_TEST_DESIGN")
+    if given:
+        design_path = Path(given)
+    else:
+        r = _cli("-m", "modelgen", "build", MODEL, "--out", str(tmp / "build"))
+        assert r.returncode == 0, r.stderr
+        r = _cli("-m", "lmi", str(tmp / "build" / "model.json"), "--out", str(tmp / "build"))
+        assert r.returncode == 0, r.stdout + r.stderr
+        design_path = tmp / "build" / "design.json"
+    gen = tmp / "generated"
+    r = _cli("-m", "codegen", str(design_path), "--out", str(gen))
+    assert r.returncode == 0, r.stdout + r.stderr
+    design = json.loads(design_path.read_text())
+    binary = compile_harness(design["name"], gen, tmp / "bin" / "harness")
+    return design, design_path, gen, binary
+
+
+@pytest.fixture(scope="module")
+def result(built, tmp_path_factory):
+    """The whole experiment, 2 s runs, 4 Monte Carlo runs, through the CLI (2 workers)."""
+    _, design_path, gen, _ = built
+    out = tmp_path_factory.mktemp("exp_out")
+    r = _cli("-m", "codegen.experiment", str(design_path), "--out", str(out), "--generated", str(gen),
+             "--set", SET[0], "--runs", "4", "--seed", "7", "--workers", "2")
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out, json.loads((out / "experiment.json").read_text()), r.stdout
+
+
+# ----------------------------------------------------------------------------------------------
+# the scenario and the H-infinity check
+
+
+def test_scenario_tracking_bound_from_the_certificate(built, result):
+    """With zero initial error the certificate gives ‖e‖₂ ≤ ζ ‖w‖₂ over any horizon, i.e. for the
+    RMS values over the run: sqrt(Σ_j rmse_q,j² + rmse_dq,j²) ≤ ζ · rms|w|. The bound scales with the
+    run's own disturbance; the scenario's initial error must be zero for it to apply."""
+    design = built[0]
+    _, exp, _ = result
+    scn = scenario_with(design, {"duration": DURATION})
+    assert not any(scn.initial_error), "the shipped scenario starts on the reference"
+    ts = exp["tab1"]["controllers"]["ts_pdc"]
+    assert not ts["diverged"]
+    e_rms = math.sqrt(sum(v * v for v in ts["rmse_q"] + ts["rmse_dq"]))
+    w = scn.disturbance()
+    w_rms = math.sqrt(float(np.mean(np.sum(w ** 2, axis=1))))
+    assert e_rms <= float(design["zeta"]) * w_rms
+    assert ts["domain_exits"] == 0 and ts["saturated_steps"] == 0
+    assert exp["scenario"]["duration"] == DURATION
+
+
+def test_certified_design_not_worse_than_the_better_baseline(result):
+    """The design's claim under identical conditions (same run, same disturbance and limits)."""
+    _, exp, _ = result
+    t1 = exp["tab1"]
+    q = np.array(t1["controllers"]["ts_pdc"]["rmse_q"])
+    better = t1["better_baseline"]
+    assert better in X.BASELINES
+    assert np.all(q <= np.array(t1["controllers"][better]["rmse_q"]))
+    assert all(r <= 1.0 for r in t1["vs_better_baseline"])
+
+
+def test_measured_hinf_ratio_below_zeta(built, result):
+    design = built[0]
+    _, exp, _ = result
+    h = exp["hinf"]
+    zeta = float(design["zeta"])
+    assert h["zeta"] == zeta
+    groups = {r["group"] for r in h["cases"]}
+    assert {"scenario", "sinusoid", "peak", "step", "noise", "sampling"} <= groups
+    for r in h["cases"]:
+        t = r["controllers"]["ts_pdc"]
+        assert t["w_l2"] > 0, r["key"]
+        assert not t["diverged"], r["key"]
+        assert 0 < t["ratio"] <= zeta, (r["key"], t["ratio"], zeta)
+    assert h["holds"] and h["largest_ratio"] <= zeta
+    # the worst-direction sinusoid at the frozen path peak comes close to that frozen gain (a sanity
+    # check of the measurement: it is the largest ratio of the sweep within a factor 2)
+    peak = max(r["controllers"]["ts_pdc"]["ratio"] for r in h["cases"] if r["group"] == "peak")
+    assert peak >= 0.5 * h["frozen_path"]["peak_gain_sampled"]
+    # every frozen vertex loop in continuous time is below zeta (the LMI holds at every vertex)
+    assert h["frozen_vertex"]["peak_gain_continuous"] < zeta
+
+
+def test_norms_match_a_recorded_trajectory(built, tmp_path):
+    """‖e‖₂ from the report's RMSEs equals dt·Σ|x − x_r|² of the CSV; ‖w‖₂ is dt·Σ|w_k|²."""
+    from codegen.harness import read_trajectory, run_harness
+
+    design, _, gen, binary = built
+    over = {"duration": 1.0, "initial_error": 0.0, "noise_amplitude": 0.3, "noise_seed": 5}
+    scn = scenario_with(design, over)
+    run_harness(design, scn, out_dir=tmp_path / "csv", gen_dir=gen, binary=binary, csv=True, controllers=["ts_pdc"])
+    tr = read_trajectory(tmp_path / "csv" / "trajectory_ts_pdc.csv")
+    e_l2 = math.sqrt(scn.dt * float(np.sum((tr["x"] - tr["xr"]) ** 2)))
+    X._init(design, str(gen), str(binary), over, True)
+    res = X._run_case(X.Case("k", "k", {}, "g"))
+    t = res["controllers"]["ts_pdc"]
+    assert t["p_l2"] == pytest.approx(e_l2, rel=1e-9)
+    assert t["w_l2"] == pytest.approx(math.sqrt(scn.dt * float(np.sum(scn.disturbance() ** 2))), rel=1e-12)
+
+
+def test_memberships_sum_to_one_and_fk(built):
+    design = built[0]
+    rng = np.random.default_rng(0)
+    Xs = rng.uniform(-1, 1, size=(50, 2 * int(design["n"])))
+    h, v = X.memberships_at(design, Xs)
+    assert h.shape[1] == design["rules"]["A"] and v.shape[1] == design["rules"]["E"]
+    assert np.allclose(h.sum(axis=1), 1.0) and np.allclose(v.sum(axis=1), 1.0)
+    assert np.all(h >= 0) and np.all(v >= 0)
+    # the arm hangs down at q = 0; q1 = pi/2 points it along +x
+    assert np.allclose(planar_fk([[0.0, 0.0]], [0.5, 0.5]), [[0.0, -1.0]])
+    assert np.allclose(planar_fk([[math.pi / 2, 0.0]], [0.5, 0.5]), [[1.0, 0.0]])
+    assert np.allclose(planar_fk([[0.0, math.pi / 2, 0.0]], [1.0, 1.0, 1.0]), [[2.0, -1.0]])
+
+
+# ----------------------------------------------------------------------------------------------
+# outputs
+
+
+def test_figures_are_real_images(result):
+    import matplotlib.image as mpimg
+
+    out, exp, _ = result
+    assert exp["figures"] == FIGURES
+    for key, fname in FIGURES.items():
+        p = out / fname
+        assert p.is_file(), fname
+        data = p.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", fname
+        assert len(data) > 8_000, (fname, len(data))
+        img = mpimg.imread(p)
+        assert img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 500, (fname, img.shape)
+        colours = np.unique(img[..., :3].reshape(-1, 3), axis=0)
+        assert len(colours) > 20, (fname, len(colours))  # axes, lines in several colours, text
+
+
+def test_report_md_links_every_figure_and_table(result):
+    out, exp, stdout = result
+    text = (out / "REPORT.md").read_text()
+    for fname in FIGURES.values():
+        assert f"]({fname})" in text
+    for heading in ("## Tab. 1", "## H∞ check", "## Robustness", "## Monte Carlo", "## Design summary"):
+        assert heading in text
+    assert "4.6657e-04" in text and "seed paper" in text  # the literature column, labelled as such
+    assert "Target met" in text or "Target missed" in text
+    # the robustness table has every factor of both groups, each with all three controllers
+    rob = exp["robustness"]["cases"]
+    assert len(rob) == 1 + len(X.ROBUST_FACTORS) * len(exp["robustness"]["groups"])
+    assert {r["overrides"].get("mismatch", {}).get("m2") for r in rob} >= set(X.ROBUST_FACTORS)
+    assert all(set(r["controllers"]) == {"ts_pdc", "pd", "computed_torque"} for r in rob)
+    assert "Monte Carlo" in stdout and "wrote" in stdout
+    # no harness-stage outputs are written by the experiment
+    assert not (out / "report.json").exists() and not list(out.glob("trajectory_*.csv"))
+
+
+def test_monte_carlo_is_deterministic_for_a_seed(built):
+    design, _, gen, binary = built
+    base = {"duration": 1.0}
+    a = X.monte_carlo_cases(design, 4, seed=11)
+    b = X.monte_carlo_cases(design, 4, seed=11)
+    c = X.monte_carlo_cases(design, 4, seed=12)
+    assert [x.overrides for x in a] == [x.overrides for x in b]
+    assert [x.overrides for x in a] != [x.overrides for x in c]
+    for case in a:
+        m = case.overrides["mismatch"]
+        assert set(m) == set(X.mc_params(design)) and {"m2", "fv1", "fv2"} <= set(m)
+        assert all(1 - X.MC_SPREAD <= f <= 1 + X.MC_SPREAD for f in m.values())
+    r2 = X.run_cases(design, a, gen_dir=gen, binary=binary, base=base, workers=2)
+    r1 = X.run_cases(design, b, gen_dir=gen, binary=binary, base=base, workers=1)
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
+    assert strip(r1) == strip(r2)  # bit-identical, whatever the pool
+    s = X.summarize_mc(r1, ["ts_pdc", "pd", "computed_torque"])
+    assert s["ts_pdc"]["runs"] == 4
+    assert s["ts_pdc"]["worst_rmse_q_norm"] >= s["ts_pdc"]["median_rmse_q_norm"] > 0
+
+
+def test_cli_monte_carlo_summary_is_reproducible(result):
+    _, exp, _ = result
+    mc = exp["monte_carlo"]
+    assert mc["runs"] == 4 and mc["seed"] == 7 and len(mc["cases"]) == 4
+    again = X.monte_carlo_cases({"n": 2, "dynamics": {"params": list(exp["plant_params"])}}, 4, 7)
+    assert [c.overrides for c in again] == [r["overrides"] for r in mc["cases"]]
+
+
+# ----------------------------------------------------------------------------------------------
+# the command line
+
+
+@pytest.mark.parametrize("args", [
+    ["--runs", "-1"],
+    ["--workers", "0"],
+    ["--seed", "-3"],
+    ["--set", "bogus=1"],
+    ["--set", "duration=0"],
+    ["--set", "mismatch.nope=1.1"],
+    ["--no-such-option"],
+])
+def test_bad_options_exit_2_and_write_nothing(built, tmp_path, args):
+    _, design_path, gen, _ = built
+    out = tmp_path / "out"
+    r = _cli("-m", "codegen.experiment", str(design_path), "--out", str(out), "--generated", str(gen), *args)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.startswith("error:")
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_missing_design_exits_2(tmp_path):
+    r = _cli("-m", "codegen.experiment", str(tmp_path / "nope" / "design.json"))
+    assert r.returncode == 2 and "error:" in r.stderr
