@@ -49,6 +49,7 @@ Options
 --runs N         Monte Carlo runs (default 200; 0 skips the stage)
 --seed S         seed of the Monte Carlo draws (default 0)
 --workers W      processes running the harness (default 2)
+--docs DIR       also write DIR/<name>_REPORT.md and DIR/<name>_path.png (the committed example, docs/)
 
 Exit codes: 0 success; 2 bad design.json or option (nothing written); 4 the C does not compile or
 the harness fails (nothing written).
@@ -443,15 +444,17 @@ def hinf_cases(design: Mapping, scn, va: Mapping, pa: Mapping | None = None) -> 
 
 
 def _wdesc(scn) -> str:
+    """``w = [0.5 sin(2 t), 0.5 cos(3 t)] N m`` for a Scenario or its ``to_json()`` dict."""
+    get = (lambda k: scn[k]) if isinstance(scn, Mapping) else (lambda k: getattr(scn, k))  # noqa: E731
     parts = []
-    for j in range(scn.n):
-        a, om, ph = scn.disturbance_amplitude[j], scn.disturbance_frequency[j], scn.disturbance_phase[j]
+    for a, om, ph in zip(get("disturbance_amplitude"), get("disturbance_frequency"), get("disturbance_phase")):
         fn = "cos" if abs(ph - math.pi / 2) < 1e-12 else "sin"
-        sh = "" if fn == "cos" or ph == 0 else f" + {ph:.3g}"
+        sh = "" if fn == "cos" or ph == 0 else f" + {ph:.4g}"
         parts.append(f"{a:g} {fn}({om:g} t{sh})")
     s = "w = [" + ", ".join(parts) + "] N m"
-    if any(scn.noise_amplitude):
-        s += f" + noise {list(scn.noise_amplitude)}"
+    if any(get("noise_amplitude")):
+        s += (f" + band-limited noise |w_j| <= {list(get('noise_amplitude'))} N m up to "
+              f"{get('noise_bandwidth'):g} Hz (seed {get('noise_seed')})")
     return s
 
 
@@ -593,7 +596,7 @@ def _entries(report: Mapping) -> dict:
 
 def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None, gen_dir: str | Path | None = None,
                    overrides: Mapping | None = None, runs: int = 200, seed: int = 0, workers: int = 2,
-                   set_args: Sequence[str] = ()) -> dict:
+                   set_args: Sequence[str] = (), docs_dir: str | Path | None = None) -> dict:
     """Every stage of the module docstring; writes REPORT.md, the figures and experiment.json."""
     from . import figures
 
@@ -713,7 +716,29 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
             (stage / "experiment.json").write_text(dumps_json(_jsonable(exp)), encoding="utf-8")
             (stage / "REPORT.md").write_text(render_report(design, exp), encoding="utf-8")
     say(f"  wrote {out_dir}/REPORT.md, experiment.json, {len(figs)} figures  ({timings['total']:.1f} s in all)")
+    if docs_dir is not None:
+        written = export_docs(out_dir, docs_dir, name)
+        say(f"  wrote {', '.join(str(p) for p in written)}")
     return exp
+
+
+def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Path]:
+    """The committed example: ``<docs>/<name>_REPORT.md`` and ``<docs>/<name>_path.png`` (the headline
+    figure). The other figures stay in ``build/<name>/``; their links in the copy say so."""
+    from .figures import FIGURES
+
+    out_dir, docs_dir = Path(out_dir), Path(docs_dir)
+    text = (out_dir / "REPORT.md").read_text(encoding="utf-8")
+    head = FIGURES["path"]
+    for key, fname in FIGURES.items():
+        if fname == head:
+            text = text.replace(f"]({fname})", f"]({name}_{fname})")
+        else:
+            text = text.replace(f"![{key}]({fname})", f"*(`build/{name}/{fname}` after `make pipeline`)*")
+    with staged_files(docs_dir) as stage:
+        (stage / f"{name}_REPORT.md").write_text(text, encoding="utf-8")
+        shutil.copyfile(out_dir / head, stage / f"{name}_{head}")
+    return [docs_dir / f"{name}_REPORT.md", docs_dir / f"{name}_{head}"]
 
 
 def _compare_report(path: Path, report: Mapping) -> str:
@@ -761,7 +786,7 @@ def _e(v, d=3) -> str:
 
 
 def _row(cells) -> str:
-    return "| " + " | ".join(str(c) for c in cells) + " |"
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
 
 
 def _label(c: str) -> str:
@@ -890,9 +915,10 @@ def render_report(design: Mapping, exp: Mapping) -> str:
                  "a lightly damped mode that exists only because the controller is sampled (the continuous-time "
                  f"vertex gains stay below {fv['peak_gain_continuous']:.3g} < ζ). So the certified ζ does not carry over "
                  "to the sampled loop at every membership corner. That corner combines premise extremes the path "
-                 f"never visits: along the run the sampled frozen gain stays at {fp['peak_gain_sampled']:.3g} and the "
-                 "measured ratios, including the Nyquist-frequency and vertex-direction cases, stay below ζ. A "
-                 "smaller dt, or a sampled-data synthesis, would remove the caveat.")
+                 f"does not visit: along the run the sampled frozen gain is at most {fp['peak_gain_sampled']:.3g}, and "
+                 + ("the measured ratios, including the Nyquist-frequency and vertex-direction cases, stay below ζ. "
+                    if h["holds"] else "yet a measured ratio exceeds ζ (see the table). ")
+                 + "A smaller dt, or a synthesis for the sampled-data loop, is what would address it.")
     L.append("")
     # ---- robustness
     R = exp["robustness"]
@@ -960,15 +986,10 @@ def render_report(design: Mapping, exp: Mapping) -> str:
 
 def _scenario_text(sc: Mapping, exp: Mapping, n: int) -> str:
     mism = sc.get("mismatch") or {}
-    wdesc = ", ".join(
-        f"{a:g} sin({om:g} t + {ph:.4g})" for a, om, ph in
-        zip(sc["disturbance_amplitude"], sc["disturbance_frequency"], sc["disturbance_phase"]))
-    noise = "" if not any(sc["noise_amplitude"]) else \
-        f" + band-limited noise ≤ {sc['noise_amplitude']} N m up to {sc['noise_bandwidth']:g} Hz (seed {sc['noise_seed']})"
     return (f"**Scenario** (the model file's `[scenario]`{', with ' + ', '.join(exp['set']) if exp['set'] else ''}): "
             f"{sc['duration']:g} s at dt = {sc['dt'] * 1e3:g} ms (zero-order hold, {sc['substeps']} RK4 substep(s) "
             f"of the plant), initial error {sc['initial_error']}, torque limit ±{sc['torque_limit']} N m, "
-            f"disturbance w = [{wdesc}] N m{noise}, plant "
+            f"disturbance {_wdesc(sc)}, plant "
             + ("equal to the model" if not mism else f"mismatch {mism}") + ".")
 
 
@@ -1031,9 +1052,10 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--runs", type=int, default=200, help="Monte Carlo runs (0 = skip)")
     ap.add_argument("--seed", type=int, default=0, help="Monte Carlo seed")
     ap.add_argument("--workers", type=int, default=2, help="harness processes")
+    ap.add_argument("--docs", help="also copy REPORT.md and the path figure to DIR/<name>_REPORT.md, <name>_path.png")
     args = ap.parse_args(argv)
     run_experiment(args.design, out_dir=args.out, gen_dir=args.generated, overrides=parse_overrides(args.set),
-                   runs=args.runs, seed=args.seed, workers=args.workers, set_args=args.set)
+                   runs=args.runs, seed=args.seed, workers=args.workers, set_args=args.set, docs_dir=args.docs)
     return 0
 
 

@@ -58,7 +58,7 @@ def result(built, tmp_path_factory):
     _, design_path, gen, _ = built
     out = tmp_path_factory.mktemp("exp_out")
     r = _cli("-m", "codegen.experiment", str(design_path), "--out", str(out), "--generated", str(gen),
-             "--set", SET[0], "--runs", "4", "--seed", "7", "--workers", "2")
+             "--set", SET[0], "--runs", "4", "--seed", "7", "--workers", "2", "--docs", str(out / "docs"))
     assert r.returncode == 0, r.stdout + r.stderr
     return out, json.loads((out / "experiment.json").read_text()), r.stdout
 
@@ -187,6 +187,15 @@ def test_report_md_links_every_figure_and_table(result):
     assert "Monte Carlo" in stdout and "wrote" in stdout
     # no harness-stage outputs are written by the experiment
     assert not (out / "report.json").exists() and not list(out.glob("trajectory_*.csv"))
+
+
+def test_docs_copy(built, result):
+    out, _, _ = result
+    name = built[0]["name"]
+    md = (out / "docs" / f"{name}_REPORT.md").read_text()
+    png = out / "docs" / f"{name}_path.png"
+    assert png.read_bytes() == (out / "path.png").read_bytes()
+    assert f"]({name}_path.png)" in md and "](joint_angles.png)" not in md
 
 
 def test_monte_carlo_is_deterministic_for_a_seed(built):
