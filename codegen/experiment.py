@@ -78,7 +78,7 @@ from modelgen.cli import run, say
 from modelgen.errors import ModelError
 from modelgen.fileio import dumps_json, staged_files
 
-from .harness import (CONTROLLERS, compile_harness, load_design, nominal_params, parse_overrides,
+from .harness import (CONTROLLERS, compile_harness, load_design, parse_overrides,
                       read_trajectory, run_harness, scenario_with)
 
 SCHEMA = "tsfuzzy.experiment/1"
@@ -905,20 +905,32 @@ def render_report(design: Mapping, exp: Mapping) -> str:
              f"({'holds' if h['holds'] else 'EXCEEDED'}). Theorem 1 bounds the L2 gain of the "
              "continuous-time T-S loop inside the domain; the harness runs the controller sampled with a "
              "zero-order hold, integrates the plant with RK4 and measures the norms as sums over the samples, "
-             "so this table is evidence for the implemented loop, not a proof. ζ is an upper bound over all "
-             "disturbances and all membership histories at once, so a ratio well below it is expected; the "
-             "baselines have no certified bound (their ratios are for comparison).")
-    if fv["peak_gain_sampled"] > h["zeta"]:
+             "so this table is evidence for the implemented loop, not a proof. "
+             + ("ζ is an upper bound over all disturbances and all membership histories at once, so a ratio "
+                "below it, even well below, is expected. " if h["holds"] else
+                "A ratio above ζ means the sampled implementation does not have the certified continuous-time "
+                "L2 gain for that disturbance. ")
+             + "The baselines have no certified bound (their ratios are for comparison).")
+    if fv["peak_gain_sampled"] > h["zeta"] or fp["peak_gain_sampled"] > h["zeta"]:
         L.append("")
-        L.append(f"**Sampling caveat.** At the vertex pair {tuple(fv['peak_pair_sampled'])} the ZOH-sampled frozen "
-                 f"loop has a gain of {fv['peak_gain_sampled']:.3g} > ζ at {fv['peak_frequency_sampled']:.4g} rad/s: "
-                 "a lightly damped mode that exists only because the controller is sampled (the continuous-time "
-                 f"vertex gains stay below {fv['peak_gain_continuous']:.3g} < ζ). So the certified ζ does not carry over "
-                 "to the sampled loop at every membership corner. That corner combines premise extremes the path "
-                 f"does not visit: along the run the sampled frozen gain is at most {fp['peak_gain_sampled']:.3g}, and "
-                 + ("the measured ratios, including the Nyquist-frequency and vertex-direction cases, stay below ζ. "
-                    if h["holds"] else "yet a measured ratio exceeds ζ (see the table). ")
-                 + "A smaller dt, or a synthesis for the sampled-data loop, is what would address it.")
+        txt = ("**Sampling caveat.** The ZOH-sampled frozen loop has a gain above ζ "
+               f"(vertex pair {tuple(fv['peak_pair_sampled'])}: {fv['peak_gain_sampled']:.3g} at "
+               f"{fv['peak_frequency_sampled']:.4g} rad/s), from a lightly damped mode that exists only because "
+               "the controller is sampled (the continuous-time frozen gains stay at "
+               f"{max(fv['peak_gain_continuous'], fp['peak_gain_continuous']):.3g}"
+               f"{' < ζ' if max(fv['peak_gain_continuous'], fp['peak_gain_continuous']) < h['zeta'] else ''}). "
+               "So the certified ζ does not carry over to the sampled loop at every membership state. ")
+        if fp["peak_gain_sampled"] <= h["zeta"]:
+            txt += ("That corner combines premise extremes this run does not visit: along it the sampled frozen gain "
+                    f"is at most {fp['peak_gain_sampled']:.3g} ≤ ζ")
+        else:
+            txt += ("This run visits such states: along it the sampled frozen gain reaches "
+                    f"{fp['peak_gain_sampled']:.3g} at {fp['peak_frequency_sampled']:.4g} rad/s")
+        txt += (", and " + ("every measured ratio, including the Nyquist-frequency and vertex-direction cases, "
+                            "stays below ζ. " if h["holds"] else
+                            f"the largest measured ratio is {h['largest_ratio']:.3g} > ζ. ")
+                + "A smaller dt, or a synthesis for the sampled-data loop, is what would address it.")
+        L.append(txt)
     L.append("")
     # ---- robustness
     R = exp["robustness"]

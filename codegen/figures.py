@@ -82,13 +82,20 @@ def _save(fig, path: str | os.PathLike) -> Path:
 
 
 def link_lengths(design: Mapping) -> list[float] | None:
-    """``[L1, ..., Ln]`` from design.json's params, or None when the model does not name them."""
+    """``[L1, ..., Ln]`` from design.json's params (else ``[scenario.reference].link_lengths``), or None."""
     n = int(design["n"])
     params = design.get("params", {})
     try:
         return [float(params[f"L{i + 1}"]) for i in range(n)]
     except (KeyError, TypeError, ValueError):
-        return None
+        pass
+    ref = ((design.get("scenario") or {}).get("reference") or {}).get("link_lengths")
+    if isinstance(ref, (list, tuple)) and len(ref) == n:
+        try:
+            return [float(v) for v in ref]
+        except (TypeError, ValueError):
+            return None
+    return None
 
 
 def planar_fk(q: np.ndarray, lengths: Sequence[float]) -> np.ndarray:
@@ -131,12 +138,8 @@ def fig_path(trajs: Mapping[str, Mapping], lengths: Sequence[float] | None, path
     n = first["u"].shape[1]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True,
                                   gridspec_kw={"width_ratios": [1.0, 1.25]})
-    if lengths is None:
-        ax.text(0.5, 0.5, "the model names no link lengths L1..Ln:\nno forward kinematics",
-                ha="center", va="center", transform=ax.transAxes)
-        ax2.set_axis_off()
-        ax.set_axis_off()
-        return _save(fig, path)
+    if lengths is None or n < 2:
+        return _joint_space_path(fig, ax, ax2, trajs, path, title)
     pr = planar_fk(first["xr"][:, :n], lengths)
     ax.plot(pr[:, 0], pr[:, 1], **{**REF_STYLE, "lw": 2.4, "color": "0.75", "ls": "-"})
     for c, tr in trajs.items():
@@ -166,6 +169,37 @@ def fig_path(trajs: Mapping[str, Mapping], lengths: Sequence[float] | None, path
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("|p − p_r| [m]")
     ax2.set_title("Cartesian tracking error")
+    ax2.legend(loc="lower right", fontsize=8)
+    ax2.grid(True, which="both", lw=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _joint_space_path(fig, ax, ax2, trajs, path, title):
+    """Fallback of :func:`fig_path` without link lengths: the path in (q1, q2) and |q − q_r|."""
+    first = next(iter(trajs.values()))
+    n = first["u"].shape[1]
+    j2 = 1 if n > 1 else 0
+    ax.plot(first["xr"][:, 0], first["xr"][:, j2], lw=2.4, color="0.75", label="reference")
+    for c, tr in trajs.items():
+        lab, col, lw, z = _style(c)
+        ax.plot(tr["x"][:, 0], tr["x"][:, j2], color=col, lw=lw, zorder=z, label=lab, ls=":" if c != "ts_pdc" else "-")
+        err = np.linalg.norm(tr["x"][:, :n] - tr["xr"][:, :n], axis=1)
+        ax2.semilogy(tr["t"], np.maximum(err, 1e-12), color=col, lw=0.8, zorder=z,
+                     label=f"{lab} (RMS {np.sqrt(np.mean(err ** 2)):.2e} rad)")
+    ax.set_xlabel("$q_1$ [rad]")
+    ax.set_ylabel(f"$q_{j2 + 1}$ [rad]")
+    ax.set_title("joint-space path (the model names no link lengths L1..Ln)", fontsize=9)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, lw=0.3)
+    med = [float(np.median(np.linalg.norm(tr["x"][:, :n] - tr["xr"][:, :n], axis=1))) for tr in trajs.values()]
+    pos = [m for m in med if m > 0]
+    if pos:
+        ax2.set_ylim(bottom=10 ** (math.floor(math.log10(min(pos))) - 2))
+    ax2.set_xlabel("t [s]")
+    ax2.set_ylabel("|q − q_r| [rad]")
+    ax2.set_title("joint-angle tracking error")
     ax2.legend(loc="lower right", fontsize=8)
     ax2.grid(True, which="both", lw=0.3)
     if title:
