@@ -10,7 +10,7 @@ PY    := .venv/bin/python
 export PYTHONPATH := $(CURDIR)
 export MPLBACKEND := Agg
 
-.PHONY: setup pipeline model design code report check test bench clean
+.PHONY: setup pipeline model design code report experiment check test bench clean
 .DEFAULT_GOAL := pipeline
 
 # Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op.
@@ -25,6 +25,7 @@ MODELGEN_SRC := $(wildcard modelgen/*.py)
 LMI_SRC      := $(wildcard lmi/*.py)
 CODEGEN_SRC  := codegen/__init__.py codegen/__main__.py codegen/translate.py codegen/functions.py codegen/export.py
 HARNESS_SRC  := codegen/harness.c codegen/harness.py codegen/scenario.py
+EXPERIMENT_SRC := codegen/experiment.py codegen/figures.py
 GEN          := generated/$(NAME)
 
 # Stage 1, modelgen: model file -> certified T-S descriptor model.
@@ -43,12 +44,17 @@ $(GEN)/$(NAME).h: $(BUILD)/design.json $(CODEGEN_SRC)
 $(BUILD)/report.json: $(GEN)/$(NAME).h $(HARNESS_SRC)
 	@$(PY) -m codegen.harness $(BUILD)/design.json
 
+# Stage 5, the experiment: the seed's Sec. 5 reproduced (Tab. 1, figures, H-infinity, robustness, Monte Carlo).
+$(BUILD)/REPORT.md: $(BUILD)/report.json $(EXPERIMENT_SRC)
+	@$(PY) -m codegen.experiment $(BUILD)/design.json
+
 model: $(BUILD)/model.json
 design: $(BUILD)/design.json
 code: $(GEN)/$(NAME).h
 report: $(BUILD)/report.json
+experiment: $(BUILD)/REPORT.md
 
-pipeline: $(BUILD)/report.json
+pipeline: $(BUILD)/REPORT.md
 
 check: .venv/.installed
 	@$(PY) -m modelgen check $(MODEL)
