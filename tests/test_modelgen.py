@@ -6,7 +6,7 @@ import pytest
 import sympy as sp
 from sympy.physics import mechanics as me
 
-from modelgen.checks import compare_descriptor, load_hand_model, run_checks
+from modelgen.checks import compare_descriptor, load_hand_model, run_checks, sinc_to_sin
 from modelgen.dynamics import derive
 from modelgen.model import build
 from modelgen.spec import load_model
@@ -168,3 +168,14 @@ def test_python_energy_model_equals_chain(two):
     for mine, ref in ((model.E_num, two.E_num), (model.A_num, two.A_num)):
         assert (mine - ref).applyfunc(lambda e: sp.simplify(e)) == sp.zeros(4, 4)
     assert [str(p.expr) for p in model.premises] == [str(p.expr) for p in two.premises]
+
+
+def test_matrix_form_python_model_with_integral_fallback():
+    """G = m g l sin q + k q³: the sinc part plus the exact integral fallback for the cubic spring."""
+    model = build(load_model(f"{FIXTURES}/pendulum_cubic_spring.py"))
+    assert "integral fallback" in model.descriptor.gravity
+    failed = [c for c in run_checks(model) if not c.ok]
+    assert not failed, failed
+    q = model.dynamics.q[0]
+    A21 = model.descriptor.A[1, 0]
+    assert sp.simplify(sinc_to_sin(A21 * q) + model.dynamics.G[0]) == 0
