@@ -44,7 +44,7 @@ def cmd_build(args) -> int:
     model = build(spec, progress=say)
     _summary(model)
     out = Path(args.out or f"build/{spec.name}")
-    with staged_files(out) as tmp:
+    with staged_files(out, last="model.json") as tmp:
         (tmp / "model.json").write_text(dumps_json(to_json(model)), encoding="utf-8")
         (tmp / "model.md").write_text(render.markdown(model), encoding="utf-8")
         (tmp / "model.tex").write_text(render.latex(model), encoding="utf-8")

@@ -41,11 +41,13 @@ def atomic_write_json(path: str | os.PathLike, value: Any) -> Path:
 
 
 @contextlib.contextmanager
-def staged_files(dest: str | os.PathLike) -> Iterator[Path]:
+def staged_files(dest: str | os.PathLike, *, last: str | None = None) -> Iterator[Path]:
     """Yield a fresh temporary folder; on success move every file in it into ``dest``.
 
     Files are moved one by one with :func:`os.replace` (each rename is atomic), so ``dest`` keeps its
-    other files. On an exception nothing in ``dest`` changes and the temporary folder is removed.
+    other files. ``last`` names the file moved after all the others: the stage's make target, so that
+    an interrupted move never leaves a new target beside stale siblings. On an exception nothing in
+    ``dest`` changes and the temporary folder is removed.
     """
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -53,10 +55,35 @@ def staged_files(dest: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         dest.mkdir(parents=True, exist_ok=True)
-        for src in sorted(tmp.rglob("*")):
-            if src.is_file():
-                target = dest / src.relative_to(tmp)
-                target.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(src, target)
+        files = sorted(p for p in tmp.rglob("*") if p.is_file())
+        files.sort(key=lambda p: p.relative_to(tmp).as_posix() == last)  # stable: `last` goes last
+        for src in files:
+            target = dest / src.relative_to(tmp)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def replaced_dir(dest: str | os.PathLike) -> Iterator[Path]:
+    """Yield a fresh temporary folder that replaces the whole of ``dest`` on success.
+
+    For a folder one stage owns entirely (``generated/<name>/``): no file of an earlier run survives,
+    and the swap is two renames (the old folder is moved aside, the new one into place, then the old
+    one deleted). On an exception ``dest`` is untouched.
+    """
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.new.", dir=dest.parent))
+    old = None
+    try:
+        yield tmp
+        if dest.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old.", dir=dest.parent))
+            os.replace(dest, old / dest.name)
+        os.replace(tmp, dest)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
