@@ -22,10 +22,12 @@ setup: .venv/.installed
 	@echo "setup: .venv ready (pinned in requirements.lock)"
 
 MODELGEN_SRC := $(wildcard modelgen/*.py)
-LMI_SRC      := $(wildcard lmi/*.py)
-CODEGEN_SRC  := codegen/__init__.py codegen/__main__.py codegen/translate.py codegen/functions.py codegen/export.py
-HARNESS_SRC  := codegen/harness.c codegen/harness.py codegen/scenario.py
-EXPERIMENT_SRC := codegen/experiment.py codegen/figures.py
+# the shared plumbing every later stage imports (errors, CLI, atomic output, model-file defaults)
+COMMON_SRC   := modelgen/errors.py modelgen/cli.py modelgen/fileio.py modelgen/spec.py
+LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
+CODEGEN_SRC  := codegen/__init__.py codegen/__main__.py codegen/translate.py codegen/functions.py codegen/export.py $(COMMON_SRC)
+HARNESS_SRC  := codegen/harness.c codegen/harness.py codegen/scenario.py $(COMMON_SRC)
+EXPERIMENT_SRC := codegen/experiment.py codegen/figures.py codegen/reference_np.py $(COMMON_SRC)
 GEN          := generated/$(NAME)
 
 # Stage 1, modelgen: model file -> certified T-S descriptor model.

@@ -179,3 +179,26 @@ def test_matrix_form_python_model_with_integral_fallback():
     q = model.dynamics.q[0]
     A21 = model.descriptor.A[1, 0]
     assert sp.simplify(sinc_to_sin(A21 * q) + model.dynamics.G[0]) == 0
+
+
+def test_vertex_index_convention_literally(two):
+    """DESIGN.md's rule order, read off the vertices: rule 0 has every premise at its minimum, rule 1
+    the last premise at its maximum, rule 2^(p-1) the first premise at its maximum."""
+    for part in (two.A_ts, two.E_ts):
+        prem = part.premises
+        p = len(prem)
+        X0 = np.array(part.X0.tolist(), float)
+        coeff = [np.array(pr.coeff.tolist(), float) for pr in prem]
+
+        def at(values):
+            return X0 + sum(v * C for v, C in zip(values, coeff))
+
+        lows = [pr.zmin for pr in prem]
+        np.testing.assert_allclose(part.vertices[0], at(lows), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(part.vertices[1], at(lows[:-1] + [prem[-1].zmax]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(part.vertices[2 ** (p - 1)], at([prem[0].zmax] + lows[1:]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(part.vertices[-1], at([pr.zmax for pr in prem]), rtol=0, atol=1e-12)
+        # and the memberships: at a premise's minimum its digit-0 membership is 1
+        z = np.array(lows)
+        h = membership_values(prem, z, clamp=False)
+        assert h[0] == pytest.approx(1.0) and np.sum(h) == pytest.approx(1.0)
