@@ -16,6 +16,9 @@ def run(main: Callable[[Sequence[str]], int], argv: Sequence[str] | None = None)
     except ToolchainError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:  # output piped into `head` and the like: not an error of ours
+        sys.stdout = None
+        return 0
 
 
 def say(line: str) -> None:
