@@ -3,15 +3,20 @@
 Builds the CasADi functions (:func:`codegen.functions.build_functions`), generates every file
 (:func:`codegen.export.generate`), compiles each ``.c`` with ``gcc -std=c99 -O2 -Wall -Wextra
 -Werror`` in a scratch folder unless ``--no-compile`` (a compiler that is not installed is reported
-and skipped), and only then moves the files into place (a failed run leaves the folder intact).
+and skipped), and only then swaps the whole output folder into place
+(:func:`modelgen.fileio.replaced_dir`): no file of an earlier run survives a successful run, and a
+failed run leaves the folder exactly as it was. The folder belongs to this stage: an existing
+``--out`` that is neither empty nor an earlier generation for the same model is refused (exit 2).
 
-Exit codes: 0 success, 2 bad ``[scenario.reference]`` / ``[scenario.baselines]`` option or
-unreadable design file, 4 code generation or compilation failed.
+Exit codes: 0 success, 2 bad option (``--substeps``, ``[scenario.reference]``,
+``[scenario.baselines]``), unreadable design file or a design without ``gains``, 4 code generation
+or compilation failed.
+
+``load_design`` is :func:`codegen.functions.load_design` (re-exported here).
 """
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
@@ -20,10 +25,12 @@ from pathlib import Path
 
 from modelgen.cli import run, say
 from modelgen.errors import CodegenError, ModelError
-from modelgen.fileio import staged_files
+from modelgen.fileio import replaced_dir
 
-from .export import generate
-from .functions import build_functions
+from .export import GENERATED_MARK, generate
+from .functions import build_functions, load_design
+
+__all__ = ["CFLAGS", "compile_check", "load_design", "main"]
 
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
 
@@ -33,15 +40,33 @@ class _Parser(argparse.ArgumentParser):
         raise ModelError(message, where="command line")
 
 
-def load_design(path: str | Path) -> dict:
-    """Read design.json (or model.json); a missing or malformed file is a ModelError (exit 2)."""
-    path = Path(path)
+def _positive_int(text: str) -> int:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ModelError("no such design file", where=str(path)) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelError(f"not a readable JSON design: {exc}", where=str(path)) from None
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def check_out_folder(out: Path, name: str) -> None:
+    """ModelError (exit 2) unless ``out`` is absent, an empty folder, or an earlier generation of
+    ``name`` (its ``<name>.h`` carries the generator's mark): the whole folder is replaced."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ModelError("exists and is not a folder", where=f"--out {out}")
+    if not any(out.iterdir()):
+        return
+    header = out / f"{name}.h"
+    try:
+        ours = header.is_file() and GENERATED_MARK in header.read_text(encoding="utf-8")[:2000]
+    except (OSError, UnicodeDecodeError):
+        ours = False
+    if not ours:
+        raise ModelError(f"is not a folder generated for {name!r} (no {name}.h from python -m codegen); "
+                         "refusing to replace it", where=f"--out {out}")
 
 
 def compile_check(folder: Path, cc: str = "gcc") -> None:
@@ -61,7 +86,7 @@ def main(argv) -> int:
     parser = _Parser(prog="python -m codegen", description=__doc__.splitlines()[0])
     parser.add_argument("design", help="build/<name>/design.json")
     parser.add_argument("--out", help="output folder (default generated/<name>)")
-    parser.add_argument("--substeps", type=int, default=1, help="RK4 substeps inside <name>_plant_step (1)")
+    parser.add_argument("--substeps", type=_positive_int, default=1, help="RK4 substeps inside <name>_plant_step (1)")
     parser.add_argument("--no-compile", action="store_true", help="skip the gcc check of the generated C")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
@@ -71,7 +96,8 @@ def main(argv) -> int:
         f"{fns.controller.n_instructions()} CasADi instructions")
     files = generate(design, fns)
     out = Path(args.out or f"generated/{fns.name}")
-    with staged_files(out) as tmp:
+    check_out_folder(out, fns.name)
+    with replaced_dir(out) as tmp:
         for fname, text in files.items():
             (tmp / fname).write_text(text, encoding="utf-8")
         if not args.no_compile:

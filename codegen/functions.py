@@ -2,7 +2,8 @@
 
 Stable Python API (used by ``codegen/export.py``, ``codegen/simulate.py`` and the tests)::
 
-    from codegen.functions import build_functions
+    from codegen.functions import build_functions, load_design
+    design = load_design("build/two_link/design.json")  # ModelError (exit 2) if unreadable
     fns = build_functions(design)          # design: the dict of build/<name>/design.json
     u, status = fns.controller(x, xr, dxr) # casadi DM; float(status) is the status word
     x_next = fns.plant_step(x, u, w, fns.p_nominal, dt)
@@ -46,13 +47,19 @@ The scenario's own ``[scenario].substeps`` is applied by the harness/simulation 
 ``plant_step`` that many times with ``dt/substeps``), so the default here stays 1: never both.
 
 Bad options raise :class:`~modelgen.errors.ModelError` (exit 2) naming ``[scenario.reference].<key>``
-or ``[scenario.baselines].<key>``; an inconsistent design.json raises
+or ``[scenario.baselines].<key>``, and so do a bad ``substeps``, an unreadable design file
+(:func:`load_design`) and a design without ``gains`` (a model.json given where a design.json is
+expected); a design.json whose contents are inconsistent (wrong shapes, non-finite numbers, a
+descriptor form other than ``E = diag(I, M)``, ``A = [0 I; A21 A22]``) raises
 :class:`~modelgen.errors.CodegenError` (exit 4).
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -104,6 +111,28 @@ class Functions:
 
 # ----------------------------------------------------------------------------------------------
 # helpers
+
+
+def load_design(path: str | os.PathLike) -> dict:
+    """Read a design.json (or a model.json-shaped file) as a dict.
+
+    A missing, unreadable or malformed file, a file that is not a JSON object, or one without the keys
+    ``name``, ``n``, ``params``, ``dynamics`` is a :class:`~modelgen.errors.ModelError` (exit 2)
+    naming the file. Whether ``gains`` are there is checked by :func:`build_functions` (also exit 2).
+    """
+    path = Path(path)
+    try:
+        design = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ModelError("no such design file (run the lmi stage first: make design)", where=str(path)) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"not a readable JSON design file: {exc}", where=str(path)) from None
+    if not isinstance(design, dict):
+        raise ModelError("not a design file: the JSON value is not an object", where=str(path))
+    for key in ("name", "n", "params", "dynamics"):
+        if key not in design:
+            raise ModelError(f"not a design file: missing key {key!r}", where=str(path))
+    return design
 
 
 def _where(design: dict, table: str, key: str | None = None) -> str:
@@ -522,14 +551,16 @@ def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
     """All CasADi functions of one design.json (``design`` is the parsed dict).
 
     ``substeps``: RK4 substeps inside one ``plant_step`` call (default 1; see the module docstring).
-    Without ``gains`` in ``design`` (a bare model.json) the controller raises CodegenError.
+    Without ``gains`` in ``design`` (a bare model.json), or with a ``substeps`` that is not a positive
+    integer, it raises ModelError (exit 2).
     """
-    m = _Model(design)
-    if m.gains is None:
-        raise CodegenError("design.json has no 'gains' (run the lmi stage first)")
     substeps = 1 if substeps is None else substeps
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise CodegenError(f"substeps must be a positive integer, got {substeps!r}")
+        raise ModelError(f"must be a positive integer, got {substeps!r}", where="substeps")
+    m = _Model(design)
+    if m.gains is None:
+        raise ModelError("the design has no 'gains': a model.json given for a design.json? "
+                         "(run the lmi stage first: make design)")
     base = baseline_options(design, m)
     n = m.n
     pd_gain = np.hstack([np.diag(base["pd_kp"]), np.diag(base["pd_kd"])])

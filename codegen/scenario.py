@@ -9,7 +9,8 @@ limit, plant parameters equal to the model's).
 key                        unit         meaning (default)
 =========================  ===========  ==========================================================
 ``duration``               s            length of the run (20.0); a whole number of ``dt`` steps
-``dt``                     s            controller sample period, zero-order hold (0.001)
+``dt``                     s            controller sample period, zero-order hold (0.001 =
+                                        ``modelgen.spec.DEFAULT_DT``)
 ``substeps``               —            RK4 steps of the plant per ``dt`` (1); the plant is stepped
                                         ``substeps`` times with ``dt / substeps``, u and w held
 ``initial_error``          rad, rad/s   ``x(0) - x_r(0)``: a number or 2n numbers ``[q..., dq...]`` (0)
@@ -56,6 +57,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from modelgen.errors import ModelError
+from modelgen.spec import DEFAULT_DT
 
 #: Sub-tables of ``[scenario]`` read by other modules (skipped here).
 FOREIGN_KEYS = frozenset({"reference", "baselines"})
@@ -69,7 +71,7 @@ MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded traj
 
 DEFAULTS: dict[str, Any] = {
     "duration": 20.0,
-    "dt": 0.001,
+    "dt": DEFAULT_DT,  # 0.001 s; modelgen.spec holds the one value
     "substeps": 1,
     "initial_error": 0.0,
     "torque_limit": 50.0,

@@ -507,8 +507,93 @@ def test_bad_reference_and_baseline_options_exit_2(tmp_path):
     assert proc.returncode == 4 and "gains" in proc.stderr
 
 
+def test_bad_options_and_files_exit_2(tmp_path):
+    """--substeps 0, a design without gains (a model.json), a missing or unreadable design file: all
+    exit 2 (bad option or file), writing nothing; load_design is one function, public in functions."""
+    import codegen.__main__ as cli_main
+    from codegen.functions import build_functions, load_design
+    from modelgen.errors import ModelError
+
+    assert cli_main.load_design is load_design
+    m = copy.deepcopy(model_json())
+    m.pop("gains", None)
+    with pytest.raises(ModelError, match="gains"):
+        build_functions(m)
+    proc = _run_cli(m, tmp_path, "--no-compile")
+    assert proc.returncode == 2 and "gains" in proc.stderr, proc.stderr
+    m["gains"] = np.zeros((m["rules"]["A"], m["rules"]["E"], m["n"], 2 * m["n"])).tolist()
+    with pytest.raises(ModelError, match="substeps"):
+        build_functions(m, substeps=0)
+    for bad in ("0", "-1", "two"):
+        proc = _run_cli(m, tmp_path, "--no-compile", "--substeps", bad)
+        assert proc.returncode == 2 and "substeps" in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
+    (tmp_path / "broken.json").write_text("{ not json")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    for path, pattern in ((tmp_path / "nothere.json", "no such design file"),
+                          (tmp_path / "broken.json", "not a readable JSON"),
+                          (tmp_path / "list.json", "not an object")):
+        with pytest.raises(ModelError, match=pattern):
+            load_design(path)
+        proc = subprocess.run([PY, "-m", "codegen", str(path), "--out", str(tmp_path / "out"), "--no-compile"],
+                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and pattern in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
 # ----------------------------------------------------------------------------------------------
 # the generated folder
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _cli_in_process(argv) -> int:
+    from codegen.__main__ import main
+    from modelgen.cli import run
+
+    return run(main, [str(a) for a in argv])
+
+
+def test_cli_replaces_the_whole_folder(design, tmp_path):
+    """A successful run swaps generated/<name>/ as a whole: a stale file of an earlier run is gone.
+    A non-empty --out that is not an earlier generation of the model is refused (exit 2, untouched)."""
+    (tmp_path / "d.json").write_text(json.dumps(design))
+    out = tmp_path / "gen" / design["name"]
+    assert _cli_in_process([tmp_path / "d.json", "--out", out, "--no-compile"]) == 0
+    first = _snapshot(out)
+    (out / f"{design['name']}_cg_old_function.c").write_text("/* from an earlier run */\n")
+    (out / "sub").mkdir()
+    (out / "sub" / "stale.o").write_bytes(b"\0")
+    assert _cli_in_process([tmp_path / "d.json", "--out", out, "--no-compile"]) == 0
+    assert _snapshot(out) == first
+    assert sorted(p.name for p in out.parent.iterdir()) == [design["name"]]  # no temporary folder left
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("not generated")
+    assert _cli_in_process([tmp_path / "d.json", "--out", foreign, "--no-compile"]) == 2
+    assert _snapshot(foreign) == {"notes.txt": b"not generated"}
+
+
+@needs_gcc
+def test_failed_compilation_leaves_the_folder_untouched(design, tmp_path, monkeypatch, capsys):
+    """The gcc check fails (a compiler flag that breaks every compile is injected): exit 4, and the
+    existing generated folder keeps exactly its files and bytes; no temporary folder is left."""
+    import codegen.__main__ as cli_main
+
+    (tmp_path / "d.json").write_text(json.dumps(design))
+    out = tmp_path / "gen" / design["name"]
+    assert _cli_in_process([tmp_path / "d.json", "--out", out, "--no-compile"]) == 0
+    (out / "extra.txt").write_text("kept on failure\n")
+    before = _snapshot(out)
+    monkeypatch.setattr(cli_main, "CFLAGS", [*cli_main.CFLAGS, "-include", str(tmp_path / "missing.h")])
+    capsys.readouterr()
+    assert _cli_in_process([tmp_path / "d.json", "--out", out, "--substeps", "2"]) == 4
+    assert "missing.h" in capsys.readouterr().err
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in out.parent.iterdir()) == [design["name"]]
 
 
 def test_generation_is_deterministic(design, gen, tmp_path):
