@@ -39,6 +39,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -116,18 +117,60 @@ def nominal_params(design: Mapping) -> tuple[list[str], list[float]]:
 # compiling
 
 
+def _listed_sources(gen_dir: Path, name: str) -> list[str] | None:
+    """The ``.c`` file names the generated build files list (``<name>.mk``, else ``CMakeLists.txt``).
+
+    ``<name>.mk`` has one line ``<NAME>_SRCS := $(<NAME>_DIR)a.c $(<NAME>_DIR)b.c ...``;
+    ``CMakeLists.txt`` lists ``${CMAKE_CURRENT_LIST_DIR}/a.c`` one a line inside
+    ``add_library(<name> STATIC ... )`` (both written by :mod:`codegen.export`). None when neither
+    file exists.
+    """
+    mk, cmake = gen_dir / f"{name}.mk", gen_dir / "CMakeLists.txt"
+    if mk.is_file():
+        prefix = f"$({name.upper()}_DIR)"
+        for line in mk.read_text(encoding="utf-8", errors="replace").splitlines():
+            key, sep, value = line.partition(":=")
+            if sep and key.strip() == f"{name.upper()}_SRCS":
+                files = value.split()
+                if not all(f.startswith(prefix) for f in files):
+                    raise CodegenError(f"{name.upper()}_SRCS names a file outside $({name.upper()}_DIR)",
+                                       where=str(mk))
+                return [f[len(prefix):] for f in files]
+        raise CodegenError(f"no {name.upper()}_SRCS line: regenerate the C (make code)", where=str(mk))
+    if cmake.is_file():
+        text = cmake.read_text(encoding="utf-8", errors="replace")
+        m = re.search(rf"add_library\(\s*{re.escape(name)}\s+STATIC\s+([^)]*)\)", text)
+        if not m:
+            raise CodegenError(f"no add_library({name} STATIC ...): regenerate the C (make code)", where=str(cmake))
+        prefix = "${CMAKE_CURRENT_LIST_DIR}/"
+        files = m.group(1).split()
+        if not all(f.startswith(prefix) for f in files):
+            raise CodegenError("add_library names a file outside ${CMAKE_CURRENT_LIST_DIR}", where=str(cmake))
+        return [f[len(prefix):] for f in files]
+    return None
+
+
 def generated_sources(gen_dir: Path, name: str) -> list[Path]:
-    """The generated C files to link: every ``*.c`` of the folder except stand-alone programs."""
+    """The generated C files to link: those ``<name>.mk`` (else ``CMakeLists.txt``) lists.
+
+    A stray ``.c`` in the folder is never compiled in. Every listed file must be a plain file name of
+    the folder and exist.
+    """
     if not (gen_dir / f"{name}.h").is_file():
         raise CodegenError(f"no {name}.h: generate the C first (make code)", where=str(gen_dir))
+    names = _listed_sources(gen_dir, name)
+    if names is None:
+        raise CodegenError(f"neither {name}.mk nor CMakeLists.txt lists the sources: regenerate the C (make code)",
+                           where=str(gen_dir))
     srcs = []
-    for src in sorted(gen_dir.glob("*.c")):
-        text = src.read_text(encoding="utf-8", errors="replace")
-        if "int main(" in text or "int main (" in text:
-            continue  # an example or self-test program of the generated folder, not a library file
-        srcs.append(src)
+    for f in names:
+        if not f.endswith(".c") or "/" in f or "\\" in f or f.startswith("."):
+            raise CodegenError(f"the source list names {f!r}, not a .c file of the folder", where=str(gen_dir))
+        if not (gen_dir / f).is_file():
+            raise CodegenError(f"{f} is listed but missing: regenerate the C (make code)", where=str(gen_dir))
+        srcs.append(gen_dir / f)
     if not srcs:
-        raise CodegenError("no .c files", where=str(gen_dir))
+        raise CodegenError("the source list is empty", where=str(gen_dir))
     return srcs
 
 
@@ -151,8 +194,9 @@ def compile_harness(name: str, gen_dir: Path, dest: Path, cflags: str = DEFAULT_
     flags = shlex.split(cflags)
     defs = [f"-DHARNESS_MODEL={name}", f"-DHARNESS_MODEL_UC={name.upper()}", f"-I{gen_dir.resolve()}"]
     digest = hashlib.sha256()
+    inputs = sorted(set(srcs) | set(gen_dir.glob("*.h")))
     for part in [_compiler_id(), " ".join(flags + defs), HARNESS_C.read_bytes()] + \
-            [p.read_bytes() for p in sorted(gen_dir.glob("*.[ch]"))]:
+            [p.name.encode() + b"\0" + p.read_bytes() for p in inputs]:
         digest.update(part if isinstance(part, bytes) else part.encode())
         digest.update(b"\0")
     key = digest.hexdigest()

@@ -330,6 +330,26 @@ def test_compile_failure_is_exit_4_and_keeps_outputs(built, earlier, tmp_path, c
     assert "generate the C first" in capsys.readouterr().err
 
 
+def test_only_listed_sources_are_compiled(built, tmp_path):
+    """The sources come from <name>.mk (else CMakeLists.txt), never a glob: a stray .c is not linked."""
+    from codegen.harness import compile_harness, generated_sources
+    design, _, gen, _ = built
+    name = design["name"]
+    mine = tmp_path / "gen"
+    shutil.copytree(gen, mine)
+    listed = generated_sources(mine, name)
+    (mine / "stray.c").write_text("#error a stray file must not be compiled\n")
+    assert generated_sources(mine, name) == listed and mine / "stray.c" not in listed
+    compile_harness(name, mine, tmp_path / "bin" / "harness")  # would fail if stray.c were compiled
+    key = (tmp_path / "bin" / "harness.key").read_text()
+    assert len(key.strip()) == 64 and not list((tmp_path / "bin").glob(".*"))  # no temp files left
+    (mine / f"{name}.mk").unlink()
+    assert generated_sources(mine, name) == listed  # the CMake list says the same
+    (mine / "CMakeLists.txt").unlink()
+    with pytest.raises(Exception, match=r"neither .*\.mk nor CMakeLists\.txt"):
+        generated_sources(mine, name)
+
+
 def test_cli_prints_table_and_writes(built, tmp_path):
     design, design_path, gen, _ = built
     shutil.copy(design_path, tmp_path / "design.json")
@@ -402,6 +422,7 @@ def test_one_harness_source_serves_any_model(tmp_path):
     gen.mkdir(parents=True)
     (gen / "toy.h").write_text(TOY_H)
     (gen / "toy.c").write_text(TOY_C)
+    (gen / "toy.mk").write_text("TOY_DIR := $(dir $(lastword $(MAKEFILE_LIST)))\nTOY_SRCS := $(TOY_DIR)toy.c\n")
     design = {"name": "toy", "n": 1, "params": {"m": 1.0, "c": 0.5}, "dynamics": {"params": ["m", "c"]},
               "scenario": {"duration": 3.0, "dt": 0.01, "initial_error": [0.5, 0.0], "torque_limit": 20.0,
                            "mismatch": {"m": 2.0}}}
