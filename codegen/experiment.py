@@ -675,7 +675,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
                 f"({timings['monte_carlo'] / runs * 1e3:.0f} ms/run with {workers} worker(s))")
 
         # 5. figures and the report
-        with staged_files(out_dir) as stage:
+        with staged_files(out_dir, last="REPORT.md") as stage:  # the make target moves last
             t0 = time.perf_counter()
             eig = {"continuous": va["continuous"], "sampled": va["sampled"], "dt": scn.dt, "pairs": va["pairs"],
                    "radius": (design.get("design_options") or {}).get("zoh_radius"),
@@ -735,7 +735,7 @@ def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Pa
             text = text.replace(f"]({fname})", f"]({name}_{fname})")
         else:
             text = text.replace(f"![{key}]({fname})", f"*(`build/{name}/{fname}` after `make pipeline`)*")
-    with staged_files(docs_dir) as stage:
+    with staged_files(docs_dir, last=f"{name}_REPORT.md") as stage:
         (stage / f"{name}_REPORT.md").write_text(text, encoding="utf-8")
         shutil.copyfile(out_dir / head, stage / f"{name}_{head}")
     return [docs_dir / f"{name}_REPORT.md", docs_dir / f"{name}_{head}"]

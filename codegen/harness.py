@@ -266,8 +266,8 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
                 binary: str | os.PathLike | None = None, timeout: float = 600.0, plot: bool = False) -> HarnessRun:
     """Compile (if needed) and run the C harness; write report.json (+ CSVs) into ``out_dir``.
 
-    Everything is written to a temporary folder first and moved into ``out_dir`` only on success.
-    ``plot`` also writes ``tracking.png`` (needs the CSVs).
+    Everything is written to a temporary folder first and moved into ``out_dir`` only on success,
+    ``report.json`` (the make target) last. ``plot`` also writes ``tracking.png`` (needs the CSVs).
     """
     name = str(design["name"])
     out_dir = Path(out_dir)
@@ -279,7 +279,7 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
     p_plant = scn.plant_params(names, nominal)
     exe = compile_harness(name, gen_dir, Path(binary or out_dir / "harness"), cflags)
     w = scn.disturbance()
-    with staged_files(out_dir) as stage, tempfile.TemporaryDirectory(prefix=".harness-in.", dir=out_dir.parent) as tin:
+    with staged_files(out_dir, last="report.json") as stage, tempfile.TemporaryDirectory(prefix=".harness-in.", dir=out_dir.parent) as tin:
         tin = Path(tin)
         wpath = tin / "disturbance.bin"
         w.astype(np.float64).tofile(wpath)  # native byte order, row-major (step, joint)
