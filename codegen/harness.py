@@ -35,6 +35,7 @@ compile, or the harness fails (nothing written).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import math
@@ -268,6 +269,10 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
 
     Everything is written to a temporary folder first and moved into ``out_dir`` only on success,
     ``report.json`` (the make target) last. ``plot`` also writes ``tracking.png`` (needs the CSVs).
+
+    On success, the outputs this stage owns that the run does not produce (``trajectory_<c>.csv`` of
+    a controller not run or with ``csv=False``, ``tracking.png`` without ``plot``) are removed from
+    ``out_dir``, so a report.json never sits beside the files of an earlier run.
     """
     name = str(design["name"])
     out_dir = Path(out_dir)
@@ -316,7 +321,18 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
         if plot and csv:
             plot_trajectories(report, {c: read_trajectory(stage / f"trajectory_{c}.csv") for c in controllers},
                               stage / "tracking.png")
+        # everything succeeded: drop the owned outputs of an earlier run that this run does not replace
+        # (before staged_files moves the new files in, report.json last)
+        for stale in owned_outputs():
+            if not (stage / stale).exists():
+                with contextlib.suppress(FileNotFoundError):
+                    (out_dir / stale).unlink()
     return HarnessRun(report, out_dir, exe)
+
+
+def owned_outputs() -> list[str]:
+    """The files of ``out_dir`` this stage writes besides report.json (any of them may be absent)."""
+    return [f"trajectory_{c}.csv" for c in CONTROLLERS] + ["tracking.png"]
 
 
 def plot_trajectories(report: Mapping, trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path) -> None:

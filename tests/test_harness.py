@@ -330,6 +330,27 @@ def test_compile_failure_is_exit_4_and_keeps_outputs(built, earlier, tmp_path, c
     assert "generate the C first" in capsys.readouterr().err
 
 
+def test_rerun_removes_outputs_it_does_not_replace(built, tmp_path):
+    """--no-csv, --no-plot or a subset of controllers: no report.json beside an earlier run's files."""
+    design, design_path, gen, binary = built
+    shutil.copy(design_path, tmp_path / "design.json")
+    common = [str(tmp_path / "design.json"), "--generated", str(gen), "--set", "duration=0.2"]
+    assert run(main, common) == 0
+    assert all((tmp_path / f"trajectory_{c}.csv").is_file() for c in CONTROLLERS)
+    assert (tmp_path / "tracking.png").is_file()
+    (tmp_path / "notes.txt").write_text("not ours\n")
+    assert run(main, [*common, "--controllers", "pd", "--no-plot"]) == 0
+    assert (tmp_path / "trajectory_pd.csv").is_file()
+    assert not (tmp_path / "trajectory_ts_pdc.csv").exists()
+    assert not (tmp_path / "trajectory_computed_torque.csv").exists()
+    assert not (tmp_path / "tracking.png").exists()
+    assert [e["controller"] for e in json.loads((tmp_path / "report.json").read_text())["controllers"]] == ["pd"]
+    assert run(main, [*common, "--no-csv"]) == 0
+    assert not list(tmp_path.glob("trajectory_*.csv")) and not (tmp_path / "tracking.png").exists()
+    assert (tmp_path / "notes.txt").read_text() == "not ours\n"  # only the stage's own outputs go
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging leftovers
+
+
 def test_only_listed_sources_are_compiled(built, tmp_path):
     """The sources come from <name>.mk (else CMakeLists.txt), never a glob: a stray .c is not linked."""
     from codegen.harness import compile_harness, generated_sources
