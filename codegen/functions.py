@@ -218,6 +218,14 @@ class _Model:
         if abs(np.linalg.det(B2)) < 1e-12 * max(1.0, np.abs(B2).max() ** n):
             raise CodegenError("design.json: the actuated rows B[n+1..2n] are singular")
         self.B2inv = np.linalg.inv(B2)
+        # DESIGN item 5: the feedforward evaluates only the rows n+1..2n of E x'_r - A x_r. That is
+        # exact only for the descriptor form E = diag(I, M), A = [0 I; A21 A22] of modelgen, whose
+        # upper rows are x'_r[1..n] - x_r[n+1..2n]: zero for a consistent reference.
+        I, Z = np.eye(n), np.zeros((n, n))
+        if not (np.array_equal(self.Ev[:, :n, :], np.broadcast_to(np.hstack([I, Z]), (nE, n, 2 * n)))
+                and np.array_equal(self.Av[:, :n, :], np.broadcast_to(np.hstack([Z, I]), (nA, n, 2 * n)))):
+            raise CodegenError("design.json: the upper rows of E_vertices, A_vertices are not [I 0], [0 I] "
+                               "(the feedforward drops them, DESIGN item 5)")
         for p in premises:
             lo, hi = float(p["min"]), float(p["max"])
             if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):

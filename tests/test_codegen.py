@@ -380,6 +380,20 @@ def test_float_build_within_tolerance(design, clib, clib_float):
     for t in np.linspace(0, 20, 50):
         a, b = clib.reference(t)[0], clib_float.reference(t)[0]
         assert np.max(np.abs(a - b)) <= 2e-5
+    # beyond FLT_MAX is tested on the double inputs before the conversion: the same status, u = 0
+    for bad in (np.nan, np.inf, -np.inf, 1e39, -3.5e38, 1e300):
+        for k in range(3 * x.size):
+            args = [x.copy(), xr.copy(), dxr.copy()]
+            args[k // x.size][k % x.size] = bad
+            for lib in (clib, clib_float):
+                u, s = lib.controller(*args)
+                assert s == 2 and np.all(u == 0.0)
+        assert clib_float.reference(bad)[2] == 2
+        ubad = np.zeros(clib_float.n)
+        ubad[0] = bad
+        for lib in (clib, clib_float):
+            xn, s = lib.plant_step(x, ubad, np.zeros(lib.n), np.ones(lib.np), 1e-3)
+            assert s == 2 and np.all(np.isnan(xn))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -447,7 +461,38 @@ def test_reference_c_equals_vm(fns, clib):
         xr, dxr = _vm(fns.reference, t)
         cx, cd, s = clib.reference(t)
         assert s == 0 and np.allclose(cx, xr, rtol=1e-12, atol=1e-12) and np.allclose(cd, dxr, rtol=1e-12, atol=1e-12)
-    assert clib.reference(np.nan)[2] == 2
+        assert np.array_equal(cd[:fns.n], cx[fns.n:])  # consistent, as the controller header requires
+    for bad in (np.nan, np.inf, -np.inf, 1e39, -1e300):
+        cx, cd, s = clib.reference(bad)
+        assert s == 2 and np.all(cx == 0.0) and np.all(cd == 0.0)
+
+
+def test_feedforward_drops_only_the_vanishing_upper_rows(design, fns):
+    """DESIGN item 5: the upper rows of E ẋ_r − A x_r are ẋ_r[1..n] − x_r[n+1..2n] (E = diag(I, M),
+    A = [0 I; A21 A22] at every vertex), so the controller may and does ignore them: with the
+    reference consistent at 1500 t (test above) nothing is lost, and dxr[0..n-1] is never read. A
+    design.json of another structure is refused (exit 4)."""
+    from codegen.functions import build_functions
+    from modelgen.errors import CodegenError
+
+    n = fns.n
+    E, A = np.array(design["E_vertices"]), np.array(design["A_vertices"])
+    I, Z = np.eye(n), np.zeros((n, n))
+    assert np.array_equal(E[:, :n, :], np.broadcast_to(np.hstack([I, Z]), E[:, :n, :].shape))
+    assert np.array_equal(A[:, :n, :], np.broadcast_to(np.hstack([Z, I]), A[:, :n, :].shape))
+    X, XR, DXR = random_points(design, 200, seed=11)
+    rng = np.random.default_rng(12)
+    for f in (fns.controller, fns.pd, fns.computed_torque):
+        for x, xr, dxr in zip(X, XR, DXR):
+            other = dxr.copy()
+            other[:n] += rng.normal(0, 1.0, n)  # inconsistent upper half
+            u1, s1 = _vm(f, x, xr, dxr)
+            u2, s2 = _vm(f, x, xr, other)
+            assert np.array_equal(u1, u2) and s1[0] == s2[0]
+    bad = copy.deepcopy(design)
+    bad["E_vertices"][0][0][1] = 0.5
+    with pytest.raises(CodegenError, match="upper rows"):
+        build_functions(bad)
 
 
 def test_sines_reference_for_three_links():
@@ -639,6 +684,12 @@ def test_every_file_compiles_cleanly_without_mutable_state(gen, tmp_path):
             assert not writable, f"mutable static data in {src.name}: {writable}"
             undefined = {ln.split()[-1] for ln in syms.splitlines() if " U " in ln}
             assert not undefined & {"malloc", "calloc", "realloc", "free"}, f"heap use in {src.name}"
+            # external linkage only for the API (<name>.c) and CasADi's exported entry points
+            defined = {ln.split()[-1] for ln in syms.splitlines() if re.search(r" [TRDB] ", ln)}
+            exported = set(re.findall(r"^(?:CASADI_SYMBOL_EXPORT |int )[^(=;]*?\b(\w+)\(", src.read_text(), re.M))
+            assert defined <= exported, f"external symbols in {src.name} beyond the API: {defined - exported}"
+            if "_cg_" in src.name:
+                assert not any(re.search(r"_cg_\w+_(fabs|sq|fmin|fmax|sign|f\d+|s\d+)$", d) for d in defined)
     # every internal CasADi symbol carries its file's name: the objects link together
     objs = [str(p) for p in tmp_path.glob("*.o") if not p.stem.endswith("_f")]
     main = tmp_path / "main.c"
@@ -698,7 +749,7 @@ static double pick(double lo, double hi, int mode) {{
   switch (mode) {{
     case 0: return lo + (hi - lo) * r;
     case 1: return 10.0 * (lo + (hi - lo) * r);
-    case 2: return (r - 0.5) * 1e30;
+    case 2: return r < 0.5 ? (r - 0.25) * 4e30 : (r - 0.75) * 4e300;  /* also beyond FLT_MAX */
     case 3: return (r - 0.5) * 1e-300;
     default: return r < 0.3 ? NAN : (r < 0.6 ? INFINITY : -INFINITY);
   }}
@@ -727,24 +778,27 @@ int main(void) {{
     }}
     t = pick(-5, 25, mode);
     st = {name}_reference(t, xr, dxr);
-    if (isfinite(t) && st != 0) bad = 1;
-    if (!isfinite(t) && st != {N}_STATUS_NONFINITE) bad = 1;
+    if (fabs(t) <= 3.4028234663852886e38 && st != 0) bad = 1;
+    if (!(fabs(t) <= 3.4028234663852886e38) && st != {N}_STATUS_NONFINITE) bad = 1;
     {name}_plant_step(x, u, u, p, 1e-3, xn);
   }}
   return bad;
 }}
 """)
-    exe = tmp_path / "fuzz"
     srcs = sorted(str(p) for p in folder.glob("*.c"))
-    proc = subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror",
-                           "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
-                           "-fno-omit-frame-pointer", f"-I{folder}", str(fuzz), *srcs, "-lm", "-o", str(exe)],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"}
-    run = subprocess.run([str(exe)], capture_output=True, text=True, env=env, timeout=120)
-    assert run.returncode == 0, run.stdout + run.stderr
-    assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr, run.stderr
+    # the float build too, with float-cast-overflow (not part of `undefined`): a double beyond FLT_MAX
+    # must never be converted to float (ISO C 6.3.1.5), the wrappers test it first
+    for tag, extra in (("double", []), ("float", ["-Dcasadi_real=float", "-fsanitize=float-cast-overflow"])):
+        exe = tmp_path / f"fuzz_{tag}"
+        proc = subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror",
+                               "-fsanitize=address,undefined", *extra, "-fno-sanitize-recover=all",
+                               "-fno-omit-frame-pointer", f"-I{folder}", str(fuzz), *srcs, "-lm", "-o", str(exe)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"}
+        run = subprocess.run([str(exe)], capture_output=True, text=True, env=env, timeout=120)
+        assert run.returncode == 0, tag + ": " + run.stdout + run.stderr
+        assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr, tag + ": " + run.stderr
 
 
 @needs_gcc

@@ -8,10 +8,22 @@
 #include "two_link_cg_reference.h"
 #include "two_link_cg_plant_step.h"
 
+#include <float.h>
 #include <math.h>
 
 /* Arrays of CasADi's work sizes (a size may be 0; C arrays may not). */
 #define TWO_LINK_MAX1(k) ((k) > 0 ? (k) : 1)
+
+/* 1 when every v[i] is a number with |v[i]| <= FLT_MAX (the test of TWO_LINK_STATUS_NONFINITE, the
+ * same as inside the CasADi controllers), 0 otherwise. Done on the double arguments before any
+ * conversion to casadi_real: a double beyond FLT_MAX converted to float is undefined behaviour
+ * (ISO C 6.3.1.5), so the float build must not convert it. */
+static int two_link_in_range(const double *v, int len) {
+  int i;
+  for (i = 0; i < len; ++i)
+    if (!(fabs(v[i]) <= (double)FLT_MAX)) return 0;
+  return 1;
+}
 
 int two_link_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
     double u[TWO_LINK_N]) {
@@ -25,6 +37,12 @@ int two_link_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX
   casadi_real out0[2];
   casadi_real out1[1];
   int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(xr, 4)
+      || !two_link_in_range(dxr, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
   cg_arg[0] = in0;
   for (i = 0; i < 4; ++i) in1[i] = (casadi_real)xr[i];
@@ -33,7 +51,10 @@ int two_link_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX
   cg_arg[2] = in2;
   cg_res[0] = out0;
   cg_res[1] = out1;
-  if (two_link_cg_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) return -1;
+  if (two_link_cg_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
   return (int)out1[0];
 }
@@ -50,6 +71,12 @@ int two_link_pd_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
   casadi_real out0[2];
   casadi_real out1[1];
   int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(xr, 4)
+      || !two_link_in_range(dxr, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
   cg_arg[0] = in0;
   for (i = 0; i < 4; ++i) in1[i] = (casadi_real)xr[i];
@@ -58,7 +85,10 @@ int two_link_pd_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
   cg_arg[2] = in2;
   cg_res[0] = out0;
   cg_res[1] = out1;
-  if (two_link_cg_pd_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) return -1;
+  if (two_link_cg_pd_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
   return (int)out1[0];
 }
@@ -75,6 +105,12 @@ int two_link_ct_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
   casadi_real out0[2];
   casadi_real out1[1];
   int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(xr, 4)
+      || !two_link_in_range(dxr, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
   cg_arg[0] = in0;
   for (i = 0; i < 4; ++i) in1[i] = (casadi_real)xr[i];
@@ -83,7 +119,10 @@ int two_link_ct_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
   cg_arg[2] = in2;
   cg_res[0] = out0;
   cg_res[1] = out1;
-  if (two_link_cg_ct_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) return -1;
+  if (two_link_cg_ct_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
   return (int)out1[0];
 }
@@ -97,15 +136,20 @@ int two_link_reference(double t, double xr[TWO_LINK_NX], double dxr[TWO_LINK_NX]
   casadi_real out0[4];
   casadi_real out1[4];
   int i;
-  if (!isfinite(t)) {
-    for (i = 0; i < 4; ++i) xr[i] = dxr[i] = 0.0;
+  if (!two_link_in_range(&t, 1)) {
+    for (i = 0; i < 4; ++i) xr[i] = 0.0;
+    for (i = 0; i < 4; ++i) dxr[i] = 0.0;
     return TWO_LINK_STATUS_NONFINITE;
   }
   in0[0] = (casadi_real)t;
   cg_arg[0] = in0;
   cg_res[0] = out0;
   cg_res[1] = out1;
-  if (two_link_cg_reference(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) return -1;
+  if (two_link_cg_reference(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 4; ++i) xr[i] = 0.0;
+    for (i = 0; i < 4; ++i) dxr[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 4; ++i) xr[i] = (double)out0[i];
   for (i = 0; i < 4; ++i) dxr[i] = (double)out1[i];
   return 0;
@@ -124,6 +168,14 @@ int two_link_plant_step(const double x[TWO_LINK_NX], const double u[TWO_LINK_N],
   casadi_real in4[1];
   casadi_real out0[4];
   int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(u, 2)
+      || !two_link_in_range(w, 2)
+      || !two_link_in_range(p, 11)
+      || !two_link_in_range(&dt, 1)) {
+    for (i = 0; i < 4; ++i) x_next[i] = NAN;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
   cg_arg[0] = in0;
   for (i = 0; i < 2; ++i) in1[i] = (casadi_real)u[i];
@@ -135,7 +187,10 @@ int two_link_plant_step(const double x[TWO_LINK_NX], const double u[TWO_LINK_N],
   in4[0] = (casadi_real)dt;
   cg_arg[4] = in4;
   cg_res[0] = out0;
-  if (two_link_cg_plant_step(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) return -1;
+  if (two_link_cg_plant_step(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 4; ++i) x_next[i] = NAN;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
   for (i = 0; i < 4; ++i) x_next[i] = (double)out0[i];
   for (i = 0; i < 4; ++i) if (!isfinite(x_next[i])) return TWO_LINK_STATUS_NONFINITE;
   return 0;

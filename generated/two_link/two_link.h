@@ -4,7 +4,9 @@
  *
  * Plain C99, no heap, no mutable static state: every function is reentrant (its work arrays
  * are on the caller's stack, at most TWO_LINK_WORK_BYTES bytes plus CasADi's scalars). Link the
- * two_link_cg_*.c files with two_link.c (CMakeLists.txt, two_link.mk) and -lm.
+ * two_link_cg_*.c files with two_link.c (CMakeLists.txt, two_link.mk) and -lm. Every internal
+ * function and table of those files is static; the only external symbols are the API below and
+ * CasADi's two_link_cg_<fn>* entry points (so CASADI_CODEGEN_PREFIX need not and should not be set).
  *
  * State x = [q; dq] (4 entries): q = joint angles in rad (from the downward vertical, joint
  * j relative to joint j-1), dq = joint speeds in rad/s. Torques u, w in N m.
@@ -29,7 +31,11 @@ extern "C" {
 #define TWO_LINK_STATUS_OUTSIDE 1    /* a state is outside the operating domain: memberships
                                     clamped to [0, 1], u is still finite and applied */
 #define TWO_LINK_STATUS_NONFINITE 2  /* an input or u is NaN, +-Inf or beyond +-FLT_MAX
-                                    (3.4e38, same test in the float build): u is set to 0 */
+                                    (3.4e38): the outputs are set to 0 (the plant: NaN). The
+                                    inputs are tested as doubles before any conversion, so
+                                    the float build detects exactly the same. Also returned,
+                                    outputs set the same way, if a CasADi function reports an
+                                    error (these never do). No other bits are set with it. */
 
 /* Layout of the plant parameter vector p (the model's values in TWO_LINK_P_NOMINAL). */
 enum two_link_param {
@@ -62,7 +68,13 @@ enum two_link_param {
  * xr  [in]  reference state [q_r; dq_r] (rad, rad/s), NX entries
  * dxr [in]  its time derivative [dq_r; ddq_r] (rad/s, rad/s^2), NX entries
  * u   [out] joint torques (N m), N entries
- * returns 0, or a combination of the STATUS bits above. */
+ * returns 0, or a combination of the STATUS bits above.
+ * xr and dxr must be consistent, dxr[0..N-1] = xr[N..2N-1] (dq_r twice), as
+ * two_link_reference returns them: the upper N rows of E dxr - A xr are exactly
+ * dxr[0..N-1] - xr[N..2N-1] (E = diag(I, M), A = [0 I; A21 A22]), zero for a consistent pair, and
+ * the feedforward evaluates the lower N rows only. An inconsistent pair is not detected (no
+ * status bit): dxr[0..N-1] is not read at all, u is that of the consistent pair with the same xr
+ * and ddq_r = dxr[N..2N-1], i.e. the reference speed is taken from xr. */
 int two_link_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
     double u[TWO_LINK_N]);
 
@@ -86,7 +98,8 @@ int two_link_ct_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
  * t   [in]  time (s)
  * xr  [out] reference state [q_r; dq_r] (rad, rad/s), NX entries
  * dxr [out] its derivative [dq_r; ddq_r] (rad/s, rad/s^2), NX entries (by differentiation)
- * returns 0, or TWO_LINK_STATUS_NONFINITE when t is not finite (then xr = dxr = 0). */
+ * returns 0, or TWO_LINK_STATUS_NONFINITE when t is NaN, +-Inf or beyond +-FLT_MAX (then xr = dxr = 0).
+ * Always consistent: dxr[0..N-1] = xr[N..2N-1] exactly. */
 int two_link_reference(double t, double xr[TWO_LINK_NX], double dxr[TWO_LINK_NX]);
 
 /* Plant: one step of the exact nonlinear dynamics M(q) ddq = u + w - C(q,dq) dq - G(q) - Fv dq
@@ -98,7 +111,9 @@ int two_link_reference(double t, double xr[TWO_LINK_NX], double dxr[TWO_LINK_NX]
  *             model's TWO_LINK_P_NOMINAL: plant mismatch)
  * dt     [in]  step (s)
  * x_next [out] state after dt, NX entries
- * returns 0, or TWO_LINK_STATUS_NONFINITE when x_next is not finite. x_next may alias x. */
+ * returns 0, or TWO_LINK_STATUS_NONFINITE when an input is NaN, +-Inf or beyond +-FLT_MAX (then every
+ * x_next[i] = NaN, so that a diverged simulation stays visibly diverged) or when x_next is not
+ * finite. x_next may alias x. */
 int two_link_plant_step(const double x[TWO_LINK_NX], const double u[TWO_LINK_N], const double w[TWO_LINK_N],
     const double p[TWO_LINK_NP], double dt, double x_next[TWO_LINK_NX]);
 
