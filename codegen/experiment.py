@@ -300,7 +300,7 @@ def _run_case(case: Case) -> dict:
     try:
         need_csv = bool(_W["performance"]) and not _W.get("default_cz", True)
         res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=_W["gen_dir"], binary=_W["binary"],
-                          csv=need_csv)
+                          csv=need_csv, compile=False)  # compiled once by run_cases, in the parent
         w = scn.disturbance()
         out = {"key": case.key, "label": case.label, "group": case.group, "overrides": dict(case.overrides),
                "controllers": {}}
@@ -336,7 +336,12 @@ def _performance_l2(design: Mapping, tr: Mapping, dt: float) -> float:
 
 def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: Mapping | None = None,
               workers: int = 2, performance: bool = False, label: str = "runs") -> list[dict]:
-    """Run every case (harness without CSVs), in a pool of ``workers`` processes; results in order."""
+    """Run every case (harness without CSVs), in a pool of ``workers`` processes; results in order.
+
+    The harness is compiled (or found up to date) here, in the calling process, before any worker
+    starts; the workers only run ``binary``, so they never race on writing it.
+    """
+    binary = compile_harness(str(design["name"]), Path(gen_dir), Path(binary))
     perf_default = _is_default_cz(performance_output(design), 2 * int(design["n"])) if performance else True
     args = (dict(design), str(gen_dir), str(binary), dict(base or {}), performance)
     t0 = time.perf_counter()
@@ -628,7 +633,8 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
     with tempfile.TemporaryDirectory(prefix="tsfuzzy-exp-nominal-") as tmp:
         # 1. the scenario, with trajectories
         t0 = time.perf_counter()
-        nom = run_harness(design, scn, out_dir=Path(tmp) / "nominal", gen_dir=gen_dir, binary=binary, csv=True)
+        nom = run_harness(design, scn, out_dir=Path(tmp) / "nominal", gen_dir=gen_dir, binary=binary, csv=True,
+                          compile=False)
         trajs = {c: read_trajectory(Path(tmp) / "nominal" / f"trajectory_{c}.csv") for c in CONTROLLERS}
         timings["scenario"] = time.perf_counter() - t0
         entries = _entries(nom.report)

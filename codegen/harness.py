@@ -55,7 +55,7 @@ import numpy as np
 from modelgen import cli
 from modelgen.cli import run, say
 from modelgen.errors import CodegenError, ModelError
-from modelgen.fileio import dumps_json, staged_files
+from modelgen.fileio import atomic_write_text, dumps_json, staged_files
 
 from .scenario import Scenario, scenario_of
 
@@ -189,6 +189,11 @@ def compile_harness(name: str, gen_dir: Path, dest: Path, cflags: str = DEFAULT_
     ``harness.c`` is compiled with ``-std=c99 -Wall -Wextra -Werror``; the generated files with
     ``-std=c99 -Wall -Wextra`` (their own tests hold them to -Werror; a warning there should not stop
     a simulation). Raises :class:`CodegenError` with the compiler's message on failure.
+
+    The binary is linked under a temporary name in ``dest``'s folder and renamed into place; only then
+    is the key file written, atomically too. So a reader never sees a half-written binary or key, and
+    an interrupted build leaves at worst a stale key, which makes the next call rebuild. Processes
+    that run the binary in parallel should still not compile it: compile once before starting them.
     """
     gen_dir = Path(gen_dir)
     srcs = generated_sources(gen_dir, name)
@@ -221,8 +226,8 @@ def compile_harness(name: str, gen_dir: Path, dest: Path, cflags: str = DEFAULT_
                 raise CodegenError(f"{shlex.join(cmd)}: {exc}", where="harness: compile") from None
             if res.returncode != 0:
                 raise CodegenError(f"{shlex.join(cmd)}\n{res.stderr.strip()}", where="harness: compile")
-        os.replace(tmp / "harness", dest)
-    key_file.write_text(key + "\n")
+        os.replace(tmp / "harness", dest)  # tmp is in dest's folder: an atomic rename
+    atomic_write_text(key_file, key + "\n")  # after the binary: a key never describes an older one
     return dest
 
 
@@ -264,7 +269,8 @@ class HarnessRun:
 def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
                 gen_dir: str | os.PathLike | None = None, controllers: Sequence[str] = tuple(CONTROLLERS),
                 repeats: int = 1, csv: bool = True, cflags: str = DEFAULT_CFLAGS,
-                binary: str | os.PathLike | None = None, timeout: float = 600.0, plot: bool = False) -> HarnessRun:
+                binary: str | os.PathLike | None = None, timeout: float = 600.0, plot: bool = False,
+                compile: bool = True) -> HarnessRun:
     """Compile (if needed) and run the C harness; write report.json (+ CSVs) into ``out_dir``.
 
     Everything is written to a temporary folder first and moved into ``out_dir`` only on success,
@@ -273,6 +279,9 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
     On success, the outputs this stage owns that the run does not produce (``trajectory_<c>.csv`` of
     a controller not run or with ``csv=False``, ``tracking.png`` without ``plot``) are removed from
     ``out_dir``, so a report.json never sits beside the files of an earlier run.
+
+    ``compile=False`` runs ``binary`` as it is (it must exist): for worker processes, after the
+    parent compiled it once.
     """
     name = str(design["name"])
     out_dir = Path(out_dir)
@@ -282,7 +291,12 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
             raise ModelError(f"unknown controller {c!r} (known: {', '.join(CONTROLLERS)})", where="command line: --controllers")
     names, nominal = nominal_params(design)
     p_plant = scn.plant_params(names, nominal)
-    exe = compile_harness(name, gen_dir, Path(binary or out_dir / "harness"), cflags)
+    if compile:
+        exe = compile_harness(name, gen_dir, Path(binary or out_dir / "harness"), cflags)
+    else:
+        if binary is None or not Path(binary).is_file():
+            raise CodegenError(f"no harness binary {binary} (compile it first)", where="harness: run")
+        exe = Path(binary)
     w = scn.disturbance()
     with staged_files(out_dir, last="report.json") as stage, tempfile.TemporaryDirectory(prefix=".harness-in.", dir=out_dir.parent) as tin:
         tin = Path(tin)
