@@ -147,23 +147,15 @@ def test_report_keys_and_csv(default_run):
     assert header == ["t", "q1", "q2", "dq1", "dq2", "q1_r", "q2_r", "dq1_r", "dq2_r", "u1", "u2", "status"]
 
 
-def test_tracking_default_design(built, default_run):
-    """Every controller tracks the default 2 s run; the certified design within its H∞ bound."""
-    design = built[0]
+def test_tracking_default_design(default_run):
+    """Every controller tracks the default 2 s run. (The certified ‖e‖₂ ≤ ζ‖w‖₂ over all 2n error
+    states is asserted by tests/test_experiment.py on the same 2 s scenario.)"""
     scn, res = default_run
-    w = scn.disturbance()
-    w_rms = float(np.sqrt((w ** 2).sum(axis=1).mean()))
     for e in res.report["controllers"]:
         assert not e["diverged"] and e["domain_exits"] == 0 and e["saturated_steps"] == 0, e
         # bound scaled to the run: 1e-2 rad over 2 s (the reference barely starts moving at 1 s)
         assert max(e["rmse_q"]) < 1e-2, e
         assert max(e["max_abs_u"]) < min(scn.torque_limit)
-    e = _entry(res.report, "ts_pdc")
-    zeta = design.get("zeta")
-    if zeta is not None:
-        # ∫|e|² <= ζ² ∫|w|² for the continuous design from zero error; 2x margin for the sampling
-        e_rms = math.sqrt(sum(v * v for v in e["rmse_q"]))
-        assert e_rms <= 2 * zeta * w_rms, (e_rms, zeta, w_rms)
 
 
 # ----------------------------------------------------------------------------------------------
