@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import copy
 import math
 import multiprocessing as mp
 import re
@@ -74,7 +75,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from modelgen.cli import run, say
+from modelgen.cli import merge, run, say
 from modelgen.errors import ModelError
 from modelgen.fileio import dumps_json, staged_files
 
@@ -107,14 +108,19 @@ def _pairs(design: Mapping):
             yield i, k, A[i], E[k], B, D, np.asarray(F[i][k], float)
 
 
+def default_cz(nx: int) -> np.ndarray:
+    """The default performance output ``C_z = [I_nx 0]`` on ``e* = [e; ė]``: ``p = e``."""
+    return np.hstack([np.eye(nx), np.zeros((nx, nx))])
+
+
 def performance_output(design: Mapping) -> np.ndarray:
-    """``C_z`` as a p×4n matrix on ``e* = [e; ė]`` (design.json ``C_z``; None = ``[I_2n 0]``)."""
+    """``C_z`` as a p×4n matrix on ``e* = [e; ė]`` (design.json ``C_z``; None = :func:`default_cz`)."""
     nx = 2 * int(design["n"])
     cz = design.get("C_z")
     if cz is None:
         cz = (design.get("design_options") or {}).get("C_z")
     if cz is None:
-        return np.hstack([np.eye(nx), np.zeros((nx, nx))])
+        return default_cz(nx)
     cz = np.asarray(cz, float)
     if cz.shape[1] == nx:
         cz = np.hstack([cz, np.zeros_like(cz)])
@@ -122,7 +128,7 @@ def performance_output(design: Mapping) -> np.ndarray:
 
 
 def _is_default_cz(cz: np.ndarray, nx: int) -> bool:
-    return cz.shape == (nx, 2 * nx) and np.array_equal(cz, np.hstack([np.eye(nx), np.zeros((nx, nx))]))
+    return cz.shape == (nx, 2 * nx) and np.array_equal(cz, default_cz(nx))
 
 
 class _Frozen:
@@ -205,26 +211,17 @@ def memberships_at(design: Mapping, X: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """Rule weights ``h`` (rows, A rules) and ``v`` (rows, E rules) at states X, clamped to the domain.
 
     The rule order of DESIGN.md: premise 1 of each matrix is the most significant binary digit, digit 0
-    the premise at its minimum, ``w⁰ = (z_max − z)/(z_max − z_min)``.
+    the premise at its minimum, ``w⁰ = (z_max − z)/(z_max − z_min)``. Computed by the independent
+    numpy controller (:class:`codegen.reference_np.NumpyController`), the one the tests hold the
+    generated C to.
     """
-    from .figures import premise_functions
+    from .reference_np import NumpyController
 
     X = np.atleast_2d(np.asarray(X, float))
-    out = []
-    for mat in ("A", "E"):
-        ws = []
-        for p, fn in premise_functions(design):
-            if p.get("matrix") == mat:
-                lo, hi = float(p["min"]), float(p["max"])
-                ws.append(np.clip((hi - fn(X)) / (hi - lo), 0.0, 1.0))
-        r = len(ws)
-        h = np.ones((X.shape[0], 2 ** r))
-        for i in range(2 ** r):
-            for j in range(r):
-                bit = (i >> (r - 1 - j)) & 1
-                h[:, i] *= ws[j] if bit == 0 else 1.0 - ws[j]
-        out.append(h)
-    return out[0], out[1]
+    ref = NumpyController(dict(design))
+    h = np.array([ref._weights(ref._zA, ref.A_prem, x) for x in X])
+    v = np.array([ref._weights(ref._zE, ref.E_prem, x) for x in X])
+    return h.reshape(len(X), -1), v.reshape(len(X), -1)
 
 
 def path_analysis(design: Mapping, X: np.ndarray, dt: float, *, samples: int = 100, points: int = 300) -> dict:
@@ -281,19 +278,18 @@ def _init(design: Mapping, gen_dir: str, binary: str, base: Mapping, performance
     _W.update(design=design, gen_dir=gen_dir, binary=binary, base=dict(base), performance=performance)
 
 
-def _merge(dst: dict, src: Mapping) -> dict:
-    for k, v in src.items():
-        if isinstance(v, Mapping) and isinstance(dst.get(k), Mapping):
-            dst[k] = _merge(dict(dst[k]), v)
-        else:
-            dst[k] = dict(v) if isinstance(v, Mapping) else v
-    return dst
+def _merged(*tables: Mapping) -> dict:
+    """A new dict: ``tables`` merged left to right with :func:`modelgen.cli.merge`; none is modified."""
+    out: dict = {}
+    for t in tables:
+        merge(out, copy.deepcopy(dict(t)))
+    return out
 
 
 def _run_case(case: Case) -> dict:
     """Run one case in the worker context; the compact result (no trajectories)."""
     design = _W["design"]
-    over = _merge(_merge({}, _W["base"]), case.overrides)
+    over = _merged(_W["base"], case.overrides)
     scn = scenario_with(design, over)
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="tsfuzzy-exp-"))
@@ -650,9 +646,9 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
         pa = path_analysis(design, trajs["ts_pdc"]["x"], scn.dt)
         timings["frozen_loop_analysis"] = time.perf_counter() - t0
         hbase = {"initial_error": 0.0, "mismatch": {}}
-        hcases = hinf_cases(design, scenario_with(design, _merge(dict(overrides), hbase)), va, pa)
+        hcases = hinf_cases(design, scenario_with(design, _merged(overrides, hbase)), va, pa)
         t0 = time.perf_counter()
-        hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=_merge(dict(overrides), hbase),
+        hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=_merged(overrides, hbase),
                          workers=workers, performance=True, label="H-infinity")
         timings["hinf"] = time.perf_counter() - t0
         zeta = float(design["zeta"])

@@ -107,21 +107,22 @@ def planar_fk(q: np.ndarray, lengths: Sequence[float]) -> np.ndarray:
 
 
 def premise_functions(design: Mapping):
-    """``[(premise dict, f(X) -> z)]`` with X of shape (rows, 2n) in design["state"] order."""
-    import sympy as sp
+    """``[(premise dict, f(X) -> z)]`` with X of shape (rows, 2n) in design["state"] order.
 
-    names = list(design["state"])
-    syms = sp.symbols(names)
-    sinc = sp.Function("sinc")
-    local = {nm: s for nm, s in zip(names, syms)}
-    local["sinc"] = sinc
-    np_sinc = {"sinc": lambda x: np.sinc(np.asarray(x, dtype=float) / math.pi)}
+    The premise expressions are those of the independent numpy controller
+    (:class:`codegen.reference_np.NumpyController`: ``sympy.lambdify`` with ``sinc(x) = numpy.sinc(x/π)``),
+    evaluated here on whole trajectories at once.
+    """
+    from .reference_np import NumpyController
+
+    ref = NumpyController(dict(design))
+    lam = {id(p): f for prem, fz in ((ref.A_prem, ref._zA), (ref.E_prem, ref._zE)) for p, f in zip(prem, fz)}
     out = []
     for p in design["premises"]:
-        expr = sp.sympify(p["expr"], locals=local)
-        f = sp.lambdify(syms, expr, modules=[np_sinc, "numpy"])
+        if id(p) not in lam:
+            continue  # neither an A nor an E premise: no membership of the controller
 
-        def fn(X, f=f):
+        def fn(X, f=lam[id(p)]):
             X = np.asarray(X, dtype=float)
             return np.broadcast_to(np.asarray(f(*X.T), dtype=float), X.shape[:1]).copy()
         out.append((p, fn))

@@ -25,12 +25,9 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
+from .functions import STATUS_NONFINITE, STATUS_OUTSIDE
+from .harness import CONTROLLERS
 from .scenario import Scenario
-
-#: Report name -> Functions field (the same names as codegen.harness.CONTROLLERS).
-FIELDS = {"ts_pdc": "controller", "pd": "pd", "computed_torque": "computed_torque"}
-STATUS_OUTSIDE = 1
-STATUS_NONFINITE = 2
 
 
 @dataclass(frozen=True)
@@ -65,7 +62,7 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     w : array (steps, n), optional
         Disturbance samples (default: ``scn.disturbance()``, the same samples the C harness reads).
     """
-    ctrl = getattr(fns, FIELDS[controller])
+    ctrl = getattr(fns, CONTROLLERS[controller][0])  # the Functions field of the report name
     n = scn.n
     if p_plant is None:
         names = list(getattr(fns, "param_names", []) or [])
