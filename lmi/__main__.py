@@ -15,8 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from modelgen.cli import parse_overrides
-from modelgen.errors import ModelError, ToolchainError
+from modelgen.cli import parse_overrides, run
+from modelgen.errors import ModelError
 from modelgen.fileio import atomic_write_json
 
 
@@ -47,25 +47,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [design] key (TOML value)")
     args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    path = Path(args.model)
     try:
-        t0 = time.perf_counter()
-        path = Path(args.model)
-        try:
-            model = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ModelError(f"cannot read: {exc}", where=str(path)) from None
-        if not isinstance(model, dict):
-            raise ModelError("not a JSON object", where=str(path))
-        from .synthesis import design  # imports cvxpy: after the cheap checks
-        d = design(model, parse_overrides(args.set, "[design]"))
-        dest = atomic_write_json(Path(args.out) / "design.json", d)
-        print(summary(d))
-        print(f"  wrote {dest} ({time.perf_counter() - t0:.2f} s in total)")
-        return 0
-    except ToolchainError as exc:
-        print(f"lmi: error: {exc}", file=sys.stderr)
-        return exc.exit_code
+        model = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelError(f"cannot read: {exc}", where=str(path)) from None
+    if not isinstance(model, dict):
+        raise ModelError("not a JSON object", where=str(path))
+    from .synthesis import design  # imports cvxpy: after the cheap checks
+    d = design(model, parse_overrides(args.set, "[design]"))
+    dest = atomic_write_json(Path(args.out) / "design.json", d)
+    print(summary(d))
+    print(f"  wrote {dest} ({time.perf_counter() - t0:.2f} s in total)")
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # modelgen.cli.run: a ToolchainError prints `error: …` on stderr and returns its exit code, as in
+    # every other stage (numerical failures of a solution are DesignErrors, see lmi.synthesis).
+    sys.exit(run(main))

@@ -222,14 +222,27 @@ class _Problem:
             F = np.asarray(opts.fixed_gain, float)
             out["F"] = [[F for _ in ar["E"]] for _ in ar["A"]]
         else:
-            P1inv = np.linalg.inv(P1)
+            try:
+                P1inv = np.linalg.inv(P1)
+            except np.linalg.LinAlgError:
+                raise _numerical(opts, "P1 is singular, so the gains F_ik = M_ik P1⁻¹ do not exist") from None
             Fs = []
             for g in range(self.n_gain):
                 Mv = x[self.shared + g * n * N: self.shared + (g + 1) * n * N].reshape(n, N)
                 Fs.append(Mv @ P1inv)
+            if not all(np.all(np.isfinite(F)) for F in Fs):
+                raise _numerical(opts, f"the gains F_ik = M_ik P1⁻¹ are not finite (P1 has condition number "
+                                       f"{np.linalg.cond(P1):.3g})")
             out["F"] = [[Fs[_gain_key(opts.gain_structure, i, k, n_e)] for k in range(n_e)]
                         for i in range(len(ar["A"]))]
         return out
+
+
+def _numerical(opts: DesignOptions, what: str) -> DesignError:
+    """A solution the solver returned but that cannot be used: exit 3, with what to change."""
+    return DesignError(f"{_describe(opts)}: the solver's solution is numerically unusable: {what}. Raise "
+                       f"[design].strictness (now {opts.strictness}), keep [design].multiplier_bound finite, "
+                       f"or relax: {_relax_hint(opts)}.", where="lmi solution")
 
 
 SCS_EPS = 1e-6         # SCS is first order: tighter costs minutes on the two-link problem
@@ -335,11 +348,16 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if x is None or status not in ("optimal", "optimal_inaccurate"):
         raise DesignError(f"{_describe(opts)} over {est.rule_pairs} rule pairs: the solver reports "
                           f"'{status}'. To relax: {_relax_hint(opts)}.", where="lmi")
+    if not np.all(np.isfinite(x)):
+        raise _numerical(opts, f"the solver ('{status}') returned non-finite values")
     vals = prob.values(x)
     zeta = math.sqrt(max(vals["gamma"], 0.0))
     Cz = opts.cz_matrix(ar["n"])
-    cert = certificate.check(ar["A"], ar["E"], ar["B"], ar["D"], vals["F"], vals["P1"], vals["P3"],
-                             vals["P4"], opts.alpha, zeta, Cz, opts.variant)
+    try:
+        cert = certificate.check(ar["A"], ar["E"], ar["B"], ar["D"], vals["F"], vals["P1"], vals["P3"],
+                                 vals["P4"], opts.alpha, zeta, Cz, opts.variant)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise _numerical(opts, f"the certificate check could not evaluate it ({exc})") from None
     cert["solver_status"] = status
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the solver says '{status}' but the independent certificate "
@@ -347,7 +365,10 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"{cert.get('worst_pair')}, Lyapunov part {cert.get('lyapunov')}). Raise "
                           f"[design].strictness (now {opts.strictness}) or relax: {_relax_hint(opts)}.",
                           where="lmi certificate")
-    samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max)
+    try:
+        samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise _numerical(opts, f"the sampled-loop check could not evaluate it ({exc})") from None
     if not samp["passes"]:
         if opts.mode == "analysis":
             what = "certify smaller gains ([design].fixed_gain) or shorten [scenario].dt"

@@ -218,3 +218,51 @@ def test_three_link_goes_through_the_stage(tmp_path):
         assert not (tmp_path / "design.json").exists()
         if "size guard" in r.stderr:  # it must say what would shrink the problem
             assert "premises" in r.stderr and "domain" in r.stderr
+
+
+def test_cli_errors_use_the_shared_format(two_link, tmp_path):
+    """`python -m lmi` goes through modelgen.cli.run: `error: …` on stderr, like every other stage."""
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(tmp_path / "o"), "--set", "zeta=0")
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: ") and "lmi: error" not in r.stderr
+
+
+# --- the solve step, monkeypatched (issue 3: status, exceptions, fallback) -----------------------------
+@pytest.fixture(scope="module")
+def accurate_solution(model):
+    """One real Clarabel solution of the default two-link problem: (x, info, the _Problem)."""
+    from lmi import synthesis
+    from lmi.options import parse_design
+
+    ar = synthesis._arrays(model)
+    prob = synthesis._Problem(ar, parse_design(model.get("design"), model.get("scenario"), ar["n"]))
+    x, info = synthesis._solve(prob, "clarabel")
+    assert info["status"] == "optimal" and x is not None
+    return x, info, prob
+
+
+def _fake_solve(x, info, status, calls=None):
+    def fake(prob, solver):
+        if calls is not None:
+            calls.append(solver)
+        return x.copy(), {**info, "name": solver, "status": status}
+    return fake
+
+
+@pytest.mark.parametrize("what", ["nan", "singular P1"])
+def test_numerically_unusable_solution_is_exit_3(model, accurate_solution, monkeypatch, what):
+    from lmi import design, synthesis
+
+    x, info, prob = accurate_solution
+    bad = x.copy()
+    if what == "nan":
+        bad[-1] = np.nan
+    else:
+        N = prob.ar["N"]
+        bad[:N * (N + 1) // 2] = 0.0  # P1 = 0: F = M P1⁻¹ does not exist
+    monkeypatch.setattr(synthesis, "_solve", _fake_solve(bad, info, "optimal"))
+    with pytest.raises(DesignError) as exc:
+        design(model)
+    assert exc.value.exit_code == 3
+    assert "numerically unusable" in str(exc.value)
+    assert ("non-finite" if what == "nan" else "singular") in str(exc.value)
