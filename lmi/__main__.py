@@ -28,7 +28,9 @@ def summary(d: dict) -> str:
         f"  zeta = {d['zeta']:.6g}   alpha = {d['alpha']:.6g}   max ||F_ik|| = {d['gain_norm_max']:.6g}",
         f"  worst certificate margin = {c['worst_margin']:.3g} (pair {c['worst_pair']}, scaled "
         f"eigenvalue; raw {c['worst_max_eig_unscaled']:.3g})",
-        f"  worst sampled-loop |eig| = {s['worst_modulus']:.6f} at dt = {s['dt']} s (pair {s['worst_pair']}, "
+        f"  worst sampled-loop |eig| = {s['worst_modulus']:.6f} at dt = {s['dt']} s"
+        f"{' (default: no [scenario].dt)' if s.get('dt_source', '[scenario].dt') != '[scenario].dt' else ''} "
+        f"(pair {s['worst_pair']}, "
         f"limit {s['rho_max']}); static disturbance gain {s['static_disturbance_gain']:.3g} rad/(N m)",
         f"  solver {sol['name']}: {sol['status']}, build {sol['build_time']:.3f} s, solve {sol['time']:.3f} s",
     ]

@@ -1,7 +1,8 @@
 """The ``[design]`` section of a model file: every key the ``lmi`` stage reads, parsed and validated.
 
 A wrong key, type or range is a :class:`~modelgen.errors.ModelError` (exit 2) whose ``where`` names
-``[design].<key>`` (or ``[scenario].dt``). Defaults are chosen so that the shipped two-link model gives
+``[design].<key>`` (or ``[scenario].dt``, which is optional: :data:`modelgen.spec.DEFAULT_DT`, 1 ms,
+when the model gives none; a ``dt`` that is given must be a positive number). Defaults are chosen so that the shipped two-link model gives
 a certified design that is stable with margin when sampled at the model's ``dt`` (see
 :mod:`lmi.synthesis` for why).
 
@@ -44,6 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from modelgen.errors import ModelError
+from modelgen.spec import DEFAULT_DT
 
 VARIANTS = ("corrected", "as_printed")
 MODES = ("synthesis", "analysis")
@@ -54,9 +56,11 @@ SOLVERS = ("clarabel", "scs")
 
 @dataclass(frozen=True)
 class DesignOptions:
-    """Validated ``[design]`` options plus the sample period ``dt`` of ``[scenario]``."""
+    """Validated ``[design]`` options plus the sample period ``dt`` of ``[scenario]`` (optional there:
+    :data:`modelgen.spec.DEFAULT_DT` when absent, recorded in ``dt_source``)."""
 
     dt: float
+    dt_source: str = "[scenario].dt"   # or "default" (modelgen.spec.DEFAULT_DT, no dt in the model)
     mode: str = "synthesis"
     variant: str = "corrected"
     alpha: float = 0.5
@@ -147,19 +151,18 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
     """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints."""
     design = dict(design or {})
     scenario = dict(scenario or {})
-    if "dt" not in scenario:
-        raise ModelError("missing: the controller's sample period (s) is needed for the ZOH check",
-                         where="[scenario].dt")
-    dt = scenario["dt"]
+    # [scenario].dt is optional (README, harness): the same default as every other stage.
+    dt_given = "dt" in scenario
+    dt = scenario["dt"] if dt_given else DEFAULT_DT
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
         raise ModelError(f"must be a positive number of seconds, got {dt!r}", where="[scenario].dt")
 
-    known = {f.name for f in fields(DesignOptions)} - {"dt"}
+    known = {f.name for f in fields(DesignOptions)} - {"dt", "dt_source"}
     for key in design:
         if key not in known:
             raise ModelError(f"unknown option (known: {', '.join(sorted(known))})", where=_where(str(key)))
 
-    kw: dict[str, Any] = {"dt": float(dt)}
+    kw: dict[str, Any] = {"dt": float(dt), "dt_source": "[scenario].dt" if dt_given else "default"}
     if "mode" in design:
         kw["mode"] = _choice("mode", design["mode"], MODES)
     if "variant" in design:

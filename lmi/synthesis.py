@@ -369,6 +369,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise _numerical(opts, f"the sampled-loop check could not evaluate it ({exc})") from None
+    samp["dt_source"] = ("[scenario].dt" if opts.dt_source == "[scenario].dt" else
+                         f"default (no [scenario].dt in the model: modelgen.spec.DEFAULT_DT = {opts.dt} s)")
     if not samp["passes"]:
         if opts.mode == "analysis":
             what = "certify smaller gains ([design].fixed_gain) or shorten [scenario].dt"

@@ -190,13 +190,30 @@ def test_bad_options_name_the_key(key, value):
     assert f"[design].{key}" in str(exc.value)
 
 
-@pytest.mark.parametrize("scenario", [{}, {"dt": 0.0}, {"dt": -1e-3}, {"dt": "1ms"}])
+@pytest.mark.parametrize("scenario", [{"dt": 0.0}, {"dt": -1e-3}, {"dt": "1ms"}, {"dt": True},
+                                      {"dt": float("nan")}, {"dt": [0.001]}])
 def test_bad_dt_names_the_scenario_key(scenario):
     from lmi import parse_design
 
     with pytest.raises(ModelError) as exc:
         parse_design({}, scenario, 2)
+    assert exc.value.exit_code == 2
     assert "[scenario].dt" in str(exc.value)
+
+
+def test_missing_dt_uses_the_toolchain_default(model):
+    """[scenario].dt is optional (README, harness): lmi uses modelgen.spec.DEFAULT_DT and says so."""
+    from lmi import design, parse_design
+    from modelgen.spec import DEFAULT_DT
+
+    assert parse_design({}, {}, 2).dt == DEFAULT_DT
+    assert parse_design({}, None, 2).dt_source == "default"
+    assert parse_design({}, {"dt": 0.002}, 2).dt_source == "[scenario].dt"
+    no_dt = {**model, "scenario": {k: v for k, v in model["scenario"].items() if k != "dt"}}
+    d = design(no_dt)
+    assert d["sampled"]["dt"] == DEFAULT_DT
+    assert "default" in d["sampled"]["dt_source"]
+    assert d["certificate"]["holds"] and d["sampled"]["passes"]
 
 
 def test_cli_bad_option_exits_2_and_writes_nothing(two_link, tmp_path):
