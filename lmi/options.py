@@ -241,7 +241,13 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
                          "{kp = .., kd = ..})", where=_where("fixed_gain"))
     if opts.mode == "synthesis" and opts.fixed_gain is not None:
         raise ModelError("only used with mode = \"analysis\"", where=_where("fixed_gain"))
-    if opts.zoh_radius > opts.zoh_rho_max:
-        raise ModelError(f"the design disk ({opts.zoh_radius}) must not be wider than the acceptance "
-                         f"limit zoh_rho_max ({opts.zoh_rho_max})", where=_where("zoh_radius"))
+    # The design disk only exists in synthesis with the ZOH-disk shaping; elsewhere zoh_radius is unused
+    # and zoh_rho_max alone is the acceptance limit, so there is nothing to compare.
+    if opts.mode == "synthesis" and opts.shaping == "zoh_disk" and opts.zoh_radius > opts.zoh_rho_max:
+        given = [key for key in ("zoh_radius", "zoh_rho_max") if key in design] or ["zoh_radius"]
+        raise ModelError(f"the design disk zoh_radius ({opts.zoh_radius}"
+                         f"{'' if 'zoh_radius' in design else ', the default'}) must not be wider than the "
+                         f"acceptance limit zoh_rho_max ({opts.zoh_rho_max}"
+                         f"{'' if 'zoh_rho_max' in design else ', the default'})",
+                         where=" and ".join(_where(key) for key in given))
     return opts

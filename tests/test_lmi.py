@@ -216,6 +216,35 @@ def test_missing_dt_uses_the_toolchain_default(model):
     assert d["certificate"]["holds"] and d["sampled"]["passes"]
 
 
+@pytest.mark.parametrize("design_keys", [
+    {"mode": "analysis", "fixed_gain": PD, "zoh_rho_max": 0.9},  # no design disk in analysis mode
+    {"shaping": "none", "zoh_rho_max": 0.9},                     # nor without the ZOH-disk shaping
+])
+def test_disk_wider_than_acceptance_is_fine_without_the_disk(design_keys):
+    from lmi import parse_design
+
+    opts = parse_design(design_keys, {"dt": 0.001}, 2)
+    assert opts.zoh_rho_max == 0.9
+
+
+@pytest.mark.parametrize("design_keys, named, not_named", [
+    ({"zoh_rho_max": 0.9}, ["[design].zoh_rho_max"], "[design].zoh_radius"),
+    ({"zoh_radius": 0.995}, ["[design].zoh_radius"], "[design].zoh_rho_max"),
+    ({"zoh_radius": 0.97, "zoh_rho_max": 0.96}, ["[design].zoh_radius", "[design].zoh_rho_max"], None),
+])
+def test_disk_wider_than_acceptance_names_the_keys_set(design_keys, named, not_named):
+    from lmi import parse_design
+
+    with pytest.raises(ModelError) as exc:
+        parse_design(design_keys, {"dt": 0.001}, 2)
+    assert exc.value.exit_code == 2
+    where = exc.value.where
+    for key in named:
+        assert key in where
+    if not_named:
+        assert not_named not in where
+
+
 def test_cli_bad_option_exits_2_and_writes_nothing(two_link, tmp_path):
     r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(tmp_path / "o"), "--set", "alpha=-1")
     assert r.returncode == 2 and "[design].alpha" in r.stderr
