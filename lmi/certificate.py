@@ -15,9 +15,13 @@ From the numbers alone (``P1, P3, P4``, the gains ``F_ik``, α, ζ, C_z) it rebu
    convex combination of the vertex loops (B is constant, so no cross terms), hence the condition holds
    along every trajectory that stays in the domain.
 
-``P⁻¹`` is formed with its exact structure ``[P1⁻¹ 0; P4⁻¹P3P1⁻¹ P4⁻¹]`` (so ``E*P⁻¹`` is exactly
-symmetric); any such matrix works as the Lyapunov multiplier, so small errors in the inverse do not
-weaken the proof. Ω mixes physical scales (rad, rad/s, closed-loop speeds of 10³ rad/s), so its raw
+Step 1 is judged on ``inv(P)``, the plain numpy inverse of the rebuilt ``P`` with no structure assumed:
+``E*·inv(P)`` must be symmetric to the relative tolerance ``SYM_TOL`` (``‖EP − EPᵀ‖_F ≤ SYM_TOL·‖EP‖_F``),
+its symmetric part must have no eigenvalue below ``−SYM_TOL·‖EP‖_F`` (PSD) and its leading N×N block
+must be positive definite. The margins of step 2 use the structured inverse
+``[P1⁻¹ 0; P4⁻¹P3P1⁻¹ P4⁻¹]`` (algebraically the same matrix, better conditioned, and ``E*P⁻¹`` is then
+exactly symmetric); any such matrix works as the Lyapunov multiplier, so small errors in the inverse do
+not weaken the proof. The relative gap between the two inverses is recorded. Ω mixes physical scales (rad, rad/s, closed-loop speeds of 10³ rad/s), so its raw
 eigenvalues are ill-conditioned; definiteness is judged on ``SΩS`` with ``S`` the diagonal of powers of
 two that brings Ω's diagonal to magnitude ≈ 1 (a congruence, computed without rounding, so it changes no
 signs: Sylvester's law of inertia). A pair passes when ``λ_max(SΩS) < −REL_TOL``; both the scaled margin
@@ -36,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 REL_TOL = 1e-9  # margin the diagonally scaled matrix must show (its diagonal is of magnitude ~1)
-SYM_TOL = 1e-9  # relative asymmetry allowed in E* P^-1
+SYM_TOL = 1e-9  # relative asymmetry (and negative eigenvalue) allowed in E* inv(P), Frobenius norms
 
 PROVES_CORRECTED = [
     "E*P^-1 >= 0: V = e^T P1^-1 e is a Lyapunov function of the descriptor error system",
@@ -132,6 +136,9 @@ def check(A_vertices, E_vertices, B, D, gains, P1, P3, P4, alpha: float, zeta: f
     Estar = np.diag([1.0] * N + [0.0] * N)
     out: dict = {"variant": variant}
     try:
+        # Independent part: the plain inverse of the rebuilt P, no structure assumed.
+        Pinv_direct = np.linalg.inv(P)
+        # For the margins: the structured inverse (better conditioned, E*P⁻¹ exactly symmetric).
         P1inv = np.linalg.inv((P1 + P1.T) / 2)
         P1inv = (P1inv + P1inv.T) / 2
         P4inv = np.linalg.inv(P4)
@@ -140,12 +147,28 @@ def check(A_vertices, E_vertices, B, D, gains, P1, P3, P4, alpha: float, zeta: f
     except np.linalg.LinAlgError:
         out.update(holds=False, reason="P = [P1 0; -P3 P4] is singular")
         return out
-    EP = Estar @ Pinv
-    asym = float(np.linalg.norm(EP - EP.T) / max(np.linalg.norm(EP), 1e-300))
+    if not (np.all(np.isfinite(Pinv_direct)) and np.all(np.isfinite(Pinv))):
+        out.update(holds=False, reason="P = [P1 0; -P3 P4] is numerically singular (non-finite inverse)")
+        return out
+    # 1. E* P⁻¹ symmetric and PSD, judged on the direct inverse (this can fail: a P whose inverse does
+    #    not have the structure above, or one too ill-conditioned to invert, is refused here).
+    EPd = Estar @ Pinv_direct
+    ep_norm = max(float(np.linalg.norm(EPd)), 1e-300)
+    asym = float(np.linalg.norm(EPd - EPd.T) / ep_norm)
+    EPd_sym = (EPd + EPd.T) / 2
+    psd_min = float(np.linalg.eigvalsh(EPd_sym)[0])
+    ep_min = float(np.linalg.eigvalsh(EPd_sym[:N, :N])[0])  # V = eᵀ (E*P⁻¹)₁₁ e must be positive definite
     p1_min = float(np.linalg.eigvalsh((P1 + P1.T) / 2)[0])
-    ep_min = float(np.linalg.eigvalsh((EP[:N, :N] + EP[:N, :N].T) / 2)[0])
-    lyap_ok = bool(p1_min > 0 and ep_min > 0 and asym <= SYM_TOL and np.isfinite(cond))
-    out["lyapunov"] = {"P1_min_eig": p1_min, "EP_min_eig": ep_min, "EP_asymmetry": asym,
+    inv_gap = float(np.linalg.norm(Pinv - Pinv_direct) / max(np.linalg.norm(Pinv_direct), 1e-300))
+    lyap_ok = bool(p1_min > 0 and ep_min > 0 and asym <= SYM_TOL and psd_min >= -SYM_TOL * ep_norm
+                   and np.isfinite(cond))
+    EP = Estar @ Pinv  # the multiplier used for the margins below
+    out["lyapunov"] = {"P1_min_eig": p1_min, "EP_min_eig": ep_min, "EP_psd_min_eig": psd_min,
+                       "EP_asymmetry": asym, "sym_tol": SYM_TOL,
+                       "check": "E* inv(P) with inv(P) the plain numpy inverse of P: relative asymmetry "
+                                "||EP - EP^T||_F / ||EP||_F <= sym_tol, eigenvalues of its symmetric part "
+                                ">= -sym_tol ||EP||_F, and its leading N x N block positive definite",
+                       "structured_inverse_rel_gap": inv_gap,
                        "P_condition": cond, "holds": lyap_ok}
 
     worst = {"scaled": -np.inf, "max_eig": -np.inf, "pair": None}

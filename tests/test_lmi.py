@@ -273,6 +273,24 @@ def test_cli_errors_use_the_shared_format(two_link, tmp_path):
     assert r.stderr.startswith("error: ") and "lmi: error" not in r.stderr
 
 
+def test_certificate_checks_the_direct_inverse(designed):
+    """E* inv(P) is judged on numpy's plain inverse of P: a P1 that is not symmetric (so that E* P⁻¹ is
+    not) fails the Lyapunov part, even though the structured inverse would symmetrise it away."""
+    from lmi import certificate
+
+    d = designed
+    args = (d["A_vertices"], d["E_vertices"], d["B"], d["D"], d["gains"])
+    Cz = np.hstack([np.eye(4), np.zeros((4, 4))])
+    P1 = np.array(d["P1"])
+    ok = certificate.check(*args, P1, d["P3"], d["P4"], d["alpha"], d["zeta"], Cz)
+    assert ok["lyapunov"]["holds"] and ok["lyapunov"]["EP_asymmetry"] <= ok["lyapunov"]["sym_tol"]
+    skew = np.zeros_like(P1)
+    skew[0, 1], skew[1, 0] = 1e-4 * np.abs(P1).max(), -1e-4 * np.abs(P1).max()
+    bad = certificate.check(*args, P1 + skew, d["P3"], d["P4"], d["alpha"], d["zeta"], Cz)
+    assert bad["lyapunov"]["EP_asymmetry"] > bad["lyapunov"]["sym_tol"]
+    assert not bad["lyapunov"]["holds"] and not bad["holds"]
+
+
 # --- the solve step, monkeypatched (issue 3: status, exceptions, fallback) -----------------------------
 @pytest.fixture(scope="module")
 def accurate_solution(model):
