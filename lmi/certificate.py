@@ -95,11 +95,18 @@ def _zeta_min(Q, R) -> float | None:
     return float(np.sqrt(max(_lam_max(S), 0.0)))
 
 
-def _printed(A, E, B, D, P1, P3, P4, M, alpha, zeta):
-    N, n = B.shape
+def _xi_phi_pi(A, E, B, P1, P3, P4, M, alpha):
+    """The blocks Ξ, Φ, Π shared by both LMIs, typed here again on purpose (not imported from
+    :mod:`lmi.theorem1`: the certificate must not reuse the code it checks)."""
     Xi = -P3 - P3.T + 2 * alpha * P1
     Phi = A @ P1 - B @ M + E @ P3 + P4.T
     Pi = -E @ P4 - (E @ P4).T
+    return Xi, Phi, Pi
+
+
+def _printed(A, E, B, D, P1, P3, P4, M, alpha, zeta):
+    N, n = B.shape
+    Xi, Phi, Pi = _xi_phi_pi(A, E, B, P1, P3, P4, M, alpha)
     z = np.zeros
     g = zeta ** 2 * np.eye(n)
     return np.block([
@@ -115,9 +122,7 @@ def _congruenced(A, E, B, D, P1, P3, P4, M, alpha, zeta, Cz):
     N, n = B.shape
     p = Cz.shape[0]
     Cz1, Cz2 = Cz[:, :N], Cz[:, N:]
-    Xi = -P3 - P3.T + 2 * alpha * P1
-    Phi = A @ P1 - B @ M + E @ P3 + P4.T
-    Pi = -E @ P4 - (E @ P4).T
+    Xi, Phi, Pi = _xi_phi_pi(A, E, B, P1, P3, P4, M, alpha)
     Z1, Z2 = Cz1 @ P1 - Cz2 @ P3, Cz2 @ P4
     return np.block([[Xi, Phi.T, np.zeros((N, n)), Z1.T],
                      [Phi, Pi, D, Z2.T],

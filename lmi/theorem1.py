@@ -30,7 +30,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .affine import Aff, Space, bmat, const
-from .sampled import zoh  # noqa: F401  (re-exported: the disk LMI uses the same discretisation)
 
 
 def _scaled_identity(g: Aff | float, n: int, m: int) -> Aff:
@@ -39,14 +38,21 @@ def _scaled_identity(g: Aff | float, n: int, m: int) -> Aff:
     return const(np.eye(n) * g, m)
 
 
+def _xi_phi_pi(A, E, B, alpha, P1: Aff, P3: Aff, P4: Aff, M: Aff) -> tuple[Aff, Aff, Aff]:
+    """The blocks common to both variants: Ξ = −P3 − P3ᵀ + 2αP1, Φ = A_iP1 − BM_ik + E_kP3 + P4ᵀ and
+    Π = −E_kP4 − (E_kP4)ᵀ."""
+    Xi = -P3 - P3.T + 2 * alpha * P1
+    Phi = A @ P1 - B @ M + E @ P3 + P4.T
+    Pi = -(E @ P4) - (E @ P4).T
+    return Xi, Phi, Pi
+
+
 def corrected_lmi(A, E, B, D, Cz, alpha, P1: Aff, P3: Aff, P4: Aff, M: Aff, gamma, m: int) -> Aff:
     """The corrected Theorem 1 block matrix for one rule pair (must be ≺ 0)."""
     N, n = B.shape
     p = Cz.shape[0]
     Cz1, Cz2 = Cz[:, :N], Cz[:, N:]
-    Xi = -P3 - P3.T + 2 * alpha * P1
-    Phi = A @ P1 - B @ M + E @ P3 + P4.T
-    Pi = -(E @ P4) - (E @ P4).T
+    Xi, Phi, Pi = _xi_phi_pi(A, E, B, alpha, P1, P3, P4, M)
     Z1 = Cz1 @ P1 - Cz2 @ P3
     Z2 = Cz2 @ P4
     L = bmat([[Xi, Phi.T, np.zeros((N, n)), Z1.T],
@@ -59,9 +65,7 @@ def corrected_lmi(A, E, B, D, Cz, alpha, P1: Aff, P3: Aff, P4: Aff, M: Aff, gamm
 def as_printed_lmi(A, E, B, D, alpha, P1: Aff, P3: Aff, P4: Aff, M: Aff, gamma, m: int) -> Aff:
     """Eq. 29 exactly as printed, with its errors (must be ≺ 0)."""
     N, n = B.shape
-    Xi = -P3 - P3.T + 2 * alpha * P1
-    Phi = A @ P1 - B @ M + E @ P3 + P4.T
-    Pi = -(E @ P4) - (E @ P4).T
+    Xi, Phi, Pi = _xi_phi_pi(A, E, B, alpha, P1, P3, P4, M)
     g = _scaled_identity(gamma, n, m)
     zN, zn, zNn = np.zeros((N, N)), np.zeros((n, n)), np.zeros((N, n))
     L = bmat([[Xi, Phi.T, D, zNn, P1, zN],
