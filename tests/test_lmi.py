@@ -252,18 +252,14 @@ def test_cli_bad_option_exits_2_and_writes_nothing(two_link, tmp_path):
 
 
 def test_three_link_goes_through_the_stage(tmp_path):
-    toml = ROOT / "models" / "three_link.toml"
-    if not toml.exists():
-        pytest.skip("models/three_link.toml is not there yet (written by the lead)")
+    """512 A rules × 8 E rules = 4096 rule pairs: deterministically refused by the size guard, before
+    anything is built (so it returns in about a second instead of starting an hours-long solve)."""
     build_model("models/three_link.toml", tmp_path)
     r = run("-m", "lmi", str(tmp_path / "model.json"), "--out", str(tmp_path), timeout=600)
-    # Solved, cleanly infeasible, or refused before building by the size guard: never a crash.
-    assert r.returncode in (0, 3), r.stderr
-    if r.returncode == 3:
-        assert "rule pairs" in r.stderr
-        assert not (tmp_path / "design.json").exists()
-        if "size guard" in r.stderr:  # it must say what would shrink the problem
-            assert "premises" in r.stderr and "domain" in r.stderr
+    assert r.returncode == 3, r.stderr
+    assert "size guard" in r.stderr and "4096" in r.stderr
+    assert "premises" in r.stderr and "domain" in r.stderr  # it says what would shrink the problem
+    assert not (tmp_path / "design.json").exists()
 
 
 def test_cli_errors_use_the_shared_format(two_link, tmp_path):
