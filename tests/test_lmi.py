@@ -309,6 +309,29 @@ def _fake_solve(x, info, status, calls=None):
     return fake
 
 
+def test_optimal_inaccurate_passes_when_the_certificate_holds(model, accurate_solution, monkeypatch):
+    from lmi import design, synthesis
+
+    x, info, _ = accurate_solution
+    monkeypatch.setattr(synthesis, "_solve", _fake_solve(x, info, "optimal_inaccurate"))
+    d = design(model)
+    assert d["solver"]["status"] == "optimal_inaccurate"
+    assert d["certificate"]["holds"] and d["certificate"]["solver_status"] == "optimal_inaccurate"
+
+
+def test_optimal_inaccurate_fails_when_the_certificate_does_not(model, accurate_solution, monkeypatch):
+    from lmi import design, synthesis
+
+    x, info, prob = accurate_solution
+    tampered = x.copy()
+    tampered[prob.gamma_index] *= 0.25  # claims half the attenuation this P and F prove
+    monkeypatch.setattr(synthesis, "_solve", _fake_solve(tampered, info, "optimal_inaccurate"))
+    with pytest.raises(DesignError) as exc:
+        design(model)
+    assert exc.value.exit_code == 3
+    assert "optimal_inaccurate" in str(exc.value) and "certificate does not hold" in str(exc.value)
+
+
 @pytest.mark.parametrize("what", ["nan", "singular P1"])
 def test_numerically_unusable_solution_is_exit_3(model, accurate_solution, monkeypatch, what):
     from lmi import design, synthesis
@@ -326,3 +349,52 @@ def test_numerically_unusable_solution_is_exit_3(model, accurate_solution, monke
     assert exc.value.exit_code == 3
     assert "numerically unusable" in str(exc.value)
     assert ("non-finite" if what == "nan" else "singular") in str(exc.value)
+
+
+def _raising_cvxpy_solve(monkeypatch, calls, raise_for):
+    """cvxpy's Problem.solve records the solver asked for and raises SolverError for those in
+    ``raise_for``; any other solver is answered by Clarabel (fast), as if SCS had solved it."""
+    import cvxpy as cp
+
+    original = cp.Problem.solve
+
+    def solve(self, *a, solver=None, **kw):
+        calls.append(solver)
+        if solver in raise_for:
+            raise cp.error.SolverError(f"fake {solver} breakdown: KKT factorisation failed")
+        return original(self, solver=cp.CLARABEL)
+
+    monkeypatch.setattr(cp.Problem, "solve", solve)
+
+
+def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path, monkeypatch, capsys):
+    import cvxpy as cp
+    from lmi.__main__ import main
+    from modelgen.cli import run as cli_run
+
+    calls: list = []
+    _raising_cvxpy_solve(monkeypatch, calls, {cp.CLARABEL})
+    rc = cli_run(main, [str(two_link / "model.json"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 3
+    assert "fake CLARABEL breakdown: KKT factorisation failed" in err
+    assert calls == [cp.CLARABEL]  # no fallback unless the model file asks for one
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("fallback", [False, True])
+def test_scs_fallback_only_when_asked(model, monkeypatch, fallback):
+    import cvxpy as cp
+    from lmi import design
+
+    calls: list = []
+    _raising_cvxpy_solve(monkeypatch, calls, {cp.CLARABEL})
+    if not fallback:
+        with pytest.raises(DesignError) as exc:
+            design(model, {"fallback_scs": False})
+        assert exc.value.exit_code == 3 and "fallback_scs" in str(exc.value)
+        assert calls == [cp.CLARABEL]
+    else:
+        d = design(model, {"fallback_scs": True})
+        assert calls == [cp.CLARABEL, cp.SCS]
+        assert d["solver"]["name"] == "scs" and d["certificate"]["holds"]
