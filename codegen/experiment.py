@@ -79,8 +79,8 @@ from modelgen.cli import merge, run, say
 from modelgen.errors import ModelError
 from modelgen.fileio import dumps_json, staged_files
 
-from .harness import (CONTROLLERS, compile_harness, load_design, parse_overrides,
-                      read_trajectory, run_harness, scenario_with)
+from .functions import load_design
+from .harness import CONTROLLERS, compile_harness, parse_overrides, read_trajectory, run_harness, scenario_with
 
 SCHEMA = "tsfuzzy.experiment/1"
 #: The seed paper's Tab. 1 (its own robot, parameters not printed): literature values, quoted.

@@ -57,6 +57,7 @@ from modelgen.cli import run, say
 from modelgen.errors import CodegenError, ModelError
 from modelgen.fileio import atomic_write_text, dumps_json, staged_files
 
+from .functions import load_design
 from .scenario import Scenario, scenario_of
 
 HERE = Path(__file__).resolve().parent
@@ -76,21 +77,6 @@ ENTRY_KEYS = ("controller", "dt", "duration", "steps", "rmse_q", "rmse_dq", "max
 
 # ----------------------------------------------------------------------------------------------
 # inputs
-
-
-def load_design(path: str | os.PathLike) -> dict:
-    """Read design.json (or a model.json-shaped file); a missing or malformed file is exit 2."""
-    path = Path(path)
-    try:
-        design = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ModelError("no such file (run the lmi stage first: make design)", where=str(path)) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelError(f"not a readable JSON file: {exc}", where=str(path)) from None
-    for key in ("name", "n", "params", "dynamics"):
-        if key not in design:
-            raise ModelError(f"missing key {key!r}", where=str(path))
-    return design
 
 
 def parse_overrides(items: Sequence[str]) -> dict:
