@@ -32,6 +32,11 @@ def summary(d: dict) -> str:
         f"{' (default: no [scenario].dt)' if s.get('dt_source', '[scenario].dt') != '[scenario].dt' else ''} "
         f"(pair {s['worst_pair']}, "
         f"limit {s['rho_max']}); static disturbance gain {s['static_disturbance_gain']:.3g} rad/(N m)",
+        *([f"  worst sampled-loop l2 gain (frequency sweep) = {s['hinf_worst']:.6g} (pair "
+           f"{s['hinf_worst_pair']}, {s['hinf_worst_frequency']:.4g} rad/s); "
+           + (f"bounded by zeta ([design].sampled_hinf)" if s.get("hinf_designed") else
+              f"{'above' if s['hinf_worst'] > d['zeta'] else 'below'} zeta, not designed for "
+              f"([design].sampled_hinf = false)")] if "hinf_worst" in s else []),
         f"  solver {sol['name']}: {sol['status']}, build {sol['build_time']:.3f} s, solve {sol['time']:.3f} s",
     ]
     if d["variant"] == "as_printed":

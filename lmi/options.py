@@ -23,6 +23,9 @@ key                default                  meaning
                                             vertex loop to decay at least ``−ln(zoh_radius)/dt``
 ``zoh_rho_max``    ``0.99``                 acceptance: the largest ZOH eigenvalue modulus over all
                                             vertex pairs must not exceed it, in (0, 1)
+``sampled_hinf``   ``false``                also bound, with the same γ = ζ², the ℓ2 gain of every ZOH-sampled
+                                            frozen vertex loop (a discrete bounded-real LMI with the same
+                                            P1 and M_ik, see :mod:`lmi.theorem1`); needs ``C_z2 = 0``
 ``gain_structure`` ``"pdc"``                ``"pdc"`` F_ik per rule pair; ``"E_rules"`` F_k per E rule;
                                             ``"common"`` one F
 ``fixed_gain``     (none)                   analysis mode only: n×2n matrix, or ``{kp = .., kd = ..}``
@@ -69,6 +72,7 @@ class DesignOptions:
     shaping: str = "zoh_disk"
     zoh_radius: float = 0.95
     zoh_rho_max: float = 0.99
+    sampled_hinf: bool = False
     gain_structure: str = "pdc"
     fixed_gain: tuple | None = None    # n×2n nested tuples (analysis mode)
     multiplier_bound: float | None = None
@@ -212,11 +216,11 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
         kw["strictness"] = v
     if "solver" in design:
         kw["solver"] = _choice("solver", design["solver"], SOLVERS)
-    if "fallback_scs" in design:
-        if not isinstance(design["fallback_scs"], bool):
-            raise ModelError(f"must be true or false, got {design['fallback_scs']!r}",
-                             where=_where("fallback_scs"))
-        kw["fallback_scs"] = design["fallback_scs"]
+    for key in ("fallback_scs", "sampled_hinf"):
+        if key in design:
+            if not isinstance(design[key], bool):
+                raise ModelError(f"must be true or false, got {design[key]!r}", where=_where(key))
+            kw[key] = design[key]
     for key in ("max_rule_pairs", "max_lmi_rows"):
         if key in design:
             kw[key] = _int(key, design[key])
@@ -241,6 +245,12 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
                          "{kp = .., kd = ..})", where=_where("fixed_gain"))
     if opts.mode == "synthesis" and opts.fixed_gain is not None:
         raise ModelError("only used with mode = \"analysis\"", where=_where("fixed_gain"))
+    # The sampled loop's state is e at the sampling instants; ė there is not a state of the ZOH model
+    # (it has a feedthrough from the held u and w), so the sampled bound supports p = C_z1 e only.
+    if opts.sampled_hinf and np.any(opts.cz_matrix(n)[:, 2 * n:] != 0):
+        raise ModelError("the sampled-loop H-infinity LMI bounds p_k = C_z1 e_k only: C_z must have its "
+                         "C_z2 part (the columns acting on de/dt) zero, or set sampled_hinf = false",
+                         where=f"{_where('sampled_hinf')} with {_where('C_z')}")
     # The design disk only exists in synthesis with the ZOH-disk shaping; elsewhere zoh_radius is unused
     # and zoh_rho_max alone is the acceptance limit, so there is nothing to compare.
     if opts.mode == "synthesis" and opts.shaping == "zoh_disk" and opts.zoh_radius > opts.zoh_rho_max:

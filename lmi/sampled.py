@@ -6,8 +6,24 @@ with the held state feedback ``u[k] = −F_ik e[k]``. The spectral radius of ``A
 ``zoh_rho_max`` (< 1). This is what DESIGN.md asks before any code is written; it is a check of the
 frozen vertex loops, not a proof for the time-varying blended sampled loop (see
 :mod:`lmi.certificate`).
+
+The same check also measures, for every pair, the ℓ2 gain (H∞ norm) of the sampled frozen loop
+``e_{k+1} = (Ad − Bd F_ik) e_k + Bw w_k``, ``p_k = C_z1 e_k`` (``Bw`` the ZOH matrix of the held
+disturbance ``D``), by a frequency sweep on the unit circle — independently of the LMI of
+``[design].sampled_hinf`` (no P1, no solver): σ_max of ``C_z1 (zI − Φ)⁻¹ Bw`` on a dense grid of
+``z = e^{jθ}``, θ ∈ [0, π] (the matrices are real, so [−π, 0] mirrors it), uniform plus geometric
+clusters towards θ = 0 and θ = π (the Nyquist frequency, where a weakly damped sampled mode near
+z = −1 peaks) plus the arguments of Φ's eigenvalues, each local maximum then refined by a bounded
+scalar search. ``Σ|p_k|²/Σ|w_k|²`` needs no dt factor to compare with the continuous
+``‖p‖₂/‖w‖₂`` (see :mod:`lmi.theorem1`). The worst gain and its pair are recorded as
+``hinf_worst``/``hinf_worst_pair``; with ``sampled_hinf`` the design is refused unless it is ≤ ζ.
+A sweep gives a lower bound of the supremum; the refinement makes it accurate to round-off on a peak
+it has found, and the grid (spacing π/20000 rad, plus the pole arguments where sharp resonances sit)
+finds every peak of a Schur-stable loop with |z| ≤ 0.99 modes (half-power width ≳ 0.02 rad).
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import scipy.linalg as sla
@@ -23,12 +39,86 @@ def zoh(A: np.ndarray, B: np.ndarray, E: np.ndarray, dt: float) -> tuple[np.ndar
     return X[:N, :N], X[:N, N:]
 
 
-def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float) -> dict:
-    """Largest ZOH eigenvalue modulus over all vertex pairs, and the slowest continuous mode.
+GRID_UNIFORM = 20001   # points on [0, π]
+GRID_CLUSTER = 400     # geometric points towards each end, from 1e-9 to 1e-1 rad away
 
-    ``gains[i][k]`` is F_ik (n×2n). Returns a JSON-ready dict (``passes`` is the verdict).
+
+def _sigma(Phi, Bw, C1, theta: np.ndarray) -> np.ndarray:
+    """σ_max of ``C1 (e^{jθ} I − Φ)⁻¹ Bw`` at every θ, by a linear solve per point."""
+    N = Phi.shape[0]
+    z = np.exp(1j * np.asarray(theta, float))[:, None, None]
+    G = np.linalg.solve(z * np.eye(N)[None] - Phi[None], np.broadcast_to(Bw, (len(z),) + Bw.shape))
+    return np.linalg.norm(C1[None] @ G, ord=2, axis=(1, 2))
+
+
+def _sigma_modal(Phi, Bw, C1):
+    """A fast evaluator of the same σ_max through the eigendecomposition ``Φ = V Λ V⁻¹`` (the grid
+    has ~2·10⁴ points per pair), or the solve-based one when V is ill-conditioned."""
+    lam, V = np.linalg.eig(Phi)
+    if np.linalg.cond(V) > 1e6:
+        return lambda theta: _sigma(Phi, Bw, C1, theta)
+    L, R = C1 @ V, np.linalg.solve(V, Bw)
+
+    def f(theta):
+        z = np.exp(1j * np.asarray(theta, float))
+        G = (L[None] / (z[:, None] - lam[None, :])[:, None, :]) @ R   # (t, p, n)
+        H = np.swapaxes(G.conj(), 1, 2) @ G                           # GᴴG, (t, n, n)
+        if H.shape[1] == 2:  # the largest eigenvalue of a 2×2 Hermitian matrix, in closed form
+            a, d, b = H[:, 0, 0].real, H[:, 1, 1].real, H[:, 0, 1]
+            top = (a + d) / 2 + np.sqrt(((a - d) / 2) ** 2 + np.abs(b) ** 2)
+        else:
+            top = np.linalg.eigvalsh(H)[:, -1]
+        return np.sqrt(np.maximum(top, 0.0))
+    return f
+
+
+def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
+    """ℓ2 gain of ``x⁺ = Φx + Bw w, p = C1 x`` by frequency sweep: ``(gain, θ at the peak)`` with θ in
+    rad per sample (ω = θ/dt). ``inf`` when Φ is not Schur stable."""
+    from scipy.optimize import minimize_scalar
+
+    Phi, Bw, C1 = (np.asarray(X, float) for X in (Phi, Bw, C1))
+    eig = np.linalg.eigvals(Phi)
+    if np.max(np.abs(eig)) >= 1:
+        return math.inf, float(np.abs(np.angle(eig[np.argmax(np.abs(eig))])))
+    near = np.geomspace(1e-9, 1e-1, GRID_CLUSTER)
+    poles = np.abs(np.angle(eig))
+    theta = np.unique(np.clip(np.concatenate([
+        np.linspace(0.0, math.pi, GRID_UNIFORM), near, math.pi - near,
+        poles, poles - 1e-6, poles + 1e-6]), 0.0, math.pi))
+    g = _sigma_modal(Phi, Bw, C1)(theta)
+    # refine the largest local maxima of the grid (a bounded scalar search between the neighbours),
+    # every value from here on by the direct solve
+    gp = np.concatenate([[-np.inf], g, [-np.inf]])
+    peaks = np.flatnonzero((g >= gp[:-2]) & (g >= gp[2:]))
+    peaks = peaks[np.argsort(-g[peaks])][:4]
+    peaks = peaks[g[peaks] >= 0.9 * g[peaks[0]]]  # on this grid refinement moves a peak by far less
+    best, best_t = -1.0, 0.0
+    for j in peaks:
+        gj = float(_sigma(Phi, Bw, C1, theta[j:j + 1])[0])
+        if gj > best:
+            best, best_t = gj, float(theta[j])
+        lo, hi = theta[max(j - 1, 0)], theta[min(j + 1, len(theta) - 1)]
+        if hi <= lo:
+            continue
+        r = minimize_scalar(lambda t: -_sigma(Phi, Bw, C1, np.array([t]))[0], bounds=(lo, hi),
+                            method="bounded", options={"xatol": 1e-12})
+        if -r.fun > best:
+            best, best_t = float(-r.fun), float(r.x)
+    return best, best_t
+
+
+def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float, D=None, C1=None,
+                  zeta: float | None = None) -> dict:
+    """Largest ZOH eigenvalue modulus over all vertex pairs, the slowest continuous mode and, with
+    ``D`` and ``C1`` (``C_z1``, p×2n), the worst ℓ2 gain of the sampled frozen loops.
+
+    ``gains[i][k]`` is F_ik (n×2n). With ``zeta`` the sampled gain must be ≤ ζ for ``passes`` (the
+    ``[design].sampled_hinf`` acceptance); otherwise it is only recorded. Returns a JSON-ready dict
+    (``passes`` is the verdict).
     """
     B = np.asarray(B, float)
+    hinf, hinf_pair, hinf_theta = -1.0, None, None
     worst, worst_pair = -1.0, None
     worst_re, worst_re_pair = -np.inf, None
     n = B.shape[1]
@@ -38,8 +128,14 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float) -
         for k, E in enumerate(E_vertices):
             E = np.asarray(E, float)
             F = np.asarray(gains[i][k], float)
-            Ad, Bd = zoh(A, B, E, dt)
+            with_hinf = D is not None and C1 is not None
+            Ad, BB = zoh(A, np.hstack([B, np.asarray(D, float)]) if with_hinf else B, E, dt)
+            Bd, Bw = BB[:, :n], BB[:, n:]  # u and the held disturbance w, one exponential
             rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ F))))
+            if with_hinf:
+                h, th = hinf_sweep(Ad - Bd @ F, Bw, np.asarray(C1, float))
+                if h > hinf:
+                    hinf, hinf_pair, hinf_theta = h, [i, k], th
             if rho > worst:
                 worst, worst_pair = rho, [i, k]
             re = float(np.max(np.linalg.eigvals(np.linalg.solve(E, A - B @ F)).real))
@@ -47,7 +143,7 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float) -
             static = max(static, float(np.linalg.norm(np.linalg.solve(A - B @ F, B)[:n], 2)))
             if re > worst_re:
                 worst_re, worst_re_pair = re, [i, k]
-    return {
+    out = {
         "dt": dt,
         "method": "zero-order hold, exact discretisation of each frozen vertex loop E_k^-1(A_i - B F_ik)",
         "worst_modulus": worst,
@@ -60,3 +156,18 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float) -
         "static_disturbance_gain_meaning": "max over vertex pairs of ||angle error|| per N m of constant "
                                            "torque disturbance (the PD baseline [1000 I, 30 I] has 1.0e-3)",
     }
+    if hinf_pair is not None:
+        out.update({
+            "hinf_worst": hinf,
+            "hinf_worst_pair": hinf_pair,
+            "hinf_worst_frequency": hinf_theta / dt,  # rad/s (π/dt is the Nyquist frequency)
+            "hinf_method": "l2 gain of e[k+1] = (Ad - Bd F_ik) e[k] + Bw w[k], p[k] = C_z1 e[k] (w held): "
+                           "max singular value over a dense unit-circle sweep (uniform, clustered at "
+                           "z = 1 and z = -1, pole arguments), local maxima refined; sum |p|^2 / sum "
+                           "|w|^2, comparable with the continuous L2 gain without a dt factor",
+        })
+        if zeta is not None:
+            out["hinf_bound"] = zeta
+            out["hinf_passes"] = bool(hinf <= zeta)
+            out["passes"] = bool(out["passes"] and out["hinf_passes"])
+    return out

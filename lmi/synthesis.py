@@ -43,6 +43,19 @@ still recomputes every vertex loop's ZOH spectral radius independently and refus
 exceeds ``[design].zoh_rho_max`` (default 0.99). ``shaping = "none"`` reproduces the paper's unshaped
 design (and is refused by that check).
 
+**Sampled-loop H∞ (optional).** ``[design].sampled_hinf = true`` adds, for every rule pair, the
+discrete bounded-real LMI of the ZOH-sampled frozen vertex loop ``e_{k+1} = (Ad − Bd F_ik) e_k + Bw w_k``,
+``p_k = C_z1 e_k`` (derivation and the dt scaling in :mod:`lmi.theorem1`), with the same P1, M_ik and
+γ = ζ², so that the one reported ζ bounds both the continuous T-S loop and every sampled frozen vertex
+loop (Σ|p_k|² < ζ² Σ|w_k|², which needs no dt factor to compare with the continuous L2 gain). Without it,
+one sampled vertex loop of the shipped design (pair (12, 1)) has an ℓ2 gain of 1.12 at the Nyquist
+frequency (a weakly damped mode at z ≈ −0.94). The independent frequency sweep of
+:func:`lmi.sampled.hinf_sweep` always records the worst sampled gain (``sampled.hinf_worst``, its pair and
+frequency); with the option the design is refused (exit 3) unless it is ≤ ζ. Only ``C_z2 = 0`` is
+supported (ė at a sample is not a state of the ZOH model); another C_z is exit 2 naming the key. The
+default stays off: the shared P1 makes the bound conservative, so ζ rises (0.0999 → 0.171 on the
+shipped model) although the measured sampled gain falls to 0.070.
+
 **Analysis mode.** ``mode = "analysis"`` with ``fixed_gain = {kp = 1000, kd = 30}`` (or an n×2n matrix)
 certifies that gain for every rule pair (``M_ik = F P1`` is linear in P1) and reports the best ζ; the
 same certificate and sampled check apply. For the PD baseline over the default domain: ζ ≈ 0.110 at
@@ -140,7 +153,7 @@ def size_guard(ar: dict, opts: DesignOptions) -> theorem1.SizeEstimate:
     p = opts.cz_matrix(n).shape[0]
     gv = 0 if opts.mode == "analysis" else _gain_count(opts.gain_structure, n_a, n_e)
     est = theorem1.estimate(n_a, n_e, n, p, opts.variant,
-                            opts.shaping == "zoh_disk" and opts.mode == "synthesis", gv)
+                            opts.shaping == "zoh_disk" and opts.mode == "synthesis", gv, opts.sampled_hinf)
     if est.rule_pairs > opts.max_rule_pairs or est.lmi_rows > opts.max_lmi_rows:
         pa, pe = int(math.log2(n_a)), int(math.log2(n_e))
         raise DesignError(
@@ -192,6 +205,11 @@ class _Problem:
                     Ad, Bd = sampled.zoh(A, ar["B"], E, opts.dt)
                     Lz = theorem1.zoh_disk_lmi(Ad, Bd, opts.zoh_radius, P1, M, m)
                     self._add(Lz, key, eps, f"ZOH disk pair ({i},{k})")
+                if opts.sampled_hinf:  # same P1, M_ik and γ: ζ bounds the sampled vertex loop too
+                    Ad, BB = sampled.zoh(A, np.hstack([ar["B"], ar["D"]]), E, opts.dt)
+                    Bd, Bw = BB[:, :n], BB[:, n:]  # u and the held disturbance w
+                    Lh = theorem1.sampled_hinf_lmi(Ad, Bd, Bw, Cz[:, :N], opts.dt, P1, M, gamma, m)
+                    self._add(Lh, key, eps, f"sampled H-infinity pair ({i},{k})")
         self.assembly_time = time.perf_counter() - t0
 
     def _add(self, L: Aff, key: int | None, eps: float, label: str) -> None:
@@ -300,6 +318,8 @@ def _relax_hint(opts: DesignOptions) -> str:
     if opts.mode == "synthesis" and opts.shaping == "zoh_disk":
         hints.append(f"raise [design].zoh_radius towards [design].zoh_rho_max (now {opts.zoh_radius} ≤ "
                      f"{opts.zoh_rho_max}) or shorten [scenario].dt")
+    if opts.sampled_hinf:
+        hints.append("set [design].sampled_hinf = false (ζ then bounds the continuous loop only)")
     if opts.mode == "analysis":
         hints.append("certify a different [design].fixed_gain")
     if opts.gain_structure != "pdc" and opts.mode == "synthesis":
@@ -313,7 +333,8 @@ def _describe(opts: DesignOptions) -> str:
     s = (f"ZOH disk ρ = {opts.zoh_radius} at dt = {opts.dt}"
          if opts.mode == "synthesis" and opts.shaping == "zoh_disk" else "no sampled-loop shaping")
     g = f", fixed gain {np.asarray(opts.fixed_gain).tolist()}" if opts.mode == "analysis" else ""
-    return f"Theorem 1 ({opts.variant}) with α = {opts.alpha}, {z}, {s}{g}"
+    h = f", sampled H∞ LMI (same ζ) at dt = {opts.dt}" if opts.sampled_hinf else ""
+    return f"Theorem 1 ({opts.variant}) with α = {opts.alpha}, {z}, {s}{g}{h}"
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -366,12 +387,20 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"[design].strictness (now {opts.strictness}) or relax: {_relax_hint(opts)}.",
                           where="lmi certificate")
     try:
-        samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max)
+        samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max,
+                                     D=ar["D"], C1=Cz[:, :ar["N"]],
+                                     zeta=zeta if opts.sampled_hinf else None)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise _numerical(opts, f"the sampled-loop check could not evaluate it ({exc})") from None
     samp["dt_source"] = ("[scenario].dt" if opts.dt_source == "[scenario].dt" else
                          f"default (no [scenario].dt in the model: modelgen.spec.DEFAULT_DT = {opts.dt} s)")
-    if not samp["passes"]:
+    samp["hinf_designed"] = opts.sampled_hinf
+    if opts.sampled_hinf:
+        samp["hinf_meaning"] = ("[design].sampled_hinf: the discrete bounded-real LMI with the same P1, M_ik "
+                                "and zeta holds for every pair, so zeta also bounds the l2 gain of every "
+                                "ZOH-sampled frozen vertex loop (and of blends of the vertex "
+                                "discretisations); hinf_worst is the independent sweep of that gain")
+    if samp["worst_modulus"] > opts.zoh_rho_max:
         if opts.mode == "analysis":
             what = "certify smaller gains ([design].fixed_gain) or shorten [scenario].dt"
         elif opts.shaping != "zoh_disk":
@@ -383,6 +412,11 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"{samp['worst_modulus']:.6g} at rule pair {samp['worst_pair']} exceeds "
                           f"[design].zoh_rho_max = {opts.zoh_rho_max} at dt = {opts.dt} s; {what}.",
                           where="lmi sampled check")
+    if opts.sampled_hinf and not samp["hinf_passes"]:
+        raise DesignError(f"{_describe(opts)}: the LMI holds but the independent frequency sweep of the "
+                          f"sampled vertex loops finds an l2 gain {samp['hinf_worst']:.6g} at rule pair "
+                          f"{samp['hinf_worst_pair']} above ζ = {zeta:.6g}. Raise [design].strictness (now "
+                          f"{opts.strictness}); the excess is numerical.", where="lmi sampled check")
 
     gains = [[np.asarray(F).tolist() for F in row] for row in vals["F"]]
     fmax = max(float(np.linalg.norm(np.asarray(F), 2)) for row in vals["F"] for F in row)

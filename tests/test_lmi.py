@@ -180,6 +180,7 @@ def test_analysis_mode_certifies_the_pd_baseline(model):
     ("alpha", -1.0), ("zeta", 0.0), ("zeta", -2), ("zeta", "small"), ("variant", "printed"),
     ("zoh_radius", 1.5), ("zoh_rho_max", 1.0), ("alpha", "fast"), ("strictness", 0), ("max_rule_pairs", 0),
     ("C_z", [[1, 0]]), ("fixed_gain", {"kp": 1}), ("no_such_option", 1), ("fallback_scs", "yes"),
+    ("sampled_hinf", "yes"), ("sampled_hinf", 1),
 ])
 def test_bad_options_name_the_key(key, value):
     from lmi import parse_design
@@ -398,3 +399,118 @@ def test_scs_fallback_only_when_asked(model, monkeypatch, fallback):
         d = design(model, {"fallback_scs": True})
         assert calls == [cp.CLARABEL, cp.SCS]
         assert d["solver"]["name"] == "scs" and d["certificate"]["holds"]
+
+
+# --- [design].sampled_hinf: ζ also bounds the ZOH-sampled frozen vertex loops -------------------------
+def _sampled_gain(A, E, B, D, F, dt, C1, points=40001):
+    """ℓ2 gain of e[k+1] = (Ad − Bd F) e[k] + Bw w[k], p[k] = C1 e[k], on a plain uniform grid of the
+    upper unit circle (θ = π included), written here again so that it shares nothing with lmi.sampled."""
+    N, n = B.shape
+    Z = np.zeros((N + 2 * n, N + 2 * n))
+    Z[:N, :N] = np.linalg.solve(E, A)
+    Z[:N, N:N + n] = np.linalg.solve(E, B)
+    Z[:N, N + n:] = np.linalg.solve(E, D)
+    X = sla.expm(Z * dt)
+    Phi, Bw = X[:N, :N] - X[:N, N:N + n] @ F, X[:N, N + n:]
+    z = np.exp(1j * np.linspace(0.0, np.pi, points))[:, None, None]
+    G = C1[None] @ np.linalg.solve(z * np.eye(N)[None] - Phi[None], np.broadcast_to(Bw, (points, N, n)))
+    return float(np.linalg.svd(G, compute_uv=False)[:, 0].max())
+
+
+def test_hinf_sweep_on_a_known_resonance():
+    """x⁺ = a x + b w with a = −0.94: the gain peaks at z = −1 (Nyquist) with |b|/(1 − |a|)."""
+    from lmi.sampled import hinf_sweep
+
+    g, theta = hinf_sweep(np.array([[-0.94]]), np.array([[0.3]]), np.array([[1.0]]))
+    assert g == pytest.approx(0.3 / 0.06, rel=1e-9) and theta == pytest.approx(np.pi, abs=1e-6)
+    # a lightly damped complex pair between grid points: the refinement finds the peak
+    r, th0 = 0.999, 1.2345678
+    Phi = r * np.array([[np.cos(th0), -np.sin(th0)], [np.sin(th0), np.cos(th0)]])
+    g, theta = hinf_sweep(Phi, np.array([[1.0], [0.0]]), np.eye(2))
+    grid = np.exp(1j * np.linspace(th0 - 1e-3, th0 + 1e-3, 200001))
+    brute = max(np.linalg.norm(np.linalg.solve(zz * np.eye(2) - Phi, [1.0, 0.0])) for zz in grid[::100])
+    assert g >= brute * (1 - 1e-9) and theta == pytest.approx(th0, abs=1e-3)
+    assert hinf_sweep(np.array([[1.01]]), np.array([[1.0]]), np.array([[1.0]]))[0] == np.inf
+
+
+def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
+    """With P1 free and F fixed, minimising γ under the sampled LMI alone gives the swept ℓ2 gain: the
+    LMI (with its √dt scaling of Bw and C_z1) bounds exactly Σ|p_k|²/Σ|w_k|², no dt factor."""
+    import cvxpy as cp
+    from lmi import sampled, theorem1
+    from lmi.affine import Space
+
+    d, dt = designed, designed["scenario"]["dt"]
+    A, E = np.array(d["A_vertices"][1]), np.array(d["E_vertices"][1])
+    B, D = np.array(d["B"]), np.array(d["D"])
+    F = np.hstack([PD["kp"] * np.eye(2), PD["kd"] * np.eye(2)])
+    Ad, Bd = sampled.zoh(A, B, E, dt)
+    _, Bw = sampled.zoh(A, D, E, dt)
+    s = Space()
+    s.sym("P1", 4)
+    s.scalar("gamma")
+    P1 = s.expr("P1")
+    L = theorem1.sampled_hinf_lmi(Ad, Bd, Bw, np.eye(4), dt, P1, F @ P1, s.expr("gamma"), s.size)
+    x = cp.Variable(s.size)
+    m = L.shape[0]
+    lmi = cp.reshape(L.coef.reshape(m * m, -1) @ x + L.const.reshape(-1), (m, m), order="C")
+    cp.Problem(cp.Minimize(x[s.size - 1]), [lmi << -1e-9 * np.eye(m)]).solve(solver=cp.CLARABEL)
+    swept = _sampled_gain(A, E, B, D, F, dt, np.eye(4))
+    assert np.sqrt(x.value[s.size - 1]) == pytest.approx(swept, rel=1e-4)
+
+
+def test_default_design_does_not_bound_the_sampled_loop(designed):
+    """Without the option the sweep is recorded but not enforced: on the shipped model one frozen vertex
+    loop, sampled at 1 ms, has a gain above ζ near the Nyquist frequency (README, 'What the certificate
+    does not cover'). The default gains are unchanged by the option's existence."""
+    s = designed["sampled"]
+    assert s["hinf_designed"] is False and "hinf_passes" not in s
+    assert s["hinf_worst"] > designed["zeta"]
+    assert s["hinf_worst_frequency"] > 0.9 * np.pi / s["dt"]  # near Nyquist
+    i, k = s["hinf_worst_pair"]
+    d = designed
+    g = _sampled_gain(np.array(d["A_vertices"][i]), np.array(d["E_vertices"][k]), np.array(d["B"]),
+                      np.array(d["D"]), np.array(d["gains"][i][k]), s["dt"], np.eye(4))
+    assert g == pytest.approx(s["hinf_worst"], rel=1e-3)
+
+
+@pytest.fixture(scope="module")
+def sampled_hinf_design(two_link):
+    out = two_link / "sampled_hinf"
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=true")
+    # Feasible (exit 0), not exit 3: the per-step dissipation carries the dt of the continuous one
+    # (V⁺ − V + dt(|p|² − γ|w|²)), so the shared P1 is of Theorem 1's scale; the textbook form without
+    # that dt would ask for a P1 ~1000× smaller and is infeasible (see lmi.theorem1).
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "design.json").read_text())
+
+
+def test_sampled_hinf_design_bounds_every_sampled_vertex_loop(sampled_hinf_design):
+    d = sampled_hinf_design
+    s, zeta = d["sampled"], d["zeta"]
+    assert d["certificate"]["holds"] and s["passes"] and s["hinf_designed"] and s["hinf_passes"]
+    assert d["design_options"]["sampled_hinf"] is True
+    assert s["hinf_bound"] == zeta and s["hinf_worst"] <= zeta
+    A_v, E_v = np.array(d["A_vertices"]), np.array(d["E_vertices"])
+    B, D, dt = np.array(d["B"]), np.array(d["D"]), s["dt"]
+    worst = 0.0
+    for i, A in enumerate(A_v):
+        for k, E in enumerate(E_v):
+            F = np.array(d["gains"][i][k])
+            g = _sampled_gain(A, E, B, D, F, dt, np.eye(4))
+            assert g <= zeta, (i, k, g, zeta)
+            worst = max(worst, g)
+    assert worst <= s["hinf_worst"] * (1 + 1e-9)  # the refined sweep finds at least the plain grid's peak
+    assert s["worst_modulus"] <= s["rho_max"]
+
+
+def test_sampled_hinf_needs_cz2_zero():
+    from lmi import parse_design
+
+    cz1 = np.eye(4)[:2].tolist()  # p×2n: C_z2 = 0, supported
+    assert parse_design({"sampled_hinf": True, "C_z": cz1}, {"dt": 0.001}, 2).sampled_hinf
+    cz = np.hstack([np.eye(4), np.eye(4)]).tolist()  # penalises ė too
+    with pytest.raises(ModelError) as exc:
+        parse_design({"sampled_hinf": True, "C_z": cz}, {"dt": 0.001}, 2)
+    assert exc.value.exit_code == 2 and "[design].sampled_hinf" in str(exc.value)
+    assert parse_design({"C_z": cz}, {"dt": 0.001}, 2).C_z is not None  # fine without the option
