@@ -53,8 +53,10 @@ frequency (a weakly damped mode at z ≈ −0.94). The independent frequency swe
 :func:`lmi.sampled.hinf_sweep` always records the worst sampled gain (``sampled.hinf_worst``, its pair and
 frequency); with the option the design is refused (exit 3) unless it is ≤ ζ. Only ``C_z2 = 0`` is
 supported (ė at a sample is not a state of the ZOH model); another C_z is exit 2 naming the key. The
-default stays off: the shared P1 makes the bound conservative, so ζ rises (0.0999 → 0.171 on the
-shipped model) although the measured sampled gain falls to 0.070.
+code's default stays off: the shared P1 makes the bound conservative, so ζ rises (0.0999 → 0.171 on
+the two-link model) although the measured sampled gain falls to 0.070. The shipped ``two_link.toml``
+switches it on: its certificate then covers the controller as it runs, and it tracks the seed scenario
+better (RMSE q 3.7·10⁻⁵ / 4.7·10⁻⁵ rad against 3.6·10⁻⁵ / 9.7·10⁻⁵ without).
 
 **Analysis mode.** ``mode = "analysis"`` with ``fixed_gain = {kp = 1000, kd = 30}`` (or an n×2n matrix)
 certifies that gain for every rule pair (``M_ik = F P1`` is linear in P1) and reports the best ζ; the

@@ -30,4 +30,5 @@ V = m1 * g * y1 + m2 * g * y2
 Fv = [b1, b2]
 
 domain = {"q": [["-pi", "pi"], ["-pi", "pi"]], "dq": [[-4.0, 4.0], [-4.0, 4.0]]}
+design = {"sampled_hinf": True}  # as in two_link.toml: zeta also bounds the sampled vertex loops
 scenario = {"dt": 0.001}

@@ -459,10 +459,20 @@ def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
     assert np.sqrt(x.value[s.size - 1]) == pytest.approx(swept, rel=1e-4)
 
 
-def test_default_design_does_not_bound_the_sampled_loop(designed):
+@pytest.fixture(scope="module")
+def continuous_only_design(two_link):
+    """The shipped model with ``sampled_hinf`` switched off (the code's default)."""
+    out = two_link / "continuous_only"
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=false")
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "design.json").read_text())
+
+
+def test_default_design_does_not_bound_the_sampled_loop(continuous_only_design):
     """Without the option the sweep is recorded but not enforced: on the shipped model one frozen vertex
     loop, sampled at 1 ms, has a gain above ζ near the Nyquist frequency (README, 'What the certificate
-    does not cover'). The default gains are unchanged by the option's existence."""
+    covers'), which is why two_link.toml switches sampled_hinf on."""
+    designed = continuous_only_design
     s = designed["sampled"]
     assert s["hinf_designed"] is False and "hinf_passes" not in s
     assert s["hinf_worst"] > designed["zeta"]
