@@ -62,6 +62,7 @@ def main() -> None:
                 continue
             print(f"{name}: {len(m['A_vertices'])} A rules x {len(m['E_vertices'])} E rules")
             runs = [("clarabel synthesis", {}),
+                    ("clarabel, continuous H-inf only", {"sampled_hinf": False}),
                     ("clarabel as_printed", {"variant": "as_printed"}),
                     ("clarabel analysis PD[1000,30]", {"mode": "analysis",
                                                        "fixed_gain": {"kp": 1000.0, "kd": 30.0}})]
