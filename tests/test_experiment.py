@@ -2,17 +2,13 @@
 duration, the H∞ check, the figures, the Monte Carlo's determinism and the command line.
 
 Everything is built fresh in a temporary folder through the stages' command lines (modelgen → lmi →
-codegen), like tests/test_harness.py; ``HARNESS_TEST_DESIGN=path/to/design.json`` tests another design.
+codegen), like tests/test_harness.py; ``TSFUZZY_DESIGN=path/to/design.json`` tests another design (tests/conftest.py).
 Runs are 2 s at the model's dt; the Monte Carlo has 4 runs.
 """
 from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,35 +16,21 @@ import pytest
 from codegen import experiment as X
 from codegen.figures import FIGURES, planar_fk
 from codegen.harness import compile_harness, scenario_with
+from tests.conftest import run_cli
 
 MODEL = "models/two_link.toml"
 DURATION = 2.0
 SET = [f"duration={DURATION}"]
 
 
-def _cli(*args, cwd=None):
-    env = {**os.environ, "PYTHONPATH": str(Path.cwd()), "MPLBACKEND": "Agg"}
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, cwd=cwd)
+_cli = run_cli
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
+def built(two_link_build, tmp_path_factory):
     """(design dict, design.json path, generated C folder, harness binary)."""
-    tmp = tmp_path_factory.mktemp("experiment")
-    given = os.environ.get("HARNESS_TEST_DESIGN")
-    if given:
-        design_path = Path(given)
-    else:
-        r = _cli("-m", "modelgen", "build", MODEL, "--out", str(tmp / "build"))
-        assert r.returncode == 0, r.stderr
-        r = _cli("-m", "lmi", str(tmp / "build" / "model.json"), "--out", str(tmp / "build"))
-        assert r.returncode == 0, r.stdout + r.stderr
-        design_path = tmp / "build" / "design.json"
-    gen = tmp / "generated"
-    r = _cli("-m", "codegen", str(design_path), "--out", str(gen))
-    assert r.returncode == 0, r.stdout + r.stderr
-    design = json.loads(design_path.read_text())
-    binary = compile_harness(design["name"], gen, tmp / "bin" / "harness")
+    design, design_path, gen = two_link_build
+    binary = compile_harness(design["name"], gen, tmp_path_factory.mktemp("experiment_bin") / "harness")
     return design, design_path, gen, binary
 
 

@@ -2,18 +2,14 @@
 
 Everything is built fresh in a temporary folder through the stages' command lines (modelgen → lmi →
 codegen), so the tests see the committed sources, not whatever lies in build/. Set
-``HARNESS_TEST_DESIGN=path/to/design.json`` to test another design (its C is regenerated).
+``TSFUZZY_DESIGN=path/to/design.json`` to test another design (its C is regenerated; tests/conftest.py).
 Runs are 2 s (2000 steps at 1 ms) to keep the suite short.
 """
 from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,41 +17,21 @@ import pytest
 from codegen.harness import CONTROLLERS, ENTRY_KEYS, main, read_trajectory, run_harness, scenario_with
 from codegen.scenario import DEFAULTS, noise_samples, parse_scenario, splitmix64
 from modelgen.cli import run
+from tests.conftest import run_cli
 
 MODEL = "models/two_link.toml"
 SHORT = {"duration": 2.0}
 TOL = 1e-9  # C vs Python, max abs over the whole run
 
 
-def _cli(*args, cwd=None):
-    env = {**os.environ, "PYTHONPATH": str(Path.cwd())}
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, cwd=cwd)
+_cli = run_cli
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
+def built(two_link_build, tmp_path_factory):
     """(design dict, design.json path, generated C folder, shared harness binary path)."""
-    tmp = tmp_path_factory.mktemp("pipeline")
-    given = os.environ.get("HARNESS_TEST_DESIGN")
-    if given:
-        design_path = Path(given)
-    else:
-        r = _cli("-m", "modelgen", "build", MODEL, "--out", str(tmp / "build"))
-        assert r.returncode == 0, r.stderr
-        try:
-            import lmi.__main__  # noqa: F401
-        except ImportError as exc:
-            pytest.skip(f"the lmi stage is not available yet ({exc}); no design.json to run")
-        r = _cli("-m", "lmi", str(tmp / "build" / "model.json"), "--out", str(tmp / "build"))
-        assert r.returncode == 0, r.stdout + r.stderr
-        design_path = tmp / "build" / "design.json"
-    gen = tmp / "generated"
-    r = _cli("-m", "codegen", str(design_path), "--out", str(gen))
-    if r.returncode != 0 and "No module named codegen.__main__" in r.stderr:
-        pytest.skip("the C export (python -m codegen) is not available yet")
-    assert r.returncode == 0, r.stdout + r.stderr
-    design = json.loads(design_path.read_text())
-    return design, design_path, gen, tmp / "bin" / "harness"
+    design, design_path, gen = two_link_build
+    return design, design_path, gen, tmp_path_factory.mktemp("harness_bin") / "harness"
 
 
 @pytest.fixture(scope="module")
