@@ -905,7 +905,10 @@ def render_report(design: Mapping, exp: Mapping) -> str:
     L.append(f"Largest measured ratio of the certified design: {h['largest_ratio']:.4g} "
              f"{'≤' if h['holds'] else '>'} ζ = {h['zeta']:.4g} "
              f"({'holds' if h['holds'] else 'EXCEEDED'}). Theorem 1 bounds the L2 gain of the "
-             "continuous-time T-S loop inside the domain; the harness runs the controller sampled with a "
+             "continuous-time T-S loop inside the domain"
+             + (" and, with [design].sampled_hinf, of every ZOH-sampled frozen vertex loop"
+                if (design.get("sampled") or {}).get("hinf_designed") else "")
+             + "; the harness runs the controller sampled with a "
              "zero-order hold, integrates the plant with RK4 and measures the norms as sums over the samples, "
              "so this table is evidence for the implemented loop, not a proof. "
              + ("ζ is an upper bound over all disturbances and all membership histories at once, so a ratio "
@@ -931,7 +934,8 @@ def render_report(design: Mapping, exp: Mapping) -> str:
         txt += (", and " + ("every measured ratio, including the Nyquist-frequency and vertex-direction cases, "
                             "stays below ζ. " if h["holds"] else
                             f"the largest measured ratio is {h['largest_ratio']:.3g} > ζ. ")
-                + "A smaller dt, or a synthesis for the sampled-data loop, is what would address it.")
+                + "A smaller dt, or [design].sampled_hinf = true (the same ζ then bounds every sampled frozen "
+                  "vertex loop), is what would address it.")
         L.append(txt)
     L.append("")
     # ---- robustness

@@ -176,7 +176,10 @@ def coriolis_matrix(dyn: Dynamics, A21: sp.Matrix, where: str) -> tuple[sp.Matri
             lower[(k, a) if pick == 0 else (k, b)] = lower[(k, a) if pick == 0 else (k, b)] + (v1 if pick else v0)
         return _rank([*base.values(), *lower.values()])
 
-    if len(keys) <= EXHAUSTIVE_LIMIT:
+    if not keys:
+        best = ()
+        how = "no cross terms (the factorization is unique)"
+    elif len(keys) <= EXHAUSTIVE_LIMIT:
         best = min(itertools.product((0, 1), repeat=len(keys)), key=rank)
         how = f"minimal over all {2 ** len(keys)} column assignments of the cross terms"
     else:  # coordinate descent from 'all to the lower column'
