@@ -1,6 +1,8 @@
 """modelgen: dynamics, descriptor form, premises, bounds, vertices and the symbolic checks."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -202,3 +204,25 @@ def test_vertex_index_convention_literally(two):
         z = np.array(lows)
         h = membership_values(prem, z, clamp=False)
         assert h[0] == pytest.approx(1.0) and np.sum(h) == pytest.approx(1.0)
+
+
+def test_model_json_keeps_the_design_contract(two, tmp_path):
+    """The keys DESIGN.md lists for the model part of design.json, and premise expressions that parse
+    with sympy.sympify over the state names and sinc back to the derived premises."""
+    from modelgen.model import to_json
+
+    d = json.loads(json.dumps(to_json(two)))  # through JSON, as outside tools read it
+    for key in ("state", "inputs", "params", "domain", "premises", "rule_order", "E_vertices",
+                "A_vertices", "B", "D"):
+        assert key in d, key
+    assert d["state"] == ["q1", "q2", "dq1", "dq2"]
+    names = {s: sp.Symbol(s, real=True) for s in d["state"]}
+    for entry, premise in zip(d["premises"], two.premises):
+        assert {"name", "expr", "min", "max", "matrix"} <= set(entry)
+        parsed = sp.sympify(entry["expr"], locals={**names, "sinc": sp.sinc})
+        assert sp.simplify(parsed - premise.expr) == 0
+        assert entry["min"] == premise.zmin and entry["max"] == premise.zmax
+        assert entry["matrix"] in ("A", "E")
+    n_a = sum(p["matrix"] == "A" for p in d["premises"])
+    assert len(d["A_vertices"]) == 2 ** n_a and len(d["E_vertices"]) == 2 ** (len(d["premises"]) - n_a)
+    assert np.array(d["A_vertices"]).shape[1:] == (4, 4) and np.array(d["B"]).shape == (4, 2)
