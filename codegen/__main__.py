@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from modelgen.cli import run, say
+from modelgen.cli import Parser, run, say
 from modelgen.errors import CodegenError, ModelError
 from modelgen.fileio import replaced_dir
 
@@ -34,10 +34,6 @@ __all__ = ["CFLAGS", "compile_check", "load_design", "main"]
 
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise ModelError(message, where="command line")
 
 
 def _positive_int(text: str) -> int:
@@ -83,7 +79,7 @@ def compile_check(folder: Path, cc: str = "gcc") -> None:
 
 
 def main(argv) -> int:
-    parser = _Parser(prog="python -m codegen", description=__doc__.splitlines()[0])
+    parser = Parser(prog="python -m codegen", description=__doc__.splitlines()[0])
     parser.add_argument("design", help="build/<name>/design.json")
     parser.add_argument("--out", help="output folder (default generated/<name>)")
     parser.add_argument("--substeps", type=_positive_int, default=1, help="RK4 substeps inside <name>_plant_step (1)")

@@ -59,7 +59,6 @@ Python API: :func:`run_experiment` (everything; returns the experiment.json dict
 """
 from __future__ import annotations
 
-import argparse
 import concurrent.futures as cf
 import copy
 import math
@@ -75,7 +74,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from modelgen.cli import merge, run, say
+from modelgen.cli import Parser, merge, run, say
 from modelgen.errors import ModelError
 from modelgen.fileio import dumps_json, staged_files
 
@@ -1056,13 +1055,9 @@ def _design_summary(design: Mapping) -> list[str]:
 # command line
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # bad options are exit 2
-        raise ModelError(message, where="command line")
-
 
 def main(argv: Sequence[str]) -> int:
-    ap = _Parser(prog="python -m codegen.experiment", description=__doc__.split("\n")[0])
+    ap = Parser(prog="python -m codegen.experiment", description=__doc__.split("\n")[0])
     ap.add_argument("design", help="build/<name>/design.json")
     ap.add_argument("--out", help="output folder (default: the folder of design.json)")
     ap.add_argument("--generated", help="generated C folder (default: generated/<name>)")

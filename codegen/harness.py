@@ -34,7 +34,6 @@ compile, or the harness fails (nothing written).
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import hashlib
 import json
@@ -48,7 +47,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -399,13 +398,9 @@ def print_report(report: Mapping) -> None:
             f"{e['wall_s'] * 1e3:9.2f}{flag}")
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # bad options are exit 2, like a bad model file
-        raise ModelError(message, where="command line")
-
 
 def main(argv: Sequence[str]) -> int:
-    ap = _Parser(prog="python -m codegen.harness", description=__doc__.split("\n")[0])
+    ap = cli.Parser(prog="python -m codegen.harness", description=__doc__.split("\n")[0])
     ap.add_argument("design", help="build/<name>/design.json")
     ap.add_argument("--out", help="output folder (default: the folder of design.json)")
     ap.add_argument("--generated", help="generated C folder (default: generated/<name>)")

@@ -9,13 +9,12 @@ or sampled check failed / solver failure.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from pathlib import Path
 
-from modelgen.cli import parse_overrides, run
+from modelgen.cli import Parser, parse_overrides, run
 from modelgen.errors import ModelError
 from modelgen.fileio import atomic_write_json
 
@@ -48,7 +47,7 @@ def summary(d: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m lmi", description=__doc__.splitlines()[0])
+    ap = Parser(prog="python -m lmi", description=__doc__.splitlines()[0])
     ap.add_argument("model", help="model.json written by `python -m modelgen build`")
     ap.add_argument("--out", required=True, help="folder for design.json")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

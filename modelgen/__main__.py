@@ -8,23 +8,17 @@ compare MODEL HAND.py    compare a hand-written E, A with the derived ones, entr
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 from . import render
 from .checks import compare_descriptor, load_hand_model, run_checks
-from .cli import run, say
-from .errors import ModelError
+from .cli import Parser, run, say
 from .fileio import dumps_json, staged_files
 from .model import build, to_json
 from .spec import load_model
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # bad options are exit 2, like a bad model file
-        raise ModelError(message, where="command line")
 
 
 def _summary(model) -> None:
@@ -82,7 +76,7 @@ def cmd_compare(args) -> int:
 
 
 def main(argv) -> int:
-    parser = _Parser(prog="python -m modelgen", description=__doc__.splitlines()[0])
+    parser = Parser(prog="python -m modelgen", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("build", help="derive the T-S model and write model.json")
     b.add_argument("model")

@@ -1,6 +1,7 @@
 """Shared command-line plumbing: errors become a message on stderr and the exit code of DESIGN.md."""
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import tomllib
@@ -58,3 +59,10 @@ def parse_overrides(items: Sequence[str], section: str) -> dict:
                                  where=f"command line: {section}.{key}") from None
         merge(out, table)
     return out
+
+
+class Parser(argparse.ArgumentParser):
+    """``argparse`` whose errors are :class:`ModelError` (exit 2, like a bad model file), printed by :func:`run`."""
+
+    def error(self, message):
+        raise ModelError(message, where="command line")
