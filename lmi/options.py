@@ -4,7 +4,7 @@ A wrong key, type or range is a :class:`~modelgen.errors.ModelError` (exit 2) wh
 ``[design].<key>`` (or ``[scenario].dt``, which is optional: :data:`modelgen.spec.DEFAULT_DT`, 1 ms,
 when the model gives none; a ``dt`` that is given must be a positive number). Defaults are chosen so that the shipped two-link model gives
 a certified design that is stable with margin when sampled at the model's ``dt`` (see
-:mod:`lmi.synthesis` for why).
+docs/lmi.md for why).
 
 =================  =======================  ==========================================================
 key                default                  meaning
@@ -31,9 +31,15 @@ key                default                  meaning
 ``fixed_gain``     (none)                   analysis mode only: n×2n matrix, or ``{kp = .., kd = ..}``
                                             (scalars or n-lists) meaning ``F = [diag(kp) diag(kd)]``
 ``multiplier_bound`` ``1e4`` (synthesis),  ``|P3_ij|, |P4_ij| ≤ bound`` (a number > 0, or ``false``): makes the
-                   ``false`` (analysis)     ζ minimisation well-posed (see :mod:`lmi.synthesis`)
+                   ``false`` (analysis)     ζ minimisation well-posed (see docs/lmi.md)
 ``strictness``     ``1e-6``                 every LMI is imposed as ``⪯ −strictness·I`` (and P1 ⪰ it)
-``solver``         ``"clarabel"``           ``"clarabel"`` or ``"scs"``
+``central_gap``    ``1.0``                  the design is the central point of the LMIs with duality bound
+                                            ``ν/t ≤ central_gap·ζ²`` (unique, computed by Newton's method
+                                            to round-off; see :mod:`lmi.center`), > 0
+``gain_digits``    ``7``                    the gains, P1, P3 and P4 are rounded to this many significant
+                                            digits of each matrix's largest entry (ζ up, to as many
+                                            digits) before the certificate is re-proved on them, 3 … 15
+``solver``         ``"clarabel"``           ``"clarabel"`` or ``"scs"`` (the first, optimal solve)
 ``fallback_scs``   ``false``                retry with SCS when Clarabel raises an exception
 ``max_rule_pairs`` ``1024``                 size guard: refuse before building above this many pairs
 ``max_lmi_rows``   ``40000``                size guard: refuse above this many LMI rows in total
@@ -77,6 +83,8 @@ class DesignOptions:
     fixed_gain: tuple | None = None    # n×2n nested tuples (analysis mode)
     multiplier_bound: float | None = None
     strictness: float = 1e-6
+    central_gap: float = 1.0
+    gain_digits: int = 7
     solver: str = "clarabel"
     fallback_scs: bool = False
     max_rule_pairs: int = 1024
@@ -214,6 +222,16 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
         if v <= 0:
             raise ModelError(f"must be > 0, got {v}", where=_where("strictness"))
         kw["strictness"] = v
+    if "central_gap" in design:
+        v = _number("central_gap", design["central_gap"])
+        if v <= 0:
+            raise ModelError(f"must be > 0, got {v}", where=_where("central_gap"))
+        kw["central_gap"] = v
+    if "gain_digits" in design:
+        v = _int("gain_digits", design["gain_digits"])
+        if not 3 <= v <= 15:
+            raise ModelError(f"must lie in 3 … 15, got {v}", where=_where("gain_digits"))
+        kw["gain_digits"] = v
     if "solver" in design:
         kw["solver"] = _choice("solver", design["solver"], SOLVERS)
     for key in ("fallback_scs", "sampled_hinf"):

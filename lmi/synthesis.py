@@ -1,82 +1,18 @@
 """Certified H∞ PDC tracking gains that work at the controller's sample rate.
 
-README section (paste as is)
-----------------------------
-
-**Gain shaping: the sampled-loop disk.** Theorem 1 alone is the wrong problem for a digital
-controller. The torque disturbance is matched (``D = B``), so minimising ζ is achieved by ever larger
-gains: Clarabel returns ‖F‖ ≈ 10⁶ with ζ ≈ 0.004, whose vertex loops, sampled with a zero-order
-hold at 1 kHz, have eigenvalues of modulus 10²–10³ (``shaping = "none"`` shows it). Bounding ‖M_ik‖ and P1 from below (the naive gain
-bound) keeps the loop stable but weak (≈ 4·10⁻² rad RMSE), and a continuous-time pole disk sized from
-``dt`` with α = 0.5 gives position gains of a few hundred: ≈ 5× the disturbance error of the PD
-baseline.
-
-The ``lmi`` stage therefore constrains what is actually checked before code is written: for every rule
-pair (i, k) it discretises the frozen vertex plant ``E_k ẋ = A_i x + B u`` exactly with a zero-order hold
-at the model's ``dt`` — ``(Ad_ik, Bd_ik)`` — and adds the LMI
-
-    [ −ρ P1 , Ad_ik P1 − Bd_ik M_ik ; ⋆ , −ρ P1 ] ≺ 0      ⇔      Φ_ik P1 Φ_ikᵀ ≺ ρ² P1,  Φ_ik = Ad_ik − Bd_ik F_ik
-
-with the *same* ``P1`` and ``M_ik = F_ik P1`` as Theorem 1, so it stays linear and adds one 2N×2N block
-per pair. It puts every sampled vertex loop inside the disk ``|z| ≤ ρ`` (``[design].zoh_radius``,
-default 0.95) with a common Lyapunov matrix. The disk does two things at once: it caps the fast modes
-(for the mechanical plant the ZOH loop is close to forward Euler, so ``|1 + λ dt| ≤ ρ``: speeds below
-≈ (1+ρ)/dt) and, because ``|z| ≤ ρ`` means ``Re λ ≤ ln ρ / dt``, it makes every frozen vertex loop decay at
-least at ≈ 51 rad/s at 1 kHz. ζ is then minimised inside that region, which pushes the gains to the
-sampling limit instead of to infinity. On the shipped two-link model (α = 0.5, default C_z) this gives
-a certified ζ below the PD baseline's (0.0999 vs 0.110), a static disturbance-to-angle gain about 1.7×
-smaller than the PD's (6.0·10⁻⁴ vs 1.0·10⁻³ rad per N·m, so it should track the seed scenario at
-least as well), max ‖F_ik‖ ≈ 1.9·10⁴, and a worst sampled eigenvalue modulus of 0.948.
-
-**Well-posedness.** Without a bound, the infimum of ζ is approached only as the descriptor multipliers
-P3, P4 grow without limit: Clarabel then stops at an arbitrary, ill-conditioned point (a *larger*
-strictness even gave a *smaller* ζ). ``[design].multiplier_bound`` (default 10⁴ in synthesis) caps
-``|P3_ij|, |P4_ij|``; ζ depends on it (0.100 at 10⁴, 0.057 at 10⁶) but the stiffness that matters for
-tracking does not (static gain 5.9–6.2·10⁻⁴ for 10⁴–10⁶, set by the ZOH disk), and at 10⁴ Clarabel
-reports ``optimal`` with a certificate margin far above round-off.
-
-Why this rather than the alternatives: the gain-norm bound needs a bisection against the ZOH check and
-still couples position and velocity gains crudely; a continuous disk is only an approximation of the
-sampled loop; searching α or ζ multiplies solves. The discrete disk is exact for each frozen vertex loop,
-costs one solve, and shares P1 so the certificate stays that of Theorem 1. After solving, the stage
-still recomputes every vertex loop's ZOH spectral radius independently and refuses (exit 3) when it
-exceeds ``[design].zoh_rho_max`` (default 0.99). ``shaping = "none"`` reproduces the paper's unshaped
-design (and is refused by that check).
-
-**Sampled-loop H∞ (optional).** ``[design].sampled_hinf = true`` adds, for every rule pair, the
-discrete bounded-real LMI of the ZOH-sampled frozen vertex loop ``e_{k+1} = (Ad − Bd F_ik) e_k + Bw w_k``,
-``p_k = C_z1 e_k`` (derivation and the dt scaling in :mod:`lmi.theorem1`), with the same P1, M_ik and
-γ = ζ², so that the one reported ζ bounds both the continuous T-S loop and every sampled frozen vertex
-loop (Σ|p_k|² < ζ² Σ|w_k|², which needs no dt factor to compare with the continuous L2 gain). Without it,
-one sampled vertex loop of the shipped design (pair (12, 1)) has an ℓ2 gain of 1.12 at the Nyquist
-frequency (a weakly damped mode at z ≈ −0.94). The independent frequency sweep of
-:func:`lmi.sampled.hinf_sweep` always records the worst sampled gain (``sampled.hinf_worst``, its pair and
-frequency); with the option the design is refused (exit 3) unless it is ≤ ζ. Only ``C_z2 = 0`` is
-supported (ė at a sample is not a state of the ZOH model); another C_z is exit 2 naming the key. The
-code's default stays off: the shared P1 makes the bound conservative, so ζ rises (0.0999 → 0.171 on
-the two-link model) although the measured sampled gain falls to 0.070. The shipped ``two_link.toml``
-switches it on: its certificate then covers the controller as it runs, and it tracks the seed scenario
-better (RMSE q 3.7·10⁻⁵ / 4.7·10⁻⁵ rad against 3.6·10⁻⁵ / 9.7·10⁻⁵ without).
-
-**Analysis mode.** ``mode = "analysis"`` with ``fixed_gain = {kp = 1000, kd = 30}`` (or an n×2n matrix)
-certifies that gain for every rule pair (``M_ik = F P1`` is linear in P1) and reports the best ζ; the
-same certificate and sampled check apply. For the PD baseline over the default domain: ζ ≈ 0.110 at
-α = 0.5, worst sampled modulus ≈ 0.98.
-
-**What the certificate proves.** See :mod:`lmi.certificate`: with the corrected variant, decay rate α
-and an L2 gain < ζ from the torque disturbance to ``C_z e*`` for the continuous-time T-S loop inside the
-domain; not the sampled-data loop (checked per frozen vertex only), not outside the domain, not under
-parameter mismatch or saturation. The ``as_printed`` variant proves stability with rate α but its ζ
-bounds a disturbance entering the wrong row; the certificate reports what ζ the same solution proves
-for the real channel.
-
-Entry point
------------
 :func:`design` is a pure function ``model dict → design dict`` (the ``model.json`` value plus the keys
-documented in the README). :mod:`lmi.__main__` reads and writes the files.
+the README lists). It builds the corrected Theorem 1 for every rule pair (or the printed eq. 29), the
+ZOH-disk gain shaping and, optionally, the sampled-loop H∞ LMI (:mod:`lmi.theorem1`); solves the
+ζ-minimisation with Clarabel (SCS on request); replaces that solution by the unique central point of
+the same LMIs (:mod:`lmi.center`); rounds the gains, P1, P3, P4 and ζ (``[design].gain_digits``); and
+re-proves exactly the rounded numbers with the independent certificate (:mod:`lmi.certificate`) and
+the sampled-loop checks (:mod:`lmi.sampled`). Bad input raises ModelError (exit 2); an infeasible
+problem, a solver failure or a failed check raises DesignError (exit 3). Why the formulation is what
+it is, with the measurements: ``docs/lmi.md``. :mod:`lmi.__main__` reads and writes the files.
 """
 from __future__ import annotations
 
+import decimal
 import math
 import time
 import warnings
@@ -87,7 +23,7 @@ import scipy.sparse as sp
 
 from modelgen.errors import DesignError, ModelError
 
-from . import certificate, sampled, theorem1
+from . import center, certificate, sampled, theorem1
 from .affine import Aff
 from .options import DesignOptions, parse_design
 
@@ -280,7 +216,7 @@ def _solve(prob: _Problem, solver: str) -> tuple[np.ndarray, dict]:
         obj = cp.Minimize(x[prob.gamma_index])
     else:
         obj = cp.Minimize(0)
-    if prob.opts.multiplier_bound is not None:  # |P3_ij|, |P4_ij| ≤ bound: see the module docstring
+    if prob.opts.multiplier_bound is not None:  # |P3_ij|, |P4_ij| ≤ bound: see docs/lmi.md
         N = prob.ar["N"]
         a = N * (N + 1) // 2
         cons.append(cp.abs(x[a:a + 2 * N * N]) <= prob.opts.multiplier_bound)
@@ -340,6 +276,72 @@ def _describe(opts: DesignOptions) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------
+def round_matrix(a, digits: int) -> np.ndarray:
+    """Every entry rounded to the decimal place of the ``digits``-th significant digit of the matrix's
+    largest entry (correctly rounded, so the same double on every machine). Relative to the matrix,
+    not to each entry: a small entry of a large matrix carries the matrix's round-off, not its own."""
+    a = np.asarray(a, float)
+    big = float(np.max(np.abs(a))) if a.size else 0.0
+    if big == 0.0:
+        return a.copy()
+    places = digits - 1 - math.floor(math.log10(big))
+    return np.array([round(float(v), places) + 0.0 for v in a.ravel()]).reshape(a.shape)
+
+
+def ceil_significant(v: float, digits: int) -> float:
+    """``v`` rounded up to ``digits`` significant decimal digits."""
+    d = decimal.Decimal(repr(float(v)))
+    q = decimal.Decimal(1).scaleb(d.adjusted() - digits + 1)
+    return float(d.quantize(q, rounding=decimal.ROUND_CEILING))
+
+
+CENTRING_BOUND = 1e4  # |P3_ij|, |P4_ij| bound of the centring when [design].multiplier_bound is off
+
+
+def _central(prob: _Problem, x0: np.ndarray) -> tuple[np.ndarray, dict]:
+    """The central point of the design's LMIs (see :mod:`lmi.center`) from the solver's solution."""
+    opts, N = prob.opts, prob.ar["N"]
+    t0 = time.perf_counter()
+    # The central point needs a bounded set: without [design].multiplier_bound (analysis mode) the
+    # multipliers are bounded for the centring only (a fixed number: the result must not depend on x0).
+    bound = CENTRING_BOUND if opts.multiplier_bound is None else opts.multiplier_bound
+    a, m = N * (N + 1) // 2, 2 * N * N
+    I = sp.csr_matrix((np.ones(m), (np.arange(m), a + np.arange(m))), shape=(m, prob.nv))
+    A, b = sp.vstack([I, -I]), np.full(2 * m, bound)
+    bar = center.Barrier.build(prob.nv, [(G, c, s) for G, c, s, _ in prob.blocks], A, b)
+    c = None
+    if prob.minimize:
+        c = np.zeros(prob.nv)
+        c[prob.gamma_index] = 1.0
+    try:
+        cp = center.central_point(bar, x0, c, opts.central_gap)
+    except center.CenteringError as exc:
+        raise DesignError(f"{_describe(opts)}: the solver's solution could not be centred ({exc}). "
+                          f"Raise [design].central_gap (now {opts.central_gap}) or "
+                          f"[design].strictness (now {opts.strictness}).", where="lmi centring") from None
+    info = {"method": "central point of the LMI barrier (damped Newton, lmi.center)",
+            "gap": opts.central_gap, "multiplier_bound": bound, "t": cp.t, "barrier_parameter": bar.nu,
+            "newton_steps": cp.newton_steps, "centrings": cp.centrings,
+            "time": time.perf_counter() - t0}
+    if prob.minimize:
+        info["zeta_lower_bound"] = math.sqrt(max(cp.lower_bound, 0.0))
+    return cp.x, info
+
+
+def _rounded(vals: dict, opts: DesignOptions) -> dict:
+    """The values as written: gains (synthesis) and P1, P3, P4 to ``gain_digits`` significant digits of
+    each matrix's largest entry (:func:`round_matrix`), ζ rounded up to as many."""
+    dg = opts.gain_digits
+    out = {k: round_matrix(vals[k], dg) for k in ("P1", "P3", "P4")}
+    if opts.mode == "synthesis":
+        out["F"] = [[round_matrix(F, dg) for F in row] for row in vals["F"]]
+    else:
+        out["F"] = vals["F"]
+    out["zeta"] = ceil_significant(math.sqrt(max(vals["gamma"], 0.0)), dg)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
 def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict:
     """Solve, certify and check a design for ``model`` (a model.json value). Pure: returns a new dict.
 
@@ -373,8 +375,13 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"'{status}'. To relax: {_relax_hint(opts)}.", where="lmi")
     if not np.all(np.isfinite(x)):
         raise _numerical(opts, f"the solver ('{status}') returned non-finite values")
-    vals = prob.values(x)
-    zeta = math.sqrt(max(vals["gamma"], 0.0))
+    solver_zeta = math.sqrt(max(prob.values(x)["gamma"], 0.0)) if prob.minimize else opts.zeta
+    # The solver's optimum is flat and its last digits follow the BLAS kernel: the design is instead
+    # the unique central point, rounded, and the certificate below is of exactly the rounded numbers.
+    xc, centring = _central(prob, x)
+    vals = _rounded(prob.values(xc), opts)
+    zeta = vals["zeta"]
+    info["zeta"] = solver_zeta
     Cz = opts.cz_matrix(ar["n"])
     try:
         cert = certificate.check(ar["A"], ar["E"], ar["B"], ar["D"], vals["F"], vals["P1"], vals["P3"],
@@ -385,8 +392,9 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the solver says '{status}' but the independent certificate "
                           f"does not hold (worst margin {cert.get('worst_margin')} at pair "
-                          f"{cert.get('worst_pair')}, Lyapunov part {cert.get('lyapunov')}). Raise "
-                          f"[design].strictness (now {opts.strictness}) or relax: {_relax_hint(opts)}.",
+                          f"{cert.get('worst_pair')}, Lyapunov part {cert.get('lyapunov')}) for the numbers rounded to "
+                          f"[design].gain_digits = {opts.gain_digits}. Raise gain_digits or [design].strictness "
+                          f"(now {opts.strictness}), or relax: {_relax_hint(opts)}.",
                           where="lmi certificate")
     try:
         samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max,
@@ -432,6 +440,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         "mode": opts.mode,
         "certificate": cert,
         "solver": info,
+        "centring": centring,
         "sampled": samp,
         "gain_norm_max": fmax,
         "size": est.as_dict(),

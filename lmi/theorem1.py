@@ -15,7 +15,7 @@ C_z2 P4]``. Every LMI below is written as ``L ≺ 0`` and imposed as ``L ⪯ −
 ``[Dᵀ 0 −γI …]`` (Dᵀ under the *first* block column), ``[0 0 0 −γI …]`` (coupled to nothing),
 ``[P1 0 0 0 −I …]`` and ``[0 P4 0 0 0 −I]``.
 
-``zoh_disk`` (the gain shaping of :mod:`lmi.synthesis`; size 2N): with ``(Ad, Bd)`` the zero-order-hold
+``zoh_disk`` (the gain shaping, docs/lmi.md; size 2N): with ``(Ad, Bd)`` the zero-order-hold
 discretisation at ``dt`` of the frozen vertex plant ``ẋ = E_k⁻¹A_i x + E_k⁻¹B u``::
 
     ⎡ −ρP1                ⋆    ⎤

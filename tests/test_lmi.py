@@ -321,16 +321,41 @@ def test_optimal_inaccurate_passes_when_the_certificate_holds(model, accurate_so
 
 
 def test_optimal_inaccurate_fails_when_the_certificate_does_not(model, accurate_solution, monkeypatch):
+    """The certificate judges the numbers that are written: a central point claiming a quarter of the
+    attenuation its P and F prove is refused, whatever the solver's status said."""
     from lmi import design, synthesis
 
     x, info, prob = accurate_solution
-    tampered = x.copy()
-    tampered[prob.gamma_index] *= 0.25  # claims half the attenuation this P and F prove
-    monkeypatch.setattr(synthesis, "_solve", _fake_solve(tampered, info, "optimal_inaccurate"))
+    monkeypatch.setattr(synthesis, "_solve", _fake_solve(x, info, "optimal_inaccurate"))
+    real = synthesis._central
+
+    def tampered_central(p, x0):
+        xc, cinfo = real(p, x0)
+        xc = xc.copy()
+        xc[p.gamma_index] *= 0.25
+        return xc, cinfo
+
+    monkeypatch.setattr(synthesis, "_central", tampered_central)
     with pytest.raises(DesignError) as exc:
         design(model)
     assert exc.value.exit_code == 3
     assert "optimal_inaccurate" in str(exc.value) and "certificate does not hold" in str(exc.value)
+
+
+def test_the_design_does_not_depend_on_the_solver_path(model, accurate_solution, monkeypatch):
+    """A start the solver could have returned on another machine (γ off by 5 %, every other variable
+    perturbed by 1e-4 relative) gives byte-identical written gains: the design is the central point."""
+    from lmi import design, synthesis
+
+    x, info, prob = accurate_solution
+    ref = design(model)
+    rng = np.random.default_rng(0)
+    moved = x * (1 + 1e-4 * rng.standard_normal(x.shape))
+    moved[prob.gamma_index] = x[prob.gamma_index] * 1.05
+    monkeypatch.setattr(synthesis, "_solve", _fake_solve(moved, info, "optimal"))
+    other = design(model)
+    for key in ("gains", "P1", "P3", "P4", "zeta"):
+        assert json.dumps(other[key]) == json.dumps(ref[key]), key
 
 
 @pytest.mark.parametrize("what", ["nan", "singular P1"])
