@@ -150,10 +150,11 @@ class Barrier:
         return v, g, H
 
 
-def _newton_step(H: np.ndarray, grad: np.ndarray) -> np.ndarray:
-    """Solve ``H Δ = −grad`` with a symmetric diagonal scaling (H spans many orders of magnitude)."""
+def _newton_step(H: np.ndarray, grad: np.ndarray, damping: float = 0.0) -> np.ndarray:
+    """Solve ``(H + damping·diag H) Δ = −grad`` with a symmetric diagonal scaling (H spans many orders
+    of magnitude); the damping is only used when a plain Newton step fails its line search."""
     d = 1.0 / np.sqrt(np.maximum(np.diag(H), np.finfo(float).tiny))
-    Hs = H * d[:, None] * d[None, :]
+    Hs = H * d[:, None] * d[None, :] + damping * np.eye(len(H))
     try:
         Lc = np.linalg.cholesky(Hs)
         y = np.linalg.solve(Lc.T, np.linalg.solve(Lc, -grad * d))
@@ -184,15 +185,23 @@ def center(bar: Barrier, x: np.ndarray, c: np.ndarray | None, t: float,
             return x, it
         last = lam2
         f0 = t * float(cc @ x) + v
-        step = 1.0
-        while True:
-            xn = x + step * dx
-            fn = bar.value(xn)
-            if math.isfinite(fn) and (lam2 < QUADRATIC or t * float(cc @ xn) + fn <= f0 - 0.25 * step * lam2):
-                break  # inside the region of quadratic convergence, a feasible full step is taken
-            step *= 0.5
-            if step < 1e-12:
-                raise CenteringError(f"the line search failed (Newton decrement {lam2:.3g})")
+        xn = None
+        for damping in (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
+            if damping:
+                dx = _newton_step(H, grad, damping)
+            step = 1.0
+            while step >= 1e-10:
+                cand = x + step * dx
+                fn = bar.value(cand)
+                if math.isfinite(fn) and (lam2 < QUADRATIC and not damping or
+                                          t * float(cc @ cand) + fn <= f0 + 0.25 * step * float(grad @ dx)):
+                    xn = cand  # inside the region of quadratic convergence a feasible full step is taken
+                    break
+                step *= 0.5
+            if xn is not None:
+                break
+        if xn is None:
+            raise CenteringError(f"the line search failed (Newton decrement {lam2:.3g})")
         x = xn
         if stop is not None and stop(x):
             return x, it

@@ -277,15 +277,22 @@ def _describe(opts: DesignOptions) -> str:
 
 # ---------------------------------------------------------------------------------------------------
 def round_matrix(a, digits: int) -> np.ndarray:
-    """Every entry rounded to the decimal place of the ``digits``-th significant digit of the matrix's
-    largest entry (correctly rounded, so the same double on every machine). Relative to the matrix,
-    not to each entry: a small entry of a large matrix carries the matrix's round-off, not its own."""
+    """Entry (i, j) rounded to the decimal place of the ``digits``-th significant digit of
+    √(max|row i|·max|column j|) (correctly rounded, so the same double on every machine). The scale is
+    the entry's row and column, not the entry itself: a small entry beside large ones carries their
+    round-off, and a whole row or column of small numbers (P1's angle block) keeps its own precision."""
     a = np.asarray(a, float)
-    big = float(np.max(np.abs(a))) if a.size else 0.0
-    if big == 0.0:
+    if a.ndim != 2 or not a.size:
         return a.copy()
-    places = digits - 1 - math.floor(math.log10(big))
-    return np.array([round(float(v), places) + 0.0 for v in a.ravel()]).reshape(a.shape)
+    rmax, cmax = np.max(np.abs(a), axis=1), np.max(np.abs(a), axis=0)
+    out = np.zeros_like(a)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            scale = math.sqrt(float(rmax[i]) * float(cmax[j]))
+            if scale > 0:
+                places = digits - 1 - math.floor(math.log10(scale))
+                out[i, j] = round(float(a[i, j]), places) + 0.0
+    return out
 
 
 def ceil_significant(v: float, digits: int) -> float:
@@ -316,6 +323,11 @@ def _central(prob: _Problem, x0: np.ndarray) -> tuple[np.ndarray, dict]:
     try:
         cp = center.central_point(bar, x0, c, opts.central_gap)
     except center.CenteringError as exc:
+        if opts.mode == "analysis":
+            # the gains are the file's, so the C code does not depend on this point; P and ζ do
+            return x0, {"method": "none: the solver's solution (centring failed in analysis mode)",
+                        "error": str(exc), "multiplier_bound": bound,
+                        "time": time.perf_counter() - t0}
         raise DesignError(f"{_describe(opts)}: the solver's solution could not be centred ({exc}). "
                           f"Raise [design].central_gap (now {opts.central_gap}) or "
                           f"[design].strictness (now {opts.strictness}).", where="lmi centring") from None
@@ -330,7 +342,7 @@ def _central(prob: _Problem, x0: np.ndarray) -> tuple[np.ndarray, dict]:
 
 def _rounded(vals: dict, opts: DesignOptions) -> dict:
     """The values as written: gains (synthesis) and P1, P3, P4 to ``gain_digits`` significant digits of
-    each matrix's largest entry (:func:`round_matrix`), ζ rounded up to as many."""
+    each entry's row and column scale (:func:`round_matrix`), ζ rounded up to as many."""
     dg = opts.gain_digits
     out = {k: round_matrix(vals[k], dg) for k in ("P1", "P3", "P4")}
     if opts.mode == "synthesis":
@@ -379,7 +391,11 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     # The solver's optimum is flat and its last digits follow the BLAS kernel: the design is instead
     # the unique central point, rounded, and the certificate below is of exactly the rounded numbers.
     xc, centring = _central(prob, x)
-    vals = _rounded(prob.values(xc), opts)
+    vals = prob.values(xc)
+    if "error" in centring:  # analysis mode without a central point: the solver's numbers, unrounded
+        vals = {**vals, "zeta": math.sqrt(max(vals["gamma"], 0.0))}
+    else:
+        vals = _rounded(vals, opts)
     zeta = vals["zeta"]
     info["zeta"] = solver_zeta
     Cz = opts.cz_matrix(ar["n"])

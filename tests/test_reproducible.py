@@ -8,7 +8,6 @@ kernel (and thread count) must give byte-identical gains and byte-identical gene
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -70,9 +69,8 @@ def test_design_and_c_identical_for_every_blas_kernel(tmp_path):
             assert c[name] == ref_c[name], f"{name} differs under OPENBLAS_CORETYPE={kernel or '(unset)'}"
         # what the solver itself returned does differ between kernels; the written design does not
         assert d["certificate"]["holds"]
-    # the certificate was proved on exactly the written numbers: gain_digits digits of each matrix
+    # the certificate was proved on exactly the written numbers: they are the rounded ones
+    from lmi.synthesis import round_matrix
     digits = ref_d["design_options"]["gain_digits"]
     for F in [F for row in ref_d["gains"] for F in row] + [ref_d[k] for k in ("P1", "P3", "P4")]:
-        values = [x for r in F for x in r]
-        places = digits - 1 - math.floor(math.log10(max(abs(x) for x in values)))
-        assert all(round(x, places) == x for x in values)
+        assert round_matrix(F, digits).tolist() == F
