@@ -21,13 +21,13 @@ setup: .venv/.installed
 	@touch $@
 	@echo "setup: .venv ready (pinned in requirements.lock)"
 
-MODELGEN_SRC := $(wildcard modelgen/*.py)
-# the shared plumbing every later stage imports (errors, CLI, atomic output, model-file defaults)
-COMMON_SRC   := modelgen/errors.py modelgen/cli.py modelgen/fileio.py modelgen/spec.py
+# the shared plumbing every stage imports (errors, CLI, atomic output), and the model file's defaults
+COMMON_SRC   := $(wildcard tsfuzzy/*.py) modelgen/spec.py
+MODELGEN_SRC := $(wildcard modelgen/*.py) $(COMMON_SRC)
 LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
-CODEGEN_SRC  := codegen/__init__.py codegen/__main__.py codegen/translate.py codegen/functions.py codegen/export.py $(COMMON_SRC)
-HARNESS_SRC  := codegen/harness.c codegen/harness.py codegen/scenario.py $(COMMON_SRC)
-EXPERIMENT_SRC := codegen/experiment.py codegen/figures.py codegen/reference_np.py $(COMMON_SRC)
+CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) $(COMMON_SRC)
+HARNESS_SRC  := harness/harness.c $(wildcard harness/*.py) codegen/functions.py $(COMMON_SRC)
+EXPERIMENT_SRC := $(wildcard experiment/*.py) codegen/reference_np.py $(COMMON_SRC)
 GEN          := generated/$(NAME)
 
 # Stage 1, modelgen: model file -> certified T-S descriptor model.
@@ -44,11 +44,11 @@ $(GEN)/$(NAME).h: $(BUILD)/design.json $(CODEGEN_SRC)
 
 # Stage 4, the C harness: closed loop for every controller -> report.json.
 $(BUILD)/report.json: $(GEN)/$(NAME).h $(HARNESS_SRC)
-	@$(PY) -m codegen.harness $(BUILD)/design.json
+	@$(PY) -m harness $(BUILD)/design.json
 
 # Stage 5, the experiment: the seed's Sec. 5 reproduced (Tab. 1, figures, H-infinity, robustness, Monte Carlo).
 $(BUILD)/REPORT.md: $(BUILD)/report.json $(EXPERIMENT_SRC)
-	@$(PY) -m codegen.experiment $(BUILD)/design.json
+	@$(PY) -m experiment $(BUILD)/design.json
 
 model: $(BUILD)/model.json
 design: $(BUILD)/design.json

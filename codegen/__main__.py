@@ -4,7 +4,7 @@ Builds the CasADi functions (:func:`codegen.functions.build_functions`), generat
 (:func:`codegen.export.generate`), compiles each ``.c`` with ``gcc -std=c99 -O2 -Wall -Wextra
 -Werror`` in a scratch folder unless ``--no-compile`` (a compiler that is not installed is reported
 and skipped), and only then swaps the whole output folder into place
-(:func:`modelgen.fileio.replaced_dir`): no file of an earlier run survives a successful run, and a
+(:func:`tsfuzzy.fileio.replaced_dir`): no file of an earlier run survives a successful run, and a
 failed run leaves the folder exactly as it was. The folder belongs to this stage: an existing
 ``--out`` that is neither empty nor an earlier generation for the same model is refused (exit 2).
 
@@ -23,9 +23,9 @@ import sys
 import time
 from pathlib import Path
 
-from modelgen.cli import Parser, run, say
-from modelgen.errors import CodegenError, ModelError
-from modelgen.fileio import replaced_dir
+from tsfuzzy.cli import Parser, run, say
+from tsfuzzy.errors import CodegenError, ModelError
+from tsfuzzy.fileio import replaced_dir
 
 from .export import GENERATED_MARK, generate
 from .functions import build_functions, load_design

@@ -1,22 +1,13 @@
 """C export: the CasADi functions of a design as dependency-free C99 in ``generated/<name>/``.
 
 :func:`generate` is a pure function from a design (and its :class:`~codegen.functions.Functions`) to
-``{file name: text}``; the command line writes the folder atomically. Files, for ``<name>``:
+``{file name: text}``, byte-identical for the same design; the command line writes the folder
+atomically. The files: the plain-double API ``<name>.h``/``<name>.c``, one CasADi-generated
+``<name>_cg_<fn>.c``/``.h`` pair per function, ``CMakeLists.txt`` and ``<name>.mk``. A name that
+gives no valid or no distinct C identifier, or a failure of CasADi's code generation, raises
+:class:`~tsfuzzy.errors.CodegenError` (exit 4).
 
-==========================  ==================================================================
-``<name>.h``, ``<name>.c``  the plain-double API of DESIGN.md (hand-written template, below)
-``<name>_cg_<fn>.c/.h``     CasADi C of each function: ``controller``, ``pd_controller``,
-                            ``ct_controller``, ``reference``, ``plant_step``; every internal
-                            symbol carries the file's name (CasADi's ``CASADI_PREFIX``), every
-                            exported one ``<name>_cg_<fn>``, so files never collide
-``CMakeLists.txt``          a static library target ``<name>`` (option ``<NAME>_FLOAT``)
-``<name>.mk``               a Makefile fragment: ``<NAME>_SRCS``, ``<NAME>_CFLAGS``, ...
-==========================  ==================================================================
-
-No heap, no mutable static data (reentrant: the wrappers keep their CasADi work arrays on the
-caller's stack), C99, clean under ``gcc -std=c99 -O2 -Wall -Wextra -Werror``. ``casadi_real``
-defaults to ``double``; ``-Dcasadi_real=float`` gives the float build (the wrapper API stays double
-and converts). Regenerating from the same design gives byte-identical files.
+What each file holds, and how the C stays reentrant and double at its API: docs/codegen.md.
 """
 from __future__ import annotations
 
@@ -26,7 +17,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from modelgen.errors import CodegenError
+from tsfuzzy.errors import CodegenError
 
 from .functions import STATUS_NONFINITE, STATUS_OUTSIDE, Functions
 

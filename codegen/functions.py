@@ -1,57 +1,16 @@
 """The CasADi functions behind the generated C: controller, baselines, plant and reference.
 
-Stable Python API (used by ``codegen/export.py``, ``codegen/simulate.py`` and the tests)::
+:func:`build_functions` takes a design dict (:func:`load_design` reads design.json) and returns
+:class:`Functions`, SX ``casadi.Function`` objects on dense SI column vectors: ``controller``, ``pd``,
+``computed_torque`` ``(x[2n], xr[2n], dxr[2n]) -> (u[n], status[1])``; ``plant_rhs`` ``(x, u[n], w[n],
+p[np]) -> xdot``; ``plant_step`` ``(x, u, w, p, dt[1]) -> x_next`` (``substeps`` RK4 steps of
+``dt/substeps``, default 1); ``reference`` ``(t[1]) -> (xr, dxr)``. ``status`` is 0, ``STATUS_OUTSIDE``
+(1: a state outside the domain; memberships clamped, u finite) or ``STATUS_NONFINITE`` (2: an input or
+u not finite or beyond ±``FINITE_MAX``; u = 0). Bad options, a bad ``substeps``, an unreadable design
+or one without ``gains`` raise :class:`~tsfuzzy.errors.ModelError` (exit 2); an inconsistent
+design.json raises :class:`~tsfuzzy.errors.CodegenError` (exit 4).
 
-    from codegen.functions import build_functions, load_design
-    design = load_design("build/two_link/design.json")  # ModelError (exit 2) if unreadable
-    fns = build_functions(design)          # design: the dict of build/<name>/design.json
-    u, status = fns.controller(x, xr, dxr) # casadi DM; float(status) is the status word
-    x_next = fns.plant_step(x, u, w, fns.p_nominal, dt)
-
-``Functions`` fields (every one a SX-based ``casadi.Function``, ready for code generation; inputs
-and outputs are dense column vectors, SI units):
-
-=================  ================================  =============================================
-field              signature                         meaning
-=================  ================================  =============================================
-controller         (x[2n], xr[2n], dxr[2n])          certified T-S PDC + feedforward (DESIGN 5–6):
-                   -> (u[n], status[1])              ``u = u_ff − Σ_i Σ_k h_i(x) v_k(x) F_ik (x − xr)``
-pd                 same                              feedforward + PD baseline, ``F = [Kp I, Kd I]``
-computed_torque    same                              computed torque with the model's parameters
-plant_rhs          (x[2n], u[n], w[n], p[np])        exact nonlinear ``ẋ``: ``q̈ = M⁻¹(τ + w − C·dq
-                   -> xdot[2n]                       − G − Fv dq)`` (a solve with M, not the T-S model)
-plant_step         (x, u, w, p, dt[1]) -> x_next     RK4 over ``dt`` with ``substeps`` equal substeps
-reference          (t[1]) -> (xr[2n], dxr[2n])       ``xr = [q_r; dq_r]``, ``dxr = [dq_r; ddq_r]``
-=================  ================================  =============================================
-
-``p_nominal`` is the model file's parameter values in the order of ``dynamics.params``
-(``param_names``); the plant may run with another vector (mismatch scenarios). ``substeps`` and
-``reference_info`` (the reference's resolved options, for reports) are plain values.
-
-Status word (a double holding an integer; the C wrapper returns it as ``int``):
-
-* ``STATUS_OUTSIDE = 1``: a state is outside the model's operating domain; the memberships are
-  clamped to [0, 1] and the output is still finite and usable.
-* ``STATUS_NONFINITE = 2``: an input or the computed u is NaN, ±Inf or beyond ±``FINITE_MAX``
-  (FLT_MAX ≈ 3.4e38, so that the float build detects exactly the same); then ``u = 0`` and bit 1
-  is not reported.
-
-Options read from the model file (``design["scenario"]``):
-
-* ``[scenario.reference]``: see :func:`reference_options` (path geometry, timing, elbow).
-* ``[scenario.baselines]``: ``pd_kp``, ``pd_kd`` (default 1000, 30), ``ct_kp``, ``ct_kd``
-  (default 900, 60: ωn = 30 rad/s, critically damped); scalars or lists of n.
-
-``plant_step`` does ``substeps`` RK4 steps of ``dt/substeps`` (``build_functions(substeps=)``, default 1).
-The scenario's own ``[scenario].substeps`` is applied by the harness/simulation (they call
-``plant_step`` that many times with ``dt/substeps``), so the default here stays 1: never both.
-
-Bad options raise :class:`~modelgen.errors.ModelError` (exit 2) naming ``[scenario.reference].<key>``
-or ``[scenario.baselines].<key>``, and so do a bad ``substeps``, an unreadable design file
-(:func:`load_design`) and a design without ``gains`` (a model.json given where a design.json is
-expected); a design.json whose contents are inconsistent (wrong shapes, non-finite numbers, a
-descriptor form other than ``E = diag(I, M)``, ``A = [0 I; A21 A22]``) raises
-:class:`~modelgen.errors.CodegenError` (exit 4).
+What each function computes, the options and ``substeps``: docs/codegen.md.
 """
 from __future__ import annotations
 
@@ -64,7 +23,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from modelgen.errors import CodegenError, ModelError
+from tsfuzzy.errors import CodegenError, ModelError
 
 from .translate import translate, translate_matrix
 
@@ -117,7 +76,7 @@ def load_design(path: str | os.PathLike) -> dict:
     """Read a design.json (or a model.json-shaped file) as a dict.
 
     A missing, unreadable or malformed file, a file that is not a JSON object, or one without the keys
-    ``name``, ``n``, ``params``, ``dynamics`` is a :class:`~modelgen.errors.ModelError` (exit 2)
+    ``name``, ``n``, ``params``, ``dynamics`` is a :class:`~tsfuzzy.errors.ModelError` (exit 2)
     naming the file. Whether ``gains`` are there is checked by :func:`build_functions` (also exit 2).
     """
     path = Path(path)

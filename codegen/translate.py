@@ -13,7 +13,7 @@ from typing import Mapping
 import casadi as ca
 import sympy as sp
 
-from modelgen.errors import CodegenError
+from tsfuzzy.errors import CodegenError
 
 #: Below this |x| sinc uses its Taylor polynomial ``1 - x²/6 + x⁴/120``. The first omitted term,
 #: x⁶/5040, is < 2.0e-22 there (far below half an ulp of sinc ≈ 1, 1.1e-16); above it sin(x)/x is

@@ -14,9 +14,9 @@ import sys
 import time
 from pathlib import Path
 
-from modelgen.cli import Parser, parse_overrides, run
-from modelgen.errors import ModelError
-from modelgen.fileio import atomic_write_json
+from tsfuzzy.cli import Parser, parse_overrides, run
+from tsfuzzy.errors import ModelError
+from tsfuzzy.fileio import atomic_write_json
 
 
 def summary(d: dict) -> str:
@@ -70,6 +70,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # modelgen.cli.run: a ToolchainError prints `error: …` on stderr and returns its exit code, as in
+    # tsfuzzy.cli.run: a ToolchainError prints `error: …` on stderr and returns its exit code, as in
     # every other stage (numerical failures of a solution are DesignErrors, see lmi.synthesis).
     sys.exit(run(main))

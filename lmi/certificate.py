@@ -1,39 +1,14 @@
 """Independent certificate check of a Theorem 1 solution, with plain numpy (no cvxpy, no solver).
 
-From the numbers alone (``P1, P3, P4``, the gains ``F_ik``, α, ζ, C_z) it rebuilds
-``P = [P1 0; −P3 P4]`` and checks, for every rule pair (i, k):
+:func:`check` takes the vertex matrices and a solution's numbers (``P1, P3, P4``, the gains ``F_ik``,
+α, ζ, C_z, the variant) and proves, for every rule pair, that ``V = e*ᵀ E* P⁻¹ e*`` is a Lyapunov
+function and that ``Ω_ik ≺ 0`` holds (``V̇ + 2αV + pᵀp − ζ²wᵀw < 0``; for ``"as_printed"`` the printed
+eq. 29), with margin ``REL_TOL`` after an exact diagonal scaling. It returns a JSON-ready dict:
+``holds`` (the verdict), the worst margins and pairs, what is and is not proved and, for
+``"as_printed"``, what the solution proves for the real disturbance (``hinf_true_channel``). A failed
+proof or a singular ``P`` is reported in the dict, never raised.
 
-1. ``E* P⁻¹ = P⁻ᵀ E*`` is symmetric positive semidefinite (it equals ``diag(P1⁻¹, 0)``, so this needs
-   ``P1 ≻ 0`` and P invertible), so ``V = e*ᵀ E* P⁻¹ e* = eᵀ P1⁻¹ e`` is a Lyapunov candidate;
-2. the *un-congruenced* inequality (eq. 36 with the H∞ terms), with ``A*_ik = [0 I; A_i − BF_ik  −E_k]``,
-   ``D* = [0; D]``::
-
-       Ω_ik = ⎡ A*ᵀP⁻¹ + P⁻ᵀA* + α(E*P⁻¹ + P⁻ᵀE*) + C_zᵀC_z    P⁻ᵀD* ⎤  ≺ 0
-              ⎣ D*ᵀP⁻¹                                        −ζ²I  ⎦
-
-   which is exactly ``V̇ + 2αV + pᵀp − ζ²wᵀw < 0`` for the vertex loop. The blended closed loop is a
-   convex combination of the vertex loops (B is constant, so no cross terms), hence the condition holds
-   along every trajectory that stays in the domain.
-
-Step 1 is judged on ``inv(P)``, the plain numpy inverse of the rebuilt ``P`` with no structure assumed:
-``E*·inv(P)`` must be symmetric to the relative tolerance ``SYM_TOL`` (``‖EP − EPᵀ‖_F ≤ SYM_TOL·‖EP‖_F``),
-its symmetric part must have no eigenvalue below ``−SYM_TOL·‖EP‖_F`` (PSD) and its leading N×N block
-must be positive definite. The margins of step 2 use the structured inverse
-``[P1⁻¹ 0; P4⁻¹P3P1⁻¹ P4⁻¹]`` (algebraically the same matrix, better conditioned, and ``E*P⁻¹`` is then
-exactly symmetric); any such matrix works as the Lyapunov multiplier, so small errors in the inverse do
-not weaken the proof. The relative gap between the two inverses is recorded. Ω mixes physical scales (rad, rad/s, closed-loop speeds of 10³ rad/s), so its raw
-eigenvalues are ill-conditioned; definiteness is judged on ``SΩS`` with ``S`` the diagonal of powers of
-two that brings Ω's diagonal to magnitude ≈ 1 (a congruence, computed without rounding, so it changes no
-signs: Sylvester's law of inertia). A pair passes when ``λ_max(SΩS) < −REL_TOL``; both the scaled margin
-and the raw ``λ_max(Ω)`` are recorded. The congruenced LMI the solver saw is also rebuilt from the
-formulas and its worst eigenvalue reported.
-
-For ``variant = "as_printed"`` the printed eq. 29 is rebuilt and checked instead. Its upper-left 2×2 block
-(plus the Schur terms) is the α-stability condition, so it *does* prove exponential stability with rate α;
-its ``Dᵀ`` sits under the first block column, i.e. the disturbance it accounts for enters the kinematic
-row ``ė = v + D w``, not the robot's torque channel ``D* = [0; D]``, so its ζ is *not* a bound on the
-real disturbance. The check therefore also evaluates ``Ω_ik`` at the same ζ (``hinf_true_channel``) and
-the smallest ζ the solution proves for the true channel.
+Why these checks prove Theorem 1, and the numerics: docs/lmi.md, "The independent certificate".
 """
 from __future__ import annotations
 

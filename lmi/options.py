@@ -1,49 +1,13 @@
 """The ``[design]`` section of a model file: every key the ``lmi`` stage reads, parsed and validated.
 
-A wrong key, type or range is a :class:`~modelgen.errors.ModelError` (exit 2) whose ``where`` names
-``[design].<key>`` (or ``[scenario].dt``, which is optional: :data:`modelgen.spec.DEFAULT_DT`, 1 ms,
-when the model gives none; a ``dt`` that is given must be a positive number). Defaults are chosen so that the shipped two-link model gives
-a certified design that is stable with margin when sampled at the model's ``dt`` (see
-docs/lmi.md for why).
+:func:`parse_design` takes the raw ``[design]`` and ``[scenario]`` tables and the joint count n and
+returns a frozen :class:`DesignOptions`, every default filled in. Of ``[scenario]`` it reads only
+``dt``, which is optional but must be a positive number when given. An unknown key, a wrong type or
+range, or keys that cannot work together raise :class:`~tsfuzzy.errors.ModelError` (exit 2) whose
+``where`` names ``[design].<key>`` (or ``[scenario].dt``).
 
-=================  =======================  ==========================================================
-key                default                  meaning
-=================  =======================  ==========================================================
-``mode``           ``"synthesis"``          ``"synthesis"``: find PDC gains; ``"analysis"``: certify the
-                                            given ``fixed_gain`` and report the best ζ
-``variant``        ``"corrected"``          ``"corrected"`` (DESIGN.md item 6) or ``"as_printed"`` (eq. 29)
-``alpha``          ``0.5``                  decay rate α ≥ 0 (1/s): ``V̇ ≤ −2αV``
-``zeta``           ``"minimize"``           attenuation ζ > 0 (fixed) or ``"minimize"``
-``C_z``            ``[I 0]``                performance output ``p = C_z e*``: p×4n, or p×2n (then
-                                            ``C_z2 = 0``)
-``shaping``        ``"zoh_disk"``           ``"zoh_disk"``: every vertex loop, ZOH-sampled at ``dt``,
-                                            has its eigenvalues in ``|z| ≤ zoh_radius`` (an LMI with the
-                                            same P1 and M_ik); ``"none"``: the paper's LMIs alone
-``zoh_radius``     ``0.95``                 radius of that disk, in (0, 1); also forces every frozen
-                                            vertex loop to decay at least ``−ln(zoh_radius)/dt``
-``zoh_rho_max``    ``0.99``                 acceptance: the largest ZOH eigenvalue modulus over all
-                                            vertex pairs must not exceed it, in (0, 1)
-``sampled_hinf``   ``false``                also bound, with the same γ = ζ², the ℓ2 gain of every ZOH-sampled
-                                            frozen vertex loop (a discrete bounded-real LMI with the same
-                                            P1 and M_ik, see :mod:`lmi.theorem1`); needs ``C_z2 = 0``
-``gain_structure`` ``"pdc"``                ``"pdc"`` F_ik per rule pair; ``"E_rules"`` F_k per E rule;
-                                            ``"common"`` one F
-``fixed_gain``     (none)                   analysis mode only: n×2n matrix, or ``{kp = .., kd = ..}``
-                                            (scalars or n-lists) meaning ``F = [diag(kp) diag(kd)]``
-``multiplier_bound`` ``1e4`` (synthesis),  ``|P3_ij|, |P4_ij| ≤ bound`` (a number > 0, or ``false``): makes the
-                   ``false`` (analysis)     ζ minimisation well-posed (see docs/lmi.md)
-``strictness``     ``1e-6``                 every LMI is imposed as ``⪯ −strictness·I`` (and P1 ⪰ it)
-``central_gap``    ``1.0``                  the design is the central point of the LMIs with duality bound
-                                            ``ν/t ≤ central_gap·ζ²`` (unique, computed by Newton's method
-                                            to round-off; see :mod:`lmi.center`), > 0
-``gain_digits``    ``7``                    the gains, P1, P3 and P4 are rounded to this many significant
-                                            digits of each matrix's largest entry (ζ up, to as many
-                                            digits) before the certificate is re-proved on them, 3 … 15
-``solver``         ``"clarabel"``           ``"clarabel"`` or ``"scs"`` (the first, optimal solve)
-``fallback_scs``   ``false``                retry with SCS when Clarabel raises an exception
-``max_rule_pairs`` ``1024``                 size guard: refuse before building above this many pairs
-``max_lmi_rows``   ``40000``                size guard: refuse above this many LMI rows in total
-=================  =======================  ==========================================================
+Every key with its default and meaning, and why the defaults are what they are: docs/lmi.md,
+"The [design] keys".
 """
 from __future__ import annotations
 
@@ -53,7 +17,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from modelgen.errors import ModelError
+from tsfuzzy.errors import ModelError
 from modelgen.spec import DEFAULT_DT
 
 VARIANTS = ("corrected", "as_printed")

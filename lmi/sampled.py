@@ -1,25 +1,14 @@
 """The sampled-loop check: every vertex loop, with the controller held over ``dt`` (ZOH).
 
-For each rule pair (i, k) the frozen vertex plant ``E_k ẋ = A_i x + B u`` is discretised exactly at the
-controller's sample period (``Ad = e^{E_k⁻¹A_i dt}``, ``Bd = ∫₀^dt e^{E_k⁻¹A_i s} ds E_k⁻¹B``) and closed
-with the held state feedback ``u[k] = −F_ik e[k]``. The spectral radius of ``Ad − Bd F_ik`` must not exceed
-``zoh_rho_max`` (< 1). This is what DESIGN.md asks before any code is written; it is a check of the
-frozen vertex loops, not a proof for the time-varying blended sampled loop (see
-:mod:`lmi.certificate`).
+:func:`sampled_check` takes the vertex matrices, the gains ``F_ik``, ``dt`` and ``zoh_rho_max``
+(optionally ``D``, ``C_z1`` and ζ), discretises every frozen vertex loop exactly (:func:`zoh`) and
+returns a JSON-ready dict: the worst spectral radius of ``Ad − Bd F_ik`` and its pair, the slowest
+continuous mode, the static disturbance gain and, given ``D`` and ``C_z1``, the worst ℓ2 gain of the
+sampled loops (``hinf_worst``, by the frequency sweep :func:`hinf_sweep`, independent of the LMIs:
+no P1, no solver). ``passes`` is the verdict: radius ≤ ``zoh_rho_max`` and, when ζ is given,
+``hinf_worst`` ≤ ζ. It covers the frozen vertex loops only, not the time-varying blended loop.
 
-The same check also measures, for every pair, the ℓ2 gain (H∞ norm) of the sampled frozen loop
-``e_{k+1} = (Ad − Bd F_ik) e_k + Bw w_k``, ``p_k = C_z1 e_k`` (``Bw`` the ZOH matrix of the held
-disturbance ``D``), by a frequency sweep on the unit circle — independently of the LMI of
-``[design].sampled_hinf`` (no P1, no solver): σ_max of ``C_z1 (zI − Φ)⁻¹ Bw`` on a dense grid of
-``z = e^{jθ}``, θ ∈ [0, π] (the matrices are real, so [−π, 0] mirrors it), uniform plus geometric
-clusters towards θ = 0 and θ = π (the Nyquist frequency, where a weakly damped sampled mode near
-z = −1 peaks) plus the arguments of Φ's eigenvalues, each local maximum then refined by a bounded
-scalar search. ``Σ|p_k|²/Σ|w_k|²`` needs no dt factor to compare with the continuous
-``‖p‖₂/‖w‖₂`` (see :mod:`lmi.theorem1`). The worst gain and its pair are recorded as
-``hinf_worst``/``hinf_worst_pair``; with ``sampled_hinf`` the design is refused unless it is ≤ ζ.
-A sweep gives a lower bound of the supremum; the refinement makes it accurate to round-off on a peak
-it has found, and the grid (spacing π/20000 rad, plus the pole arguments where sharp resonances sit)
-finds every peak of a Schur-stable loop with |z| ≤ 0.99 modes (half-power width ≳ 0.02 rad).
+The discretisation, the sweep's grid and its accuracy: docs/lmi.md, "The sampled-loop check".
 """
 from __future__ import annotations
 

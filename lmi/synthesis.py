@@ -21,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 import scipy.sparse as sp
 
-from modelgen.errors import DesignError, ModelError
+from tsfuzzy.errors import DesignError, ModelError
 
 from . import center, certificate, sampled, theorem1
 from .affine import Aff

@@ -14,8 +14,8 @@ from pathlib import Path
 
 from . import render
 from .checks import compare_descriptor, load_hand_model, run_checks
-from .cli import Parser, run, say
-from .fileio import dumps_json, staged_files
+from tsfuzzy.cli import Parser, run, say
+from tsfuzzy.fileio import dumps_json, staged_files
 from .model import build, to_json
 from .spec import load_model
 

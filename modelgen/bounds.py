@@ -1,36 +1,13 @@
 """Certified sector bounds of premise variables over the operating domain (DESIGN.md item 3).
 
-:func:`certify_range` returns, for one premise ``z(x)`` and a box domain, a :class:`PremiseBound`
-with
+:func:`certify_range` takes one premise ``z(x)`` and a box domain and returns a :class:`PremiseBound`
+with a **certified** range ``[lo, hi]`` (``lo <= z(x) <= hi`` on the whole box, proved with
+:mod:`modelgen.intervals` and refined by branch and bound) and a **sampled** range found
+independently of the interval code (:func:`sample_range`). A sampled value outside the certified
+range, or an inconsistent enclosure, raises :class:`RuntimeError` (never widened away); a premise
+or domain it cannot handle raises :class:`~tsfuzzy.errors.ModelError`.
 
-* a **certified** range ``[lo, hi]``: ``lo <= z(x) <= hi`` for every ``x`` in the box, proved with
-  the interval arithmetic of :mod:`modelgen.intervals` and refined by branch and bound until the
-  bound is within ``rel_tol`` of a value ``z`` actually takes;
-* a **sampled** range ``[sampled_lo, sampled_hi]`` found independently of the interval code (dense
-  grid plus seeded random points of a plain numpy function, then L-BFGS-B from the best samples).
-
-A sampled value outside the certified range means the enclosure is wrong; that is reported as a
-:class:`RuntimeError`, never papered over by widening.
-
-Branch and bound (the same for the max and, on ``-z``, for the min)
--------------------------------------------------------------------
-Only the symbols that occur in ``z`` are subdivided, and a group of them that enters ``z`` only
-through one linear form (``sinc(q1 + q2)``, ``cos(q2 + q3) sinc(q2 + q3)``) is replaced by that
-form, exactly (see :func:`_reduce`). Each round encloses ``z`` and its gradient over
-every live box; a variable whose partial derivative has one sign over a box is fixed to the face the
-maximum must lie on (monotonicity test); the box's upper bound is the smaller of the natural
-interval extension and the mean-value form ``z(c) + sum_i r_i max|dz/dx_i|`` (``c`` the centre,
-``r`` the half-widths), whose overestimation shrinks quadratically with the box. The incumbent (a
-value ``z`` certainly reaches, so a lower bound of the max) is the best lower end of the
-enclosures of ``z`` at the box corners and centres and at the best sampled point (which speeds up
-pruning but cannot make the bound wrong). Boxes whose upper bound is below the incumbent
-are dropped, boxes within the tolerance of it are settled, the rest are bisected along the variable
-that contributes most to their mean-value overestimation. It stops when the upper bound is within
-``rel_tol * max(1, |value|)`` of the incumbent, or when ``max_boxes`` boxes have been enclosed;
-the bound is valid either way and :attr:`PremiseBound.method` says which. An upper bound that ends
-below the incumbent is an inconsistent enclosure and raises :class:`RuntimeError` as well.
-
-Cost: the 2-link premises of DESIGN.md take ~0.02-0.03 s each (about half of it the sampling).
+The branch and bound, its stopping rule and its cost: docs/modelgen.md.
 """
 from __future__ import annotations
 
@@ -41,7 +18,7 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from modelgen.errors import ModelError
+from tsfuzzy.errors import ModelError
 from modelgen.intervals import IntervalFunction, _number_enclosure, compile_interval, iadd, imul
 
 __all__ = ["PremiseBound", "certify_range", "sample_range", "numpy_function"]

@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 import sympy as sp
 
-from .errors import ModelError
+from tsfuzzy.errors import ModelError
 from .model import TSModel
 from .ts import TSPart, digits
 

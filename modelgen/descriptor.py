@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 
 from .dynamics import Dynamics
-from .errors import ModelError
+from tsfuzzy.errors import ModelError
 from .premises import atoms_of
 
 EXHAUSTIVE_LIMIT = 14  # cross-term groups searched exhaustively (2**14 candidate factorizations)

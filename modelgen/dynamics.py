@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .errors import ModelError
+from tsfuzzy.errors import ModelError
 from .spec import ChainRobot, ModelSpec, SymbolicRobot
 
 

@@ -1,37 +1,14 @@
 """Rigorous interval arithmetic on numpy arrays, for enclosing premise variables over boxes.
 
-A premise variable is a scalar sympy expression in the state symbols built from numbers, symbols,
-``+``, ``*``, integer powers, ``sin``, ``cos`` and ``sinc`` (``sinc(x) = sin(x)/x``, ``sinc(0) = 1``).
-:func:`compile_interval` walks such an expression once and returns an :class:`IntervalFunction`
-that encloses it over many boxes at once: every input box is a row of two ``(nbox, nvar)`` arrays
-``lo`` and ``hi``, and the result is two ``(nbox,)`` arrays with ``lo <= f(x) <= hi`` for every
-``x`` in the box (the inequality holds for the exact real value of the expression, not its
-floating-point evaluation).
+:func:`compile_interval` takes a scalar sympy expression in the state symbols, built from numbers,
+symbols, ``+``, ``*``, integer powers, ``sin``, ``cos`` and ``sinc`` (``sinc(x) = sin(x)/x``,
+``sinc(0) = 1``), and returns an :class:`IntervalFunction`. Called on two ``(nbox, nvar)`` arrays
+``lo``, ``hi`` (one box per row), it returns two ``(nbox,)`` arrays with ``lo <= f(x) <= hi`` for every
+``x`` in the box, for the exact real value of the expression, not its floating-point evaluation;
+:meth:`IntervalFunction.with_gradient` also encloses the gradient. An unsupported expression raises
+:class:`~tsfuzzy.errors.ModelError`, badly shaped boxes a :class:`ValueError`.
 
-Rigour in floating point
-------------------------
-* ``+``, ``*`` and ``1/x`` are rounded to nearest by IEEE arithmetic, so an error of at most half an
-  ulp; every result is widened outward by one ulp (:func:`numpy.nextafter`).
-* ``sin`` and ``cos`` of the libm / SIMD kind are not correctly rounded; endpoint values are widened
-  by ``8 ulp`` relative plus ``2**-52`` absolute (far above the documented errors of glibc, SVML or
-  numpy's own kernels, which are below 4 ulp), and clamped to ``[-1, 1]``. An extremum
-  ``k*pi/2`` counts as inside ``[a, b]`` when it is inside ``[a - eps, b + eps]`` with
-  ``eps = 1e-9 (1 + |x|)``: including an extremum that is really just outside costs at most
-  ``eps**2 / 2`` of tightness (the function is flat there), and missing one is impossible because the
-  floating-point error of the test is far below ``eps``. Arguments beyond ``1e8`` give ``[-1, 1]``.
-* ``sinc`` has its own enclosure (``sin(X)/X`` is unbounded when ``X`` contains 0); see
-  :func:`sinc_interval`. Its critical points ``x_k`` (the roots of ``tan x = x``) are tabulated at
-  import by Newton's method, each verified by a sign change of ``sin x - x cos x`` on both sides.
-* Numbers of the expression (``981/400``, ``pi``) are enclosed by the nearest doubles around the
-  value evaluated to 40 digits, so ``981/400`` and ``pi`` are never taken as their rounded doubles.
-
-Derivatives
------------
-:meth:`IntervalFunction.with_gradient` also returns an enclosure of the gradient over each box
-(forward-mode automatic differentiation in interval arithmetic); :mod:`modelgen.bounds` uses it for
-the mean-value form and the monotonicity test of its branch and bound. ``sinc'`` is enclosed by its
-value at the box centre plus ``|sinc''| <= 1/3`` times the radius (``sinc(x) = 1/2 int_{-1}^{1}
-exp(i x t) dt``, hence ``|sinc^(n)(x)| <= 1/(n+1)``).
+How rounding is made rigorous, and the ``sinc`` and gradient enclosures: docs/modelgen.md.
 """
 from __future__ import annotations
 
@@ -42,7 +19,7 @@ from typing import Sequence
 import numpy as np
 import sympy as sp
 
-from modelgen.errors import ModelError
+from tsfuzzy.errors import ModelError
 
 __all__ = [
     "IntervalFunction",

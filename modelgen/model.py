@@ -16,7 +16,7 @@ import sympy as sp
 from .bounds import PremiseBound, certify_range
 from .descriptor import Descriptor, descriptor_form
 from .dynamics import Dynamics, derive
-from .errors import ModelError
+from tsfuzzy.errors import ModelError
 from .premises import AffineSplit, affine_split, functional_rank
 from .spec import ModelSpec
 from .ts import RULE_ORDER, TSPart, ts_part

@@ -8,7 +8,7 @@ A model file is either
 
 Both also carry an operating ``[domain]`` and the ``[design]`` and ``[scenario]`` tables that the
 later stages read and validate themselves. Everything is checked here at the boundary: every error
-is a :class:`~modelgen.errors.ModelError` naming the file and the field.
+is a :class:`~tsfuzzy.errors.ModelError` naming the file and the field.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 import sympy as sp
 
-from .errors import ModelError
+from tsfuzzy.errors import ModelError
 
 TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario"}
 ROBOT_KEYS = {"gravity", "links"}

@@ -30,7 +30,7 @@ def _model(toml: str, out: Path) -> dict | None:
 
 
 def _row(label: str, fn) -> None:
-    from modelgen.errors import ToolchainError
+    from tsfuzzy.errors import ToolchainError
 
     t0 = time.perf_counter()
     try:

@@ -6,7 +6,7 @@
 2. The C closed loop, 20 s at 1 kHz (20,000 steps: reference, controller, saturation, disturbance,
    RK4 plant step), per controller: median and minimum over repeated runs of the loop alone
    (``wall_s`` of report.json, -O2); target under 20 ms.
-3. The Python reference simulation of the same loop (``codegen/simulate.py``, the CasADi VM), and
+3. The Python reference simulation of the same loop (``harness/simulate.py``, the CasADi VM), and
    the ratio Python / C.
 
 Nothing is asserted; the figures are printed beside their targets.
@@ -44,7 +44,7 @@ def bench_pipeline(model: str, tmp: Path) -> tuple[Path, Path]:
         ("modelgen", ["-m", "modelgen", "build", model, "--out", str(build)]),
         ("lmi", ["-m", "lmi", str(build / "model.json"), "--out", str(build)]),
         ("codegen", ["-m", "codegen", str(build / "design.json"), "--out", str(gen)]),
-        ("harness", ["-m", "codegen.harness", str(build / "design.json"), "--generated", str(gen)]),
+        ("harness", ["-m", "harness", str(build / "design.json"), "--generated", str(gen)]),
     ]
     print(f"pipeline ({model}, fresh folder, each stage through its command line): wall time")
     total = 0.0
@@ -59,8 +59,8 @@ def bench_pipeline(model: str, tmp: Path) -> tuple[Path, Path]:
 
 def bench_loop(design_path: Path, gen: Path, tmp: Path, repeats: int, python_controllers: list[str]) -> None:
     from codegen.functions import build_functions
-    from codegen.harness import CONTROLLERS, run_harness, scenario_with
-    from codegen.simulate import simulate
+    from harness import CONTROLLERS, run_harness, scenario_with
+    from harness.simulate import simulate
 
     design = json.loads(design_path.read_text())
     scn = scenario_with(design, {"duration": 20.0, "dt": 0.001})

@@ -16,7 +16,7 @@ from scipy.optimize import minimize_scalar
 
 from modelgen import bounds, intervals
 from modelgen.bounds import PremiseBound, certify_range, numpy_function
-from modelgen.errors import ModelError
+from tsfuzzy.errors import ModelError
 from modelgen.intervals import (compile_interval, cos_interval, dsinc_interval, sin_interval,
                                 sinc_interval, sinc_point)
 

@@ -287,7 +287,7 @@ def test_translator_matches_sympy():
             vals = rng.uniform(-3, 3, len(names))
             want = float(f_sp(*vals))
             assert abs(float(f_ca(*vals)) - want) <= 1e-13 * (1 + abs(want)), text
-    from modelgen.errors import CodegenError
+    from tsfuzzy.errors import CodegenError
 
     with pytest.raises(CodegenError):
         translate("foo(q1)", {"q1": ca.SX.sym("q1")})
@@ -473,7 +473,7 @@ def test_feedforward_drops_only_the_vanishing_upper_rows(design, fns):
     reference consistent at 1500 t (test above) nothing is lost, and dxr[0..n-1] is never read. A
     design.json of another structure is refused (exit 4)."""
     from codegen.functions import build_functions
-    from modelgen.errors import CodegenError
+    from tsfuzzy.errors import CodegenError
 
     n = fns.n
     E, A = np.array(design["E_vertices"]), np.array(design["A_vertices"])
@@ -540,7 +540,7 @@ def test_bad_reference_and_baseline_options_exit_2(tmp_path):
         (_with_scenario(m, "baselines", {"pd_kp": "a lot"}), r"\[scenario\.baselines\]\.pd_kp"),
     ]
     from codegen.functions import build_functions
-    from modelgen.errors import ModelError
+    from tsfuzzy.errors import ModelError
 
     for d, pattern in cases:
         with pytest.raises(ModelError, match=pattern):
@@ -557,7 +557,7 @@ def test_bad_options_and_files_exit_2(tmp_path):
     exit 2 (bad option or file), writing nothing; load_design is one function, public in functions."""
     import codegen.__main__ as cli_main
     from codegen.functions import build_functions, load_design
-    from modelgen.errors import ModelError
+    from tsfuzzy.errors import ModelError
 
     assert cli_main.load_design is load_design
     m = copy.deepcopy(model_json())
@@ -597,7 +597,7 @@ def _snapshot(folder: Path) -> dict:
 
 def _cli_in_process(argv) -> int:
     from codegen.__main__ import main
-    from modelgen.cli import run
+    from tsfuzzy.cli import run
 
     return run(main, [str(a) for a in argv])
 

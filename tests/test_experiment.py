@@ -1,4 +1,4 @@
-"""The experiment stage (codegen/experiment.py, codegen/figures.py): the seed's scenario at a short
+"""The experiment stage (experiment/): the seed's scenario at a short
 duration, the H∞ check, the figures, the Monte Carlo's determinism and the command line.
 
 Everything is built fresh in a temporary folder through the stages' command lines (modelgen → lmi →
@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from codegen import experiment as X
-from codegen.figures import FIGURES, planar_fk
-from codegen.harness import compile_harness, scenario_with
+import experiment as X
+from experiment.figures import FIGURES, planar_fk
+from harness import compile_harness, scenario_with
 from tests.conftest import run_cli
 
 MODEL = "models/two_link.toml"
@@ -39,7 +39,7 @@ def result(built, tmp_path_factory):
     """The whole experiment, 2 s runs, 4 Monte Carlo runs, through the CLI (2 workers)."""
     _, design_path, gen, _ = built
     out = tmp_path_factory.mktemp("exp_out")
-    r = _cli("-m", "codegen.experiment", str(design_path), "--out", str(out), "--generated", str(gen),
+    r = _cli("-m", "experiment", str(design_path), "--out", str(out), "--generated", str(gen),
              "--set", SET[0], "--runs", "4", "--seed", "7", "--workers", "2", "--docs", str(out / "docs"))
     assert r.returncode == 0, r.stdout + r.stderr
     return out, json.loads((out / "experiment.json").read_text()), r.stdout
@@ -102,7 +102,7 @@ def test_measured_hinf_ratio_below_zeta(built, result):
 
 def test_norms_match_a_recorded_trajectory(built, tmp_path):
     """‖e‖₂ from the report's RMSEs equals dt·Σ|x − x_r|² of the CSV; ‖w‖₂ is dt·Σ|w_k|²."""
-    from codegen.harness import read_trajectory, run_harness
+    from harness import read_trajectory, run_harness
 
     design, _, gen, binary = built
     over = {"duration": 1.0, "initial_error": 0.0, "noise_amplitude": 0.3, "noise_seed": 5}
@@ -110,8 +110,10 @@ def test_norms_match_a_recorded_trajectory(built, tmp_path):
     run_harness(design, scn, out_dir=tmp_path / "csv", gen_dir=gen, binary=binary, csv=True, controllers=["ts_pdc"])
     tr = read_trajectory(tmp_path / "csv" / "trajectory_ts_pdc.csv")
     e_l2 = math.sqrt(scn.dt * float(np.sum((tr["x"] - tr["xr"]) ** 2)))
-    X._init(design, str(gen), str(binary), over, True)
-    res = X._run_case(X.Case("k", "k", {}, "g"))
+    from experiment import cases
+
+    cases._init(design, str(gen), str(binary), over, True)
+    res = cases._run_case(X.Case("k", "k", {}, "g"))
     t = res["controllers"]["ts_pdc"]
     assert t["p_l2"] == pytest.approx(e_l2, rel=1e-9)
     assert t["w_l2"] == pytest.approx(math.sqrt(scn.dt * float(np.sum(scn.disturbance() ** 2))), rel=1e-12)
@@ -225,12 +227,12 @@ def test_cli_monte_carlo_summary_is_reproducible(result):
 def test_bad_options_exit_2_and_write_nothing(built, tmp_path, args):
     _, design_path, gen, _ = built
     out = tmp_path / "out"
-    r = _cli("-m", "codegen.experiment", str(design_path), "--out", str(out), "--generated", str(gen), *args)
+    r = _cli("-m", "experiment", str(design_path), "--out", str(out), "--generated", str(gen), *args)
     assert r.returncode == 2, r.stdout + r.stderr
     assert r.stderr.startswith("error:")
     assert not out.exists() or not any(out.iterdir())
 
 
 def test_missing_design_exits_2(tmp_path):
-    r = _cli("-m", "codegen.experiment", str(tmp_path / "nope" / "design.json"))
+    r = _cli("-m", "experiment", str(tmp_path / "nope" / "design.json"))
     assert r.returncode == 2 and "error:" in r.stderr

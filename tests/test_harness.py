@@ -14,9 +14,10 @@ import shutil
 import numpy as np
 import pytest
 
-from codegen.harness import CONTROLLERS, ENTRY_KEYS, main, read_trajectory, run_harness, scenario_with
-from codegen.scenario import DEFAULTS, noise_samples, parse_scenario, splitmix64
-from modelgen.cli import run
+from harness import CONTROLLERS, ENTRY_KEYS, read_trajectory, run_harness, scenario_with
+from harness.__main__ import main
+from harness.scenario import DEFAULTS, noise_samples, parse_scenario, splitmix64
+from tsfuzzy.cli import run
 from tests.conftest import run_cli
 
 MODEL = "models/two_link.toml"
@@ -61,7 +62,7 @@ def default_run(built, tmp_path_factory):
 
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
 def test_c_matches_python(controller, built, fns, default_run):
-    from codegen.simulate import metrics, simulate
+    from harness.simulate import metrics, simulate
     scn, res = default_run
     c = read_trajectory(res.out_dir / f"trajectory_{controller}.csv")
     py = simulate(fns, scn, controller)
@@ -79,7 +80,7 @@ def test_c_matches_python(controller, built, fns, default_run):
 
 def test_c_matches_python_off_nominal(built, fns, tmp_path):
     """Initial error, saturation, noise, mismatch and RK4 substeps: still the same loop to 1e-9."""
-    from codegen.simulate import simulate
+    from harness.simulate import simulate
     over = {"initial_error": [0.05, -0.05, 0.0, 0.2], "torque_limit": [8.0, 3.0], "substeps": 2,
             "noise_amplitude": 0.3, "noise_seed": 7, "mismatch": {"m2": 1.3, "fv1": 2.0}}
     scn, res = _run(built, tmp_path, over, controllers=["ts_pdc", "pd"])
@@ -94,7 +95,7 @@ def test_c_matches_python_off_nominal(built, fns, tmp_path):
 
 def test_divergence_reported_alike(built, fns, tmp_path):
     """At 10x the design's dt the high-gain loops blow up: both sides stop at the same step."""
-    from codegen.simulate import metrics, simulate
+    from harness.simulate import metrics, simulate
     scn, res = _run(built, tmp_path, {"dt": 0.01, "duration": 1.0, "torque_limit": math.inf},
                     controllers=["ts_pdc"])
     ce, pe = _entry(res.report, "ts_pdc"), metrics(simulate(fns, scn, "ts_pdc"))
@@ -185,7 +186,7 @@ def test_mismatch_changes_plant_not_controller(built, default_run, tmp_path):
 
 def test_mismatch_does_not_touch_controller_python(fns, built):
     """In Python too: the controller function is built from design.json alone, the plant gets p."""
-    from codegen.simulate import simulate
+    from harness.simulate import simulate
     design = built[0]
     scn = scenario_with(design, {"duration": 0.2, "mismatch": {"g": 1.2}})
     tr = simulate(fns, scn, "ts_pdc")
@@ -321,7 +322,7 @@ def test_rerun_removes_outputs_it_does_not_replace(built, tmp_path):
 
 def test_only_listed_sources_are_compiled(built, tmp_path):
     """The sources come from <name>.mk (else CMakeLists.txt), never a glob: a stray .c is not linked."""
-    from codegen.harness import compile_harness, generated_sources
+    from harness import compile_harness, generated_sources
     design, _, gen, _ = built
     name = design["name"]
     mine = tmp_path / "gen"
@@ -342,7 +343,7 @@ def test_only_listed_sources_are_compiled(built, tmp_path):
 def test_cli_prints_table_and_writes(built, tmp_path):
     design, design_path, gen, _ = built
     shutil.copy(design_path, tmp_path / "design.json")
-    r = _cli("-m", "codegen.harness", str(tmp_path / "design.json"), "--generated", str(gen),
+    r = _cli("-m", "harness", str(tmp_path / "design.json"), "--generated", str(gen),
              "--set", "duration=0.5")
     assert r.returncode == 0, r.stderr
     for c in CONTROLLERS:

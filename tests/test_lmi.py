@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from modelgen.errors import DesignError, ModelError
+from tsfuzzy.errors import DesignError, ModelError
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -264,7 +264,7 @@ def test_three_link_goes_through_the_stage(tmp_path):
 
 
 def test_cli_errors_use_the_shared_format(two_link, tmp_path):
-    """`python -m lmi` goes through modelgen.cli.run: `error: …` on stderr, like every other stage."""
+    """`python -m lmi` goes through tsfuzzy.cli.run: `error: …` on stderr, like every other stage."""
     r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(tmp_path / "o"), "--set", "zeta=0")
     assert r.returncode == 2
     assert r.stderr.startswith("error: ") and "lmi: error" not in r.stderr
@@ -396,7 +396,7 @@ def _raising_cvxpy_solve(monkeypatch, calls, raise_for):
 def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path, monkeypatch, capsys):
     import cvxpy as cp
     from lmi.__main__ import main
-    from modelgen.cli import run as cli_run
+    from tsfuzzy.cli import run as cli_run
 
     calls: list = []
     _raising_cvxpy_solve(monkeypatch, calls, {cp.CLARABEL})

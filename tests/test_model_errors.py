@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from modelgen.__main__ import main
-from modelgen.cli import run
+from tsfuzzy.cli import run
 
 BASE = Path("models/two_link.toml").read_text()
 

@@ -6,14 +6,14 @@
  * through the include path,
  *
  *   gcc -std=c99 -O2 -Wall -Wextra -Werror -DHARNESS_MODEL=two_link -DHARNESS_MODEL_UC=TWO_LINK \
- *       -Igenerated/two_link codegen/harness.c <every .c file of generated/two_link> -lm -o harness
+ *       -Igenerated/two_link harness/harness.c <every .c file of generated/two_link> -lm -o harness
  *
- * (codegen/harness.py does exactly this, into build/<name>/harness), and the scenario enters at run
+ * (harness/build.py does exactly this, into build/<name>/harness), and the scenario enters at run
  * time through a small text file:
  *
  *   harness CONFIG OUTDIR
  *
- * Loop semantics (the same in codegen/simulate.py, the Python reference simulation)
+ * Loop semantics (the same in harness/simulate.py, the Python reference simulation)
  * ---------------------------------------------------------------------------------
  *   x(0) = x_r(0) + initial_error
  *   for k = 0 .. steps-1, t = k * dt:
@@ -32,11 +32,11 @@
  *   wall_s = wall time of the loop alone (clock_gettime, CLOCK_MONOTONIC; recording into memory
  *   included, file output excluded), the median over `repeats` runs.
  *
- * The disturbance samples are computed once, in Python (codegen/scenario.py), and read here from a
+ * The disturbance samples are computed once, in Python (harness/scenario.py), and read here from a
  * binary file, so that C and the Python simulation use bit-identical values (noise included).
  *
  * CONFIG: one "key values..." per line, '#' starts a comment line; numbers in any strtod syntax
- * (codegen/harness.py writes C99 hexadecimal floats, exact):
+ * (harness/run.py writes C99 hexadecimal floats, exact):
  *   nx NX  nu NU  np NP         sizes, checked against the compiled model (a stale binary fails)
  *   steps N                     number of controller steps
  *   dt DT                       s

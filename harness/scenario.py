@@ -1,52 +1,14 @@
 """The closed-loop scenario: the plain keys of a model file's ``[scenario]`` table.
 
-The C harness (``codegen/harness.c``) and the Python reference simulation (``codegen/simulate.py``) run
-the same scenario. Every key is optional; the defaults are DESIGN.md's default scenario (the seed's
-Sec. 5 path over 20 s, 1 ms, zero initial error, ``w = [0.5 sin 2t, 0.5 cos 3t]`` N·m, 50 N·m torque
-limit, plant parameters equal to the model's).
+:func:`parse_scenario` (:func:`scenario_of` for a design) validates the table for a robot with n
+joints and returns a frozen :class:`Scenario`, every default filled in and every per-joint value
+expanded to n entries; a bad key or value raises :class:`~tsfuzzy.errors.ModelError` (exit 2) naming
+``[scenario].<key>``. The sub-tables ``[scenario.reference]`` and ``[scenario.baselines]`` are left to
+``codegen/functions.py``. :meth:`Scenario.disturbance` computes the held disturbance samples
+``w[k] = w(k dt)``, noise included, here and only here: the C harness reads them from a binary file and
+the Python simulation uses the same array, so both see bit-identical disturbances.
 
-=========================  ===========  ==========================================================
-key                        unit         meaning (default)
-=========================  ===========  ==========================================================
-``duration``               s            length of the run (20.0); a whole number of ``dt`` steps
-``dt``                     s            controller sample period, zero-order hold (0.001 =
-                                        ``modelgen.spec.DEFAULT_DT``)
-``substeps``               —            RK4 steps of the plant per ``dt`` (1); the plant is stepped
-                                        ``substeps`` times with ``dt / substeps``, u and w held
-``initial_error``          rad, rad/s   ``x(0) - x_r(0)``: a number or 2n numbers ``[q..., dq...]`` (0)
-``torque_limit``           N·m          saturation ``|u_j| <= limit_j``: a number or n numbers (50);
-                                        ``inf`` switches saturation off
-``disturbance_amplitude``  N·m          ``A_j`` of ``w_j = A_j sin(omega_j t + phi_j)``: number or n (0.5)
-``disturbance_frequency``  rad/s        ``omega_j``: a number or n numbers (``2, 3, 4, ...``)
-``disturbance_phase``      rad          ``phi_j``: a number or n numbers (``0, pi/2, 0, pi/2, ...``)
-``noise_amplitude``        N·m          bound of the added band-limited noise, number or n (0 = off)
-``noise_bandwidth``        Hz           highest noise frequency (5.0); at most the Nyquist 1/(2 dt)
-``noise_seed``             —            seed of the noise, integer in [0, 2^63) (0)
-``mismatch``               —            plant parameter factors by name, an inline table such as
-                                        ``{ m2 = 1.5, fv1 = 2.0 }``; names are those of
-                                        ``design["dynamics"]["params"]`` ({} = plant equals model)
-=========================  ===========  ==========================================================
-
-The default sinusoid generalises the seed's two joints to n: joint j (1-based) gets ``0.5 sin((j+1) t)``
-for odd j and ``0.5 cos((j+1) t)`` for even j.
-
-Disturbance samples, generated in one place
--------------------------------------------
-The disturbance is held over each step, so only its samples ``w[k] = w(k dt)``, k = 0 … steps−1,
-matter. :meth:`Scenario.disturbance` computes them here, once, with numpy; the harness writes them to
-a binary file that the C program reads, and the Python simulation uses the same array. C and Python
-therefore see bit-identical disturbances, noise included.
-
-The noise is band-limited and bounded (the seed's Assumption 1): for joint j,
-``noise_j(t) = N_j / K * sum_m sin(2 pi f_jm t + theta_jm)`` with K = 8 components, frequencies
-``f_jm`` uniform in ``(0, noise_bandwidth]`` and phases uniform in ``[0, 2 pi)``. Hence
-``|noise_j| <= N_j`` and its RMS is ``N_j / sqrt(2 K) = N_j / 4``. The frequencies and phases come
-from SplitMix64 seeded with ``noise_seed`` (implemented below in a few lines of integer arithmetic,
-so the sequence depends on no library version). Because the noise is a function of time, changing
-``dt`` resamples the same noise.
-
-The sub-tables ``[scenario.reference]`` and ``[scenario.baselines]`` belong to the CasADi functions
-(``codegen/functions.py``); they are passed over here.
+Every key with its unit, meaning and default, and how the noise is made: docs/harness.md.
 """
 from __future__ import annotations
 
@@ -56,7 +18,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from modelgen.errors import ModelError
+from tsfuzzy.errors import ModelError
 from modelgen.spec import DEFAULT_DT
 
 #: Sub-tables of ``[scenario]`` read by other modules (skipped here).

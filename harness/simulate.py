@@ -1,6 +1,6 @@
 """The Python reference simulation of the C harness's closed loop.
 
-The same loop as ``codegen/harness.c`` (its header comment is the specification), with the CasADi
+The same loop as ``harness/harness.c`` (its header comment is the specification), with the CasADi
 functions of :func:`codegen.functions.build_functions` evaluated in Python through the CasADi VM
 instead of the generated C:
 
@@ -8,7 +8,7 @@ instead of the generated C:
 * at step k, ``t = k * dt``: ``(x_r, dx_r) = reference(t)``; ``u = controller(x, x_r, dx_r)``,
   evaluated once per dt and held (zero-order hold); ``u`` saturated to ``±torque_limit``; the
   disturbance sample ``w[k]`` (the very array the C harness reads, from
-  :meth:`codegen.scenario.Scenario.disturbance`), held over the step; then ``substeps`` calls of
+  :meth:`harness.scenario.Scenario.disturbance`), held over the step; then ``substeps`` calls of
   ``plant_step(x, u, w, p_plant, dt / substeps)`` — the same RK4 the C plant runs;
 * row k records ``t, x, x_r, u, status`` before the plant step; a non-finite state stops the run.
 
@@ -25,8 +25,8 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from .functions import STATUS_NONFINITE, STATUS_OUTSIDE
-from .harness import CONTROLLERS
+from codegen.functions import STATUS_NONFINITE, STATUS_OUTSIDE
+from .run import CONTROLLERS
 from .scenario import Scenario
 
 

@@ -1,25 +1,11 @@
 """The figures of the experiment report (matplotlib, headless Agg), one PNG each.
 
-Every function takes plain data (trajectories as returned by :func:`codegen.harness.read_trajectory`,
+Every function takes plain data (trajectories as returned by :func:`harness.run.read_trajectory`,
 the design dict, numpy arrays) and a destination path, writes one PNG and returns the path. Nothing
-here runs a simulation; :mod:`codegen.experiment` does that and calls :func:`make_all`.
+here runs a simulation; :mod:`experiment.run` does that and calls :func:`make_all`, which writes the
+files of :data:`FIGURES` with the captions of :data:`CAPTIONS`.
 
-===========================  =================================================================
-file                         content (seed figure)
-===========================  =================================================================
-``path.png``                 end-effector path vs the reference, and the Cartesian error (Fig. 2)
-``joint_angles.png``         q_j and q_r,j (Figs. 3–4)
-``angle_errors.png``         q_j − q_r,j, one column per controller (Figs. 5–6)
-``joint_velocities.png``     dq_j and dq_r,j (Figs. 7–8)
-``velocity_errors.png``      dq_j − dq_r,j, one column per controller (Figs. 9–10)
-``torques.png``              applied torques per controller (Fig. 11)
-``memberships.png``          each premise's w⁰, w¹ over its certified range and along the run
-``eigenvalues.png``          vertex closed-loop eigenvalues: continuous (with −α) and ZOH (unit disc)
-===========================  =================================================================
-
-Forward kinematics (:func:`planar_fk`) follow DESIGN.md's convention: angles from the downward
-vertical, joint i+1 relative to link i, x horizontal, y up, so the hand of an n-link chain is at
-``sum_i L_i (sin θ_i, −cos θ_i)`` with ``θ_i = q_1 + … + q_i``.
+What each figure shows, and the kinematic convention of :func:`planar_fk`: docs/experiment.md, "Figures".
 """
 from __future__ import annotations
 
@@ -113,7 +99,7 @@ def premise_functions(design: Mapping):
     (:class:`codegen.reference_np.NumpyController`: ``sympy.lambdify`` with ``sinc(x) = numpy.sinc(x/π)``),
     evaluated here on whole trajectories at once.
     """
-    from .reference_np import NumpyController
+    from codegen.reference_np import NumpyController
 
     ref = NumpyController(dict(design))
     lam = {id(p): f for prem, fz in ((ref.A_prem, ref._zA), (ref.E_prem, ref._zE)) for p, f in zip(prem, fz)}

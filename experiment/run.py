@@ -1,0 +1,255 @@
+"""The experiment: every stage in order, then experiment.json and REPORT.md, written together.
+
+:func:`run_experiment` takes a design.json (and the generated C beside it), runs the C harness on the
+model's ``[scenario]`` (with overrides) and around it — the scenario with trajectories, the H∞ check,
+the robustness table, the Monte Carlo — and writes ``REPORT.md``, the figures and ``experiment.json``
+(schema ``tsfuzzy.experiment/1``) into the output folder only when everything succeeded. What each
+stage runs, and why, is in ``docs/experiment.md``.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from codegen.functions import load_design
+from harness import CONTROLLERS, compile_harness, read_trajectory, run_harness, scenario_with
+from tsfuzzy.cli import say
+from tsfuzzy.errors import ModelError
+from tsfuzzy.fileio import dumps_json, staged_files
+
+from .analysis import path_analysis, vertex_analysis
+from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, _merged, hinf_cases, mc_params,
+                    monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
+from .report import render_report
+
+SCHEMA = "tsfuzzy.experiment/1"
+#: The seed paper's Tab. 1 (its own robot, parameters not printed): literature values, quoted.
+SEED_TAB1 = {"rmse_q": [4.6657e-4, 4.8859e-4], "rmse_dq": [0.0176, 0.0361],
+             "source": "seed paper, Sec. 5, Tab. 1 (Root Mean Square Errors)"}
+
+
+def _tab1(entries: Mapping[str, Mapping], n: int) -> dict:
+    """The headline numbers and the target's verdict."""
+    ts = entries["ts_pdc"]
+    base = {c: entries[c] for c in BASELINES if c in entries and not entries[c]["diverged"]}
+    out: dict[str, Any] = {"controllers": {c: {k: e[k] for k in ("rmse_q", "rmse_dq", "max_abs_u",
+                                                                   "saturated_steps", "domain_exits", "diverged")}
+                                           for c, e in entries.items()}}
+    if n == 2:
+        out["seed"] = SEED_TAB1
+    if ts["diverged"] or ts["rmse_q"] is None:
+        out.update(target_met=False, reason="the certified design's loop diverged")
+        return out
+    q = np.asarray(ts["rmse_q"])
+    reasons = []
+    if n == 2:
+        sq = np.asarray(SEED_TAB1["rmse_q"])
+        out["vs_seed"] = (q / sq).tolist()
+        if np.any(q > sq):
+            reasons.append("RMSE q above the seed's published value at joint(s) " +
+                           ", ".join(f"{j + 1} ({q[j]:.3e} > {sq[j]:.3e} rad)" for j in np.nonzero(q > sq)[0]))
+    if base:
+        better = min(base, key=lambda c: float(np.linalg.norm(base[c]["rmse_q"])))
+        bq = np.asarray(base[better]["rmse_q"])
+        out["better_baseline"] = better
+        out["vs_better_baseline"] = (q / bq).tolist()
+        if np.any(q > bq):
+            reasons.append(f"RMSE q above the better baseline ({better}) at joint(s) " +
+                           ", ".join(f"{j + 1} ({q[j]:.3e} > {bq[j]:.3e} rad)" for j in np.nonzero(q > bq)[0]))
+    if ts.get("saturated_steps"):
+        reasons.append(f"the torque limit was hit in {ts['saturated_steps']} steps")
+    if ts.get("domain_exits"):
+        reasons.append(f"{ts['domain_exits']} steps outside the certified domain")
+    out["target_met"] = not any(r.startswith("RMSE") for r in reasons)
+    out["reason"] = "; ".join(reasons)
+    return out
+
+
+def _entries(report: Mapping) -> dict:
+    return {e["controller"]: e for e in report["controllers"]}
+
+
+def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None, gen_dir: str | Path | None = None,
+                   overrides: Mapping | None = None, runs: int = 200, seed: int = 0, workers: int = 2,
+                   set_args: Sequence[str] = (), docs_dir: str | Path | None = None) -> dict:
+    """Every stage of the module docstring; writes REPORT.md, the figures and experiment.json."""
+    from . import figures  # matplotlib: only once the work starts
+
+    t_all = time.perf_counter()
+    design_path = Path(design_path)
+    design = load_design(design_path)
+    for key in ("premises", "E_vertices", "A_vertices", "B", "D", "gains", "alpha", "zeta"):
+        if key not in design:
+            raise ModelError(f"missing key {key!r} (a design.json from the lmi stage is needed)", where=str(design_path))
+    name = str(design["name"])
+    n = int(design["n"])
+    out_dir = Path(out_dir) if out_dir else design_path.parent
+    gen_dir = Path(gen_dir or f"generated/{name}")
+    overrides = dict(overrides or {})
+    scn = scenario_with(design, overrides)  # validates the overrides before anything runs
+    if runs < 0:
+        raise ModelError(f"must be >= 0, got {runs}", where="command line: --runs")
+    if workers < 1:
+        raise ModelError(f"must be >= 1, got {workers}", where="command line: --workers")
+    if seed < 0:
+        raise ModelError(f"must be >= 0, got {seed}", where="command line: --seed")
+    timings: dict[str, float] = {}
+    say(f"experiment: {name} (n = {n}), {scn.duration:g} s at dt = {scn.dt * 1e3:g} ms, {workers} worker(s)")
+
+    t0 = time.perf_counter()
+    binary = compile_harness(name, gen_dir, out_dir / "harness")
+    timings["compile"] = time.perf_counter() - t0
+
+    with tempfile.TemporaryDirectory(prefix="tsfuzzy-exp-nominal-") as tmp:
+        # 1. the scenario, with trajectories
+        t0 = time.perf_counter()
+        nom = run_harness(design, scn, out_dir=Path(tmp) / "nominal", gen_dir=gen_dir, binary=binary, csv=True,
+                          compile=False)
+        trajs = {c: read_trajectory(Path(tmp) / "nominal" / f"trajectory_{c}.csv") for c in CONTROLLERS}
+        timings["scenario"] = time.perf_counter() - t0
+        entries = _entries(nom.report)
+        tab1 = _tab1(entries, n)
+        tab1["matches_report_json"] = _compare_report(design_path.parent / "report.json", nom.report)
+        say(f"  scenario         {timings['scenario']:6.2f} s  ts_pdc rmse q = "
+            + " ".join(f"{v:.3e}" for v in entries["ts_pdc"]["rmse_q"] or [])
+            + f" rad; target {'met' if tab1['target_met'] else 'MISSED'}")
+
+        # 2. H-infinity check
+        t0 = time.perf_counter()
+        va = vertex_analysis(design, scn.dt)
+        pa = path_analysis(design, trajs["ts_pdc"]["x"], scn.dt)
+        timings["frozen_loop_analysis"] = time.perf_counter() - t0
+        hbase = {"initial_error": 0.0, "mismatch": {}}
+        hcases = hinf_cases(design, scenario_with(design, _merged(overrides, hbase)), va, pa)
+        t0 = time.perf_counter()
+        hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=_merged(overrides, hbase),
+                         workers=workers, performance=True, label="H-infinity")
+        timings["hinf"] = time.perf_counter() - t0
+        zeta = float(design["zeta"])
+        worst = max((r["controllers"]["ts_pdc"]["ratio"] or 0.0) for r in hres)
+        say(f"  H-infinity       {timings['hinf']:6.2f} s  {len(hcases)} disturbances, largest ratio "
+            f"{worst:.4g} vs zeta = {zeta:.4g} ({'ok' if worst <= zeta else 'EXCEEDED'})")
+
+        # 3. robustness
+        t0 = time.perf_counter()
+        rcases = robustness_cases(design)
+        rres = run_cases(design, rcases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
+                         label="robustness")
+        timings["robustness"] = time.perf_counter() - t0
+        say(f"  robustness       {timings['robustness']:6.2f} s  {len(rcases)} plants")
+
+        # 4. Monte Carlo
+        mres, msum = [], {}
+        if runs:
+            t0 = time.perf_counter()
+            mcases = monte_carlo_cases(design, runs, seed)
+            mres = run_cases(design, mcases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
+                             label="Monte Carlo")
+            timings["monte_carlo"] = time.perf_counter() - t0
+            msum = summarize_mc(mres, list(CONTROLLERS))
+            say(f"  Monte Carlo      {timings['monte_carlo']:6.2f} s  {runs} runs "
+                f"({timings['monte_carlo'] / runs * 1e3:.0f} ms/run with {workers} worker(s))")
+
+        # 5. figures and the report
+        with staged_files(out_dir, last="REPORT.md") as stage:  # the make target moves last
+            t0 = time.perf_counter()
+            eig = {"continuous": va["continuous"], "sampled": va["sampled"], "dt": scn.dt, "pairs": va["pairs"],
+                   "radius": (design.get("design_options") or {}).get("zoh_radius"),
+                   "rho_max": (design.get("sampled") or {}).get("rho_max")}
+            figs = figures.make_all(design, trajs, stage, eig=eig, scenario=nom.report["scenario"])
+            timings["figures"] = time.perf_counter() - t0
+            say(f"  figures          {timings['figures']:6.2f} s  {len(figs)} PNG")
+            timings["total"] = time.perf_counter() - t_all
+            exp = {
+                "schema": SCHEMA, "name": name, "model_sha256": design.get("model_sha256"),
+                "design_file": str(design_path), "overrides": overrides, "set": list(set_args),
+                "scenario": nom.report["scenario"], "plant_params": nom.report["plant_params"],
+                "tab1": tab1,
+                "hinf": {"zeta": zeta, "alpha": float(design["alpha"]),
+                         "performance_output": "p = e = x - x_r (C_z = [I 0])" if va["performance_output_default"]
+                         else "p = C_z [e; de/dt] (design.json C_z; de/dt by finite differences)",
+                         "norms": "||v||_2 = sqrt(dt * sum_k |v_k|^2) over the recorded rows k = 0..steps-1",
+                         "base": hbase, "largest_ratio": worst, "holds": bool(worst <= zeta),
+                         "frozen_vertex": {k: va[k] for k in ("peak_gain_continuous", "peak_frequency_continuous",
+                                                              "peak_pair_continuous", "peak_gain_sampled",
+                                                              "peak_frequency_sampled", "peak_pair_sampled")},
+                         "frozen_path": pa,
+                         "cases": hres},
+                "eigenvalues": {k: va[k] for k in ("dt", "pairs", "slowest_real_part", "fastest_real_part",
+                                                   "largest_sampled_modulus")},
+                "robustness": {"factors": list(ROBUST_FACTORS),
+                               "groups": [{"label": g, "params": p} for g, p in robustness_groups(design)],
+                               "cases": rres},
+                "monte_carlo": {"runs": runs, "seed": seed, "params": mc_params(design),
+                                "draws": {"factor": [1 - MC_SPREAD, 1 + MC_SPREAD],
+                                          "disturbance_amplitude": [0.0, MC_AMPLITUDE],
+                                          "disturbance_phase": [0.0, 2 * math.pi],
+                                          "noise_amplitude": [0.0, MC_NOISE], "noise_seed": "integers in [0, 2^62)"},
+                                "summary": msum, "cases": mres},
+                "figures": figs,
+                "timings": timings, "workers": workers,
+            }
+            (stage / "experiment.json").write_text(dumps_json(_jsonable(exp)), encoding="utf-8")
+            (stage / "REPORT.md").write_text(render_report(design, exp), encoding="utf-8")
+    say(f"  wrote {out_dir}/REPORT.md, experiment.json, {len(figs)} figures  ({timings['total']:.1f} s in all)")
+    if docs_dir is not None:
+        written = export_docs(out_dir, docs_dir, name)
+        say(f"  wrote {', '.join(str(p) for p in written)}")
+    return exp
+
+
+def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Path]:
+    """The committed example: ``<docs>/<name>_REPORT.md`` and ``<docs>/<name>_path.png`` (the headline
+    figure). The other figures stay in ``build/<name>/``; their links in the copy say so."""
+    from . import figures
+
+    out_dir, docs_dir = Path(out_dir), Path(docs_dir)
+    text = (out_dir / "REPORT.md").read_text(encoding="utf-8")
+    head = figures.FIGURES["path"]
+    for key, fname in figures.FIGURES.items():
+        if fname == head:
+            text = text.replace(f"]({fname})", f"]({name}_{fname})")
+        else:
+            text = text.replace(f"![{key}]({fname})", f"*(`build/{name}/{fname}` after `make pipeline`)*")
+    with staged_files(docs_dir, last=f"{name}_REPORT.md") as stage:
+        (stage / f"{name}_REPORT.md").write_text(text, encoding="utf-8")
+        shutil.copyfile(out_dir / head, stage / f"{name}_{head}")
+    return [docs_dir / f"{name}_REPORT.md", docs_dir / f"{name}_{head}"]
+
+
+def _compare_report(path: Path, report: Mapping) -> str:
+    """Whether the harness stage's report.json (same scenario) holds the same RMSEs as this run."""
+    import json
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return "no report.json beside design.json"
+    if old.get("scenario") != report["scenario"] or old.get("model_sha256") != report.get("model_sha256"):
+        return "report.json is for another scenario or model; not compared"
+    a, b = _entries(old), _entries(report)
+    for c in b:
+        if c in a and (a[c]["rmse_q"] != b[c]["rmse_q"] or a[c]["rmse_dq"] != b[c]["rmse_dq"]):
+            return f"DIFFERS from report.json for {c} (a stale generated folder or harness?)"
+    return "identical to report.json"
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, (complex, np.complexfloating)):
+        return [float(v.real), float(v.imag)]
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v

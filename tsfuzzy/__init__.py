@@ -1,0 +1,8 @@
+"""Plumbing every stage shares: errors and exit codes, the command-line wrapper, atomic output.
+
+* :mod:`tsfuzzy.errors` — :class:`ToolchainError` and the exit code of each kind (DESIGN.md).
+* :mod:`tsfuzzy.cli` — the argument parser, ``run(main)`` (error → message + exit code), ``--set``.
+* :mod:`tsfuzzy.fileio` — JSON formatting and writes that leave earlier outputs intact.
+
+It imports no stage, so every stage (modelgen → lmi → codegen → harness → experiment) may import it.
+"""
