@@ -23,6 +23,7 @@ Options
 --generated DIR      the generated C (default: generated/<name>)
 --set KEY=VALUE      override a [scenario] key, VALUE in TOML syntax (repeatable), e.g.
                      --set duration=2 --set 'initial_error=[0.1,0,0,0]' --set mismatch.m2=1.5
+                     --set sensing.encoder_counts=131072 --set sensing.delay_steps=1
 --controllers LIST   comma-separated subset of ts_pdc,pd,computed_torque (default: all)
 --repeats R          run each loop R times and report the median wall time (default 1)
 --no-csv             skip the trajectory files (and the plot)
@@ -53,19 +54,39 @@ def _fmt_vec(v) -> str:
 
 def print_report(report: Mapping) -> None:
     sc = report["scenario"]
+    chain = sc.get("sensing") or {}
     say(f"harness: {report['name']}, {sc['duration']:g} s at dt = {sc['dt'] * 1e3:g} ms "
         f"({sc['steps']} steps, {sc['substeps']} RK4 substep(s)), torque limit {['inf' if v is None else v for v in sc['torque_limit']]} N m, "
         f"|w| <= {sc['disturbance_bound']} N m" + (f", mismatch {sc['mismatch']}" if sc["mismatch"] else ""))
+    say(f"  measurement: {_chain_text(chain)}")
     n = len(report["controllers"][0]["rmse_q"]) if report["controllers"] else 0
     w = 9 * n
+    settle = f"after {sc.get('settle_time', 0):g} s"
     say(f"  {'controller':<16} {'rmse q [rad]':<{w}} {'rmse dq [rad/s]':<{w}} {'max|u| [N m]':<{w}} "
-        f"{'exits':>6} {'sat':>6} {'wall [ms]':>9}")
+        f"{'exits':>6} {'sat':>6} {'wall [ms]':>9}   {'rmse q ' + settle:<{w}} {'sat':>6}")
     for e in report["controllers"]:
         flag = f"  DIVERGED at t = {e['diverged_at']:g} s" if e.get("diverged") else ""
+        late = e.get("after_settle") or {}
         say(f"  {e['controller']:<16} {_fmt_vec(e['rmse_q']):<{w}} {_fmt_vec(e['rmse_dq']):<{w}} "
             f"{_fmt_vec(e['max_abs_u']):<{w}} {e['domain_exits']:>6} {e.get('saturated_steps', 0):>6} "
-            f"{e['wall_s'] * 1e3:9.2f}{flag}")
+            f"{e['wall_s'] * 1e3:9.2f}   {_fmt_vec(late.get('rmse_q') or [None] * n):<{w}} "
+            f"{late.get('saturated_steps', 0):>6}{flag}")
 
+
+def _chain_text(chain: Mapping) -> str:
+    """One line on the measurement chain of report.json's scenario."""
+    if not chain:
+        return "exact state, no delay"
+    parts = [f"encoder {chain['encoder_counts']} counts/rev" if chain.get("encoder_counts") else "exact angles"]
+    v = "velocity by difference" if chain.get("velocity") == "difference" else "exact velocity"
+    if chain.get("velocity_filter_hz"):
+        v += f" through a {chain['velocity_filter_hz']:g} Hz low-pass"
+    parts.append(v)
+    if any(chain.get("noise_q") or []) or any(chain.get("noise_dq") or []):
+        parts.append(f"noise sigma q {chain['noise_q']} rad, dq {chain['noise_dq']} rad/s")
+    parts.append(f"{chain.get('delay_steps', 0)} period(s) of delay"
+                 + (f" (reference at the {chain['delay_reference']} time)" if chain.get("delay_steps") else ""))
+    return ", ".join(parts)
 
 
 def main(argv: Sequence[str]) -> int:

@@ -1,6 +1,7 @@
 /*
- * harness.c -- the closed-loop C harness: generated reference -> controller -> saturation ->
- * disturbance -> generated plant, at the scenario's dt, for every controller of a model.
+ * harness.c -- the closed-loop C harness: generated reference -> measurement chain -> controller ->
+ * saturation -> computation delay -> disturbance -> generated plant, at the scenario's dt, for every
+ * controller of a model.
  *
  * One source serves every model: the model's name enters through two macros and the generated folder
  * through the include path,
@@ -15,20 +16,28 @@
  *
  * Loop semantics (the same in harness/simulate.py, the Python reference simulation)
  * ---------------------------------------------------------------------------------
- *   x(0) = x_r(0) + initial_error
+ *   x(0) = x_r(0) + initial_error;  u_pending = 0 (no command before the first one)
  *   for k = 0 .. steps-1, t = k * dt:
- *     (x_r, dx_r) = <name>_reference(t)
- *     status      = controller(x, x_r, dx_r, u)        evaluated once per dt, held (zero-order hold)
- *     u_j         = min(max(u_j, -limit_j), limit_j)   saturation; the applied u is recorded
- *     w           = w[k]                               disturbance sample, held over the step
- *     record row k: t, x, x_r, u, status
- *     repeat substeps times: x = <name>_plant_step(x, u, w, p_plant, dt / substeps)
+ *     (x_r, dx_r) = <name>_reference(t)                 recorded, and the RMSE's reference
+ *     measurement y = [q_m; v_m] of the true x (see harness/scenario.py, class Sensing):
+ *       q_m = floor(q / D + 1/2) * D  (D = encoder_step; q when D = 0)  + noise[k, 0..n-1]
+ *       v   = dq (exact) or (q_m - q_m,prev) / dt (difference; 0 at k = 0)
+ *       v_f = a * v_f + (1 - a) * v  (a = velocity_filter_pole; v_f = v at k = 0)
+ *       v_m = v_f + noise[k, n..2n-1]
+ *     (x_c, dx_c) = the reference at t + dt if delay_steps = 1 and reference_ahead = 1, else (x_r, dx_r)
+ *     status      = controller(y, x_c, dx_c, c)         evaluated once per dt
+ *     c_j         = min(max(c_j, -limit_j), limit_j)    saturation
+ *     u           = c (delay_steps = 0), or u_pending then u_pending = c (delay_steps = 1)
+ *     w           = w[k]                                disturbance sample, held over the step
+ *     record row k: t, x, x_r, u (applied), status (of the command computed at k)
+ *     repeat substeps times: x = <name>_plant_step(x, u, w, p_plant, dt / substeps)   (u, w held)
  *     (a non-finite x stops the run: the entry says "diverged" and its RMSEs are null)
- *   rmse_q[j]  = sqrt(mean over the recorded rows of (q_j - q_r,j)^2), likewise rmse_dq[j];
- *   max_abs_u[j] = max over the rows of |u_j| (applied, after saturation);
+ *   rmse_q[j]  = sqrt(mean over the recorded rows of (q_j - q_r,j)^2) of the TRUE state, likewise
+ *   rmse_dq[j]; max_abs_u[j] = max over the rows of |u_j| (applied, after saturation);
+ *   rms_torque_rate[j] = sqrt(mean over rows k >= 1 of ((u_j,k - u_j,k-1) / dt)^2), N m/s;
  *   domain_exits = number of rows whose status has the outside-the-domain bit;
- *   saturated_steps = rows where some |u_j| hit its limit; nonfinite_steps = rows with the
- *   non-finite-input bit.
+ *   saturated_steps = rows where some applied |u_j| is at its limit; nonfinite_steps = rows with the
+ *   non-finite-input bit; after_settle = the same metrics over the rows k >= settle_row.
  *   wall_s = wall time of the loop alone (clock_gettime, CLOCK_MONOTONIC; recording into memory
  *   included, file output excluded), the median over `repeats` runs.
  *
@@ -48,10 +57,19 @@
  *   params P1 .. P_NP           the plant's parameter vector (layout of <name>.h)
  *   disturbance PATH            N*NU doubles, row-major (step, joint), native byte order
  *   controllers NAME ...        any of ts_pdc pd computed_torque, in the order to run
+ *   optional, the measurement chain (defaults: exact state, no delay):
+ *   encoder_step D              rad per count (0 = exact angles)
+ *   velocity_difference 0|1     velocity from the measured angles instead of the true dq
+ *   velocity_filter_pole A      discrete pole of the first-order velocity filter, in [0, 1)
+ *   delay_steps 0|1             periods between the measurement and the application of a command
+ *   reference_ahead 0|1         with a delay, give the controller the reference at t + dt
+ *   meas_noise PATH             N*NX doubles added to the measurement, row-major (step, state)
+ *   settle_row K                first row counted in after_settle (default 0)
  *
  * OUTDIR/report.json: {"name": ..., "controllers": [entry, ...]} with, per entry, the keys of
  * DESIGN.md (controller, dt, duration, steps, rmse_q, rmse_dq, max_abs_u, domain_exits, wall_s) and
- * saturated_steps, nonfinite_steps, diverged, diverged_at, repeats, wall_s_min.
+ * saturated_steps, nonfinite_steps, diverged, diverged_at, repeats, wall_s_min, rms_torque_rate and
+ * after_settle {settle_time, rows, rmse_q, rmse_dq, max_abs_u, saturated_steps, rms_torque_rate}.
  * OUTDIR/trajectory_<controller>.csv: header t,q1..,dq1..,q1_r..,dq1_r..,u1..,status; one row per
  * step, numbers printed with 17 significant digits (they read back as the same doubles).
  *
@@ -104,17 +122,23 @@ static const struct {
 #define NCTRL ((int)(sizeof CONTROLLERS / sizeof CONTROLLERS[0]))
 
 typedef struct {
-    long steps;
-    double dt;
-    int substeps, repeats, csv;
+    long steps, settle_row;
+    double dt, enc_step, filt_a;
+    int substeps, repeats, csv, vel_diff, delay, ref_ahead;
     double limit[NU], e0[NX], p[NP];
-    char wpath[LINE_MAX_LEN];
+    char wpath[LINE_MAX_LEN], npath[LINE_MAX_LEN];
     int order[NCTRL], nctrl;
 } config;
 
+/* Sums over one set of rows (the whole run, or the rows after settling). */
 typedef struct {
-    double sq_q[NU], sq_dq[NU], max_u[NU];
-    long rows, exits, saturated, nonfinite;
+    double sq_q[NU], sq_dq[NU], max_u[NU], sq_du[NU];
+    long rows, rate_rows, saturated;
+} sums;
+
+typedef struct {
+    sums all, settled;
+    long rows, exits, nonfinite;
     int diverged;
     double diverged_at, wall_s, wall_s_min;
 } stats;
@@ -150,7 +174,7 @@ static int read_config(const char *path, config *c) {
     int seen_limit = 0, seen_e0 = 0, seen_p = 0;
     if (!f) return fail(2, "cannot open the configuration", path);
     memset(c, 0, sizeof *c);
-    c->steps = -1; c->dt = -1; c->substeps = 1; c->repeats = 1; c->csv = 1;
+    c->steps = -1; c->dt = -1; c->substeps = 1; c->repeats = 1; c->csv = 1;  /* the chain: 0 = ideal */
     while (fgets(line, sizeof line, f)) {
         char *key = strtok(line, " \t\r\n"), *rest = strtok(NULL, "");
         int bad = 0;
@@ -167,10 +191,17 @@ static int read_config(const char *path, config *c) {
         else if (!strcmp(key, "torque_limit")) { bad = parse_doubles(rest, c->limit, NU); seen_limit = 1; }
         else if (!strcmp(key, "initial_error")) { bad = parse_doubles(rest, c->e0, NX); seen_e0 = 1; }
         else if (!strcmp(key, "params")) { bad = parse_doubles(rest, c->p, NP); seen_p = 1; }
-        else if (!strcmp(key, "disturbance")) {
+        else if (!strcmp(key, "encoder_step")) bad = parse_doubles(rest, &c->enc_step, 1) || !(c->enc_step >= 0);
+        else if (!strcmp(key, "velocity_difference")) { bad = parse_long(rest, &v) || v > 1; c->vel_diff = (int)v; }
+        else if (!strcmp(key, "velocity_filter_pole"))
+            bad = parse_doubles(rest, &c->filt_a, 1) || !(c->filt_a >= 0 && c->filt_a < 1);
+        else if (!strcmp(key, "delay_steps")) { bad = parse_long(rest, &v) || v > 1; c->delay = (int)v; }
+        else if (!strcmp(key, "reference_ahead")) { bad = parse_long(rest, &v) || v > 1; c->ref_ahead = (int)v; }
+        else if (!strcmp(key, "settle_row")) bad = parse_long(rest, &c->settle_row);
+        else if (!strcmp(key, "disturbance") || !strcmp(key, "meas_noise")) {
             char *tok = strtok(rest, "\r\n");
             bad = !tok;
-            if (tok) { strncpy(c->wpath, tok, sizeof c->wpath - 1); }
+            if (tok) strncpy(key[0] == 'd' ? c->wpath : c->npath, tok, LINE_MAX_LEN - 1);
         } else if (!strcmp(key, "controllers")) {
             char *tok;
             for (tok = strtok(rest, " \t\r\n"); tok && !bad; tok = strtok(NULL, " \t\r\n")) {
@@ -197,17 +228,18 @@ static int read_config(const char *path, config *c) {
     return 0;
 }
 
-static int read_disturbance(const config *c, double **w) {
-    FILE *f = fopen(c->wpath, "rb");
-    size_t count = (size_t)c->steps * NU, got;
+/* Reads exactly steps x width doubles from path into a new array *out. */
+static int read_samples(const char *path, long steps, int width, double **out) {
+    FILE *f = fopen(path, "rb");
+    size_t count = (size_t)steps * (size_t)width, got;
     int extra;
-    if (!f) return fail(2, "cannot open the disturbance samples", c->wpath);
-    *w = malloc(count * sizeof **w);
-    if (!*w) { fclose(f); return fail(3, "out of memory", NULL); }
-    got = fread(*w, sizeof **w, count, f);
+    if (!f) return fail(2, "cannot open the samples", path);
+    *out = malloc(count * sizeof **out);
+    if (!*out) { fclose(f); return fail(3, "out of memory", NULL); }
+    got = fread(*out, sizeof **out, count, f);
     extra = fgetc(f);
     fclose(f);
-    if (got != count || extra != EOF) return fail(1, "the disturbance file does not hold steps x nu doubles", c->wpath);
+    if (got != count || extra != EOF) return fail(1, "the file does not hold steps x width doubles", path);
     return 0;
 }
 
@@ -217,13 +249,52 @@ static double now_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* Adds row k (true state x, reference xr, applied u, previous applied u) to the sums. */
+static void add_row(sums *m, long k, const double *x, const double *xr, const double *u, const double *u_last,
+                    double dt, int sat) {
+    int j;
+    m->rows++;
+    m->saturated += sat;
+    if (k > 0) m->rate_rows++;
+    for (j = 0; j < NU; ++j) {
+        const double eq = x[j] - xr[j], edq = x[NU + j] - xr[NU + j], au = fabs(u[j]);
+        m->sq_q[j] += eq * eq;
+        m->sq_dq[j] += edq * edq;
+        if (au > m->max_u[j] || isnan(au)) m->max_u[j] = au;
+        if (k > 0) {
+            const double du = (u[j] - u_last[j]) / dt;
+            m->sq_du[j] += du * du;
+        }
+    }
+}
+
+/* The measurement chain: y from the true x at row k (filter state and previous angles in vf, qm_last). */
+static void measure(const config *c, long k, const double *x, const double *noise, double *qm_last, double *vf,
+                    double *y) {
+    int j;
+    for (j = 0; j < NU; ++j) {
+        double q = c->enc_step > 0 ? floor(x[j] / c->enc_step + 0.5) * c->enc_step : x[j], v;
+        if (noise) q += noise[j];
+        v = c->vel_diff ? (k > 0 ? (q - qm_last[j]) / c->dt : 0.0) : x[NU + j];
+        vf[j] = k > 0 ? c->filt_a * vf[j] + (1.0 - c->filt_a) * v : v;
+        qm_last[j] = q;
+        y[j] = q;
+        y[NU + j] = noise ? vf[j] + noise[NU + j] : vf[j];
+    }
+}
+
 /* One closed-loop run; fills traj (steps x NCOL) and the stats. */
-static void run_loop(controller_fn ctrl, const config *c, const double *W, double *traj, stats *s) {
-    double x[NX], xr[NX], dxr[NX], u[NU], xn[NX];
+static void run_loop(controller_fn ctrl, const config *c, const double *W, const double *N, double *traj,
+                     stats *s) {
+    double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
+    double qm_last[NU], vf[NU];
     const double h = c->dt / c->substeps;
+    int pending_sat = 0;
     long k;
     int i, j;
     memset(s, 0, sizeof *s);
+    memset(pending, 0, sizeof pending);
+    memset(u_last, 0, sizeof u_last);
     H_FN(_reference)(0.0, xr, dxr);
     for (i = 0; i < NX; ++i) x[i] = xr[i] + c->e0[i];
     for (k = 0; k < c->steps; ++k) {
@@ -232,10 +303,22 @@ static void run_loop(controller_fn ctrl, const config *c, const double *W, doubl
         double *row = traj + (size_t)k * NCOL;
         int status, sat = 0;
         H_FN(_reference)(t, xr, dxr);
-        status = ctrl(x, xr, dxr, u);
+        measure(c, k, x, N ? N + (size_t)k * NX : NULL, qm_last, vf, y);
+        if (c->delay && c->ref_ahead) H_FN(_reference)(t + c->dt, xc, dxc);
+        else { memcpy(xc, xr, sizeof xc); memcpy(dxc, dxr, sizeof dxc); }
+        status = ctrl(y, xc, dxc, cmd);
         for (j = 0; j < NU; ++j) {
-            if (u[j] > c->limit[j]) { u[j] = c->limit[j]; sat = 1; }
-            else if (u[j] < -c->limit[j]) { u[j] = -c->limit[j]; sat = 1; }
+            if (cmd[j] > c->limit[j]) { cmd[j] = c->limit[j]; sat = 1; }
+            else if (cmd[j] < -c->limit[j]) { cmd[j] = -c->limit[j]; sat = 1; }
+        }
+        if (c->delay) {
+            const int applied_sat = pending_sat;
+            memcpy(u, pending, sizeof u);
+            memcpy(pending, cmd, sizeof pending);
+            pending_sat = sat;
+            sat = applied_sat;
+        } else {
+            memcpy(u, cmd, sizeof u);
         }
         row[0] = t;
         memcpy(row + 1, x, sizeof x);
@@ -245,13 +328,9 @@ static void run_loop(controller_fn ctrl, const config *c, const double *W, doubl
         s->rows = k + 1;
         if (status & HARNESS_STATUS_OUTSIDE) s->exits++;
         if (status & HARNESS_STATUS_NONFINITE) s->nonfinite++;
-        s->saturated += sat;
-        for (j = 0; j < NU; ++j) {
-            const double eq = x[j] - xr[j], edq = x[NU + j] - xr[NU + j], au = fabs(u[j]);
-            s->sq_q[j] += eq * eq;
-            s->sq_dq[j] += edq * edq;
-            if (au > s->max_u[j] || isnan(au)) s->max_u[j] = au;
-        }
+        add_row(&s->all, k, x, xr, u, u_last, c->dt, sat);
+        if (k >= c->settle_row) add_row(&s->settled, k, x, xr, u, u_last, c->dt, sat);
+        memcpy(u_last, u, sizeof u_last);
         for (i = 0; i < c->substeps; ++i) {
             H_FN(_plant_step)(x, u, w, c->p, h, xn);
             memcpy(x, xn, sizeof x);
@@ -286,13 +365,22 @@ static void json_vec(FILE *f, const double *v, int n) {
     fputc(']', f);
 }
 
-static void json_entry(FILE *f, const char *name, const config *c, const stats *s) {
-    double rq[NU], rdq[NU];
+/* RMS of the error and of the torque rate over the rows of m (NaN = null: diverged or no rows). */
+static void rms_of(const sums *m, int diverged, double *rq, double *rdq, double *rdu) {
     int j;
     for (j = 0; j < NU; ++j) {
-        rq[j] = s->diverged ? NAN : sqrt(s->sq_q[j] / (double)s->rows);
-        rdq[j] = s->diverged ? NAN : sqrt(s->sq_dq[j] / (double)s->rows);
+        rq[j] = diverged || !m->rows ? NAN : sqrt(m->sq_q[j] / (double)m->rows);
+        rdq[j] = diverged || !m->rows ? NAN : sqrt(m->sq_dq[j] / (double)m->rows);
+        rdu[j] = diverged || !m->rate_rows ? NAN : sqrt(m->sq_du[j] / (double)m->rate_rows);
     }
+}
+
+static void json_entry(FILE *f, const char *name, const config *c, const stats *s) {
+    double rq[NU], rdq[NU], rdu[NU], sq[NU], sdq[NU], sdu[NU], smax[NU];
+    int j;
+    rms_of(&s->all, s->diverged, rq, rdq, rdu);
+    rms_of(&s->settled, s->diverged, sq, sdq, sdu);
+    for (j = 0; j < NU; ++j) smax[j] = s->settled.rows ? s->settled.max_u[j] : NAN;
     fprintf(f, "  {\"controller\": \"%s\", \"dt\": ", name);
     json_num(f, c->dt);
     fprintf(f, ", \"duration\": ");
@@ -302,16 +390,28 @@ static void json_entry(FILE *f, const char *name, const config *c, const stats *
     fprintf(f, ", \"rmse_dq\": ");
     json_vec(f, rdq, NU);
     fprintf(f, ",\n   \"max_abs_u\": ");
-    json_vec(f, s->max_u, NU);
+    json_vec(f, s->all.max_u, NU);
     fprintf(f, ", \"domain_exits\": %ld, \"wall_s\": ", s->exits);
     json_num(f, s->wall_s);
     fprintf(f, ",\n   \"saturated_steps\": %ld, \"nonfinite_steps\": %ld, \"diverged\": %s, \"diverged_at\": ",
-            s->saturated, s->nonfinite, s->diverged ? "true" : "false");
+            s->all.saturated, s->nonfinite, s->diverged ? "true" : "false");
     if (s->diverged) json_num(f, s->diverged_at);
     else fputs("null", f);
     fprintf(f, ", \"repeats\": %d, \"wall_s_min\": ", c->repeats);
     json_num(f, s->wall_s_min);
-    fputs("}", f);
+    fprintf(f, ",\n   \"rms_torque_rate\": ");
+    json_vec(f, rdu, NU);
+    fprintf(f, ",\n   \"after_settle\": {\"settle_time\": ");
+    json_num(f, (double)c->settle_row * c->dt);
+    fprintf(f, ", \"rows\": %ld, \"rmse_q\": ", s->settled.rows);
+    json_vec(f, sq, NU);
+    fprintf(f, ", \"rmse_dq\": ");
+    json_vec(f, sdq, NU);
+    fprintf(f, ", \"max_abs_u\": ");
+    json_vec(f, smax, NU);
+    fprintf(f, ", \"saturated_steps\": %ld, \"rms_torque_rate\": ", s->settled.saturated);
+    json_vec(f, sdu, NU);
+    fputs("}}", f);
 }
 
 static int write_csv(const char *dir, const char *name, const double *traj, long rows) {
@@ -340,7 +440,7 @@ static int write_csv(const char *dir, const char *name, const double *traj, long
 
 int main(int argc, char **argv) {
     config c;
-    double *W = NULL, *traj = NULL, *walls = NULL;
+    double *W = NULL, *N = NULL, *traj = NULL, *walls = NULL;
     char path[LINE_MAX_LEN + 64];
     FILE *rep;
     int rc, ic, r;
@@ -350,20 +450,21 @@ int main(int argc, char **argv) {
         return 1;
     }
     if ((rc = read_config(argv[1], &c)) != 0) return rc;
-    if ((rc = read_disturbance(&c, &W)) != 0) { free(W); return rc; }
+    if ((rc = read_samples(c.wpath, c.steps, NU, &W)) != 0) { free(W); return rc; }
+    if (c.npath[0] && (rc = read_samples(c.npath, c.steps, NX, &N)) != 0) { free(W); free(N); return rc; }
     traj = malloc((size_t)c.steps * NCOL * sizeof *traj);
     walls = malloc((size_t)c.repeats * sizeof *walls);
-    if (!traj || !walls) { free(W); free(traj); free(walls); return fail(3, "out of memory", NULL); }
+    if (!traj || !walls) { free(W); free(N); free(traj); free(walls); return fail(3, "out of memory", NULL); }
     snprintf(path, sizeof path, "%s/report.json", argv[2]);
     rep = fopen(path, "w");
-    if (!rep) { free(W); free(traj); free(walls); return fail(2, "cannot write", path); }
+    if (!rep) { free(W); free(N); free(traj); free(walls); return fail(2, "cannot write", path); }
     fprintf(rep, "{\"name\": \"%s\",\n \"controllers\": [\n", H_STR(HARNESS_MODEL));
     for (ic = 0; ic < c.nctrl; ++ic) {
         const int which = c.order[ic];
         stats s;
         for (r = 0; r < c.repeats; ++r) {
             const double t0 = now_s();
-            run_loop(CONTROLLERS[which].fn, &c, W, traj, &s);
+            run_loop(CONTROLLERS[which].fn, &c, W, N, traj, &s);
             walls[r] = now_s() - t0;
         }
         qsort(walls, (size_t)c.repeats, sizeof *walls, cmp_double);
@@ -372,13 +473,14 @@ int main(int argc, char **argv) {
         if (ic) fputs(",\n", rep);
         json_entry(rep, CONTROLLERS[which].name, &c, &s);
         if (c.csv && (rc = write_csv(argv[2], CONTROLLERS[which].name, traj, s.rows)) != 0) {
-            fclose(rep); free(W); free(traj); free(walls);
+            fclose(rep); free(W); free(N); free(traj); free(walls);
             return rc;
         }
     }
     fputs("\n ]}\n", rep);
     rc = fclose(rep) != 0 ? fail(2, "cannot write", path) : 0;
     free(W);
+    free(N);
     free(traj);
     free(walls);
     return rc;

@@ -65,9 +65,14 @@ def _hex(v: float) -> str:
 
 
 def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Path, *,
-                 controllers: Sequence[str], repeats: int = 1, csv: bool = True) -> None:
-    """The harness's configuration file (format: the comment at the top of harness.c)."""
+                 controllers: Sequence[str], repeats: int = 1, csv: bool = True,
+                 npath: Path | None = None) -> None:
+    """The harness's configuration file (format: the comment at the top of harness.c).
+
+    ``npath`` is the measurement noise file (:meth:`Sensing.noise`), when the chain has noise.
+    """
     n = scn.n
+    chain = scn.chain
     lines = [
         "# written by harness/run.py; numbers are C99 hexadecimal floats (exact)",
         f"nx {2 * n}", f"nu {n}", f"np {len(p_plant)}",
@@ -78,7 +83,15 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
         "params " + " ".join(map(_hex, p_plant)),
         f"disturbance {wpath}",
         "controllers " + " ".join(controllers),
+        f"encoder_step {_hex(chain.encoder_step)}",
+        f"velocity_difference {int(chain.velocity == 'difference')}",
+        f"velocity_filter_pole {_hex(chain.filter_pole(scn.dt))}",
+        f"delay_steps {chain.delay_steps}",
+        f"reference_ahead {int(chain.delay_reference == 'applied')}",
+        f"settle_row {scn.settle_row}",
     ]
+    if npath is not None:
+        lines.append(f"meas_noise {npath}")
     path.write_text("\n".join(lines) + "\n", encoding="ascii")
 
 
@@ -127,8 +140,13 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
         tin = Path(tin)
         wpath = tin / "disturbance.bin"
         w.astype(np.float64).tofile(wpath)  # native byte order, row-major (step, joint)
+        noise = scn.chain.noise(scn.steps)
+        npath = None
+        if noise is not None:
+            npath = tin / "measurement_noise.bin"
+            noise.tofile(npath)  # row-major (step, state)
         cfg = tin / "scenario.cfg"
-        write_config(cfg, scn, p_plant, wpath, controllers=controllers, repeats=repeats, csv=csv)
+        write_config(cfg, scn, p_plant, wpath, controllers=controllers, repeats=repeats, csv=csv, npath=npath)
         t0 = time.perf_counter()
         try:
             res = subprocess.run([str(exe), str(cfg), str(stage)], capture_output=True, text=True, timeout=timeout)

@@ -26,8 +26,13 @@ FOREIGN_KEYS = frozenset({"reference", "baselines"})
 KEYS = (
     "duration", "dt", "substeps", "initial_error", "torque_limit",
     "disturbance_amplitude", "disturbance_frequency", "disturbance_phase",
-    "noise_amplitude", "noise_bandwidth", "noise_seed", "mismatch",
+    "noise_amplitude", "noise_bandwidth", "noise_seed", "mismatch", "settle_time", "sensing",
 )
+#: The keys of ``[scenario.sensing]``, the measurement chain between the plant and every controller.
+SENSING_KEYS = ("encoder_counts", "velocity", "velocity_filter_hz", "noise_q", "noise_dq", "noise_seed",
+                "delay_steps", "delay_reference")
+VELOCITY = ("exact", "difference")
+DELAY_REFERENCE = ("sample", "applied")
 NOISE_COMPONENTS = 8
 MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded trajectory gets silly
 
@@ -41,6 +46,11 @@ DEFAULTS: dict[str, Any] = {
     "noise_amplitude": 0.0,
     "noise_bandwidth": 5.0,
     "noise_seed": 0,
+    "settle_time": 2.0,  # s: the "after settling" metrics count the rows with t >= this
+}
+SENSING_DEFAULTS: dict[str, Any] = {
+    "encoder_counts": 0, "velocity": "exact", "velocity_filter_hz": 0.0, "noise_q": 0.0, "noise_dq": 0.0,
+    "noise_seed": 0, "delay_steps": 0, "delay_reference": "sample",
 }
 
 
@@ -52,6 +62,64 @@ def default_frequency(n: int) -> list[float]:
 def default_phase(n: int) -> list[float]:
     """Alternating sin and cos: ``0, pi/2, 0, ...`` (the seed's ``sin 2t, cos 3t`` for two joints)."""
     return [0.0 if j % 2 == 0 else math.pi / 2 for j in range(n)]
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """The measurement chain: what every controller is given instead of the true state.
+
+    At sample k (t_k = k dt) the controller sees ``y_k = [q_m; v_m]``:
+
+    * ``q_m = floor(q / Δ + 1/2) Δ`` with ``Δ = 2π / encoder_counts`` (``q`` itself when 0), plus
+      ``noise_q · ξ``;
+    * ``v`` = ``dq`` (``velocity = "exact"``) or ``(q_m,k − q_m,k−1) / dt`` (``"difference"``, 0 at k = 0),
+      filtered by ``v_f,k = a v_f,k−1 + (1 − a) v_k`` with ``a = exp(−2π velocity_filter_hz dt)``
+      (``v_f,0 = v_0``; a = 0 when the filter is off), then ``v_m = v_f + noise_dq · ξ``;
+    * ξ are standard normal samples from ``numpy.random.default_rng(noise_seed)``, drawn here once.
+
+    With ``delay_steps = 1`` the command computed from ``y_k`` is applied during [t_{k+1}, t_{k+2})
+    (zero torque during the first period); the controller is given the reference at t_k
+    (``delay_reference = "sample"``) or at t_{k+1}, the period it is applied in (``"applied"``).
+    """
+
+    encoder_counts: int  # counts per revolution, 0 = exact angles
+    velocity: str  # "exact" | "difference"
+    velocity_filter_hz: float  # Hz, 0 = no filter
+    noise_q: tuple[float, ...]  # n, rad (Gaussian sigma)
+    noise_dq: tuple[float, ...]  # n, rad/s
+    noise_seed: int
+    delay_steps: int  # 0 | 1
+    delay_reference: str  # "sample" | "applied"
+
+    @property
+    def encoder_step(self) -> float:
+        """``Δ = 2π / encoder_counts`` in rad (0 = exact angles)."""
+        return 2.0 * math.pi / self.encoder_counts if self.encoder_counts else 0.0
+
+    def filter_pole(self, dt: float) -> float:
+        """``a = exp(−2π f dt)`` of the velocity filter (0 = none), computed once, here, for C and Python."""
+        return math.exp(-2.0 * math.pi * self.velocity_filter_hz * dt) if self.velocity_filter_hz else 0.0
+
+    @property
+    def ideal(self) -> bool:
+        """Exact state, no delay: the loop the first release ran."""
+        return (not self.encoder_counts and self.velocity == "exact" and not self.velocity_filter_hz
+                and not any(self.noise_q) and not any(self.noise_dq) and not self.delay_steps)
+
+    def noise(self, steps: int) -> np.ndarray | None:
+        """Measurement noise added to ``y_k``, shape (steps, 2n) (None when there is none)."""
+        if not any(self.noise_q) and not any(self.noise_dq):
+            return None
+        xi = np.random.default_rng(self.noise_seed).standard_normal((steps, 2 * len(self.noise_q)))
+        sigma = np.asarray(self.noise_q + self.noise_dq, dtype=np.float64)
+        return np.ascontiguousarray(xi * sigma[None, :], dtype=np.float64)
+
+    def to_json(self, dt: float) -> dict:
+        return {"encoder_counts": self.encoder_counts, "encoder_step": self.encoder_step,
+                "velocity": self.velocity, "velocity_filter_hz": self.velocity_filter_hz,
+                "velocity_filter_pole": self.filter_pole(dt), "noise_q": list(self.noise_q),
+                "noise_dq": list(self.noise_dq), "noise_seed": self.noise_seed,
+                "delay_steps": self.delay_steps, "delay_reference": self.delay_reference}
 
 
 @dataclass(frozen=True)
@@ -71,6 +139,18 @@ class Scenario:
     noise_bandwidth: float  # Hz
     noise_seed: int
     mismatch: tuple[tuple[str, float], ...] = field(default=())  # (param name, factor)
+    settle_time: float = 2.0  # s
+    sensing: Sensing | None = None  # None = exact state, no delay
+
+    @property
+    def chain(self) -> Sensing:
+        """The measurement chain (the ideal one when the table has none)."""
+        return self.sensing if self.sensing is not None else parse_sensing({}, n=self.n, dt=self.dt)
+
+    @property
+    def settle_row(self) -> int:
+        """The first row counted by the "after settling" metrics: the first k with ``k dt >= settle_time``."""
+        return int(math.ceil(self.settle_time / self.dt - 1e-9))
 
     @property
     def steps(self) -> int:
@@ -118,6 +198,8 @@ class Scenario:
             "noise_seed": self.noise_seed, "noise_components": NOISE_COMPONENTS,
             "disturbance_bound": self.disturbance_bound(),
             "mismatch": dict(self.mismatch),
+            "settle_time": self.settle_time,
+            "sensing": self.chain.to_json(self.dt),
         }
 
 
@@ -286,9 +368,71 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
         factors.append((name, f))
     factors.sort(key=lambda nf: list(params).index(nf[0]))
 
+    settle = _number(get("settle_time"), w("settle_time"))
+    if settle < 0:
+        raise ModelError(f"must be non-negative, got {settle}", where=w("settle_time"))
+    sensing = parse_sensing(raw["sensing"], n=n, dt=dt, file=file) if "sensing" in raw else None
+
     return Scenario(n=n, duration=duration, dt=dt, substeps=substeps, initial_error=e0, torque_limit=lim,
                     disturbance_amplitude=amp, disturbance_frequency=freq, disturbance_phase=phase,
-                    noise_amplitude=namp, noise_bandwidth=bw, noise_seed=seed, mismatch=tuple(factors))
+                    noise_amplitude=namp, noise_bandwidth=bw, noise_seed=seed, mismatch=tuple(factors),
+                    settle_time=settle, sensing=sensing)
+
+
+def _integer(value: Any, where: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ModelError(f"expected an integer from {lo} to {hi}, got {value!r}", where=where)
+    return value
+
+
+def parse_sensing(raw: Mapping[str, Any] | None, *, n: int, dt: float, file: str = "") -> Sensing:
+    """Validate ``[scenario.sensing]`` for n joints at sample period dt (see :class:`Sensing`).
+
+    Raises
+    ------
+    ModelError
+        An unknown key or a bad value, naming ``[scenario.sensing].<key>`` (exit 2).
+
+    Examples
+    --------
+    >>> s = parse_sensing({"encoder_counts": 2**17, "velocity": "difference"}, n=2, dt=1e-3)
+    >>> round(s.encoder_step, 9), s.delay_steps
+    (4.7937e-05, 0)
+    """
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise ModelError(f"expected a table of keys ({', '.join(SENSING_KEYS)}), got {raw!r}",
+                         where=_where(file, "sensing"))
+    w = lambda key: f"{file}: [scenario.sensing].{key}" if file else f"[scenario.sensing].{key}"  # noqa: E731
+    for key in raw:
+        if key not in SENSING_KEYS:
+            raise ModelError(f"unknown key (known: {', '.join(SENSING_KEYS)})", where=w(key))
+    get = lambda key: raw.get(key, SENSING_DEFAULTS[key])  # noqa: E731
+    counts = _integer(get("encoder_counts"), w("encoder_counts"), 0, 2**40)
+    velocity = get("velocity")
+    if velocity not in VELOCITY:
+        raise ModelError(f"expected one of {', '.join(map(repr, VELOCITY))}, got {velocity!r}", where=w("velocity"))
+    f = _number(get("velocity_filter_hz"), w("velocity_filter_hz"))
+    nyquist = 0.5 / dt
+    if not 0 <= f < nyquist:
+        raise ModelError(f"must be in [0, {nyquist:g}) Hz (below the Nyquist frequency of dt; 0 = no filter), "
+                         f"got {f}", where=w("velocity_filter_hz"))
+    nq = _per_joint(get("noise_q"), n, w("noise_q"), "rad per joint")
+    ndq = _per_joint(get("noise_dq"), n, w("noise_dq"), "rad/s per joint")
+    for key, v in (("noise_q", nq), ("noise_dq", ndq)):
+        if any(x < 0 for x in v):
+            raise ModelError(f"a standard deviation, must be non-negative, got {list(v)}", where=w(key))
+    seed = _integer(get("noise_seed"), w("noise_seed"), 0, 2**63 - 1)
+    delay = get("delay_steps")
+    if isinstance(delay, bool) or delay not in (0, 1):
+        raise ModelError(f"0 or 1 periods of computation delay are supported, got {delay!r}", where=w("delay_steps"))
+    ref = get("delay_reference")
+    if ref not in DELAY_REFERENCE:
+        raise ModelError(f"expected one of {', '.join(map(repr, DELAY_REFERENCE))}, got {ref!r}",
+                         where=w("delay_reference"))
+    return Sensing(encoder_counts=counts, velocity=velocity, velocity_filter_hz=f, noise_q=nq, noise_dq=ndq,
+                   noise_seed=seed, delay_steps=int(delay), delay_reference=ref)
 
 
 def scenario_of(design: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:

@@ -4,13 +4,13 @@ The same loop as ``harness/harness.c`` (its header comment is the specification)
 functions of :func:`codegen.functions.build_functions` evaluated in Python through the CasADi VM
 instead of the generated C:
 
-* ``x(0) = x_r(0) + initial_error``;
-* at step k, ``t = k * dt``: ``(x_r, dx_r) = reference(t)``; ``u = controller(x, x_r, dx_r)``,
-  evaluated once per dt and held (zero-order hold); ``u`` saturated to ``±torque_limit``; the
-  disturbance sample ``w[k]`` (the very array the C harness reads, from
-  :meth:`harness.scenario.Scenario.disturbance`), held over the step; then ``substeps`` calls of
-  ``plant_step(x, u, w, p_plant, dt / substeps)`` — the same RK4 the C plant runs;
-* row k records ``t, x, x_r, u, status`` before the plant step; a non-finite state stops the run.
+* ``x(0) = x_r(0) + initial_error``; at step k, ``t = k * dt``: the reference at t, the measurement
+  ``y_k`` of the true state through the scenario's chain (:class:`harness.scenario.Sensing`), the
+  command ``controller(y_k, x_r, dx_r)`` saturated to ``±torque_limit``, applied at once or one period
+  later (``delay_steps``) and held; the disturbance sample ``w[k]`` (the very array the C harness
+  reads); then ``substeps`` calls of ``plant_step`` — the same RK4 the C plant runs;
+* row k records ``t, x, x_r, u (applied), status`` before the plant step; a non-finite state stops
+  the run.
 
 Its trajectories equal the C harness's to 1e-9 (``tests/test_harness.py``); :func:`metrics` gives the
 report.json entry computed the same way.
@@ -45,6 +45,7 @@ class Trajectory:
     wall_s: float
     dt: float
     steps: int  # planned
+    settle_row: int = 0  # first row of the "after settling" metrics
 
 
 def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequence[float] | None = None,
@@ -79,24 +80,46 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     S = np.empty(steps, dtype=int)
     SAT = np.zeros(steps, dtype=bool)
     ref, step = fns.reference, fns.plant_step
+    chain = scn.chain
+    D, a = chain.encoder_step, chain.filter_pole(dt)
+    N = chain.noise(steps)
+    ahead = chain.delay_steps == 1 and chain.delay_reference == "applied"
     diverged_at = None
     t0 = time.perf_counter()
     xr0, _ = ref(0.0)
     x = np.asarray(xr0, dtype=float).ravel() + e0
+    qm_last = np.zeros(n)
+    vf = np.zeros(n)
+    pending, pending_sat = np.zeros(n), False
     rows = 0
     for k in range(steps):
         t = k * dt
         xr_dm, dxr_dm = ref(t)
-        u_dm, st = ctrl(x, xr_dm, dxr_dm)
-        u = np.asarray(u_dm, dtype=float).ravel()
-        hi, lo = u > lim, u < -lim
-        u = np.where(hi, lim, np.where(lo, -lim, u))
+        # the measurement chain, operation for operation as measure() in harness.c
+        q = np.floor(x[:n] / D + 0.5) * D if D > 0 else x[:n].copy()
+        if N is not None:
+            q = q + N[k, :n]
+        v = ((q - qm_last) / dt if k > 0 else np.zeros(n)) if chain.velocity == "difference" else x[n:].copy()
+        vf = a * vf + (1.0 - a) * v if k > 0 else v
+        qm_last = q
+        y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
+        xc, dxc = ref(t + dt) if ahead else (xr_dm, dxr_dm)
+        c_dm, st = ctrl(y, xc, dxc)
+        c = np.asarray(c_dm, dtype=float).ravel()
+        hi, lo = c > lim, c < -lim
+        c = np.where(hi, lim, np.where(lo, -lim, c))
+        sat = bool(hi.any() or lo.any())
+        if chain.delay_steps:
+            u, pending = pending, c
+            sat, pending_sat = pending_sat, sat
+        else:
+            u = c
         T[k] = t
         X[k] = x
         XR[k] = np.asarray(xr_dm, dtype=float).ravel()
         U[k] = u
         S[k] = int(float(st))
-        SAT[k] = bool(hi.any() or lo.any())
+        SAT[k] = sat
         rows = k + 1
         wk = W[k]
         xc = ca.DM(x)
@@ -108,23 +131,41 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
             break
     wall = time.perf_counter() - t0
     sl = slice(0, rows)
-    return Trajectory(controller, T[sl], X[sl], XR[sl], U[sl], S[sl], SAT[sl], diverged_at, wall, dt, steps)
+    return Trajectory(controller, T[sl], X[sl], XR[sl], U[sl], S[sl], SAT[sl], diverged_at, wall, dt, steps,
+                      scn.settle_row)
+
+
+def _sums(tr: Trajectory, first: int) -> dict:
+    """RMSEs, max |u|, saturated rows and RMS torque rate over rows ``first`` … (as rms_of() in harness.c)."""
+    n = tr.u.shape[1]
+    div = tr.diverged_at is not None
+    e = (tr.x - tr.xr)[first:]
+    u = tr.u[first:]
+    rows = len(e)
+    none = [None] * n
+    if div or rows == 0:
+        rq = rdq = none
+    else:
+        rq = [float(math.sqrt(v)) for v in (e[:, :n] ** 2).sum(axis=0) / rows]
+        rdq = [float(math.sqrt(v)) for v in (e[:, n:] ** 2).sum(axis=0) / rows]
+    du = np.diff(tr.u, axis=0)[max(first, 1) - 1:] / tr.dt  # rows k >= max(first, 1)
+    rdu = none if div or len(du) == 0 else [float(math.sqrt(v)) for v in (du ** 2).sum(axis=0) / len(du)]
+    return {"rows": rows, "rmse_q": rq, "rmse_dq": rdq,
+            "max_abs_u": [float(v) for v in np.abs(u).max(axis=0)] if rows else none,
+            "saturated_steps": int(np.count_nonzero(tr.saturated[first:])), "rms_torque_rate": rdu}
 
 
 def metrics(tr: Trajectory) -> dict:
     """The report.json entry of a trajectory (the same definitions as harness.c)."""
-    n = tr.u.shape[1]
-    rows = len(tr.t)
-    e = tr.x - tr.xr
-    div = tr.diverged_at is not None
-    rms = lambda a: [None if div else float(math.sqrt(v)) for v in (a ** 2).sum(axis=0) / rows]  # noqa: E731
+    whole, settled = _sums(tr, 0), _sums(tr, tr.settle_row)
     return {
-        "controller": tr.controller, "dt": tr.dt, "duration": tr.steps * tr.dt, "steps": rows,
-        "rmse_q": rms(e[:, :n]), "rmse_dq": rms(e[:, n:]),
-        "max_abs_u": [float(v) for v in np.abs(tr.u).max(axis=0)],
+        "controller": tr.controller, "dt": tr.dt, "duration": tr.steps * tr.dt, "steps": whole["rows"],
+        "rmse_q": whole["rmse_q"], "rmse_dq": whole["rmse_dq"], "max_abs_u": whole["max_abs_u"],
         "domain_exits": int(np.count_nonzero(tr.status & STATUS_OUTSIDE)),
         "wall_s": tr.wall_s,
-        "saturated_steps": int(np.count_nonzero(tr.saturated)),
+        "saturated_steps": whole["saturated_steps"],
         "nonfinite_steps": int(np.count_nonzero(tr.status & STATUS_NONFINITE)),
-        "diverged": div, "diverged_at": tr.diverged_at,
+        "diverged": tr.diverged_at is not None, "diverged_at": tr.diverged_at,
+        "rms_torque_rate": whole["rms_torque_rate"],
+        "after_settle": {"settle_time": tr.settle_row * tr.dt, **settled},
     }

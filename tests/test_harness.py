@@ -93,6 +93,95 @@ def test_c_matches_python_off_nominal(built, fns, tmp_path):
             assert err <= TOL, f"{controller}: {key} differs by {err:.3e}"
 
 
+#: The realistic measurement chain of issue 10: a 2^17-count encoder, the velocity by difference through
+#: a 200 Hz filter, measurement noise, one period of computation delay.
+REALISTIC = {"encoder_counts": 2**17, "velocity": "difference", "velocity_filter_hz": 200.0,
+             "noise_q": 2e-6, "noise_dq": [1e-3, 2e-3], "noise_seed": 3, "delay_steps": 1}
+
+
+@pytest.mark.parametrize("reference", ["sample", "applied"])
+def test_c_matches_python_with_the_measurement_chain(built, fns, tmp_path, reference):
+    """Encoder, velocity filter, noise and delay: the C loop and the Python twin still agree to 1e-9."""
+    from harness.simulate import metrics, simulate
+    over = {"initial_error": [0.05, -0.05, 0.0, 0.0], "settle_time": 1.0,
+            "sensing": {**REALISTIC, "delay_reference": reference}}
+    scn, res = _run(built, tmp_path, over)
+    for controller in CONTROLLERS:
+        c = read_trajectory(tmp_path / f"trajectory_{controller}.csv")
+        py = simulate(fns, scn, controller)
+        for key in ("x", "xr", "u"):
+            err = float(np.abs(c[key] - getattr(py, key)).max())
+            assert err <= TOL, f"{controller}: {key} differs by {err:.3e}"
+        ce, pe = _entry(res.report, controller), metrics(py)
+        for key in ("rmse_q", "rmse_dq", "max_abs_u", "rms_torque_rate"):
+            np.testing.assert_allclose(ce[key], pe[key], rtol=1e-9, atol=1e-12, err_msg=key)
+        for key in ("rmse_q", "rmse_dq", "max_abs_u", "rms_torque_rate"):
+            np.testing.assert_allclose(ce["after_settle"][key], pe["after_settle"][key], rtol=1e-9, atol=1e-12,
+                                       err_msg=f"after_settle.{key}")
+        assert ce["after_settle"]["rows"] == pe["after_settle"]["rows"] == 1000
+        assert ce["after_settle"]["saturated_steps"] == pe["after_settle"]["saturated_steps"]
+
+
+def _measured(x, n, dt, counts, a):
+    """The chain of Sensing (no noise) applied to recorded true states, written out independently."""
+    step = 2 * math.pi / counts
+    q = np.floor(x[:, :n] / step + 0.5) * step
+    assert np.all(np.abs(q - x[:, :n]) <= step / 2 + 1e-15)  # an encoder reads to half a count
+    v = np.vstack([np.zeros((1, n)), np.diff(q, axis=0) / dt])
+    vf = np.empty_like(v)
+    vf[0] = v[0]
+    for k in range(1, len(v)):
+        vf[k] = a * vf[k - 1] + (1.0 - a) * v[k]
+    return np.hstack([q, vf])
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_the_c_loop_runs_the_documented_chain(built, fns, tmp_path, delay):
+    """From the C trajectory alone: u[k] is the controller at the measured state of row k − delay
+    (saturated), the first delayed period has no torque, and the metrics are those of the rows."""
+    sens = {"encoder_counts": 2**14, "velocity": "difference", "velocity_filter_hz": 100.0, "delay_steps": delay}
+    scn, res = _run(built, tmp_path, {"duration": 0.5, "settle_time": 0.2, "initial_error": [0.02, 0, 0, 0],
+                                      "sensing": sens}, controllers=["pd"])
+    tr = read_trajectory(tmp_path / "trajectory_pd.csv")
+    n, dt = scn.n, scn.dt
+    assert scn.chain.filter_pole(dt) == pytest.approx(math.exp(-2 * math.pi * 100.0 * dt), rel=1e-15)
+    y = _measured(tr["x"], n, dt, 2**14, scn.chain.filter_pole(dt))
+    lim = np.asarray(scn.torque_limit)
+    for k in range(0, len(tr["t"]) - delay, 7):
+        xr, dxr = fns.reference(tr["t"][k])
+        cmd = np.clip(np.asarray(fns.pd(y[k], xr, dxr)[0], float).ravel(), -lim, lim)
+        np.testing.assert_allclose(tr["u"][k + delay], cmd, rtol=1e-9, atol=1e-9, err_msg=f"row {k}")
+    if delay:
+        assert np.all(tr["u"][0] == 0.0)
+    e = res.report["controllers"][0]
+    k0 = scn.settle_row
+    assert k0 == 200 and e["after_settle"]["rows"] == len(tr["t"]) - k0
+    err = tr["x"][k0:, :n] - tr["xr"][k0:, :n]
+    np.testing.assert_allclose(e["after_settle"]["rmse_q"], np.sqrt((err ** 2).mean(axis=0)), rtol=1e-12)
+    rate = np.diff(tr["u"], axis=0) / dt
+    np.testing.assert_allclose(e["rms_torque_rate"], np.sqrt((rate ** 2).mean(axis=0)), rtol=1e-12)
+
+
+def test_measurement_noise_is_seeded_gaussian():
+    s = parse_scenario({"sensing": {"noise_q": [1e-4, 2e-4], "noise_dq": 0.01, "noise_seed": 11}}, n=2, params=[])
+    a, b = s.chain.noise(20000), s.chain.noise(20000)
+    assert np.array_equal(a, b) and a.shape == (20000, 4)
+    np.testing.assert_allclose(a.std(axis=0), [1e-4, 2e-4, 0.01, 0.01], rtol=0.03)
+    assert abs(np.corrcoef(a.T)[0, 1]) < 0.05
+    assert parse_scenario({"sensing": {"noise_seed": 11}}, n=2, params=[]).chain.noise(10) is None
+
+
+def test_the_ideal_chain_changes_nothing(built, tmp_path, default_run):
+    """An explicit all-default [scenario.sensing] table runs exactly the loop without one."""
+    _, res0 = default_run
+    _, res1 = _run(built, tmp_path, {"sensing": {"encoder_counts": 0, "velocity": "exact", "delay_steps": 0}})
+    for c in CONTROLLERS:
+        a = read_trajectory(res0.out_dir / f"trajectory_{c}.csv")
+        b = read_trajectory(tmp_path / f"trajectory_{c}.csv")
+        for key in ("x", "u"):
+            assert np.array_equal(a[key], b[key])
+
+
 def test_divergence_reported_alike(built, fns, tmp_path):
     """At 10x the design's dt the high-gain loops blow up: both sides stop at the same step."""
     from harness.simulate import metrics, simulate
@@ -237,6 +326,18 @@ BAD = {
     "mismatch not a table": ("mismatch", "2.0", r"[scenario].mismatch"),
     "mismatch unknown param": ("mismatch", "{ payload = 1.5 }", r"[scenario].mismatch.payload"),
     "mismatch zero": ("mismatch", "{ m2 = 0.0 }", r"[scenario].mismatch.m2"),
+    "settle time negative": ("settle_time", "-1.0", r"[scenario].settle_time"),
+    "sensing not a table": ("sensing", "3", r"[scenario].sensing"),
+    "sensing unknown key": ("sensing.latency", "1", r"[scenario.sensing].latency"),
+    "encoder counts negative": ("sensing.encoder_counts", "-1", r"[scenario.sensing].encoder_counts"),
+    "encoder counts fraction": ("sensing.encoder_counts", "1000.5", r"[scenario.sensing].encoder_counts"),
+    "velocity unknown": ("sensing.velocity", "'observer'", r"[scenario.sensing].velocity"),
+    "filter at nyquist": ("sensing.velocity_filter_hz", "500.0", r"[scenario.sensing].velocity_filter_hz"),
+    "filter negative": ("sensing.velocity_filter_hz", "-1.0", r"[scenario.sensing].velocity_filter_hz"),
+    "angle noise negative": ("sensing.noise_q", "-1e-4", r"[scenario.sensing].noise_q"),
+    "velocity noise length": ("sensing.noise_dq", "[0.1, 0.1, 0.1]", r"[scenario.sensing].noise_dq"),
+    "two periods of delay": ("sensing.delay_steps", "2", r"[scenario.sensing].delay_steps"),
+    "delay reference unknown": ("sensing.delay_reference", "'late'", r"[scenario.sensing].delay_reference"),
 }
 
 
