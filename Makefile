@@ -20,9 +20,17 @@ setup: .venv/.installed
 	@$(PY) -m pip install --disable-pip-version-check -q -r requirements.lock
 	@touch $@
 	@echo "setup: .venv ready (pinned in requirements.lock)"
+# The build backend, pinned, so that `pip install --no-build-isolation .` works offline (tests/test_install.py).
+BUILD_PINS := setuptools==80.9.0
+BUILD_STAMP := .venv/.build-$(subst =,,$(BUILD_PINS))
+setup: $(BUILD_STAMP)
+$(BUILD_STAMP): .venv/.installed
+	@$(PY) -m pip install --disable-pip-version-check -q $(BUILD_PINS)
+	@touch $@
 
 # the shared plumbing every stage imports (errors, CLI, atomic output), and the model file's defaults
-COMMON_SRC   := $(wildcard tsfuzzy/*.py) modelgen/spec.py
+# (not tsfuzzy/__main__.py: the `tsfuzzy` command, which no stage imports)
+COMMON_SRC   := $(filter-out tsfuzzy/__main__.py,$(wildcard tsfuzzy/*.py)) modelgen/spec.py
 MODELGEN_SRC := $(wildcard modelgen/*.py) $(COMMON_SRC)
 LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
 CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) $(COMMON_SRC)
@@ -61,7 +69,7 @@ pipeline: $(BUILD)/REPORT.md
 check: .venv/.installed
 	@$(PY) -m modelgen check $(MODEL)
 
-test: .venv/.installed
+test: .venv/.installed $(BUILD_STAMP)
 	@$(PY) -m pytest
 
 bench: .venv/.installed

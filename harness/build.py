@@ -103,6 +103,8 @@ def compile_harness(name: str, gen_dir: Path, dest: Path, cflags: str = DEFAULT_
     srcs = generated_sources(gen_dir, name)
     flags = shlex.split(cflags)
     defs = [f"-DHARNESS_MODEL={name}", f"-DHARNESS_MODEL_UC={name.upper()}", f"-I{gen_dir.resolve()}"]
+    if not HARNESS_C.is_file():
+        raise CodegenError(f"the harness source {HARNESS_C} is missing: reinstall the package", where="harness")
     digest = hashlib.sha256()
     inputs = sorted(set(srcs) | set(gen_dir.glob("*.h")))
     for part in [_compiler_id(), " ".join(flags + defs), HARNESS_C.read_bytes()] + \

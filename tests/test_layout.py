@@ -3,8 +3,9 @@
 The order is modelgen → lmi → codegen → harness → experiment; ``tsfuzzy`` (errors, CLI, atomic
 output) imports no stage, and every stage may import it. Imports are read from the source with
 ``ast`` (lazy imports inside functions included), so a violation is caught without running anything.
-The two deprecated aliases ``codegen/harness.py`` and ``codegen/experiment.py`` are the one exception,
-and only as a thin ``main`` re-export.
+The two deprecated aliases ``codegen/harness.py`` and ``codegen/experiment.py`` are one exception,
+and only as a thin ``main`` re-export; ``tsfuzzy/__main__.py`` (the ``tsfuzzy`` command) the other,
+importing stages only inside functions.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("modelgen", "lmi", "codegen", "harness", "experiment")
 PLUMBING = "tsfuzzy"
 ALIASES = {"codegen/harness.py": "harness", "codegen/experiment.py": "experiment"}
+UMBRELLA = "__main__.py"  # tsfuzzy/__main__.py, the `tsfuzzy` command: stage imports inside functions only
 
 
 def _first_party_imports(path: Path) -> set[str]:
@@ -52,9 +54,25 @@ def test_a_stage_imports_only_earlier_stages_and_the_plumbing(stage):
 
 
 def test_the_plumbing_imports_no_stage():
+    """Except ``tsfuzzy/__main__.py``, the ``tsfuzzy`` command, which forwards to every stage's command
+    line: it may import stages, but only inside functions (checked below), never when imported."""
     bad = {p.name: sorted(_first_party_imports(p) - {PLUMBING}) for p in _modules(PLUMBING)
-           if _first_party_imports(p) - {PLUMBING}}
+           if p.name != UMBRELLA and _first_party_imports(p) - {PLUMBING}}
     assert not bad, bad
+
+
+def test_the_umbrella_command_imports_stages_only_inside_functions():
+    tree = ast.parse((ROOT / PLUMBING / UMBRELLA).read_text(encoding="utf-8"))
+    inside = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            inside |= {id(n) for n in ast.walk(fn)}
+    stage_imports = [n for n in ast.walk(tree)
+                     if isinstance(n, ast.Import) and {a.name.split(".")[0] for a in n.names} & set(STAGES)
+                     or isinstance(n, ast.ImportFrom) and n.level == 0 and (n.module or "").split(".")[0] in STAGES]
+    assert stage_imports, f"{PLUMBING}/{UMBRELLA} imports no stage: the test no longer checks anything"
+    outside = [f"line {n.lineno}" for n in stage_imports if id(n) not in inside]
+    assert not outside, f"{PLUMBING}/{UMBRELLA} imports a stage at module level: {outside}"
 
 
 def test_the_deprecated_aliases_only_forward_to_the_new_commands():

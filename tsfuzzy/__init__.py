@@ -4,5 +4,7 @@
 * :mod:`tsfuzzy.cli` — the argument parser, ``run(main)`` (error → message + exit code), ``--set``.
 * :mod:`tsfuzzy.fileio` — JSON formatting and writes that leave earlier outputs intact.
 
-It imports no stage, so every stage (modelgen → lmi → codegen → harness → experiment) may import it.
+Its library modules import no stage, so every stage (modelgen → lmi → codegen → harness →
+experiment) may import them; ``python -m tsfuzzy`` / the ``tsfuzzy`` command (:mod:`tsfuzzy.__main__`)
+is the one exception: it runs the stages, importing each one inside the function that runs it.
 """

@@ -2,6 +2,10 @@
 
 Everything a stage writes goes to a temporary file or folder next to the destination and is moved
 into place with :func:`os.replace` only once it is complete.
+
+Modes: what ends up in place has the mode of a plain ``open()`` / ``mkdir()`` under the process's
+umask (0644 files and 0755 folders under the usual 022), not the private 0600 / 0700 that
+:func:`tempfile.mkstemp` and :func:`tempfile.mkdtemp` give their temporary files.
 """
 from __future__ import annotations
 
@@ -12,6 +16,31 @@ import shutil
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system tells it (Linux
+    ``/proc/self/status``); elsewhere set and restored at once."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode ``open(path, "w")`` gives a new file: 0o666 less the umask (0o644 under 022)."""
+    return 0o666 & ~current_umask()
+
+
+def dir_mode() -> int:
+    """The mode ``mkdir`` gives a new folder: 0o777 less the umask (0o755 under 022)."""
+    return 0o777 & ~current_umask()
 
 
 def dumps_json(value: Any) -> str:
@@ -26,6 +55,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            os.fchmod(fh.fileno(), file_mode())  # mkstemp's 0600 -> what open() would have given
             fh.write(text)
         os.replace(tmp, path)
     except BaseException:
@@ -78,6 +108,7 @@ def replaced_dir(dest: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.new.", dir=dest.parent))
     old = None
     try:
+        os.chmod(tmp, dir_mode())  # it becomes ``dest``: mkdtemp's 0700 -> what mkdir would have given
         yield tmp
         if dest.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old.", dir=dest.parent))

@@ -1,0 +1,295 @@
+"""``tsfuzzy``: the whole toolchain as one command, each stage a subcommand.
+
+``pip install .`` installs it as the console command ``tsfuzzy``; ``python -m tsfuzzy`` is the same
+(in a checkout: ``PYTHONPATH=. .venv/bin/python -m tsfuzzy``). Every stage subcommand hands its
+arguments unchanged to the stage's own command line (``main(argv)`` of ``<stage>/__main__.py``; its
+``--help`` is the stage's, with the equivalent ``python -m`` name) and returns the stage's exit code:
+0 ok, 2 bad model file or option, 3 design infeasible or certificate failed, 4 code generation or
+compilation failed (1: ``check`` / ``compare`` found a difference).
+
+Commands
+--------
+model MODEL [--out DIR]                 python -m modelgen build: DIR/model.json, model.md, model.tex
+check MODEL                             python -m modelgen check: the symbolic derivation checks
+compare MODEL HAND.py                   python -m modelgen compare
+design MODEL_JSON --out DIR [--set K=V] python -m lmi: DIR/design.json
+code DESIGN_JSON [--out DIR] [...]      python -m codegen: the C folder
+harness DESIGN_JSON [...]               python -m harness: report.json beside design.json
+experiment DESIGN_JSON [...]            python -m experiment: REPORT.md beside design.json
+pipeline MODEL [--out DIR] [...]        every stage in order into DIR/build/<name>/, DIR/generated/<name>/
+models [list | path NAME | copy NAME... [--to DIR] [--force]]
+                                        the example models shipped with the package
+
+This module is the one part of :mod:`tsfuzzy` that imports stages, and only inside functions, when
+its subcommand runs (``tests/test_layout.py`` checks it): the stages import :mod:`tsfuzzy`, so the
+plumbing must not import them when a stage starts.
+"""
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Callable, Sequence
+
+from .cli import Parser, run, say
+from .errors import ModelError, ToolchainError
+from .fileio import atomic_write_text
+
+DISTRIBUTION = "tsfuzzy-codegen"
+STAGE_ORDER = ("model", "design", "code", "harness", "experiment")
+MODEL_SUFFIXES = (".toml", ".py")
+
+
+# --------------------------------------------------------------------------------------------------
+# the stages' own command lines, imported when their subcommand runs
+def _modelgen(argv: Sequence[str]) -> int:
+    from modelgen.__main__ import main
+    return main(list(argv))
+
+
+def _lmi(argv: Sequence[str]) -> int:
+    from lmi.__main__ import main
+    return main(list(argv))
+
+
+def _codegen(argv: Sequence[str]) -> int:
+    from codegen.__main__ import main
+    return main(list(argv))
+
+
+def _harness(argv: Sequence[str]) -> int:
+    from harness.__main__ import main
+    return main(list(argv))
+
+
+def _experiment(argv: Sequence[str]) -> int:
+    from experiment.__main__ import main
+    return main(list(argv))
+
+
+# subcommand -> (stage main, arguments put in front, the equivalent `python -m` command)
+FORWARD: dict[str, tuple[Callable[[Sequence[str]], int], tuple[str, ...], str]] = {
+    "model": (_modelgen, ("build",), "python -m modelgen build"),
+    "check": (_modelgen, ("check",), "python -m modelgen check"),
+    "compare": (_modelgen, ("compare",), "python -m modelgen compare"),
+    "design": (_lmi, (), "python -m lmi"),
+    "code": (_codegen, (), "python -m codegen"),
+    "harness": (_harness, (), "python -m harness"),
+    "experiment": (_experiment, (), "python -m experiment"),
+}
+
+
+def _forward(cmd: str, argv: Sequence[str]) -> int:
+    fn, prefix, _ = FORWARD[cmd]
+    return int(fn([*prefix, *argv]) or 0)
+
+
+# --------------------------------------------------------------------------------------------------
+# the example models shipped with the package
+def models_dir() -> Path:
+    """The folder of the shipped example models.
+
+    Installed: ``tsfuzzy/models/`` inside the package (package data, see pyproject.toml). In a
+    checkout (``PYTHONPATH=.``) the package has no such folder; the examples are the repository's
+    ``models/`` beside it, recognised by the ``pyproject.toml`` next to it.
+    """
+    shipped = Path(str(resources.files("tsfuzzy"))) / "models"
+    if shipped.is_dir():
+        return shipped
+    root = Path(__file__).resolve().parent.parent
+    if (root / "pyproject.toml").is_file() and (root / "models").is_dir():
+        return root / "models"
+    raise ModelError("no example models found: this installation of tsfuzzy lacks tsfuzzy/models/",
+                     where="tsfuzzy models")
+
+
+def shipped_models() -> dict[str, Path]:
+    """Model name (the file's stem) → path of each shipped example, sorted by name."""
+    folder = models_dir()
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix in MODEL_SUFFIXES)
+    return {p.stem: p for p in files}
+
+
+def _find_model(name: str) -> Path:
+    models = shipped_models()
+    key = Path(name).stem if Path(name).suffix in MODEL_SUFFIXES else name
+    if key not in models:
+        raise ModelError(f"no shipped example {name!r} (shipped: {', '.join(models)})", where="tsfuzzy models")
+    return models[key]
+
+
+def _description(path: Path) -> str:
+    """The model's one-line description: TOML's ``description`` key; a Python model's first comment
+    or docstring line (the file is not run)."""
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".toml":
+        import tomllib
+        try:
+            return str(tomllib.loads(text).get("description", ""))
+        except tomllib.TOMLDecodeError:
+            return ""
+    for line in text.splitlines():
+        line = line.strip().strip('"').strip("'").lstrip("#").strip()
+        if line:
+            return line
+    return ""
+
+
+def cmd_models(argv: Sequence[str]) -> int:
+    ap = Parser(prog="tsfuzzy models", description="The example models shipped with the package.")
+    sub = ap.add_subparsers(dest="action")
+    sub.add_parser("list", help="list the shipped examples (the default)")
+    p = sub.add_parser("path", help="print the path of a shipped example")
+    p.add_argument("name", help="model name, e.g. two_link (or its file name)")
+    c = sub.add_parser("copy", help="copy shipped examples into a folder, to run or edit them")
+    c.add_argument("names", nargs="+", metavar="NAME")
+    c.add_argument("--to", default=".", help="destination folder (default: the current one)")
+    c.add_argument("--force", action="store_true", help="overwrite an existing file")
+    args = ap.parse_args(list(argv))
+    if args.action in (None, "list"):
+        models = shipped_models()
+        width = max((len(p.name) for p in models.values()), default=0)
+        for p in models.values():
+            say(f"{p.name:<{width}}  {_description(p)}")
+        say(f"({len(models)} example(s) in {models_dir()}; `tsfuzzy models copy NAME` copies one here)")
+        return 0
+    if args.action == "path":
+        print(_find_model(args.name))
+        return 0
+    dest = Path(args.to)
+    sources = [_find_model(n) for n in args.names]
+    for src in sources:
+        if (dest / src.name).exists() and not args.force:
+            raise ModelError("exists; not overwritten (--force to replace it)", where=str(dest / src.name))
+    for src in sources:
+        atomic_write_text(dest / src.name, src.read_text(encoding="utf-8"))
+        say(f"tsfuzzy models: wrote {dest / src.name}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------------
+# the whole pipeline
+def pipeline_steps(model: str, out: str | Path, *, set_design: Sequence[str] = (),
+                   set_scenario: Sequence[str] = (), runs: int | None = None, seed: int | None = None,
+                   workers: int | None = None, stop_after: str = "experiment") -> list[tuple[str, list[str]]]:
+    """The stage commands ``tsfuzzy pipeline`` runs: ``[(subcommand, argv), ...]``, in order.
+
+    ``<name>`` is the model file's stem (a model's ``name`` must equal it); outputs go to
+    ``OUT/build/<name>/`` and ``OUT/generated/<name>/``, the layout of ``make pipeline``.
+    """
+    name = Path(model).stem
+    build = str(Path(out) / "build" / name)
+    gen = str(Path(out) / "generated" / name)
+    design = str(Path(build) / "design.json")
+    scen = [a for kv in set_scenario for a in ("--set", kv)]
+    extra = [*(["--runs", str(runs)] if runs is not None else []),
+             *(["--seed", str(seed)] if seed is not None else []),
+             *(["--workers", str(workers)] if workers is not None else [])]
+    steps = [
+        ("model", [model, "--out", build]),
+        ("design", [str(Path(build) / "model.json"), "--out", build,
+                    *[a for kv in set_design for a in ("--set", kv)]]),
+        ("code", [design, "--out", gen]),
+        ("harness", [design, "--generated", gen, *scen]),
+        ("experiment", [design, "--generated", gen, *scen, *extra]),
+    ]
+    return steps[:STAGE_ORDER.index(stop_after) + 1]
+
+
+def cmd_pipeline(argv: Sequence[str]) -> int:
+    ap = Parser(prog="tsfuzzy pipeline",
+                description="Run every stage in order: OUT/build/<name>/ (model.json, design.json, "
+                            "report.json, REPORT.md, ...) and OUT/generated/<name>/ (the C).")
+    ap.add_argument("model", help="model file (.toml or .py); `tsfuzzy models copy NAME` gives a shipped example")
+    ap.add_argument("--out", default=".", help="output root (default: the current folder, as `make pipeline`)")
+    ap.add_argument("--set-design", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [design] key for the lmi stage (TOML value; repeatable)")
+    ap.add_argument("--set-scenario", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [scenario] key for the harness and the experiment (repeatable)")
+    ap.add_argument("--runs", type=int, help="Monte Carlo runs of the experiment (default 200; 0 skips them)")
+    ap.add_argument("--seed", type=int, help="Monte Carlo seed (default 0)")
+    ap.add_argument("--workers", type=int, help="harness processes of the experiment (default 2)")
+    ap.add_argument("--stop-after", choices=STAGE_ORDER, default="experiment",
+                    help="last stage to run (default: experiment, the whole pipeline)")
+    args = ap.parse_args(list(argv))
+    model = Path(args.model)
+    if not model.is_file():
+        hint = ""
+        if model.suffix in ("", *MODEL_SUFFIXES) and model.parent == Path("."):
+            try:
+                if model.stem in shipped_models():
+                    hint = f"; a shipped example has that name: `tsfuzzy models copy {model.stem}`"
+            except ModelError:
+                pass
+        raise ModelError(f"no such model file{hint}", where=str(model))
+    steps = pipeline_steps(args.model, args.out, set_design=args.set_design, set_scenario=args.set_scenario,
+                           runs=args.runs, seed=args.seed, workers=args.workers, stop_after=args.stop_after)
+    t0 = time.perf_counter()
+    for i, (cmd, stage_argv) in enumerate(steps, 1):
+        say(f"tsfuzzy pipeline [{i}/{len(steps)}] {FORWARD[cmd][2]} {shlex.join(stage_argv)}")
+        try:
+            code = _forward(cmd, stage_argv)
+        except ToolchainError:  # run() prints it and returns its exit code
+            print(f"tsfuzzy pipeline: stage {i}/{len(steps)} ({cmd}) failed; later stages not run",
+                  file=sys.stderr, flush=True)
+            raise
+        if code != 0:  # a stage that returns (not raises) a failure: stop there with its code
+            say(f"tsfuzzy pipeline: {cmd} exited with {code}; later stages not run")
+            return code
+    name = model.stem
+    say(f"tsfuzzy pipeline: {name} done in {time.perf_counter() - t0:.1f} s -> "
+        f"{Path(args.out) / 'build' / name}/, {Path(args.out) / 'generated' / name}/")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------------
+def _version() -> str:
+    from importlib import metadata
+    try:
+        return metadata.version(DISTRIBUTION)
+    except metadata.PackageNotFoundError:
+        return "(not installed: running from a checkout)"
+
+
+def usage() -> str:
+    lines = __doc__.split("Commands\n--------\n", 1)[1].split("\n\n", 1)[0]
+    return ("usage: tsfuzzy COMMAND [ARGS...]   (tsfuzzy COMMAND --help for its options)\n\n"
+            "commands:\n" + "\n".join(f"  {line}" for line in lines.splitlines()) +
+            "\n\nExit codes: 0 ok, 2 bad model file or option, 3 design infeasible or certificate "
+            "failed, 4 code generation or compilation failed.\n")
+
+
+COMMANDS = (*FORWARD, "pipeline", "models")
+
+
+def main(argv: Sequence[str]) -> int:
+    argv = list(argv)
+    if not argv:
+        sys.stderr.write(usage())
+        return 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd in ("-h", "--help", "help"):
+        sys.stdout.write(usage())
+        return 0
+    if cmd == "--version":
+        print(f"tsfuzzy {_version()}")
+        return 0
+    if cmd in FORWARD:
+        return _forward(cmd, rest)
+    if cmd == "pipeline":
+        return cmd_pipeline(rest)
+    if cmd == "models":
+        return cmd_models(rest)
+    raise ModelError(f"unknown command {cmd!r} (commands: {', '.join(COMMANDS)}; tsfuzzy --help)",
+                     where="command line")
+
+
+def console() -> int:
+    """The ``tsfuzzy`` console script (pyproject.toml): the exit code of the command, via :func:`run`."""
+    return run(main)
+
+
+if __name__ == "__main__":
+    sys.exit(run(main))
