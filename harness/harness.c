@@ -65,6 +65,11 @@
  *   reference_ahead 0|1         with a delay, give the controller the reference at t + dt
  *   meas_noise PATH             N*NX doubles added to the measurement, row-major (step, state)
  *   settle_row K                first row counted in after_settle (default 0)
+ *   pd_delta DKP1.. DKD1..      run the PD baseline with gains Kp + DKP, Kd + DKD instead of the compiled
+ *                               ones: u = pd(y, x_c, dx_c) - DKP (q_m - q_c) - DKD (v_m - dq_c) (exact: the
+ *                               PD is affine in its gains)
+ *   ct_delta DKP1.. DKD1..      likewise for computed torque, through its reference acceleration:
+ *                               ct(y, x_c, dx_c + [0; DKD (dq_c - v_m) + DKP (q_c - q_m)])
  *
  * OUTDIR/report.json: {"name": ..., "controllers": [entry, ...]} with, per entry, the keys of
  * DESIGN.md (controller, dt, duration, steps, rmse_q, rmse_dq, max_abs_u, domain_exits, wall_s) and
@@ -111,6 +116,7 @@
 
 typedef int (*controller_fn)(const double *x, const double *xr, const double *dxr, double *u);
 
+enum { CTRL_TS_PDC, CTRL_PD, CTRL_CT }; /* the order of CONTROLLERS */
 static const struct {
     const char *name;
     controller_fn fn;
@@ -125,7 +131,7 @@ typedef struct {
     long steps, settle_row;
     double dt, enc_step, filt_a;
     int substeps, repeats, csv, vel_diff, delay, ref_ahead;
-    double limit[NU], e0[NX], p[NP];
+    double limit[NU], e0[NX], p[NP], pd_delta[NX], ct_delta[NX]; /* [dKp; dKd] per joint */
     char wpath[LINE_MAX_LEN], npath[LINE_MAX_LEN];
     int order[NCTRL], nctrl;
 } config;
@@ -198,6 +204,8 @@ static int read_config(const char *path, config *c) {
         else if (!strcmp(key, "delay_steps")) { bad = parse_long(rest, &v) || v > 1; c->delay = (int)v; }
         else if (!strcmp(key, "reference_ahead")) { bad = parse_long(rest, &v) || v > 1; c->ref_ahead = (int)v; }
         else if (!strcmp(key, "settle_row")) bad = parse_long(rest, &c->settle_row);
+        else if (!strcmp(key, "pd_delta")) bad = parse_doubles(rest, c->pd_delta, NX);
+        else if (!strcmp(key, "ct_delta")) bad = parse_doubles(rest, c->ct_delta, NX);
         else if (!strcmp(key, "disturbance") || !strcmp(key, "meas_noise")) {
             char *tok = strtok(rest, "\r\n");
             bad = !tok;
@@ -283,9 +291,23 @@ static void measure(const config *c, long k, const double *x, const double *nois
     }
 }
 
+/* Controller `which` at (y, xc, dxc), with the run-time gain change of a baseline (see pd_delta). */
+static int command(int which, const config *c, const double *y, const double *xc, const double *dxc, double *cmd) {
+    double dxm[NX];
+    int j, status;
+    if (which == CTRL_CT) {
+        memcpy(dxm, dxc, sizeof dxm);
+        for (j = 0; j < NU; ++j) dxm[NU + j] += c->ct_delta[NU + j] * (xc[NU + j] - y[NU + j]) + c->ct_delta[j] * (xc[j] - y[j]);
+        return CONTROLLERS[which].fn(y, xc, dxm, cmd);
+    }
+    status = CONTROLLERS[which].fn(y, xc, dxc, cmd);
+    if (which == CTRL_PD)
+        for (j = 0; j < NU; ++j) cmd[j] -= c->pd_delta[j] * (y[j] - xc[j]) + c->pd_delta[NU + j] * (y[NU + j] - xc[NU + j]);
+    return status;
+}
+
 /* One closed-loop run; fills traj (steps x NCOL) and the stats. */
-static void run_loop(controller_fn ctrl, const config *c, const double *W, const double *N, double *traj,
-                     stats *s) {
+static void run_loop(int which, const config *c, const double *W, const double *N, double *traj, stats *s) {
     double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
     double qm_last[NU], vf[NU];
     const double h = c->dt / c->substeps;
@@ -306,7 +328,7 @@ static void run_loop(controller_fn ctrl, const config *c, const double *W, const
         measure(c, k, x, N ? N + (size_t)k * NX : NULL, qm_last, vf, y);
         if (c->delay && c->ref_ahead) H_FN(_reference)(t + c->dt, xc, dxc);
         else { memcpy(xc, xr, sizeof xc); memcpy(dxc, dxr, sizeof dxc); }
-        status = ctrl(y, xc, dxc, cmd);
+        status = command(which, c, y, xc, dxc, cmd);
         for (j = 0; j < NU; ++j) {
             if (cmd[j] > c->limit[j]) { cmd[j] = c->limit[j]; sat = 1; }
             else if (cmd[j] < -c->limit[j]) { cmd[j] = -c->limit[j]; sat = 1; }
@@ -464,7 +486,7 @@ int main(int argc, char **argv) {
         stats s;
         for (r = 0; r < c.repeats; ++r) {
             const double t0 = now_s();
-            run_loop(CONTROLLERS[which].fn, &c, W, N, traj, &s);
+            run_loop(which, &c, W, N, traj, &s);
             walls[r] = now_s() - t0;
         }
         qsort(walls, (size_t)c.repeats, sizeof *walls, cmp_double);

@@ -51,6 +51,29 @@ def scenario_with(design: Mapping, overrides: Mapping | None) -> Scenario:
     return scenario_of({**design, "scenario": raw})
 
 
+def baseline_gains(design: Mapping, scn: Scenario) -> tuple[dict, dict]:
+    """The baseline gains to run (``scn``'s ``[scenario.baselines]``) and their change from those compiled
+    into the generated C (design.json's): ``(gains, {"pd": [dKp.., dKd..], "ct": [...]})``; gains is
+    None when the scenario has no such table (the compiled gains run unchanged)."""
+    from codegen.functions import baseline_options
+
+    if not scn.baselines:  # the compiled gains as they are (also for a design without a model, e.g. a test toy)
+        return None, {c: [0.0] * (2 * scn.n) for c in ("pd", "ct")}
+    compiled = baseline_options(dict(design))
+    table = {k: list(v) if isinstance(v, tuple) else v for k, v in scn.baselines}
+    if "" in table:
+        table = table[""]
+    wanted = baseline_options({**design, "scenario": {**(design.get("scenario") or {}), "baselines": table}})
+    return wanted, baseline_delta(compiled, wanted)
+
+
+def baseline_delta(compiled: Mapping, wanted: Mapping) -> dict:
+    """``{"pd": [dKp.., dKd..], "ct": [...]}``: wanted minus compiled gains, per joint (harness.c's pd_delta)."""
+    return {c: [float(w) - float(k) for w, k in zip(list(wanted[f"{c}_kp"]) + list(wanted[f"{c}_kd"]),
+                                                    list(compiled[f"{c}_kp"]) + list(compiled[f"{c}_kd"]))]
+            for c in ("pd", "ct")}
+
+
 def nominal_params(design: Mapping) -> tuple[list[str], list[float]]:
     """Names and values of the plant parameter vector ``p``, in the order of ``dynamics.params``."""
     names = list(design["dynamics"]["params"])
@@ -66,7 +89,7 @@ def _hex(v: float) -> str:
 
 def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Path, *,
                  controllers: Sequence[str], repeats: int = 1, csv: bool = True,
-                 npath: Path | None = None) -> None:
+                 npath: Path | None = None, delta: Mapping | None = None) -> None:
     """The harness's configuration file (format: the comment at the top of harness.c).
 
     ``npath`` is the measurement noise file (:meth:`Sensing.noise`), when the chain has noise.
@@ -92,6 +115,9 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
     ]
     if npath is not None:
         lines.append(f"meas_noise {npath}")
+    for c, d in (delta or {}).items():
+        if any(d):
+            lines.append(f"{c}_delta " + " ".join(map(_hex, d)))
     path.write_text("\n".join(lines) + "\n", encoding="ascii")
 
 
@@ -129,6 +155,7 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
             raise ModelError(f"unknown controller {c!r} (known: {', '.join(CONTROLLERS)})", where="command line: --controllers")
     names, nominal = nominal_params(design)
     p_plant = scn.plant_params(names, nominal)
+    gains, delta = baseline_gains(design, scn)
     if compile:
         exe = compile_harness(name, gen_dir, Path(binary or out_dir / "harness"), cflags)
     else:
@@ -146,7 +173,8 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
             npath = tin / "measurement_noise.bin"
             noise.tofile(npath)  # row-major (step, state)
         cfg = tin / "scenario.cfg"
-        write_config(cfg, scn, p_plant, wpath, controllers=controllers, repeats=repeats, csv=csv, npath=npath)
+        write_config(cfg, scn, p_plant, wpath, controllers=controllers, repeats=repeats, csv=csv, npath=npath,
+                     delta=delta)
         t0 = time.perf_counter()
         try:
             res = subprocess.run([str(exe), str(cfg), str(stage)], capture_output=True, text=True, timeout=timeout)
@@ -170,6 +198,7 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
             "model_sha256": design.get("model_sha256"),
             "scenario": scn.to_json(),
             "plant_params": dict(zip(names, p_plant)),
+            "baselines": gains,
             "harness": {"binary": str(exe), "cc": _compiler_id(), "cflags": cflags,
                         "process_wall_s": round(time.perf_counter() - t0, 6)},
             "controllers": entries,

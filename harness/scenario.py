@@ -141,6 +141,9 @@ class Scenario:
     mismatch: tuple[tuple[str, float], ...] = field(default=())  # (param name, factor)
     settle_time: float = 2.0  # s
     sensing: Sensing | None = None  # None = exact state, no delay
+    #: ``[scenario.baselines]`` as given (validated by :func:`codegen.functions.baseline_options`), as
+    #: sorted (key, value) pairs: the harness runs the baselines with these gains.
+    baselines: tuple = ()
 
     @property
     def chain(self) -> Sensing:
@@ -376,7 +379,14 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
     return Scenario(n=n, duration=duration, dt=dt, substeps=substeps, initial_error=e0, torque_limit=lim,
                     disturbance_amplitude=amp, disturbance_frequency=freq, disturbance_phase=phase,
                     noise_amplitude=namp, noise_bandwidth=bw, noise_seed=seed, mismatch=tuple(factors),
-                    settle_time=settle, sensing=sensing)
+                    settle_time=settle, sensing=sensing, baselines=_frozen(raw.get("baselines") or {}))
+
+
+def _frozen(table: Mapping) -> tuple:
+    """A table as sorted (key, value) pairs, lists as tuples (hashable, comparable)."""
+    if not isinstance(table, Mapping):
+        return (("", table),)  # reported by baseline_options, which names the key
+    return tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in table.items()))
 
 
 def _integer(value: Any, where: str, lo: int, hi: int) -> int:

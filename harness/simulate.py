@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from codegen.functions import STATUS_NONFINITE, STATUS_OUTSIDE
-from .run import CONTROLLERS
+from .run import CONTROLLERS, baseline_delta, baseline_gains
 from .scenario import Scenario
 
 
@@ -49,7 +49,7 @@ class Trajectory:
 
 
 def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequence[float] | None = None,
-             w: np.ndarray | None = None) -> Trajectory:
+             w: np.ndarray | None = None, design: dict | None = None) -> Trajectory:
     """Run the closed loop of ``controller`` (``ts_pdc``, ``pd`` or ``computed_torque``).
 
     Parameters
@@ -62,8 +62,18 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         The plant's parameter vector (default: ``fns.p_nominal`` with the scenario's mismatch).
     w : array (steps, n), optional
         Disturbance samples (default: ``scn.disturbance()``, the same samples the C harness reads).
+    design : dict, optional
+        The design.json the functions were built from, to validate the scenario's
+        ``[scenario.baselines]`` as the harness does; the gains are applied as in harness.c either way.
     """
     ctrl = getattr(fns, CONTROLLERS[controller][0])  # the Functions field of the report name
+    if design is not None:
+        delta = baseline_gains(design, scn)[1]
+    else:  # the scenario's table over the gains compiled into fns (validated where the harness runs)
+        table = dict(scn.baselines)
+        wanted = {k: (list(v) if isinstance(v, tuple) else [float(v)] * scn.n) for k, v in table.items()}
+        delta = baseline_delta(fns.baselines, {**fns.baselines, **wanted})
+    dpd, dct = (np.asarray(delta[c], dtype=float) for c in ("pd", "ct"))
     n = scn.n
     if p_plant is None:
         names = list(getattr(fns, "param_names", []) or [])
@@ -104,8 +114,16 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         qm_last = q
         y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
         xc, dxc = ref(t + dt) if ahead else (xr_dm, dxr_dm)
-        c_dm, st = ctrl(y, xc, dxc)
+        if controller == "computed_torque" and dct.any():  # command() in harness.c, operation for operation
+            xcv, dxcv = np.asarray(xc, dtype=float).ravel(), np.asarray(dxc, dtype=float).ravel().copy()
+            dxcv[n:] += dct[n:] * (xcv[n:] - y[n:]) + dct[:n] * (xcv[:n] - y[:n])
+            c_dm, st = ctrl(y, xc, dxcv)
+        else:
+            c_dm, st = ctrl(y, xc, dxc)
         c = np.asarray(c_dm, dtype=float).ravel()
+        if controller == "pd" and dpd.any():
+            xcv = np.asarray(xc, dtype=float).ravel()
+            c = c - (dpd[:n] * (y[:n] - xcv[:n]) + dpd[n:] * (y[n:] - xcv[n:]))
         hi, lo = c > lim, c < -lim
         c = np.where(hi, lim, np.where(lo, -lim, c))
         sat = bool(hi.any() or lo.any())

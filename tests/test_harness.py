@@ -293,7 +293,10 @@ def test_defaults_are_design_md_default_scenario():
     spec = load_model(MODEL)
     names = ["m1", "L1", "r1", "I1", "fv1", "m2", "L2", "r2", "I2", "fv2", "g"]
     from_file = parse_scenario(spec.scenario, n=2, params=names)
-    assert from_file == parse_scenario({}, n=2, params=names)
+    import dataclasses
+    # [scenario.baselines] is codegen's (DESIGN.md's defaults, spelled out): kept as given, not defaulted here
+    assert dict(from_file.baselines) == {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0}
+    assert dataclasses.replace(from_file, baselines=()) == parse_scenario({}, n=2, params=names)
     s = from_file
     assert (s.duration, s.dt, s.steps, s.substeps) == (20.0, 0.001, 20000, 1)
     assert s.initial_error == (0.0,) * 4 and s.torque_limit == (50.0, 50.0) and s.mismatch == ()
@@ -375,8 +378,19 @@ def test_bad_scenario_option(case, earlier, capsys):
 
 
 def test_sub_tables_are_not_ours():
+    """[scenario.reference] is codegen's; [scenario.baselines] is kept as given for the harness to apply
+    (codegen.functions.baseline_options validates it)."""
+    import dataclasses
     s = parse_scenario({"reference": {"elbow": "down"}, "baselines": {"pd_kp": 500}}, n=2, params=[])
-    assert s == parse_scenario({}, n=2, params=[])
+    assert s.baselines == (("pd_kp", 500),)
+    assert dataclasses.replace(s, baselines=()) == parse_scenario({}, n=2, params=[])
+
+
+def test_bad_run_time_baseline_gains_are_exit_2(earlier, capsys):
+    assert run(main, [str(earlier / "design.json"), "--set", "baselines.pd_kp=-5"]) == 2
+    assert "baselines" in capsys.readouterr().err
+    assert (earlier / "report.json").read_text() == '{"earlier": true}\n'
+
 
 
 # ----------------------------------------------------------------------------------------------
@@ -535,3 +549,25 @@ def test_one_harness_source_serves_any_model(tmp_path):
         u = min(max(-np.sin(t) + 100 * (np.sin(t) - x[0]) + 20 * (np.cos(t) - x[1]), -20.0), 20.0)
         v = x[1] + 0.01 * (u + w[k, 0] - 0.5 * x[1]) / 2.0
         x = np.array([x[0] + 0.01 * v, v])
+
+
+def test_baseline_gains_change_at_run_time(built, fns, tmp_path):
+    """--set baselines.pd_kp=... runs the PD (and computed torque) with those gains on the same C: equal to
+    a C generated with them, and to the Python twin."""
+    from codegen.functions import build_functions
+    from harness.simulate import simulate
+    design = built[0]
+    new = {"pd_kp": [6000.0, 4000.0], "pd_kd": 22.0, "ct_kp": 2500.0, "ct_kd": [90.0, 70.0]}
+    over = {"duration": 0.5, "initial_error": [0.02, -0.01, 0.0, 0.0], "baselines": new,
+            "sensing": {"velocity": "difference", "velocity_filter_hz": 150.0, "delay_steps": 1}}
+    scn, res = _run(built, tmp_path, over, controllers=["pd", "computed_torque"])
+    assert res.report["baselines"]["pd_kp"] == [6000.0, 4000.0] and res.report["baselines"]["pd_kd"] == [22.0, 22.0]
+    regenerated = build_functions({**design, "scenario": {**design["scenario"], "baselines": new}})
+    for c in ("pd", "computed_torque"):
+        tr = read_trajectory(tmp_path / f"trajectory_{c}.csv")
+        twin = simulate(fns, scn, c, design=design)
+        np.testing.assert_allclose(tr["u"], twin.u, rtol=0, atol=TOL)
+        direct = simulate(regenerated, scn, c)  # the gains compiled in (no change left to apply at run time)
+        np.testing.assert_allclose(tr["u"], direct.u, rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(tr["x"], direct.x, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(simulate(fns, scn, c).u, twin.u)  # design= only validates
