@@ -3,11 +3,20 @@
 :func:`generate` is a pure function from a design (and its :class:`~codegen.functions.Functions`) to
 ``{file name: text}``, byte-identical for the same design; the command line writes the folder
 atomically. The files: the plain-double API ``<name>.h``/``<name>.c``, one CasADi-generated
-``<name>_cg_<fn>.c``/``.h`` pair per function, ``CMakeLists.txt`` and ``<name>.mk``. A name that
+``<name>_cg_<fn>.c``/``.h`` pair per function, the float API ``<name>_f.c`` of the float build,
+``CMakeLists.txt`` and ``<name>.mk``. A name that
 gives no valid or no distinct C identifier, or a failure of CasADi's code generation, raises
 :class:`~tsfuzzy.errors.CodegenError` (exit 4).
 
 What each file holds, and how the C stays reentrant and double at its API: docs/codegen.md.
+
+The float build (``-D<NAME>_FLOAT``, :func:`_precision`): every CasADi file carries a small prelude
+that, with that macro, sets ``casadi_real`` to float, makes every constant a float literal
+(``<NAME>_REAL(c)`` pastes the suffix ``f``) and every math call the float twin
+(``<NAME>_MATH(sin)`` is ``sinf``); ``<name>_f.c`` adds the float API ``<name>_*_f``. Without the
+macro both are the identity, so the double build (and ``-Dcasadi_real=float``) compile to exactly
+what CasADi generated: the additions are the prelude and the macro names around constants and
+calls, nothing else.
 """
 from __future__ import annotations
 
@@ -73,6 +82,58 @@ def _fix_warnings(src: str) -> str:
 
     sig = re.compile(r"^((?:static |CASADI_SYMBOL_EXPORT )?\w[\w ]*\b\w+\()([^)]*)\) \{\n", re.M)
     return _AUX.sub(r"static \1 \2(", sig.sub(body, src))
+
+
+#: The C99 <math.h> functions of double that have a float twin ``<fn>f``: every one CasADi's C may call.
+_MATH = ("acos", "acosh", "asin", "asinh", "atan", "atan2", "atanh", "cbrt", "ceil", "copysign", "cos",
+         "cosh", "erf", "erfc", "exp", "exp2", "expm1", "fabs", "fdim", "floor", "fma", "fmax", "fmin",
+         "fmod", "hypot", "ldexp", "lgamma", "log", "log10", "log1p", "log2", "nearbyint", "pow",
+         "remainder", "rint", "round", "sin", "sinh", "sqrt", "tan", "tanh", "tgamma", "trunc")
+_MATH_CALL = re.compile(r"(?<![\w.])(" + "|".join(_MATH) + r")\(")
+#: A decimal floating constant without suffix, as CasADi prints them (``1.``, ``2.5e-01``).
+_LITERAL = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][-+]?\d+)?|\d+[eE][-+]?\d+)(?![\w.])")
+#: Lines that are not code: preprocessor directives and comments (CasADi's own ``*major = 3;`` is code).
+_NOT_CODE = re.compile(r"^\s*(#|/\*|//|\*(\s|/|$))")
+_REAL_ANCHOR = "#ifndef casadi_real\n"
+
+
+def _precision(src: str, N: str, header: bool = False) -> str:
+    """The float build's additions to CasADi's C (``header``: to its header), inert without ``-D<N>_FLOAT``.
+
+    Before CasADi's ``#ifndef casadi_real`` it inserts a prelude: with ``<N>_FLOAT``, ``casadi_real``
+    is float (unless set), ``<N>_REAL(c)`` is ``c`` with the suffix ``f`` and ``<N>_MATH(fn)`` is
+    ``fn`` with the suffix ``f`` (sinf, cosf, fabsf, ...); without it both are the identity. In the
+    code lines every floating constant is wrapped in ``<N>_REAL( )`` and every call of a <math.h>
+    function in ``<N>_MATH( )``: text is only inserted, never changed, so the preprocessed double
+    build is token for token CasADi's. A header gets only the ``casadi_real`` part.
+    """
+    if src.count(_REAL_ANCHOR) != 1:
+        raise CodegenError("CasADi's C has no single '#ifndef casadi_real' to put the precision prelude before")
+    if header:
+        prelude = (f"#if defined({N}_FLOAT) && !defined(casadi_real)\n"
+                   f"#define casadi_real float /* the float build ({N}_FLOAT) */\n#endif\n\n")
+        return src.replace(_REAL_ANCHOR, prelude + _REAL_ANCHOR)
+    lines = []
+    for line in src.split("\n"):
+        if not _NOT_CODE.match(line):
+            line = _LITERAL.sub(rf"{N}_REAL(\1)", _MATH_CALL.sub(rf"{N}_MATH(\1)(", line))
+        lines.append(line)
+    prelude = "\n".join([
+        f"/* Precision. With -D{N}_FLOAT this is the float build: casadi_real is float, {N}_REAL(c)",
+        f" * appends the suffix f to the constant c (a float literal) and {N}_MATH(fn) to the function",
+        " * name (sinf, cosf, fabsf, ...): no double operation is left. Without the macro both are the",
+        " * identity: CasADi's C as generated (casadi_real double, or what -Dcasadi_real sets). */",
+        f"#ifdef {N}_FLOAT",
+        "#ifndef casadi_real",
+        "#define casadi_real float",
+        "#endif",
+        f"#define {N}_REAL(c) c##f",
+        f"#define {N}_MATH(fn) fn##f",
+        "#else",
+        f"#define {N}_REAL(c) c",
+        f"#define {N}_MATH(fn) fn",
+        "#endif", "", ""])
+    return "\n".join(lines).replace(_REAL_ANCHOR, prelude + _REAL_ANCHOR)
 
 
 def _casadi_c(f: ca.Function, cname: str) -> tuple[str, str]:
@@ -237,9 +298,36 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         " * finite. x_next may alias x. */",
         f"int {name}_plant_step(const double x[{N}_NX], const double u[{N}_N], const double w[{N}_N],",
         f"    const double p[{N}_NP], double dt, double x_next[{N}_NX]);", "",
+        *_header_float(name),
         "#ifdef __cplusplus", '} /* extern "C" */', "#endif", "", f"#endif /* {N}_H */", "",
     ]
     return "\n".join(lines)
+
+
+def _header_float(name: str) -> list[str]:
+    """The float API's declarations in ``<name>.h``, under ``#ifdef <NAME>_FLOAT`` (inert otherwise)."""
+    N = name.upper()
+    return [
+        f"#ifdef {N}_FLOAT",
+        f"/* Float build: every {name}_cg_*.c and {name}_f.c compiled with -D{N}_FLOAT (and this header",
+        f" * included with it). Single precision throughout: float arithmetic, float constants, float libm",
+        " * (sinf, cosf, ...), no double operation, for an FPU without double (Cortex-M4F). The functions",
+        " * below are the ones above with float arrays and scalars: same arguments, units, status bits and",
+        " * outputs on failure; an input is NaN or +-Inf for STATUS_NONFINITE. They use no more stack than",
+        f" * the double ones (the inputs are not copied). {name}.c is optional here: compiled with",
+        " * the macro it gives the double API above over the float functions (converting, so it needs",
+        " * double support). */",
+        f"int {name}_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
+        f"    float u[{N}_N]);",
+        f"int {name}_pd_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
+        f"    float u[{N}_N]);",
+        f"int {name}_ct_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
+        f"    float u[{N}_N]);",
+        f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX]);",
+        f"int {name}_plant_step_f(const float x[{N}_NX], const float u[{N}_N], const float w[{N}_N],",
+        f"    const float p[{N}_NP], float dt, float x_next[{N}_NX]);",
+        f"#endif /* {N}_FLOAT */", "",
+    ]
 
 
 def _wrapper_fn(name: str, cname: str, signature: str, inputs, outputs, post: str,
@@ -326,6 +414,82 @@ def _source(fns: Functions) -> str:
     return "\n".join(L)
 
 
+def _wrapper_fn_f(name: str, cname: str, signature: str, inputs, outputs, post: str,
+                  fail: str = "0.0f") -> str:
+    """One wrapper of the float API: the float arguments go to CasADi as they are (casadi_real is
+    float), the results through local arrays (so an output may alias an input), as :func:`_wrapper_fn`
+    does for the double API. Every input is tested with ``<name>_in_range_f`` first."""
+    N = name.upper()
+    L = [signature + " {",
+         f"  const casadi_real *cg_arg[{N}_MAX1({cname}_SZ_ARG)];",
+         f"  casadi_real *cg_res[{N}_MAX1({cname}_SZ_RES)];",
+         f"  casadi_int cg_iw[{N}_MAX1({cname}_SZ_IW)];",
+         f"  casadi_real cg_w[{N}_MAX1({cname}_SZ_W)];"]
+    for j, (expr, size) in enumerate(outputs):
+        L.append(f"  casadi_real out{j}[{max(size, 1)}];")
+    L.append("  int i;")
+    tests = [f"!{name}_in_range_f(&{expr}, 1)" if size == 0 else f"!{name}_in_range_f({expr}, {size})"
+             for expr, size in inputs]
+    clear = "".join(f"    for (i = 0; i < {size}; ++i) {expr}[i] = {fail};\n"
+                    for expr, size in outputs if expr is not None)
+    failed = f"{clear}    return {N}_STATUS_NONFINITE;\n  }}"
+    L.append("  if (" + ("\n      || ".join(tests)) + ") {\n" + failed)
+    for j, (expr, size) in enumerate(inputs):
+        L.append(f"  cg_arg[{j}] = {'&' if size == 0 else ''}{expr};")
+    for j, _ in enumerate(outputs):
+        L.append(f"  cg_res[{j}] = out{j};")
+    L.append(f"  if ({cname}(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {{\n" + failed)
+    for j, (expr, size) in enumerate(outputs):
+        if expr is not None:
+            L.append(f"  for (i = 0; i < {size}; ++i) {expr}[i] = out{j}[i];")
+    L += [post, "}", ""]
+    return "\n".join(L)
+
+
+def _source_f(fns: Functions) -> str:
+    """``<name>_f.c``: the float API of the float build; an inert declaration without ``<NAME>_FLOAT``."""
+    name, n = fns.name, fns.n
+    N = name.upper()
+    nx, npar = 2 * n, len(fns.param_names)
+    L = [f"/* {name}_f.c: the float API of {name}.h ({name}_*_f) over the CasADi-generated functions, for",
+         f" * the float build: compile it and every {name}_cg_*.c with -D{N}_FLOAT. Without that macro",
+         " * this file is empty (its functions need casadi_real = float).",
+         f" * {GENERATED_MARK}: do not edit; regenerate. */",
+         f"#ifdef {N}_FLOAT",
+         f'#include "{name}.h"', ""]
+    L += [f'#include "{name}_cg_{suffix}.h"' for suffix, _ in GENERATED]
+    L += ["", "#include <float.h>", "#include <math.h>", "",
+          f"/* Arrays of CasADi's work sizes (a size may be 0; C arrays may not). */",
+          f"#define {N}_MAX1(k) ((k) > 0 ? (k) : 1)", "",
+          f"/* 1 when every v[i] is a number with |v[i]| <= FLT_MAX, i.e. neither NaN nor +-Inf (the test of",
+          f" * {N}_STATUS_NONFINITE, as inside the CasADi controllers), 0 otherwise. */",
+          f"static int {name}_in_range_f(const float *v, int len) {{",
+          "  int i;",
+          "  for (i = 0; i < len; ++i)",
+          "    if (!(fabsf(v[i]) <= FLT_MAX)) return 0;",
+          "  return 1;",
+          "}", ""]
+    ctrl_args = [("x", nx), ("xr", nx), ("dxr", nx)]
+    for suffix in ("controller", "pd_controller", "ct_controller"):
+        cname = f"{name}_cg_{suffix}"
+        sig = (f"int {name}_{suffix}_f(const float x[{N}_NX], const float xr[{N}_NX], "
+               f"const float dxr[{N}_NX],\n    float u[{N}_N])")
+        L.append(_wrapper_fn_f(name, cname, sig, ctrl_args, [("u", n), (None, 1)], "  return (int)out1[0];"))
+    sig = f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX])"
+    L.append(_wrapper_fn_f(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)],
+                           "  return 0;"))
+    sig = (f"int {name}_plant_step_f(const float x[{N}_NX], const float u[{N}_N], const float w[{N}_N],\n"
+           f"    const float p[{N}_NP], float dt, float x_next[{N}_NX])")
+    post = (f"  for (i = 0; i < {nx}; ++i) if (!isfinite(x_next[i])) return {N}_STATUS_NONFINITE;\n"
+            "  return 0;")
+    L.append(_wrapper_fn_f(name, f"{name}_cg_plant_step", sig,
+                           [("x", nx), ("u", n), ("w", n), ("p", npar), ("dt", 0)], [("x_next", nx)], post,
+                           fail="NAN"))
+    L += ["#else", f"typedef int {name}_f_needs_{N}_FLOAT; /* ISO C: a file declares something */",
+          f"#endif /* {N}_FLOAT */", ""]
+    return "\n".join(L)
+
+
 def _cmake(name: str, files: list[str]) -> str:
     N = name.upper()
     srcs = "\n".join(f"  ${{CMAKE_CURRENT_LIST_DIR}}/{f}" for f in files)
@@ -335,7 +499,7 @@ def _cmake(name: str, files: list[str]) -> str:
 cmake_minimum_required(VERSION 3.10)
 project({name} C)
 
-option({N}_FLOAT "Build with casadi_real = float (the API stays double)" OFF)
+option({N}_FLOAT "Float build: single precision only, adds the float API {name}_*_f (the double API stays)" OFF)
 
 add_library({name} STATIC
 {srcs}
@@ -343,7 +507,8 @@ add_library({name} STATIC
 target_include_directories({name} PUBLIC ${{CMAKE_CURRENT_LIST_DIR}})
 set_target_properties({name} PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
 if({N}_FLOAT)
-  target_compile_definitions({name} PRIVATE casadi_real=float)
+  target_sources({name} PRIVATE ${{CMAKE_CURRENT_LIST_DIR}}/{name}_f.c)
+  target_compile_definitions({name} PUBLIC {N}_FLOAT)
 endif()
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options({name} PRIVATE -Wall -Wextra)
@@ -354,39 +519,57 @@ endif()
 """
 
 
-def _makefile(name: str, files: list[str]) -> str:
+def _makefile(name: str, files: list[str], files_f: list[str]) -> str:
     N = name.upper()
     srcs = " ".join(f"$({N}_DIR){f}" for f in files)
+    srcs_f = " ".join(f"$({N}_DIR){f}" for f in files_f)
+    headers = " ".join(f"$({N}_DIR){f}" for f in [f"{name}.h"] + [f"{name}_cg_{s}.h" for s, _ in GENERATED])
     return f"""# Makefile fragment for the generated {name} controller (generated by `python -m codegen`; do not edit).
 # Use from another project's Makefile:
 #   include path/to/generated/{name}/{name}.mk
 #   my_app: my_app.o $({N}_OBJS)
 #   	$(CC) -o $@ $^ $({N}_LDLIBS)
 #   CFLAGS += $({N}_CFLAGS)
-# Float build: add -Dcasadi_real=float to CFLAGS (the API stays double).
+# The objects are built into $({N}_BUILD_DIR) (default $(BUILD_DIR), else the current
+# directory), never into this folder, by the rule at the end (for the sources of this folder only)
+# with $(CC) $(CPPFLAGS) $(CFLAGS) $({N}_CFLAGS); set {N}_BUILD_DIR or BUILD_DIR before the include.
+# Float build (single precision only, the float API {name}_*_f of {name}.h, no double anywhere):
+# set {N}_FLOAT = 1 before the include; {N}_OBJS are then those of {N}_SRCS_F (without
+# {name}.c) and {N}_CFLAGS has -D{N}_FLOAT. (-Dcasadi_real=float alone: float arithmetic behind
+# the double API.)
 {N}_DIR := $(dir $(lastword $(MAKEFILE_LIST)))
 {N}_SRCS := {srcs}
-{N}_OBJS := $({N}_SRCS:.c=.o)
+{N}_SRCS_F := {srcs_f}
+{N}_BUILD_DIR ?= $(BUILD_DIR)
+{N}_OBJDIR := $(if $(strip $({N}_BUILD_DIR)),$(patsubst %/,%,$(strip $({N}_BUILD_DIR)))/)
+{N}_OBJS := $(patsubst $({N}_DIR)%.c,$({N}_OBJDIR)%.o,$(if $({N}_FLOAT),$({N}_SRCS_F),$({N}_SRCS)))
 {N}_HEADERS := $({N}_DIR){name}.h
-{N}_CFLAGS := -std=c99 -I$({N}_DIR)
+{N}_CFLAGS := -std=c99 -I$({N}_DIR)$(if $({N}_FLOAT), -D{N}_FLOAT)
 {N}_LDLIBS := -lm
+
+$({N}_OBJDIR)%.o: $({N}_DIR)%.c {headers}
+\t@mkdir -p $(@D)
+\t$(CC) $(CPPFLAGS) $(CFLAGS) $({N}_CFLAGS) -c -o $@ $<
 """
 
 
 def generate(design: dict, fns: Functions) -> dict[str, str]:
     """Every file of ``generated/<name>/`` as ``{file name: text}`` (deterministic, sorted by name)."""
     name = fns.name
+    N = name.upper()
     if not name.isidentifier():
         raise CodegenError(f"model name {name!r} is not a C identifier")
     files: dict[str, str] = {}
     for suffix, field_ in GENERATED:
         cname = f"{name}_cg_{suffix}"
         c, h = _casadi_c(getattr(fns, field_), cname)
-        files[cname + ".c"], files[cname + ".h"] = c, h
+        files[cname + ".c"], files[cname + ".h"] = _precision(c, N), _precision(h, N, header=True)
     sizes = work_sizes(fns, files)
     files[f"{name}.h"] = _header(design, fns, sizes)
     files[f"{name}.c"] = _source(fns)
-    csrc = sorted(f for f in files if f.endswith(".c"))
+    csrc = sorted(f for f in files if f.endswith(".c"))  # the double build (and -Dcasadi_real=float)
+    files[f"{name}_f.c"] = _source_f(fns)
+    csrc_f = sorted(f for f in files if f.endswith(".c") and f != f"{name}.c")  # the float build
     files["CMakeLists.txt"] = _cmake(name, csrc)
-    files[f"{name}.mk"] = _makefile(name, csrc)
+    files[f"{name}.mk"] = _makefile(name, csrc, csrc_f)
     return dict(sorted(files.items()))
