@@ -23,6 +23,8 @@ Options
 --runs N         Monte Carlo runs (default 200; 0 skips the stage)
 --seed S         seed of the Monte Carlo draws (default 0)
 --workers W      processes running the harness (default 2)
+--no-tune        skip the baseline tuning (grid + local search per baseline, on the scenario and on each
+                 [scenario.presets] table) and the presets' tables
 --docs DIR       also write DIR/<name>_REPORT.md and DIR/<name>_path.png (the committed example, docs/)
 
 Exit codes: 0 success; 2 bad design.json or option (nothing written); 4 the C does not compile or
@@ -51,10 +53,12 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--runs", type=int, default=200, help="Monte Carlo runs (0 = skip)")
     ap.add_argument("--seed", type=int, default=0, help="Monte Carlo seed")
     ap.add_argument("--workers", type=int, default=2, help="harness processes")
+    ap.add_argument("--no-tune", action="store_true", help="skip the baseline tuning and the presets' tables")
     ap.add_argument("--docs", help="also copy REPORT.md and the path figure to DIR/<name>_REPORT.md, <name>_path.png")
     args = ap.parse_args(argv)
     run_experiment(args.design, out_dir=args.out, gen_dir=args.generated, overrides=parse_overrides(args.set),
-                   runs=args.runs, seed=args.seed, workers=args.workers, set_args=args.set, docs_dir=args.docs)
+                   runs=args.runs, seed=args.seed, workers=args.workers, set_args=args.set, docs_dir=args.docs,
+                   tune=not args.no_tune)
     return 0
 
 

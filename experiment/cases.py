@@ -30,7 +30,7 @@ ROBUST_FACTORS = (0.7, 0.8, 0.9, 1.1, 1.2, 1.3)
 MC_SPREAD = 0.3          # parameter factors uniform in [1 - s, 1 + s]
 MC_AMPLITUDE = 1.0       # N m, sinusoid amplitude uniform in [0, this] per joint
 MC_NOISE = 0.5           # N m, noise amplitude uniform in [0, this] per joint
-BASELINES = ("pd", "computed_torque")
+BASELINES = ("pd", "computed_torque", "pd_tuned", "computed_torque_tuned")
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,7 @@ class Case:
     label: str
     overrides: Mapping[str, Any] = field(default_factory=dict)
     group: str = ""
+    controllers: tuple[str, ...] = ()  # the controllers to run (empty = all)
 
 
 _W: dict = {}  # the worker's context (set by _init)
@@ -69,7 +70,7 @@ def _run_case(case: Case) -> dict:
     try:
         need_csv = bool(_W["performance"]) and not _W.get("default_cz", True)
         res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=_W["gen_dir"], binary=_W["binary"],
-                          csv=need_csv, compile=False)  # compiled once by run_cases, in the parent
+                          csv=need_csv, compile=False, **({"controllers": case.controllers} if case.controllers else {}))  # compiled once by run_cases, in the parent
         w = scn.disturbance()
         out = {"key": case.key, "label": case.label, "group": case.group, "overrides": dict(case.overrides),
                "controllers": {}}
@@ -77,7 +78,7 @@ def _run_case(case: Case) -> dict:
             c = e["controller"]
             rows = int(e["steps"])
             d = {k: e.get(k) for k in ("rmse_q", "rmse_dq", "max_abs_u", "domain_exits", "saturated_steps",
-                                       "diverged", "diverged_at")}
+                                       "diverged", "diverged_at", "rms_torque_rate", "after_settle")}
             if _W["performance"]:
                 w_l2 = math.sqrt(scn.dt * float(np.sum(w[:rows] ** 2)))
                 if e.get("diverged") or e["rmse_q"] is None or any(v is None for v in e["rmse_q"] + e["rmse_dq"]):

@@ -26,7 +26,64 @@ def _row(cells) -> str:
 
 
 def _label(c: str) -> str:
-    return {"ts_pdc": "certified T-S PDC", "pd": "feedforward + PD", "computed_torque": "computed torque"}.get(c, c)
+    return {"ts_pdc": "certified T-S PDC", "pd": "feedforward + PD", "computed_torque": "computed torque",
+            "pd_tuned": "PD, tuned", "computed_torque_tuned": "computed torque, tuned"}.get(c, c)
+
+
+def _gains(tuned: Mapping) -> str:
+    """``PD, tuned: Kp = .., Kd = ..; ...`` from experiment.json's tuning entry."""
+    out = []
+    for c, r in tuned.items():
+        kp, kd = (r["gains"][k] for k in sorted(r["gains"], key=lambda k: not k.endswith("kp")))
+        out.append(f"{_label(c + '_tuned')}: Kp = {', '.join(f'{v:.4g}' for v in kp)}, Kd = "
+                   f"{', '.join(f'{v:.4g}' for v in kd)} ({r['evaluations']} runs)")
+    return "; ".join(out)
+
+
+def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
+    """The loop a robot runs (each [scenario.presets] table): the headline comparison, after settling."""
+    from harness.__main__ import _chain_text
+
+    n = int(design["n"])
+    L: list[str] = []
+    for name, pr in (exp.get("presets") or {}).items():
+        sc, ent, v = pr["scenario"], pr["entries"], pr["verdict"]
+        cs = list(ent)
+        L.append(f"## The loop a robot runs (preset `{name}`): certified design vs tuned baselines")
+        L.append("")
+        L.append(f"The scenario above with `[scenario.presets.{name}]`: measurement {_chain_text(sc['sensing'])}; "
+                 f"initial error {sc['initial_error']}. Every controller gets the same measurement; the RMSEs are "
+                 f"of the true state over t ≥ {sc['settle_time']:g} s.")
+        L.append("")
+        L.append(_row(["", *(_label(c) for c in cs)]))
+        L.append(_row(["---"] * (len(cs) + 1)))
+        late = {c: ent[c].get("after_settle") or {} for c in cs}
+        for key, unit, sym in (("rmse_q", "rad", "q"), ("rmse_dq", "rad/s", "dq")):
+            for j in range(n):
+                L.append(_row([f"RMSE {sym}{j + 1} after settling [{unit}]"]
+                              + ["diverged" if ent[c].get("diverged") or not late[c].get(key) else _e(late[c][key][j])
+                                 for c in cs]))
+        for j in range(n):
+            L.append(_row([f"RMS torque rate u{j + 1} after settling [N m/s]"]
+                          + [_e((late[c].get("rms_torque_rate") or [None] * n)[j]) for c in cs]))
+        L.append(_row(["saturated steps after settling / in all"]
+                      + [f"{late[c].get('saturated_steps', '—')} / {ent[c].get('saturated_steps')}" for c in cs]))
+        L.append("")
+        tuned = (exp.get("tuning") or {}).get(name) or {}
+        if tuned:
+            L.append(f"Tuned on this preset ({next(iter(tuned.values()))['criterion']}): {_gains(tuned)}. "
+                     "The PD column uses the model file's `[scenario.baselines]`.")
+            L.append("")
+        L.append(("**Target met**" if v["target_met"] else "**Target missed**")
+                 + " (no saturation after settling; RMSE q after settling at most both tuned baselines' on every "
+                   "joint; RMS torque rate at most twice the tuned PD's)"
+                 + (f": {v['reason']}." if v.get("reason") else "."))
+        cl = design.get("certified_loop") or {}
+        L.append("")
+        L.append("The certificate does not cover this loop: it is for "
+                 + (cl.get("summary") or "the ideal sampled loop (exact state, no delay)") + ".")
+        L.append("")
+    return L
 
 
 def _header_section(design: Mapping, exp: Mapping) -> list[str]:
@@ -78,8 +135,8 @@ def _tab1_section(design: Mapping, exp: Mapping) -> list[str]:
     if "seed" in t1:
         L.append("† Literature values quoted from the seed paper (its Sec. 5, Tab. 1). The seed cites its robot "
                  "parameters from a reference it does not reproduce and prints neither its disturbance nor its "
-                 "torque limit, so that column is a different plant under unknown conditions; the three columns "
-                 "on the right are the same plant, disturbance, torque limit, sample period and initial state.")
+                 "torque limit, so that column is a different plant under unknown conditions; the other columns "
+                 "are the same plant, disturbance, torque limit, sample period and initial state.")
         L.append("")
     ok = t1["target_met"]
     verdict = ("**Target met**" if ok else "**Target missed**")
@@ -91,6 +148,9 @@ def _tab1_section(design: Mapping, exp: Mapping) -> list[str]:
                      + ", ".join(f"{r:.3g}" for r in t1["vs_better_baseline"]))
     L.append(f"{verdict} (RMSE q of every joint at most the seed's and at most the better baseline's): "
              + "; ".join(parts) + "." + (f" Reason: {t1['reason']}." if t1.get("reason") else ""))
+    tuned = (exp.get("tuning") or {}).get("scenario")
+    if tuned:
+        L.append(f"Tuned on this scenario: {_gains(tuned)}.")
     L.append("Max torque of the certified design: "
              + ", ".join(f"{v:.3f}" for v in t1["controllers"]["ts_pdc"]["max_abs_u"])
              + f" N m (limit {sc['torque_limit']} N m). Cross-check: {t1['matches_report_json']}.")
@@ -199,9 +259,9 @@ def _sampling_caveat(h: Mapping) -> list[str]:
 def _robustness_section(design: Mapping, exp: Mapping) -> list[str]:
     """Robustness: RMSE q per controller with the plant parameters off."""
     n = int(design["n"])
-    cs = list(exp["tab1"]["controllers"])
-    L: list[str] = []
     R = exp["robustness"]
+    cs = [c for c in exp["tab1"]["controllers"] if R["cases"] and c in R["cases"][0]["controllers"]]
+    L: list[str] = []
     L.append("## Robustness: plant parameters off (controller unchanged)")
     L.append("")
     L.append("The scenario as in Tab. 1 with the plant's parameters multiplied by the factor; RMSE q per joint [rad].")
@@ -223,11 +283,11 @@ def _robustness_section(design: Mapping, exp: Mapping) -> list[str]:
 def _monte_carlo_section(design: Mapping, exp: Mapping) -> list[str]:
     """The Monte Carlo summary (nothing when no runs were made)."""
     n = int(design["n"])
-    cs = list(exp["tab1"]["controllers"])
     L: list[str] = []
     M = exp["monte_carlo"]
     if M["runs"]:
         s = M["summary"]
+        cs = [c for c in exp["tab1"]["controllers"] if c in s]
         d = M["draws"]
         L.append(f"## Monte Carlo: {M['runs']} runs, seed {M['seed']}")
         L.append("")
@@ -282,7 +342,7 @@ def _timings_section(design: Mapping, exp: Mapping) -> list[str]:
 
 
 #: The sections of REPORT.md, in order; each renders its lines from (design.json, experiment.json).
-SECTIONS = (_header_section, _tab1_section, _figures_section, _hinf_section, _robustness_section,
+SECTIONS = (_header_section, _presets_section, _tab1_section, _figures_section, _hinf_section, _robustness_section,
             _monte_carlo_section, _design_section, _timings_section)
 
 

@@ -18,15 +18,16 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from codegen.functions import load_design
-from harness import CONTROLLERS, compile_harness, read_trajectory, run_harness, scenario_with
+from harness import CONTROLLERS, compile_harness, preset, read_trajectory, run_harness, scenario_with
 from tsfuzzy.cli import say
 from tsfuzzy.errors import ModelError
 from tsfuzzy.fileio import dumps_json, staged_files
 
 from .analysis import path_analysis, vertex_analysis
-from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, _merged, hinf_cases, mc_params,
-                    monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
+from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, _merged, hinf_cases,
+                    mc_params, monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
 from .report import render_report
+from .tuning import tune
 
 SCHEMA = "tsfuzzy.experiment/1"
 #: The seed paper's Tab. 1 (its own robot, parameters not printed): literature values, quoted.
@@ -71,14 +72,65 @@ def _tab1(entries: Mapping[str, Mapping], n: int) -> dict:
     return out
 
 
+TUNED = ("pd", "computed_torque")
+
+
+def _tuned(design, overrides, gen_dir, binary, workers, label) -> dict:
+    """Both baselines tuned on the scenario ``overrides`` (:func:`experiment.tuning.tune`)."""
+    return {c: tune(design, c, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers, label=label)
+            for c in TUNED}
+
+
+def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers) -> dict:
+    """The certified design, the PD with the model file's gains and both tuned baselines on a preset."""
+    cases = [Case("ts_pdc", "certified T-S PDC", {}, name, ("ts_pdc",)),
+             Case("pd", "PD, the model file's gains", {}, name, ("pd",))]
+    res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers, label=name)
+    entries = {"ts_pdc": res[0]["controllers"]["ts_pdc"], "pd": res[1]["controllers"]["pd"]}
+    for c, r in tuned.items():
+        entries[f"{c}_tuned"] = r.pop("entry")
+    return {"overrides": overrides, "scenario": scenario_with(design, overrides).to_json(), "entries": entries,
+            "verdict": preset_verdict(entries)}
+
+
+def preset_verdict(entries: Mapping[str, Mapping]) -> dict:
+    """The realistic loop's targets: no saturation after settling, RMSE q after settling at most both tuned
+    baselines' on every joint, RMS torque rate after settling at most twice the tuned PD's."""
+    ts = entries["ts_pdc"]
+    late = ts.get("after_settle") or {}
+    reasons = []
+    if ts.get("diverged") or not late.get("rows"):
+        return {"target_met": False, "reason": "the certified design's loop diverged or the run ends before settling"}
+    if late.get("saturated_steps"):
+        reasons.append(f"the torque limit was hit in {late['saturated_steps']} steps after settling")
+    q = np.asarray(late["rmse_q"], float)
+    for c in ("pd_tuned", "computed_torque_tuned"):
+        other = (entries.get(c) or {}).get("after_settle") or {}
+        if other.get("rmse_q") and all(v is not None for v in other["rmse_q"]):
+            oq = np.asarray(other["rmse_q"], float)
+            if np.any(q > oq):
+                reasons.append(f"RMSE q after settling above the {c.replace('_', ' ')} baseline's at joint(s) "
+                               + ", ".join(f"{j + 1} ({q[j]:.3e} > {oq[j]:.3e} rad)" for j in np.nonzero(q > oq)[0]))
+    pd = (entries.get("pd_tuned") or {}).get("after_settle") or {}
+    if pd.get("rms_torque_rate") and late.get("rms_torque_rate") and None not in late["rms_torque_rate"]:
+        r, rp = np.asarray(late["rms_torque_rate"], float), np.asarray(pd["rms_torque_rate"], float)
+        if np.any(r > 2 * rp):
+            reasons.append("RMS torque rate after settling above twice the tuned PD's ("
+                           + ", ".join(f"{a:.3g} vs {b:.3g} N m/s" for a, b in zip(r, rp)) + ")")
+    return {"target_met": not reasons, "reason": "; ".join(reasons)}
+
+
 def _entries(report: Mapping) -> dict:
     return {e["controller"]: e for e in report["controllers"]}
 
 
 def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None, gen_dir: str | Path | None = None,
                    overrides: Mapping | None = None, runs: int = 200, seed: int = 0, workers: int = 2,
-                   set_args: Sequence[str] = (), docs_dir: str | Path | None = None) -> dict:
-    """Every stage of the module docstring; writes REPORT.md, the figures and experiment.json."""
+                   set_args: Sequence[str] = (), docs_dir: str | Path | None = None, tune: bool = True) -> dict:
+    """Every stage of the module docstring; writes REPORT.md, the figures and experiment.json.
+
+    ``tune=False`` skips the baseline tuning (and with it the tuned columns and the presets' tables).
+    """
     from . import figures  # matplotlib: only once the work starts
 
     t_all = time.perf_counter()
@@ -93,6 +145,10 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
     gen_dir = Path(gen_dir or f"generated/{name}")
     overrides = dict(overrides or {})
     scn = scenario_with(design, overrides)  # validates the overrides before anything runs
+    presets = {p: _merged(preset(design, p), overrides) for p in sorted(((design.get("scenario") or {})
+                                                                        .get("presets") or {}))} if tune else {}
+    for p, over in presets.items():
+        scenario_with(design, over)
     if runs < 0:
         raise ModelError(f"must be >= 0, got {runs}", where="command line: --runs")
     if workers < 1:
@@ -114,11 +170,31 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
         trajs = {c: read_trajectory(Path(tmp) / "nominal" / f"trajectory_{c}.csv") for c in CONTROLLERS}
         timings["scenario"] = time.perf_counter() - t0
         entries = _entries(nom.report)
+        tuning: dict[str, Any] = {}
+        if tune:  # 1b. the baselines tuned on this scenario
+            t0 = time.perf_counter()
+            tuning["scenario"] = _tuned(design, overrides, gen_dir, binary, workers, " (scenario)")
+            for c, r in tuning["scenario"].items():
+                entries[f"{c}_tuned"] = r.pop("entry")
+            timings["tuning"] = time.perf_counter() - t0
         tab1 = _tab1(entries, n)
         tab1["matches_report_json"] = _compare_report(design_path.parent / "report.json", nom.report)
         say(f"  scenario         {timings['scenario']:6.2f} s  ts_pdc rmse q = "
             + " ".join(f"{v:.3e}" for v in entries["ts_pdc"]["rmse_q"] or [])
             + f" rad; target {'met' if tab1['target_met'] else 'MISSED'}")
+
+        # 1c. every preset of the model file (the loop a robot runs): the same comparison, tuned again
+        realistic: dict[str, Any] = {}
+        for p, pover in presets.items():
+            t0 = time.perf_counter()
+            tuning[p] = _tuned(design, pover, gen_dir, binary, workers, f" ({p})")
+            realistic[p] = _preset_table(design, p, pover, tuning[p], gen_dir, binary, workers)
+            timings[f"preset {p}"] = time.perf_counter() - t0
+            v = realistic[p]["verdict"]
+            say(f"  preset {p:<9} {timings[f'preset {p}']:6.2f} s  ts_pdc rmse q after settling = "
+                + " ".join(f"{x:.3e}" if x is not None else "null"
+                           for x in realistic[p]["entries"]["ts_pdc"]["after_settle"]["rmse_q"])
+                + f" rad; target {'met' if v['target_met'] else 'MISSED'}")
 
         # 2. H-infinity check
         t0 = time.perf_counter()
@@ -171,6 +247,8 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
                 "design_file": str(design_path), "overrides": overrides, "set": list(set_args),
                 "scenario": nom.report["scenario"], "plant_params": nom.report["plant_params"],
                 "tab1": tab1,
+                "tuning": tuning,
+                "presets": realistic,
                 "hinf": {"zeta": zeta, "alpha": float(design["alpha"]),
                          "performance_output": "p = e = x - x_r (C_z = [I 0])" if va["performance_output_default"]
                          else "p = C_z [e; de/dt] (design.json C_z; de/dt by finite differences)",

@@ -8,8 +8,9 @@
 * ``python -m harness DESIGN.json`` — the command line.
 """
 from .build import compile_harness, generated_sources
-from .run import CONTROLLERS, ENTRY_KEYS, HarnessRun, parse_overrides, read_trajectory, run_harness, scenario_with
+from .run import (CONTROLLERS, ENTRY_KEYS, HarnessRun, parse_overrides, preset, read_trajectory, run_harness,
+                  scenario_with)
 from .scenario import Scenario, parse_scenario, scenario_of
 
 __all__ = ["CONTROLLERS", "ENTRY_KEYS", "HarnessRun", "Scenario", "compile_harness", "generated_sources",
-           "parse_overrides", "parse_scenario", "read_trajectory", "run_harness", "scenario_of", "scenario_with"]
+           "parse_overrides", "parse_scenario", "preset", "read_trajectory", "run_harness", "scenario_of", "scenario_with"]

@@ -21,6 +21,7 @@ Options
 -------
 --out DIR            where report.json and the CSVs go (default: the folder of design.json)
 --generated DIR      the generated C (default: generated/<name>)
+--preset NAME        start from the model file's [scenario.presets.NAME] (e.g. realistic)
 --set KEY=VALUE      override a [scenario] key, VALUE in TOML syntax (repeatable), e.g.
                      --set duration=2 --set 'initial_error=[0.1,0,0,0]' --set mismatch.m2=1.5
                      --set sensing.encoder_counts=131072 --set sensing.delay_steps=1
@@ -41,11 +42,11 @@ from typing import Mapping, Sequence
 
 from codegen.functions import load_design
 from tsfuzzy import cli
-from tsfuzzy.cli import run, say
+from tsfuzzy.cli import merge, run, say
 from tsfuzzy.errors import ModelError
 
 from .build import DEFAULT_CFLAGS
-from .run import CONTROLLERS, parse_overrides, run_harness, scenario_with
+from .run import CONTROLLERS, parse_overrides, preset, run_harness, scenario_with
 
 
 def _fmt_vec(v) -> str:
@@ -95,6 +96,7 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--out", help="output folder (default: the folder of design.json)")
     ap.add_argument("--generated", help="generated C folder (default: generated/<name>)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a [scenario] key")
+    ap.add_argument("--preset", help="start from [scenario.presets.NAME] (then --set)")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--no-csv", action="store_true")
@@ -104,7 +106,8 @@ def main(argv: Sequence[str]) -> int:
     if args.repeats < 1:
         raise ModelError("must be at least 1", where="command line: --repeats")
     design = load_design(args.design)
-    scn = scenario_with(design, parse_overrides(args.set))
+    over = merge(preset(design, args.preset), parse_overrides(args.set)) if args.preset else parse_overrides(args.set)
+    scn = scenario_with(design, over)
     out = Path(args.out) if args.out else Path(args.design).parent
     result = run_harness(design, scn, out_dir=out, gen_dir=args.generated,
                          controllers=[c.strip() for c in args.controllers.split(",") if c.strip()],

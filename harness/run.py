@@ -44,6 +44,25 @@ def parse_overrides(items: Sequence[str]) -> dict:
     return cli.parse_overrides(items, "[scenario]")
 
 
+def preset(design: Mapping, name: str) -> dict:
+    """The overrides of ``[scenario.presets.<name>]`` (a named set of ``[scenario]`` keys), validated.
+
+    Raises :class:`ModelError` (exit 2) naming the preset when it is missing or one of its keys is bad.
+    """
+    presets = (design.get("scenario") or {}).get("presets") or {}
+    file = str(design.get("model_file", "")) or "design.json"
+    if not isinstance(presets, Mapping) or not all(isinstance(v, Mapping) for v in presets.values()):
+        raise ModelError("must be a table of named tables of [scenario] keys", where=f"{file}: [scenario.presets]")
+    if name not in presets:
+        raise ModelError(f"no preset {name!r} (the model file has: {', '.join(presets) or 'none'})",
+                         where=f"{file}: [scenario.presets]")
+    over = json.loads(json.dumps(presets[name]))
+    if "presets" in over:
+        raise ModelError("a preset cannot hold presets", where=f"{file}: [scenario.presets.{name}]")
+    scenario_with(design, over)  # every key checked now, before any work
+    return over
+
+
 def scenario_with(design: Mapping, overrides: Mapping | None) -> Scenario:
     """:func:`scenario_of` with dotted overrides merged into the design's table first."""
     raw = json.loads(json.dumps(design.get("scenario") or {}))

@@ -22,7 +22,7 @@ from tsfuzzy.errors import ModelError
 from modelgen.spec import DEFAULT_DT
 
 #: Sub-tables of ``[scenario]`` read by other modules (skipped here).
-FOREIGN_KEYS = frozenset({"reference", "baselines"})
+FOREIGN_KEYS = frozenset({"reference", "baselines", "presets"})
 KEYS = (
     "duration", "dt", "substeps", "initial_error", "torque_limit",
     "disturbance_amplitude", "disturbance_frequency", "disturbance_phase",
@@ -307,7 +307,7 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
     for key in raw:
         if key not in KEYS and key not in FOREIGN_KEYS:
             known = ", ".join(KEYS)
-            raise ModelError(f"unknown key (known: {known}; sub-tables reference, baselines)",
+            raise ModelError(f"unknown key (known: {known}; sub-tables reference, baselines, presets)",
                              where=_where(file, key))
     get = lambda key, default=None: raw.get(key, DEFAULTS.get(key, default))  # noqa: E731
     w = lambda key: _where(file, key)  # noqa: E731

@@ -354,6 +354,18 @@ def _rounded(vals: dict, opts: DesignOptions) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------
+def certified_loop(opts: DesignOptions) -> dict:
+    """Which loop the certificate covers (design.json ``certified_loop``): the ideal sampled loop."""
+    hinf = " and the l2 gain of every ZOH-sampled frozen vertex loop" if opts.sampled_hinf else ""
+    return {
+        "dt": opts.dt, "hold": "zero-order", "delay_steps": 0, "measured": "the exact state [q; dq]",
+        "velocity": "exact", "encoder_counts": 0, "velocity_filter_hz": 0.0, "effort_weight": 0.0,
+        "summary": (f"the continuous-time T-S loop with exact state (Theorem 1){hinf}, every frozen vertex loop "
+                    f"sampled at dt = {opts.dt:g} s with a zero-order hold inside |z| <= {opts.zoh_rho_max:g}; "
+                    "exact state, no computation delay, no quantization or velocity filter"),
+    }
+
+
 def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict:
     """Solve, certify and check a design for ``model`` (a model.json value). Pure: returns a new dict.
 
@@ -461,6 +473,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         "gain_norm_max": fmax,
         "size": est.as_dict(),
         "design_options": opts.as_dict(),
+        "certified_loop": certified_loop(opts),
     })
     if opts.C_z is not None:
         out["C_z"] = Cz.tolist()

@@ -40,7 +40,7 @@ def result(built, tmp_path_factory):
     _, design_path, gen, _ = built
     out = tmp_path_factory.mktemp("exp_out")
     r = _cli("-m", "experiment", str(design_path), "--out", str(out), "--generated", str(gen),
-             "--set", SET[0], "--runs", "4", "--seed", "7", "--workers", "2", "--docs", str(out / "docs"))
+             "--set", SET[0], "--runs", "4", "--seed", "7", "--workers", "2", "--docs", str(out / "docs"), "--no-tune")
     assert r.returncode == 0, r.stdout + r.stderr
     return out, json.loads((out / "experiment.json").read_text()), r.stdout
 
@@ -68,7 +68,8 @@ def test_scenario_tracking_bound_from_the_certificate(built, result):
 
 
 def test_certified_design_not_worse_than_the_better_baseline(result):
-    """The design's claim under identical conditions (same run, same disturbance and limits)."""
+    """Against the model file's (untuned) baselines, in the ideal loop: same run, disturbance and limits.
+    The tuned baselines are compared in the full experiment (tests below, and REPORT.md)."""
     _, exp, _ = result
     t1 = exp["tab1"]
     q = np.array(t1["controllers"]["ts_pdc"]["rmse_q"])
@@ -236,3 +237,66 @@ def test_bad_options_exit_2_and_write_nothing(built, tmp_path, args):
 def test_missing_design_exits_2(tmp_path):
     r = _cli("-m", "experiment", str(tmp_path / "nope" / "design.json"))
     assert r.returncode == 2 and "error:" in r.stderr
+
+
+# ----------------------------------------------------------------------------------------------
+# tuned baselines and presets
+
+
+def test_tuning_score_excludes_saturated_and_diverged_runs():
+    from experiment.tuning import score
+    ok = {"diverged": False, "after_settle": {"rmse_q": [1e-4, 3e-4], "saturated_steps": 0}}
+    assert score(ok) == 3e-4
+    assert score({**ok, "after_settle": {"rmse_q": [1e-4, 3e-4], "saturated_steps": 2}}) == math.inf
+    assert score({**ok, "diverged": True}) == math.inf
+    assert score({"diverged": False, "after_settle": {"rmse_q": [None, None], "saturated_steps": 0}}) == math.inf
+
+
+def test_tuning_improves_on_its_grid_and_reports_what_it_ran(built, monkeypatch):
+    """A small grid and one step size on a 1 s run: the local search never ends worse than the grid,
+    the result is the best run it made, and re-running the tuned gains gives the same score."""
+    from experiment import tuning
+    design, _, gen, binary = built
+    monkeypatch.setattr(tuning, "GRIDS", {"pd": ((500.0, 2000.0), (10.0, 30.0))})
+    monkeypatch.setattr(tuning, "STEPS", (2.0,))
+    monkeypatch.setattr(tuning, "MAX_BATCHES", 2)
+    base = {"duration": 1.0, "settle_time": 0.5, "initial_error": [0.02, 0.0, 0.0, 0.0],
+            "sensing": {"encoder_counts": 2**16, "velocity": "difference", "velocity_filter_hz": 200.0}}
+    r = tuning.tune(design, "pd", gen_dir=gen, binary=binary, base=base, workers=1)
+    assert math.isfinite(r["score"]) and r["score"] <= r["grid_best"]["score"]
+    assert 4 <= r["evaluations"] <= 4 + 2 * 8
+    again = X.run_cases(design, [X.Case("again", "again", {"baselines": r["gains"]}, "", ("pd",))], gen_dir=gen,
+                        binary=binary, base=base, workers=1)[0]["controllers"]["pd"]
+    assert tuning.score(again) == r["score"]
+
+
+def test_preset_verdict_follows_the_numbers():
+    from experiment.run import preset_verdict
+    def e(q, sat=0, rate=(100.0, 100.0)):
+        return {"diverged": False, "after_settle": {"rows": 10, "rmse_q": list(q), "saturated_steps": sat,
+                                                    "rms_torque_rate": list(rate)}}
+    good = {"ts_pdc": e([1e-5, 2e-5]), "pd_tuned": e([2e-5, 3e-5]), "computed_torque_tuned": e([3e-5, 3e-5])}
+    assert preset_verdict(good)["target_met"]
+    worse = {**good, "ts_pdc": e([1e-5, 4e-5])}
+    v = preset_verdict(worse)
+    assert not v["target_met"] and "joint(s) 2" in v["reason"]
+    assert not preset_verdict({**good, "ts_pdc": e([1e-5, 2e-5], sat=3)})["target_met"]
+    assert not preset_verdict({**good, "ts_pdc": e([1e-5, 2e-5], rate=(100.0, 250.0))})["target_met"]
+
+
+def test_presets_are_checked_before_any_work(built, tmp_path):
+    """A missing preset or a bad key inside one is exit 2 naming it, before the harness runs."""
+    from harness import preset
+    from tsfuzzy.errors import ModelError
+    design = built[0]
+    assert preset(design, "realistic")["sensing"]["delay_steps"] == 1
+    with pytest.raises(ModelError, match=r"\[scenario.presets\].*'nope'"):
+        preset(design, "nope")
+    bad = json.loads(json.dumps(design))
+    bad["scenario"]["presets"]["realistic"]["sensing"]["delay_steps"] = 3
+    with pytest.raises(ModelError, match=r"\[scenario.sensing\].delay_steps"):
+        preset(bad, "realistic")
+    path = tmp_path / "design.json"
+    path.write_text(json.dumps(bad))
+    r = _cli("-m", "experiment", str(path), "--out", str(tmp_path / "out"), "--generated", str(built[2]))
+    assert r.returncode == 2 and "delay_steps" in r.stderr and not (tmp_path / "out").exists()

@@ -4,7 +4,7 @@
 cmake_minimum_required(VERSION 3.10)
 project(two_link C)
 
-option(TWO_LINK_FLOAT "Build with casadi_real = float (the API stays double)" OFF)
+option(TWO_LINK_FLOAT "Float build: single precision only, adds the float API two_link_*_f (the double API stays)" OFF)
 
 add_library(two_link STATIC
   ${CMAKE_CURRENT_LIST_DIR}/two_link.c
@@ -17,7 +17,8 @@ add_library(two_link STATIC
 target_include_directories(two_link PUBLIC ${CMAKE_CURRENT_LIST_DIR})
 set_target_properties(two_link PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
 if(TWO_LINK_FLOAT)
-  target_compile_definitions(two_link PRIVATE casadi_real=float)
+  target_sources(two_link PRIVATE ${CMAKE_CURRENT_LIST_DIR}/two_link_f.c)
+  target_compile_definitions(two_link PUBLIC TWO_LINK_FLOAT)
 endif()
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(two_link PRIVATE -Wall -Wextra)

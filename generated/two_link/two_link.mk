@@ -4,10 +4,23 @@
 #   my_app: my_app.o $(TWO_LINK_OBJS)
 #   	$(CC) -o $@ $^ $(TWO_LINK_LDLIBS)
 #   CFLAGS += $(TWO_LINK_CFLAGS)
-# Float build: add -Dcasadi_real=float to CFLAGS (the API stays double).
+# The objects are built into $(TWO_LINK_BUILD_DIR) (default $(BUILD_DIR), else the current
+# directory), never into this folder, by the rule at the end (for the sources of this folder only)
+# with $(CC) $(CPPFLAGS) $(CFLAGS) $(TWO_LINK_CFLAGS); set TWO_LINK_BUILD_DIR or BUILD_DIR before the include.
+# Float build (single precision only, the float API two_link_*_f of two_link.h, no double anywhere):
+# set TWO_LINK_FLOAT = 1 before the include; TWO_LINK_OBJS are then those of TWO_LINK_SRCS_F (without
+# two_link.c) and TWO_LINK_CFLAGS has -DTWO_LINK_FLOAT. (-Dcasadi_real=float alone: float arithmetic behind
+# the double API.)
 TWO_LINK_DIR := $(dir $(lastword $(MAKEFILE_LIST)))
 TWO_LINK_SRCS := $(TWO_LINK_DIR)two_link.c $(TWO_LINK_DIR)two_link_cg_controller.c $(TWO_LINK_DIR)two_link_cg_ct_controller.c $(TWO_LINK_DIR)two_link_cg_pd_controller.c $(TWO_LINK_DIR)two_link_cg_plant_step.c $(TWO_LINK_DIR)two_link_cg_reference.c
-TWO_LINK_OBJS := $(TWO_LINK_SRCS:.c=.o)
+TWO_LINK_SRCS_F := $(TWO_LINK_DIR)two_link_cg_controller.c $(TWO_LINK_DIR)two_link_cg_ct_controller.c $(TWO_LINK_DIR)two_link_cg_pd_controller.c $(TWO_LINK_DIR)two_link_cg_plant_step.c $(TWO_LINK_DIR)two_link_cg_reference.c $(TWO_LINK_DIR)two_link_f.c
+TWO_LINK_BUILD_DIR ?= $(BUILD_DIR)
+TWO_LINK_OBJDIR := $(if $(strip $(TWO_LINK_BUILD_DIR)),$(patsubst %/,%,$(strip $(TWO_LINK_BUILD_DIR)))/)
+TWO_LINK_OBJS := $(patsubst $(TWO_LINK_DIR)%.c,$(TWO_LINK_OBJDIR)%.o,$(if $(TWO_LINK_FLOAT),$(TWO_LINK_SRCS_F),$(TWO_LINK_SRCS)))
 TWO_LINK_HEADERS := $(TWO_LINK_DIR)two_link.h
-TWO_LINK_CFLAGS := -std=c99 -I$(TWO_LINK_DIR)
+TWO_LINK_CFLAGS := -std=c99 -I$(TWO_LINK_DIR)$(if $(TWO_LINK_FLOAT), -DTWO_LINK_FLOAT)
 TWO_LINK_LDLIBS := -lm
+
+$(TWO_LINK_OBJDIR)%.o: $(TWO_LINK_DIR)%.c $(TWO_LINK_DIR)two_link.h $(TWO_LINK_DIR)two_link_cg_controller.h $(TWO_LINK_DIR)two_link_cg_pd_controller.h $(TWO_LINK_DIR)two_link_cg_ct_controller.h $(TWO_LINK_DIR)two_link_cg_reference.h $(TWO_LINK_DIR)two_link_cg_plant_step.h
+	@mkdir -p $(@D)
+	$(CC) $(CPPFLAGS) $(CFLAGS) $(TWO_LINK_CFLAGS) -c -o $@ $<

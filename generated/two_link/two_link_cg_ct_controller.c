@@ -20,6 +20,21 @@ extern "C" {
 
 #include <math.h>
 
+/* Precision. With -DTWO_LINK_FLOAT this is the float build: casadi_real is float, TWO_LINK_REAL(c)
+ * appends the suffix f to the constant c (a float literal) and TWO_LINK_MATH(fn) to the function
+ * name (sinf, cosf, fabsf, ...): no double operation is left. Without the macro both are the
+ * identity: CasADi's C as generated (casadi_real double, or what -Dcasadi_real sets). */
+#ifdef TWO_LINK_FLOAT
+#ifndef casadi_real
+#define casadi_real float
+#endif
+#define TWO_LINK_REAL(c) c##f
+#define TWO_LINK_MATH(fn) fn##f
+#else
+#define TWO_LINK_REAL(c) c
+#define TWO_LINK_MATH(fn) fn
+#endif
+
 #ifndef casadi_real
 #define casadi_real double
 #endif
@@ -56,7 +71,7 @@ static casadi_real casadi_fabs(casadi_real x) {
 #if __STDC_VERSION__ < 199901L
   return x>0 ? x : -x;
 #else
-  return fabs(x);
+  return TWO_LINK_MATH(fabs)(x);
 #endif
 }
 
@@ -82,10 +97,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17;
-  a00=1.;
+  a00=TWO_LINK_REAL(1.);
   a01=arg[0]? arg[0][0] : 0;
   a02=casadi_fabs(a01);
-  a03=3.4028234663852886e+38;
+  a03=TWO_LINK_REAL(3.4028234663852886e+38);
   a02=(a02<=a03);
   a02=(a00&&a02);
   a04=arg[0]? arg[0][1] : 0;
@@ -132,22 +147,22 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a13=casadi_fabs(a12);
   a13=(a13<=a03);
   a02=(a02&&a13);
-  a13=4.1666666666666663e-01;
-  a14=2.5000000000000000e-01;
-  a15=cos(a04);
+  a13=TWO_LINK_REAL(4.1666666666666663e-01);
+  a14=TWO_LINK_REAL(2.5000000000000000e-01);
+  a15=TWO_LINK_MATH(cos)(a04);
   a16=(a14*a15);
   a13=(a13+a16);
-  a16=60.;
+  a16=TWO_LINK_REAL(60.);
   a09=(a09-a05);
   a09=(a16*a09);
   a11=(a11+a09);
-  a09=900.;
+  a09=TWO_LINK_REAL(900.);
   a07=(a07-a01);
   a07=(a09*a07);
   a11=(a11+a07);
   a13=(a13*a11);
-  a07=8.3333333333333329e-02;
-  a17=1.2500000000000000e-01;
+  a07=TWO_LINK_REAL(8.3333333333333329e-02);
+  a17=TWO_LINK_REAL(1.2500000000000000e-01);
   a15=(a17*a15);
   a15=(a07+a15);
   a10=(a10-a06);
@@ -158,28 +173,28 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a12=(a12+a09);
   a09=(a15*a12);
   a13=(a13+a09);
-  a09=-1.2500000000000000e-01;
+  a09=-TWO_LINK_REAL(1.2500000000000000e-01);
   a08=casadi_sq(a06);
   a09=(a09*a08);
-  a08=sin(a04);
+  a08=TWO_LINK_MATH(sin)(a04);
   a09=(a09*a08);
   a16=(a05*a06);
   a14=(a14*a16);
   a14=(a14*a08);
   a09=(a09-a14);
   a13=(a13+a09);
-  a09=4.9050000000000002e+00;
-  a14=sin(a01);
+  a09=TWO_LINK_REAL(4.9050000000000002e+00);
+  a14=TWO_LINK_MATH(sin)(a01);
   a09=(a09*a14);
-  a16=2.4525000000000001e+00;
+  a16=TWO_LINK_REAL(2.4525000000000001e+00);
   a14=(a16*a14);
   a09=(a09+a14);
   a14=(a01+a04);
-  a14=sin(a14);
+  a14=TWO_LINK_MATH(sin)(a14);
   a16=(a16*a14);
   a09=(a09+a16);
   a13=(a13+a09);
-  a09=1.0000000000000001e-01;
+  a09=TWO_LINK_REAL(1.0000000000000001e-01);
   a14=(a09*a05);
   a13=(a13+a14);
   a14=casadi_fabs(a13);
@@ -202,10 +217,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][0]=a13;
   a15=(a02?a15:0);
   if (res[0]!=0) res[0][1]=a15;
-  a15=0.;
-  a13=-3.1415926535897931e+00;
+  a15=TWO_LINK_REAL(0.);
+  a13=-TWO_LINK_REAL(3.1415926535897931e+00);
   a09=(a13<=a01);
-  a03=3.1415926535897931e+00;
+  a03=TWO_LINK_REAL(3.1415926535897931e+00);
   a01=(a01<=a03);
   a09=(a09&&a01);
   a09=(!a09);
@@ -215,9 +230,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a13=(a13&&a04);
   a13=(!a13);
   a15=(a15||a13);
-  a13=-4.;
+  a13=-TWO_LINK_REAL(4.);
   a04=(a13<=a05);
-  a03=4.;
+  a03=TWO_LINK_REAL(4.);
   a05=(a05<=a03);
   a04=(a04&&a05);
   a04=(!a04);
@@ -230,7 +245,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a15?a00:0);
   a15=(a02?a15:0);
   a02=(!a02);
-  a00=2.;
+  a00=TWO_LINK_REAL(2.);
   a02=(a02?a00:0);
   a15=(a15+a02);
   if (res[1]!=0) res[1][0]=a15;

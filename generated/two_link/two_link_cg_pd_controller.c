@@ -20,6 +20,21 @@ extern "C" {
 
 #include <math.h>
 
+/* Precision. With -DTWO_LINK_FLOAT this is the float build: casadi_real is float, TWO_LINK_REAL(c)
+ * appends the suffix f to the constant c (a float literal) and TWO_LINK_MATH(fn) to the function
+ * name (sinf, cosf, fabsf, ...): no double operation is left. Without the macro both are the
+ * identity: CasADi's C as generated (casadi_real double, or what -Dcasadi_real sets). */
+#ifdef TWO_LINK_FLOAT
+#ifndef casadi_real
+#define casadi_real float
+#endif
+#define TWO_LINK_REAL(c) c##f
+#define TWO_LINK_MATH(fn) fn##f
+#else
+#define TWO_LINK_REAL(c) c
+#define TWO_LINK_MATH(fn) fn
+#endif
+
 #ifndef casadi_real
 #define casadi_real double
 #endif
@@ -56,7 +71,7 @@ static casadi_real casadi_fabs(casadi_real x) {
 #if __STDC_VERSION__ < 199901L
   return x>0 ? x : -x;
 #else
-  return fabs(x);
+  return TWO_LINK_MATH(fabs)(x);
 #endif
 }
 
@@ -83,10 +98,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30;
-  a00=1.;
+  a00=TWO_LINK_REAL(1.);
   a01=arg[0]? arg[0][0] : 0;
   a02=casadi_fabs(a01);
-  a03=3.4028234663852886e+38;
+  a03=TWO_LINK_REAL(3.4028234663852886e+38);
   a02=(a02<=a03);
   a02=(a00&&a02);
   a04=arg[0]? arg[0][1] : 0;
@@ -133,18 +148,18 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a13=casadi_fabs(a12);
   a13=(a13<=a03);
   a02=(a02&&a13);
-  a13=1.6666666666666663e-01;
-  a14=1.9999999999999996e+00;
-  a15=2.5000000000000000e-01;
-  a16=cos(a04);
+  a13=TWO_LINK_REAL(1.6666666666666663e-01);
+  a14=TWO_LINK_REAL(1.9999999999999996e+00);
+  a15=TWO_LINK_REAL(2.5000000000000000e-01);
+  a16=TWO_LINK_MATH(cos)(a04);
   a16=(a15*a16);
-  a17=-2.5000000000000006e-01;
+  a17=-TWO_LINK_REAL(2.5000000000000006e-01);
   a16=(a16-a17);
   a14=(a14*a16);
-  a16=0.;
+  a16=TWO_LINK_REAL(0.);
   a17=(a14<a16);
   a17=(!a17);
-  a18=5.0000000000000011e-01;
+  a18=TWO_LINK_REAL(5.0000000000000011e-01);
   a19=(a00<a14);
   a20=(a19?a00:0);
   a19=(!a19);
@@ -154,22 +169,22 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=(a17?a18:0);
   a13=(a13+a18);
   a13=(a13*a11);
-  a18=-4.1666666666666699e-02;
-  a19=2.5000000000000006e-01;
+  a18=-TWO_LINK_REAL(4.1666666666666699e-02);
+  a19=TWO_LINK_REAL(2.5000000000000006e-01);
   a14=(a19*a20);
   a14=(a17?a14:0);
   a14=(a18+a14);
   a14=(a14*a12);
   a13=(a13+a14);
-  a14=-9.8100000000000041e+00;
-  a21=9.6685939809071447e-02;
-  a22=-7.3574999999999999e+00;
+  a14=-TWO_LINK_REAL(9.8100000000000041e+00);
+  a21=TWO_LINK_REAL(9.6685939809071447e-02);
+  a22=-TWO_LINK_REAL(7.3574999999999999e+00);
   a23=casadi_fabs(a01);
-  a24=1.0000000000000000e-03;
+  a24=TWO_LINK_REAL(1.0000000000000000e-03);
   a23=(a23<a24);
   a25=casadi_sq(a01);
-  a26=-1.6666666666666666e-01;
-  a27=8.3333333333333332e-03;
+  a26=-TWO_LINK_REAL(1.6666666666666666e-01);
+  a27=TWO_LINK_REAL(8.3333333333333332e-03);
   a28=(a27*a25);
   a28=(a26+a28);
   a25=(a25*a28);
@@ -180,12 +195,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a23=(!a23);
   a23=(a23?a01:0);
   a29=(a29+a23);
-  a23=sin(a29);
+  a23=TWO_LINK_MATH(sin)(a29);
   a23=(a23/a29);
   a28=(a28?a23:0);
   a25=(a25+a28);
   a22=(a22*a25);
-  a25=-2.4525000000000001e+00;
+  a25=-TWO_LINK_REAL(2.4525000000000001e+00);
   a28=(a01+a04);
   a23=casadi_fabs(a28);
   a23=(a23<a24);
@@ -200,7 +215,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a23=(!a23);
   a23=(a23?a28:0);
   a27=(a27+a23);
-  a23=sin(a27);
+  a23=TWO_LINK_MATH(sin)(a27);
   a23=(a23/a27);
   a26=(a26?a23:0);
   a24=(a24+a26);
@@ -210,7 +225,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a21=(a21*a22);
   a22=(a21<a16);
   a22=(!a22);
-  a24=1.0342765473188027e+01;
+  a24=TWO_LINK_REAL(1.0342765473188027e+01);
   a26=(a00<a21);
   a23=(a26?a00:0);
   a26=(!a26);
@@ -220,13 +235,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a22=(a22?a24:0);
   a14=(a14+a22);
   a14=(a14*a07);
-  a22=-2.4525000000000010e+00;
-  a24=3.3497858364069716e-01;
+  a22=-TWO_LINK_REAL(2.4525000000000010e+00);
+  a24=TWO_LINK_REAL(3.3497858364069716e-01);
   a25=(a25-a22);
   a24=(a24*a25);
   a25=(a24<a16);
   a25=(!a25);
-  a23=2.9852654731880244e+00;
+  a23=TWO_LINK_REAL(2.9852654731880244e+00);
   a26=(a00<a24);
   a21=(a26?a00:0);
   a26=(!a26);
@@ -237,17 +252,17 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a26=(a22+a26);
   a26=(a26*a08);
   a14=(a14+a26);
-  a26=-1.1000000000000005e+00;
-  a24=4.9999999999999978e-01;
+  a26=-TWO_LINK_REAL(1.1000000000000005e+00);
+  a24=TWO_LINK_REAL(4.9999999999999978e-01);
   a15=(a15*a06);
-  a27=sin(a04);
+  a27=TWO_LINK_MATH(sin)(a04);
   a15=(a15*a27);
-  a28=-1.0000000000000004e+00;
+  a28=-TWO_LINK_REAL(1.0000000000000004e+00);
   a15=(a15-a28);
   a24=(a24*a15);
   a15=(a24<a16);
   a15=(!a15);
-  a28=2.0000000000000009e+00;
+  a28=TWO_LINK_REAL(2.0000000000000009e+00);
   a29=(a00<a24);
   a30=(a29?a00:0);
   a29=(!a29);
@@ -258,18 +273,18 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a26=(a26+a28);
   a26=(a26*a09);
   a14=(a14+a26);
-  a26=-5.0000000000000022e-01;
-  a28=1.0000000000000004e+00;
+  a26=-TWO_LINK_REAL(5.0000000000000022e-01);
+  a28=TWO_LINK_REAL(1.0000000000000004e+00);
   a30=(a28*a30);
   a15=(a15?a30:0);
   a15=(a26+a15);
   a15=(a15*a10);
   a14=(a14+a15);
   a13=(a13-a14);
-  a14=1000.;
+  a14=TWO_LINK_REAL(1000.);
   a15=(a01-a07);
   a15=(a14*a15);
-  a30=30.;
+  a30=TWO_LINK_REAL(30.);
   a29=(a05-a09);
   a29=(a30*a29);
   a15=(a15+a29);
@@ -281,7 +296,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a17=(a17?a19:0);
   a18=(a18+a17);
   a18=(a18*a11);
-  a11=8.3333333333333329e-02;
+  a11=TWO_LINK_REAL(8.3333333333333329e-02);
   a11=(a11*a12);
   a18=(a18+a11);
   a11=(a23*a21);
@@ -293,8 +308,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a22=(a22+a25);
   a22=(a22*a08);
   a11=(a11+a22);
-  a22=9.9999999999999956e-01;
-  a25=-1.2500000000000000e-01;
+  a22=TWO_LINK_REAL(9.9999999999999956e-01);
+  a25=-TWO_LINK_REAL(1.2500000000000000e-01);
   a25=(a25*a05);
   a25=(a25*a27);
   a25=(a25-a26);
@@ -311,7 +326,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a26=(a26+a25);
   a26=(a26*a09);
   a11=(a11+a26);
-  a26=-1.0000000000000001e-01;
+  a26=-TWO_LINK_REAL(1.0000000000000001e-01);
   a26=(a26*a10);
   a11=(a11+a26);
   a18=(a18-a11);
@@ -328,9 +343,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][0]=a13;
   a18=(a02?a18:0);
   if (res[0]!=0) res[0][1]=a18;
-  a18=-3.1415926535897931e+00;
+  a18=-TWO_LINK_REAL(3.1415926535897931e+00);
   a13=(a18<=a01);
-  a14=3.1415926535897931e+00;
+  a14=TWO_LINK_REAL(3.1415926535897931e+00);
   a01=(a01<=a14);
   a13=(a13&&a01);
   a13=(!a13);
@@ -340,9 +355,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=(a18&&a04);
   a18=(!a18);
   a16=(a16||a18);
-  a18=-4.;
+  a18=-TWO_LINK_REAL(4.);
   a04=(a18<=a05);
-  a14=4.;
+  a14=TWO_LINK_REAL(4.);
   a05=(a05<=a14);
   a04=(a04&&a05);
   a04=(!a04);
@@ -355,7 +370,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a16=(a16?a00:0);
   a16=(a02?a16:0);
   a02=(!a02);
-  a00=2.;
+  a00=TWO_LINK_REAL(2.);
   a02=(a02?a00:0);
   a16=(a16+a02);
   if (res[1]!=0) res[1][0]=a16;

@@ -20,6 +20,21 @@ extern "C" {
 
 #include <math.h>
 
+/* Precision. With -DTWO_LINK_FLOAT this is the float build: casadi_real is float, TWO_LINK_REAL(c)
+ * appends the suffix f to the constant c (a float literal) and TWO_LINK_MATH(fn) to the function
+ * name (sinf, cosf, fabsf, ...): no double operation is left. Without the macro both are the
+ * identity: CasADi's C as generated (casadi_real double, or what -Dcasadi_real sets). */
+#ifdef TWO_LINK_FLOAT
+#ifndef casadi_real
+#define casadi_real float
+#endif
+#define TWO_LINK_REAL(c) c##f
+#define TWO_LINK_MATH(fn) fn##f
+#else
+#define TWO_LINK_REAL(c) c
+#define TWO_LINK_MATH(fn) fn
+#endif
+
 #ifndef casadi_real
 #define casadi_real double
 #endif
@@ -78,10 +93,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a36, a37, a38, a39, a40, a41;
   a00=arg[0]? arg[0][0] : 0;
   a01=arg[4]? arg[4][0] : 0;
-  a02=6.;
+  a02=TWO_LINK_REAL(6.);
   a02=(a01/a02);
   a03=arg[0]? arg[0][2] : 0;
-  a04=2.;
+  a04=TWO_LINK_REAL(2.);
   a05=(a01/a04);
   a06=arg[3]? arg[3][8] : 0;
   a07=arg[3]? arg[3][5] : 0;
@@ -101,11 +116,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a07*a15);
   a11=(a11+a15);
   a11=(a11+a09);
-  a15=(2.*a14);
+  a15=(TWO_LINK_REAL(2.)*a14);
   a15=(a15*a07);
   a15=(a15*a08);
   a16=arg[0]? arg[0][1] : 0;
-  a17=cos(a16);
+  a17=TWO_LINK_MATH(cos)(a16);
   a18=(a15*a17);
   a18=(a11+a18);
   a19=(a18*a10);
@@ -120,14 +135,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a21=arg[1]? arg[1][0] : 0;
   a22=arg[2]? arg[2][0] : 0;
   a21=(a21+a22);
-  a22=-2.;
+  a22=-TWO_LINK_REAL(2.);
   a22=(a22*a14);
   a23=(a22*a03);
   a24=arg[0]? arg[0][3] : 0;
   a23=(a23*a24);
   a23=(a23*a07);
   a23=(a23*a08);
-  a25=sin(a16);
+  a25=TWO_LINK_MATH(sin)(a16);
   a23=(a23*a25);
   a26=(a14*a07);
   a26=(a26*a08);
@@ -139,7 +154,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a27=arg[3]? arg[3][10] : 0;
   a28=(a14*a27);
   a28=(a28*a07);
-  a29=sin(a00);
+  a29=TWO_LINK_MATH(sin)(a00);
   a30=(a28*a29);
   a12=(a27*a12);
   a12=(a12*a13);
@@ -148,7 +163,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a27=(a27*a07);
   a27=(a27*a08);
   a29=(a00+a16);
-  a29=sin(a29);
+  a29=TWO_LINK_MATH(sin)(a29);
   a29=(a27*a29);
   a30=(a30+a29);
   a23=(a23-a30);
@@ -174,12 +189,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a20=(a20-a13);
   a13=(a05*a20);
   a13=(a03+a13);
-  a25=(2.*a13);
+  a25=(TWO_LINK_REAL(2.)*a13);
   a25=(a03+a25);
   a04=(a01/a04);
   a33=(a05*a24);
   a33=(a16+a33);
-  a34=cos(a33);
+  a34=TWO_LINK_MATH(cos)(a33);
   a35=(a15*a34);
   a35=(a11+a35);
   a36=(a35*a10);
@@ -199,7 +214,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a38=(a38*a17);
   a38=(a38*a07);
   a38=(a38*a08);
-  a23=sin(a33);
+  a23=TWO_LINK_MATH(sin)(a33);
   a38=(a38*a23);
   a19=casadi_sq(a17);
   a19=(a26*a19);
@@ -208,12 +223,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a38=(a21-a38);
   a05=(a05*a03);
   a05=(a00+a05);
-  a19=sin(a05);
+  a19=TWO_LINK_MATH(sin)(a05);
   a32=(a28*a19);
   a19=(a12*a19);
   a32=(a32+a19);
   a05=(a05+a33);
-  a05=sin(a05);
+  a05=TWO_LINK_MATH(sin)(a05);
   a05=(a27*a05);
   a32=(a32+a05);
   a38=(a38-a32);
@@ -232,11 +247,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a37=(a37-a32);
   a32=(a04*a37);
   a32=(a03+a32);
-  a05=(2.*a32);
+  a05=(TWO_LINK_REAL(2.)*a32);
   a25=(a25+a05);
   a05=(a04*a17);
   a05=(a16+a05);
-  a23=cos(a05);
+  a23=TWO_LINK_MATH(cos)(a05);
   a19=(a15*a23);
   a19=(a11+a19);
   a39=(a19*a10);
@@ -256,7 +271,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a41=(a41*a34);
   a41=(a41*a07);
   a41=(a41*a08);
-  a38=sin(a05);
+  a38=TWO_LINK_MATH(sin)(a05);
   a41=(a41*a38);
   a36=casadi_sq(a34);
   a36=(a26*a36);
@@ -265,12 +280,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a41=(a21-a41);
   a04=(a04*a13);
   a04=(a00+a04);
-  a13=sin(a04);
+  a13=TWO_LINK_MATH(sin)(a04);
   a36=(a28*a13);
   a13=(a12*a13);
   a36=(a36+a13);
   a04=(a04+a05);
-  a04=sin(a04);
+  a04=TWO_LINK_MATH(sin)(a04);
   a04=(a27*a04);
   a36=(a36+a04);
   a41=(a41-a36);
@@ -293,9 +308,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a25=(a02*a25);
   a25=(a00+a25);
   if (res[0]!=0) res[0][0]=a25;
-  a17=(2.*a17);
+  a17=(TWO_LINK_REAL(2.)*a17);
   a17=(a24+a17);
-  a25=(2.*a34);
+  a25=(TWO_LINK_REAL(2.)*a34);
   a17=(a17+a25);
   a19=(a19/a39);
   a19=(a19*a05);
@@ -308,13 +323,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a17=(a02*a17);
   a17=(a16+a17);
   if (res[0]!=0) res[0][1]=a17;
-  a37=(2.*a37);
+  a37=(TWO_LINK_REAL(2.)*a37);
   a20=(a20+a37);
-  a40=(2.*a40);
+  a40=(TWO_LINK_REAL(2.)*a40);
   a20=(a20+a40);
   a34=(a01*a34);
   a16=(a16+a34);
-  a34=cos(a16);
+  a34=TWO_LINK_MATH(cos)(a16);
   a15=(a15*a34);
   a11=(a11+a15);
   a15=(a11*a10);
@@ -327,7 +342,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a22=(a22*a23);
   a22=(a22*a07);
   a22=(a22*a08);
-  a08=sin(a16);
+  a08=TWO_LINK_MATH(sin)(a16);
   a22=(a22*a08);
   a07=casadi_sq(a23);
   a26=(a26*a07);
@@ -336,12 +351,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a21=(a21-a22);
   a01=(a01*a32);
   a00=(a00+a01);
-  a01=sin(a00);
+  a01=TWO_LINK_MATH(sin)(a00);
   a28=(a28*a01);
   a12=(a12*a01);
   a28=(a28+a12);
   a00=(a00+a16);
-  a00=sin(a00);
+  a00=TWO_LINK_MATH(sin)(a00);
   a27=(a27*a00);
   a28=(a28+a27);
   a21=(a21-a28);
@@ -362,9 +377,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a20=(a02*a20);
   a03=(a03+a20);
   if (res[0]!=0) res[0][2]=a03;
-  a35=(2.*a35);
+  a35=(TWO_LINK_REAL(2.)*a35);
   a18=(a18+a35);
-  a19=(2.*a19);
+  a19=(TWO_LINK_REAL(2.)*a19);
   a18=(a18+a19);
   a11=(a11/a15);
   a11=(a11*a31);

@@ -9,6 +9,10 @@
 extern "C" {
 #endif
 
+#if defined(TWO_LINK_FLOAT) && !defined(casadi_real)
+#define casadi_real float /* the float build (TWO_LINK_FLOAT) */
+#endif
+
 #ifndef casadi_real
 #define casadi_real double
 #endif

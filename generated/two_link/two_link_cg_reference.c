@@ -20,6 +20,21 @@ extern "C" {
 
 #include <math.h>
 
+/* Precision. With -DTWO_LINK_FLOAT this is the float build: casadi_real is float, TWO_LINK_REAL(c)
+ * appends the suffix f to the constant c (a float literal) and TWO_LINK_MATH(fn) to the function
+ * name (sinf, cosf, fabsf, ...): no double operation is left. Without the macro both are the
+ * identity: CasADi's C as generated (casadi_real double, or what -Dcasadi_real sets). */
+#ifdef TWO_LINK_FLOAT
+#ifndef casadi_real
+#define casadi_real float
+#endif
+#define TWO_LINK_REAL(c) c##f
+#define TWO_LINK_MATH(fn) fn##f
+#else
+#define TWO_LINK_REAL(c) c
+#define TWO_LINK_MATH(fn) fn
+#endif
+
 #ifndef casadi_real
 #define casadi_real double
 #endif
@@ -56,7 +71,7 @@ static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
 #if __STDC_VERSION__ < 199901L
   return x>y ? x : y;
 #else
-  return fmax(x, y);
+  return TWO_LINK_MATH(fmax)(x, y);
 #endif
 }
 
@@ -65,7 +80,7 @@ static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
 #if __STDC_VERSION__ < 199901L
   return x<y ? x : y;
 #else
-  return fmin(x, y);
+  return TWO_LINK_MATH(fmin)(x, y);
 #endif
 }
 
@@ -95,21 +110,21 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a48, a49, a50, a51, a52, a53, a54, a55, a56, a57, a58, a59;
   casadi_real a60, a61, a62, a63, a64, a65, a66, a67, a68, a69, a70, a71;
   casadi_real a72, a73, a74, a75, a76, a77, a78, a79, a80, a81, a82, a83;
-  a00=-2.5000000000000000e-01;
-  a01=5.0000000000000000e-01;
+  a00=-TWO_LINK_REAL(2.5000000000000000e-01);
+  a01=TWO_LINK_REAL(5.0000000000000000e-01);
   a02=arg[0]? arg[0][0] : 0;
-  a03=1.;
+  a03=TWO_LINK_REAL(1.);
   a04=(a02-a03);
-  a05=5.;
+  a05=TWO_LINK_REAL(5.);
   a04=(a04/a05);
-  a05=0.;
+  a05=TWO_LINK_REAL(0.);
   a06=casadi_fmax(a04,a05);
   a07=casadi_fmin(a06,a03);
   a08=casadi_sq(a07);
   a09=(a07*a08);
-  a10=10.;
-  a11=-15.;
-  a12=6.;
+  a10=TWO_LINK_REAL(10.);
+  a11=-TWO_LINK_REAL(15.);
+  a12=TWO_LINK_REAL(6.);
   a13=(a12*a07);
   a13=(a11+a13);
   a14=(a07*a13);
@@ -117,9 +132,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a09*a14);
   a15=(a01*a15);
   a00=(a00+a15);
-  a15=1.4999999999999999e-01;
-  a16=6.2831853071795862e+00;
-  a17=9.;
+  a15=TWO_LINK_REAL(1.4999999999999999e-01);
+  a16=TWO_LINK_REAL(6.2831853071795862e+00);
+  a17=TWO_LINK_REAL(9.);
   a17=(a02-a17);
   a17=(a17/a10);
   a18=casadi_fmax(a17,a05);
@@ -132,14 +147,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a23=(a10+a23);
   a24=(a21*a23);
   a24=(a16*a24);
-  a25=cos(a24);
+  a25=TWO_LINK_MATH(cos)(a24);
   a25=(a25-a03);
   a25=(a15*a25);
   a00=(a00+a25);
-  a25=-5.9999999999999998e-01;
-  a26=2.5000000000000000e-01;
+  a25=-TWO_LINK_REAL(5.9999999999999998e-01);
+  a26=TWO_LINK_REAL(2.5000000000000000e-01);
   a02=(a02-a12);
-  a27=3.;
+  a27=TWO_LINK_REAL(3.);
   a02=(a02/a27);
   a27=casadi_fmax(a02,a05);
   a28=casadi_fmin(a27,a03);
@@ -152,29 +167,29 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a31=(a30*a10);
   a31=(a26*a31);
   a25=(a25+a31);
-  a31=sin(a24);
+  a31=TWO_LINK_MATH(sin)(a24);
   a31=(a15*a31);
   a25=(a25+a31);
   a31=(-a25);
-  a31=atan2(a00,a31);
+  a31=TWO_LINK_MATH(atan2)(a00,a31);
   a32=casadi_sq(a00);
   a33=casadi_sq(a25);
   a32=(a32+a33);
   a32=(a32-a26);
   a32=(a32-a26);
-  a33=(2.*a32);
+  a33=(TWO_LINK_REAL(2.)*a32);
   a34=casadi_sq(a33);
   a34=(a03-a34);
   a35=casadi_fmax(a34,a05);
-  a36=sqrt(a35);
+  a36=TWO_LINK_MATH(sqrt)(a35);
   a37=(a01*a36);
   a38=(-a37);
   a39=(a01+a32);
-  a38=atan2(a38,a39);
+  a38=TWO_LINK_MATH(atan2)(a38,a39);
   a31=(a31-a38);
   if (res[0]!=0) res[0][0]=a31;
   a31=(-a36);
-  a31=atan2(a31,a33);
+  a31=TWO_LINK_MATH(atan2)(a31,a33);
   if (res[0]!=0) res[0][1]=a31;
   a31=casadi_sq(a00);
   a38=casadi_sq(a25);
@@ -184,7 +199,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a41=(a03<=a27);
   a41=(a40+a41);
   a40=(a40/a41);
-  a41=3.3333333333333331e-01;
+  a41=TWO_LINK_REAL(3.3333333333333331e-01);
   a42=(a05<=a02);
   a43=(a02<=a05);
   a43=(a42+a43);
@@ -192,7 +207,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a42=(a41*a42);
   a40=(a40*a42);
   a42=(a29*a40);
-  a43=(2.*a28);
+  a43=(TWO_LINK_REAL(2.)*a28);
   a43=(a43*a40);
   a44=(a28*a43);
   a42=(a42+a44);
@@ -204,12 +219,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a47=(a30*a45);
   a44=(a44+a47);
   a44=(a26*a44);
-  a47=cos(a24);
+  a47=TWO_LINK_MATH(cos)(a24);
   a48=(a18<=a03);
   a49=(a03<=a18);
   a49=(a48+a49);
   a48=(a48/a49);
-  a49=1.0000000000000001e-01;
+  a49=TWO_LINK_REAL(1.0000000000000001e-01);
   a50=(a05<=a17);
   a51=(a17<=a05);
   a51=(a50+a51);
@@ -217,7 +232,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a50=(a49*a50);
   a48=(a48*a50);
   a50=(a20*a48);
-  a51=(2.*a19);
+  a51=(TWO_LINK_REAL(2.)*a19);
   a51=(a51*a48);
   a52=(a19*a51);
   a50=(a50+a52);
@@ -238,7 +253,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a58=(a03<=a06);
   a58=(a57+a58);
   a57=(a57/a58);
-  a58=2.0000000000000001e-01;
+  a58=TWO_LINK_REAL(2.0000000000000001e-01);
   a59=(a05<=a04);
   a60=(a04<=a05);
   a60=(a59+a60);
@@ -246,7 +261,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a59=(a58*a59);
   a57=(a57*a59);
   a59=(a08*a57);
-  a60=(2.*a07);
+  a60=(TWO_LINK_REAL(2.)*a07);
   a60=(a60*a57);
   a61=(a07*a60);
   a59=(a59+a61);
@@ -258,7 +273,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a64=(a09*a62);
   a61=(a61+a64);
   a61=(a01*a61);
-  a64=sin(a24);
+  a64=TWO_LINK_MATH(sin)(a24);
   a65=(a64*a52);
   a65=(a15*a65);
   a61=(a61-a65);
@@ -272,17 +287,17 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a68=(a34<=a05);
   a68=(a67+a68);
   a67=(a67/a68);
-  a68=4.;
+  a68=TWO_LINK_REAL(4.);
   a69=(a68*a32);
-  a70=(2.*a00);
+  a70=(TWO_LINK_REAL(2.)*a00);
   a71=(a70*a61);
-  a72=(2.*a25);
+  a72=(TWO_LINK_REAL(2.)*a25);
   a73=(a72*a44);
   a71=(a71+a73);
-  a73=(2.*a71);
+  a73=(TWO_LINK_REAL(2.)*a71);
   a74=(a69*a73);
   a74=(a67*a74);
-  a75=(2.*a36);
+  a75=(TWO_LINK_REAL(2.)*a36);
   a74=(a74/a75);
   a76=(a01*a74);
   a77=(a66*a76);
@@ -312,7 +327,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a58=(a58*a06);
   a77=(a77*a58);
   a08=(a08*a77);
-  a58=(2.*a07);
+  a58=(TWO_LINK_REAL(2.)*a07);
   a58=(a58*a77);
   a06=(a07*a58);
   a08=(a08+a06);
@@ -324,7 +339,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a55=(a09*a13);
   a06=(a06+a55);
   a06=(a01*a06);
-  a55=sin(a24);
+  a55=TWO_LINK_MATH(sin)(a24);
   a79=(a18<=a03);
   a18=(a03<=a18);
   a18=(a79+a18);
@@ -336,7 +351,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a49=(a49*a18);
   a79=(a79*a49);
   a20=(a20*a79);
-  a49=(2.*a19);
+  a49=(TWO_LINK_REAL(2.)*a19);
   a49=(a49*a79);
   a18=(a19*a49);
   a20=(a20+a18);
@@ -353,9 +368,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a06=(a06-a55);
   a55=(a06/a31);
   a80=(a38/a31);
-  a81=(2.*a00);
+  a81=(TWO_LINK_REAL(2.)*a00);
   a81=(a81*a06);
-  a82=(2.*a25);
+  a82=(TWO_LINK_REAL(2.)*a25);
   a83=(a27<=a03);
   a03=(a03<=a27);
   a03=(a83+a03);
@@ -367,7 +382,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a41=(a41*a03);
   a83=(a83*a41);
   a29=(a29*a83);
-  a41=(2.*a28);
+  a41=(TWO_LINK_REAL(2.)*a28);
   a41=(a41*a83);
   a03=(a28*a41);
   a29=(a29+a03);
@@ -379,7 +394,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a02=(a30*a11);
   a03=(a03+a02);
   a03=(a26*a03);
-  a02=cos(a24);
+  a02=TWO_LINK_MATH(cos)(a24);
   a02=(a02*a18);
   a02=(a15*a02);
   a03=(a03+a02);
@@ -391,7 +406,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a42=(a42*a11);
   a41=(a40*a41);
   a43=(a43*a83);
-  a11=(2.*a83);
+  a11=(TWO_LINK_REAL(2.)*a83);
   a11=(a40*a11);
   a28=(a28*a11);
   a43=(a43+a28);
@@ -409,7 +424,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a50=(a50*a22);
   a49=(a48*a49);
   a51=(a51*a79);
-  a22=(2.*a79);
+  a22=(TWO_LINK_REAL(2.)*a79);
   a22=(a48*a22);
   a19=(a19*a22);
   a51=(a51+a19);
@@ -425,7 +440,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a50=(a50+a53);
   a16=(a16*a50);
   a47=(a47*a16);
-  a50=sin(a24);
+  a50=TWO_LINK_MATH(sin)(a24);
   a50=(a50*a18);
   a50=(a52*a50);
   a47=(a47-a50);
@@ -441,7 +456,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a59=(a59*a13);
   a58=(a57*a58);
   a60=(a60*a77);
-  a13=(2.*a77);
+  a13=(TWO_LINK_REAL(2.)*a77);
   a13=(a57*a13);
   a07=(a07*a13);
   a60=(a60+a07);
@@ -456,7 +471,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a62=(a62+a09);
   a59=(a59+a62);
   a59=(a01*a59);
-  a24=cos(a24);
+  a24=TWO_LINK_MATH(cos)(a24);
   a24=(a24*a18);
   a52=(a52*a24);
   a64=(a64*a16);
@@ -466,24 +481,24 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a56=(a56*a59);
   a38=(a38+a56);
   a55=(a55-a38);
-  a00=(2.*a00);
+  a00=(TWO_LINK_REAL(2.)*a00);
   a00=(a00*a06);
-  a25=(2.*a25);
+  a25=(TWO_LINK_REAL(2.)*a25);
   a25=(a25*a03);
   a00=(a00+a25);
   a25=(a00/a65);
   a38=(a66/a65);
-  a39=(2.*a39);
+  a39=(TWO_LINK_REAL(2.)*a39);
   a39=(a39*a00);
   a56=(a05<=a34);
   a34=(a34<=a05);
   a34=(a56+a34);
   a56=(a56/a34);
   a34=(a68*a32);
-  a05=(2.*a00);
+  a05=(TWO_LINK_REAL(2.)*a00);
   a34=(a34*a05);
   a56=(a56*a34);
-  a34=(2.*a36);
+  a34=(TWO_LINK_REAL(2.)*a36);
   a34=(a56/a34);
   a15=(a01*a34);
   a36=(a36*a15);
@@ -493,23 +508,23 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a76=(a76*a25);
   a00=(a68*a00);
   a00=(a73*a00);
-  a06=(2.*a06);
+  a06=(TWO_LINK_REAL(2.)*a06);
   a61=(a61*a06);
   a70=(a70*a59);
   a61=(a61+a70);
-  a03=(2.*a03);
+  a03=(TWO_LINK_REAL(2.)*a03);
   a44=(a44*a03);
   a72=(a72*a26);
   a44=(a44+a72);
   a61=(a61+a44);
-  a44=(2.*a61);
+  a44=(TWO_LINK_REAL(2.)*a61);
   a69=(a69*a44);
   a00=(a00+a69);
   a67=(a67*a00);
   a67=(a67/a75);
   a75=(a74/a75);
   a00=(-a34);
-  a00=(2.*a00);
+  a00=(TWO_LINK_REAL(2.)*a00);
   a75=(a75*a00);
   a67=(a67-a75);
   a01=(a01*a67);
