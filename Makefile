@@ -35,11 +35,12 @@ MODELGEN_SRC := $(wildcard modelgen/*.py) $(COMMON_SRC)
 LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
 CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) $(COMMON_SRC)
 HARNESS_SRC  := harness/harness.c $(wildcard harness/*.py) codegen/functions.py $(COMMON_SRC)
-EXPERIMENT_SRC := $(wildcard experiment/*.py) codegen/reference_np.py $(COMMON_SRC)
+EXPERIMENT_SRC := $(wildcard experiment/*.py) codegen/reference_np.py lmi/implemented.py lmi/sampled.py $(COMMON_SRC)
 GEN          := generated/$(NAME)
 
 # Stage 1, modelgen: model file -> certified T-S descriptor model.
 $(BUILD)/model.json: $(MODEL) $(MODELGEN_SRC) .venv/.installed
+	@$(PY) -m tsfuzzy validate $(MODEL)
 	@$(PY) -m modelgen build $(MODEL) --out $(BUILD)
 
 # Stage 2, lmi: T-S model + [design] -> certified gains (design.json).

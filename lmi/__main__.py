@@ -4,8 +4,9 @@ Reads ``model.json`` (from ``python -m modelgen build``), designs and certifies 
 sampled loop, and writes ``DIR/design.json`` atomically (nothing is written on failure, so an earlier
 design stays). ``--set`` overrides one ``[design]`` key (the value is parsed as TOML, e.g.
 ``--set alpha=2``, ``--set variant='"as_printed"'`` or ``--set variant=as_printed``), for experiments
-without editing the model file. Exit codes: 0 ok, 2 bad input or option, 3 infeasible / certificate
-or sampled check failed / solver failure.
+without editing the model file. Exit codes: 0 ok, 2 bad input or option (``error: <model file>: [design].<key>: …``,
+the model file being model.json's ``model_file``), 3 infeasible / certificate or sampled check
+failed / solver failure.
 """
 from __future__ import annotations
 
@@ -61,8 +62,15 @@ def main(argv: list[str] | None = None) -> int:
         raise ModelError(f"cannot read: {exc}", where=str(path)) from None
     if not isinstance(model, dict):
         raise ModelError("not a JSON object", where=str(path))
+    from .options import in_file
     from .synthesis import design  # imports cvxpy: after the cheap checks
-    d = design(model, parse_overrides(args.set, "[design]"))
+    # errors name the model file like every other stage: `<file>: [design].alpha: …` (model.json's
+    # model_file, the path modelgen was given; this model.json when it has none)
+    model_file = str(model.get("model_file") or path)
+    try:
+        d = design(model, parse_overrides(args.set, "[design]"))
+    except ModelError as exc:
+        raise in_file(exc, model_file) from None
     dest = atomic_write_json(Path(args.out) / "design.json", d)
     print(summary(d))
     print(f"  wrote {dest} ({time.perf_counter() - t0:.2f} s in total)")

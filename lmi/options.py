@@ -4,7 +4,8 @@
 returns a frozen :class:`DesignOptions`, every default filled in. Of ``[scenario]`` it reads only
 ``dt``, which is optional but must be a positive number when given. An unknown key, a wrong type or
 range, or keys that cannot work together raise :class:`~tsfuzzy.errors.ModelError` (exit 2) whose
-``where`` names ``[design].<key>`` (or ``[scenario].dt``).
+``where`` names ``[design].<key>`` (or ``[scenario].dt``), after ``<file>: `` when ``file`` is given
+(:func:`in_file`).
 
 Every key with its default and meaning, and why the defaults are what they are: docs/lmi.md,
 "The [design] keys".
@@ -122,9 +123,36 @@ def _diag_entries(key: str, value: Any, n: int) -> list[float]:
     return [_number(key, value)] * n
 
 
+def in_file(exc: ModelError, file: str) -> ModelError:
+    """``exc`` located in the model file: ``<file>: [design].<key>: …`` like every other stage.
+
+    Only an error whose location is a bare model-file section (``[design]…`` or ``[scenario]…``) gets
+    the prefix; one that already names a file (``model.json: B``) or none is returned unchanged.
+    """
+    where = exc.where or ""
+    if not file or not where.startswith("["):
+        return exc
+    message = str(exc)[len(where) + 2:]
+    located = ModelError(message, where=f"{file}: {where}")
+    located.__cause__ = exc.__cause__
+    return located
+
+
 def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
-                 n: int) -> DesignOptions:
-    """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints."""
+                 n: int, *, file: str = "") -> DesignOptions:
+    """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints.
+
+    ``file``, the model file (model.json's ``model_file``), prefixes every error's location:
+    ``<file>: [design].<key>`` (without it: ``[design].<key>``).
+    """
+    try:
+        return _parse_design(design, scenario, n)
+    except ModelError as exc:
+        raise in_file(exc, file) from None
+
+
+def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
+                  n: int) -> DesignOptions:
     design = dict(design or {})
     scenario = dict(scenario or {})
     # [scenario].dt is optional (README, harness): the same default as every other stage.

@@ -16,7 +16,8 @@ design MODEL_JSON --out DIR [--set K=V] python -m lmi: DIR/design.json
 code DESIGN_JSON [--out DIR] [...]      python -m codegen: the C folder
 harness DESIGN_JSON [...]               python -m harness: report.json beside design.json
 experiment DESIGN_JSON [...]            python -m experiment: REPORT.md beside design.json
-pipeline MODEL [--out DIR] [...]        every stage in order into DIR/build/<name>/, DIR/generated/<name>/
+validate MODEL [--set-design K=V] [...] every key of the model file, by every stage's own parser; writes nothing
+pipeline MODEL [--out DIR] [...]        validate, then every stage in order into DIR/build/<name>/, DIR/generated/<name>/
 models [list | path NAME | copy NAME... [--to DIR] [--force]]
                                         the example models shipped with the package
 
@@ -170,6 +171,158 @@ def cmd_models(argv: Sequence[str]) -> int:
 
 
 # --------------------------------------------------------------------------------------------------
+# every error of the model file before any work
+def _file_part(spec) -> dict:
+    """The part of model.json that comes from the model file alone, without deriving anything.
+
+    ``name``, ``model_file``, ``n``, ``params`` (name → value), ``dynamics.params`` (their order) and the
+    raw ``design`` / ``scenario`` tables, as :func:`modelgen.model.to_json` writes them: the parameters
+    are those :func:`modelgen.dynamics.derive` takes, a chain's from
+    :func:`modelgen.dynamics.chain_energies` (the energies only, no Lagrange), a sympy model's as
+    written. That is every key the stages' parsers of ``[design]`` and ``[scenario]`` read.
+    """
+    from modelgen.dynamics import chain_energies, exact
+    from modelgen.spec import ChainRobot
+
+    params = (chain_energies(spec.robot)[4] if isinstance(spec.robot, ChainRobot)
+              else tuple((s, exact(v)) for s, v in spec.robot.params))
+    return {"name": spec.name, "model_file": spec.path, "n": spec.n,
+            "params": {s.name: float(v) for s, v in params},
+            "dynamics": {"params": [s.name for s, _ in params]},
+            "design": dict(spec.design), "scenario": dict(spec.scenario)}
+
+
+def _built(spec) -> dict:
+    """The whole model.json, derived in memory (modelgen's build: ~2.5 s for two links)."""
+    from modelgen.model import build, to_json
+    return to_json(build(spec))
+
+
+def _codegen_model(design: dict):
+    """What codegen's option parsers read of its parsed design (``codegen.functions._Model``): the
+    name, n and the ``[scenario]`` table. The vertices and gains they do not read are not made."""
+    from types import SimpleNamespace
+    return SimpleNamespace(name=str(design["name"]), n=int(design["n"]), scenario=design.get("scenario") or {})
+
+
+def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tuple[str, Callable[[], object]]]:
+    """Every stage's parser of the model file's tables, as (what, check) in stage order."""
+    import json
+
+    from codegen.functions import _reference, baseline_options
+    from harness.run import preset, scenario_with
+    from lmi.options import parse_design
+    from tsfuzzy.cli import merge
+
+    file = str(design["model_file"])
+    scenario = design.get("scenario") or {}
+
+    def with_scenario(over: dict) -> dict:
+        raw = json.loads(json.dumps(scenario))  # as harness.run.scenario_with merges it
+        return {**design, "scenario": merge(raw, over)}
+
+    def scenario_keys():  # [scenario] and [scenario.sensing] (harness.scenario.parse_scenario)
+        scenario_with(design, set_scenario)
+
+    def presets():  # every [scenario.presets.<name>], as harness --preset and the experiment apply them
+        names = scenario.get("presets") or {}
+        for name in (names if isinstance(names, dict) else [None]):
+            try:
+                over = merge(preset(design, name), set_scenario)
+                scenario_with(design, over)
+                baseline_options(d := with_scenario(over), _codegen_model(d))
+            except ModelError as exc:
+                if name is None or f"[scenario.presets.{name}]" in str(exc.where):
+                    raise
+                # the stage names the key of the merged table; say which preset it came with
+                raise ModelError(f"{str(exc)[len(exc.where or '') + 2:]} (with [scenario.presets.{name}] "
+                                 f"applied over [scenario])", where=exc.where) from None
+
+    def baselines():  # [scenario.baselines] (the gains codegen compiles and the harness runs)
+        baseline_options(d := with_scenario(set_scenario), _codegen_model(d))
+
+    def reference():  # [scenario.reference], the path's reachability included (codegen's reference)
+        _reference(design, _codegen_model(design))
+
+    return [
+        ("[design]", lambda: parse_design({**(design.get("design") or {}), **set_design}, scenario,
+                                          int(design["n"]), file=file)),
+        ("[scenario]", scenario_keys),
+        ("[scenario.baselines]", baselines),
+        ("[scenario.reference]", reference),
+        ("[scenario.presets]", presets),
+    ]
+
+
+def validate(model: str | Path, *, set_design: Sequence[str] = (), set_scenario: Sequence[str] = (),
+             build: bool = False) -> list[ModelError]:
+    """Every key of a model file checked by the stage that reads it, before any work.
+
+    Loads the file (:func:`modelgen.spec.load_model`: every model-file field of modelgen) and runs
+    the parsers of the later stages on its tables: lmi's ``[design]``
+    (:func:`lmi.options.parse_design`), the harness's ``[scenario]`` with ``[scenario.sensing]`` and
+    every ``[scenario.presets.<name>]`` (:func:`harness.run.scenario_with`, :func:`harness.run.preset`),
+    codegen's ``[scenario.baselines]`` and ``[scenario.reference]`` with the path's reachability
+    (:func:`codegen.functions.baseline_options` and the reference builder). ``--set`` overrides are
+    checked as the stages will apply them. Nothing is solved, derived or written: the parsers see the
+    part of model.json the file alone gives (:func:`_file_part`); with ``build=True``, or should a
+    parser need more, the whole model.json is derived in memory (~2.5 s).
+
+    Returns the errors (:class:`ModelError`, exit 2, each naming ``<file>: [section].key``), one per
+    table at most: ``[design]``, ``[scenario]``, ``[scenario.baselines]``, ``[scenario.reference]``,
+    then the presets (skipped when ``[scenario]`` or its baselines failed: each preset would repeat it).
+    """
+    from modelgen.spec import load_model
+    from tsfuzzy.cli import parse_overrides
+
+    spec = load_model(model)  # a bad modelgen field stops here: the rest needs a readable file
+    design_over = parse_overrides(set_design, "[design]")
+    scenario_over = parse_overrides(set_scenario, "[scenario]")
+    design = _built(spec) if build else _file_part(spec)
+    errors: list[ModelError] = []
+    failed: set[str] = set()
+    for what, check in _stage_checks(design, design_over, scenario_over):
+        if what == "[scenario.presets]" and failed & {"[scenario]", "[scenario.baselines]"}:
+            continue  # each preset starts from [scenario]: its error would repeat in every preset
+        try:
+            check()
+        except ModelError as exc:
+            errors.append(exc)
+            failed.add(what)
+        except (AttributeError, KeyError, ToolchainError):
+            if build:
+                raise
+            # a parser that needs more of the model than the file gives: derive it, then check again
+            return validate(model, set_design=set_design, set_scenario=set_scenario, build=True)
+    return errors
+
+
+def cmd_validate(argv: Sequence[str]) -> int:
+    ap = Parser(prog="tsfuzzy validate",
+                description="Check every key of a model file with every stage's own parser, before any "
+                            "work: modelgen's fields, [design], [scenario] with [scenario.sensing] and every "
+                            "[scenario.presets.<name>], [scenario.baselines] and [scenario.reference] "
+                            "(the path's reachability included). Writes nothing; exit 2 on any error.")
+    ap.add_argument("model", help="model file (.toml or .py)")
+    ap.add_argument("--set-design", action="append", default=[], metavar="KEY=VALUE",
+                    help="check a [design] override as the lmi stage will apply it (repeatable)")
+    ap.add_argument("--set-scenario", action="append", default=[], metavar="KEY=VALUE",
+                    help="check a [scenario] override as the harness and the experiment will (repeatable)")
+    ap.add_argument("--quiet", action="store_true", help="print nothing on success")
+    args = ap.parse_args(list(argv))
+    t0 = time.perf_counter()
+    errors = validate(args.model, set_design=args.set_design, set_scenario=args.set_scenario)
+    if errors:
+        for exc in errors[:-1]:  # run() prints the last one, as for every other error
+            print(f"error: {exc}", file=sys.stderr, flush=True)
+        raise errors[-1]
+    if not args.quiet:
+        say(f"tsfuzzy validate: {args.model}: every key valid ([design], [scenario], sensing, presets, "
+            f"baselines, reference) in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------------
 # the whole pipeline
 def pipeline_steps(model: str, out: str | Path, *, set_design: Sequence[str] = (),
                    set_scenario: Sequence[str] = (), runs: int | None = None, seed: int | None = None,
@@ -227,6 +380,10 @@ def cmd_pipeline(argv: Sequence[str]) -> int:
     steps = pipeline_steps(args.model, args.out, set_design=args.set_design, set_scenario=args.set_scenario,
                            runs=args.runs, seed=args.seed, workers=args.workers, stop_after=args.stop_after)
     t0 = time.perf_counter()
+    # every error of the model file and the --set options before the first stage writes anything
+    say(f"tsfuzzy pipeline [0/{len(steps)}] tsfuzzy validate {shlex.quote(args.model)}")
+    cmd_validate([args.model, *[a for kv in args.set_design for a in ("--set-design", kv)],
+                  *[a for kv in args.set_scenario for a in ("--set-scenario", kv)]])
     for i, (cmd, stage_argv) in enumerate(steps, 1):
         say(f"tsfuzzy pipeline [{i}/{len(steps)}] {FORWARD[cmd][2]} {shlex.join(stage_argv)}")
         try:
@@ -261,7 +418,7 @@ def usage() -> str:
             "failed, 4 code generation or compilation failed.\n")
 
 
-COMMANDS = (*FORWARD, "pipeline", "models")
+COMMANDS = (*FORWARD, "validate", "pipeline", "models")
 
 
 def main(argv: Sequence[str]) -> int:
@@ -278,6 +435,8 @@ def main(argv: Sequence[str]) -> int:
         return 0
     if cmd in FORWARD:
         return _forward(cmd, rest)
+    if cmd == "validate":
+        return cmd_validate(rest)
     if cmd == "pipeline":
         return cmd_pipeline(rest)
     if cmd == "models":
