@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from codegen.functions import load_design
+from codegen.functions import baseline_options, load_design, reference_options
 from harness import CONTROLLERS, compile_harness, preset, read_trajectory, run_harness, scenario_with
 from tsfuzzy.cli import say
 from tsfuzzy.errors import ModelError
@@ -35,21 +35,29 @@ SEED_TAB1 = {"rmse_q": [4.6657e-4, 4.8859e-4], "rmse_dq": [0.0176, 0.0361],
              "source": "seed paper, Sec. 5, Tab. 1 (Root Mean Square Errors)"}
 
 
-def _tab1(entries: Mapping[str, Mapping], n: int) -> dict:
-    """The headline numbers and the target's verdict."""
+def _tab1(entries: Mapping[str, Mapping], reference_kind: str) -> dict:
+    """The headline numbers and the target's verdict.
+
+    The seed's Tab. 1 is compared only when the reference is the seed's Cartesian path
+    (``reference_kind == "path"``, what codegen resolved from ``[scenario.reference]``); for a
+    joint-space reference (``"sines"``, e.g. a model without link lengths) the seed's numbers measure
+    a different experiment, so only the baselines count.
+    """
     ts = entries["ts_pdc"]
     base = {c: entries[c] for c in BASELINES if c in entries and not entries[c]["diverged"]}
     out: dict[str, Any] = {"controllers": {c: {k: e[k] for k in ("rmse_q", "rmse_dq", "max_abs_u",
                                                                    "saturated_steps", "domain_exits", "diverged")}
-                                           for c, e in entries.items()}}
-    if n == 2:
+                                           for c, e in entries.items()},
+                           "reference_kind": reference_kind}
+    seed_path = reference_kind == "path"
+    if seed_path:
         out["seed"] = SEED_TAB1
     if ts["diverged"] or ts["rmse_q"] is None:
         out.update(target_met=False, reason="the certified design's loop diverged")
         return out
     q = np.asarray(ts["rmse_q"])
     reasons = []
-    if n == 2:
+    if seed_path:
         sq = np.asarray(SEED_TAB1["rmse_q"])
         out["vs_seed"] = (q / sq).tolist()
         if np.any(q > sq):
@@ -89,8 +97,24 @@ def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers) -> d
     entries = {"ts_pdc": res[0]["controllers"]["ts_pdc"], "pd": res[1]["controllers"]["pd"]}
     for c, r in tuned.items():
         entries[f"{c}_tuned"] = r.pop("entry")
-    return {"overrides": overrides, "scenario": scenario_with(design, overrides).to_json(), "entries": entries,
-            "verdict": preset_verdict(entries)}
+    scn = scenario_with(design, overrides)
+    return {"overrides": overrides, "scenario": scn.to_json(), "entries": entries,
+            "verdict": preset_verdict(entries), "frozen_vertex_radius": _vertex_radii(design, scn, tuned)}
+
+
+def _vertex_radii(design: Mapping, scn, tuned: Mapping) -> dict:
+    """The worst spectral radius of the frozen implemented loop over the vertex pairs (lmi.implemented),
+    for the controllers that are linear feedback on the measured error: the design and both PDs."""
+    from lmi.implemented import Chain, worst_radius
+
+    chain = Chain.of(scn.to_json()["sensing"], scn.dt)
+    args = (design["A_vertices"], design["E_vertices"], design["B"], design["D"])
+    base = baseline_options(dict(design))
+    pd = {"pd": base, "pd_tuned": {**base, **tuned["pd"]["gains"]}} if "pd" in tuned else {"pd": base}
+    out = {"ts_pdc": worst_radius(*args, design["gains"], chain)}
+    for key, g in pd.items():
+        out[key] = worst_radius(*args, np.hstack([np.diag(g["pd_kp"]), np.diag(g["pd_kd"])]), chain)
+    return {k: {"radius": r, "pair": p} for k, (r, p) in out.items()}
 
 
 def preset_verdict(entries: Mapping[str, Mapping]) -> dict:
@@ -177,7 +201,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
             for c, r in tuning["scenario"].items():
                 entries[f"{c}_tuned"] = r.pop("entry")
             timings["tuning"] = time.perf_counter() - t0
-        tab1 = _tab1(entries, n)
+        tab1 = _tab1(entries, reference_options(design)["kind"])
         tab1["matches_report_json"] = _compare_report(design_path.parent / "report.json", nom.report)
         say(f"  scenario         {timings['scenario']:6.2f} s  ts_pdc rmse q = "
             + " ".join(f"{v:.3e}" for v in entries["ts_pdc"]["rmse_q"] or [])

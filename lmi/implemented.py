@@ -1,0 +1,113 @@
+"""The loop as implemented, frozen at a vertex: ZOH plant, measurement chain and computation delay as one
+discrete-time linear system.
+
+Input: a frozen vertex plant ``E ẋ = A x + B u + D w`` (error coordinates), the sample period and the
+chain (velocity by difference or exact, the first-order filter's pole ``a``, 0 or 1 period of delay),
+and gains ``F`` (n×2n) acting on the *measured* error ``[e_q; ê_v]``. Output: the matrices of
+
+    ξ_{k+1} = (𝒜 − ℬ F H) ξ_k + 𝒢 w_k,   ξ_k = [e_k; e_q,k−1 (difference); ê_v,k−1 (filter); u_k (delay)],
+
+where ``H ξ_k`` is what the controller measures and ``u_k`` the torque applied during period k.
+Encoder quantization and measurement noise are not in it (they act as bounded disturbances). A frozen
+loop whose spectral radius exceeds 1 grows at that vertex; with a common Lyapunov matrix every frozen
+loop would be stable, so a radius above 1 at a vertex rules out a vertex certificate of those gains.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .sampled import zoh
+
+
+@dataclass(frozen=True)
+class Chain:
+    """What the controller measures and when its command acts (report.json's ``scenario.sensing``)."""
+
+    dt: float              # s
+    difference: bool       # velocity from the measured angles (else the true velocity)
+    pole: float            # a = exp(−2π f dt) of the velocity filter, 0 = none
+    delay: int             # periods between the sample and the command acting: 0 or 1
+
+    @staticmethod
+    def of(sensing: Mapping | None, dt: float) -> "Chain":
+        s = sensing or {}
+        f = float(s.get("velocity_filter_hz") or 0.0)
+        return Chain(dt=float(dt), difference=s.get("velocity") == "difference",
+                     pole=math.exp(-2.0 * math.pi * f * dt) if f else 0.0, delay=int(s.get("delay_steps") or 0))
+
+    @property
+    def ideal(self) -> bool:
+        return not self.difference and not self.pole and not self.delay
+
+
+def loop_matrices(A, E, B, D, chain: Chain):
+    """``(𝒜, ℬ, 𝒢, H)`` of the frozen implemented loop (see the module docstring)."""
+    A, E, B, D = (np.asarray(X, float) for X in (A, E, B, D))
+    N, n = B.shape
+    Phi, Gam = zoh(A, B, E, chain.dt)
+    _, Gw = zoh(A, D, E, chain.dt)
+    blocks = ["e"] + (["q_prev"] if chain.difference else []) + (["v_prev"] if chain.pole else []) \
+        + (["u"] if chain.delay else [])
+    size = {"e": N, "q_prev": n, "v_prev": n, "u": n}
+    at, off = {}, 0
+    for b in blocks:
+        at[b] = slice(off, off + size[b])
+        off += size[b]
+    Sq = np.zeros((n, off))
+    Sq[:, at["e"].start:at["e"].start + n] = np.eye(n)          # e_q,k
+    v = np.zeros((n, off))                                       # raw velocity estimate v_k
+    if chain.difference:
+        v = (Sq - _rows(at["q_prev"], n, off)) / chain.dt
+    else:
+        v[:, at["e"].start + n:at["e"].stop] = np.eye(n)         # e_dq,k
+    a = chain.pole
+    ve = a * _rows(at["v_prev"], n, off) + (1.0 - a) * v if a else v   # filtered ê_v,k
+    H = np.vstack([Sq, ve])
+    Acal = np.zeros((off, off))
+    Bcal = np.zeros((off, n))
+    G = np.zeros((off, n))
+    Acal[at["e"], at["e"]] = Phi
+    G[at["e"]] = Gw
+    if chain.delay:
+        Acal[at["e"], at["u"]] = Gam     # the torque applied now was computed one period ago
+        Bcal[at["u"]] = np.eye(n)        # the new command waits one period
+    else:
+        Bcal[at["e"]] = Gam
+    if chain.difference:
+        Acal[at["q_prev"]] = Sq
+    if a:
+        Acal[at["v_prev"]] = ve
+    return Acal, Bcal, G, H
+
+
+def _rows(sl: slice | None, n: int, width: int) -> np.ndarray:
+    out = np.zeros((n, width))
+    if sl is not None:
+        out[:, sl] = np.eye(n)
+    return out
+
+
+def closed_loop(A, E, B, D, F, chain: Chain) -> np.ndarray:
+    """``𝒜 − ℬ F H`` for gains F (n×2n) on the measured error."""
+    Acal, Bcal, _, H = loop_matrices(A, E, B, D, chain)
+    return Acal - Bcal @ np.asarray(F, float) @ H
+
+
+def worst_radius(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain) -> tuple[float, list[int]]:
+    """The largest spectral radius of the frozen implemented loop over every vertex pair (i, k), and that pair.
+
+    ``gains`` is ``F[i][k]`` (design.json's layout) or one n×2n matrix for every pair.
+    """
+    G = np.asarray(gains, float)
+    worst, pair = -1.0, [0, 0]
+    for i, Ai in enumerate(A_vertices):
+        for k, Ek in enumerate(E_vertices):
+            F = G if G.ndim == 2 else G[i][k]
+            r = float(np.max(np.abs(np.linalg.eigvals(closed_loop(Ai, Ek, B, D, F, chain)))))
+            if r > worst:
+                worst, pair = r, [i, k]
+    return worst, pair
