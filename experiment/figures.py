@@ -397,6 +397,47 @@ def fig_eigenvalues(cont: np.ndarray, disc: np.ndarray, alpha: float, path, *, d
     return _save(fig, path)
 
 
+def fig_sensitivity(summary: Mapping[str, Sequence[Mapping]], path, *, title: str = "") -> Path:
+    """One panel per swept factor (delay, sample rate, encoder): the worst joint's RMSE q after settling
+    per controller (log scale); a run that diverged or saturated after settling is an × on the top edge;
+    a point the certificate's loop covers is ringed."""
+    labels = {"ts_pdc": "certified T-S PDC", "pd": "PD (tuned on the preset)",
+              "computed_torque": "computed torque (tuned on the preset)"}
+    axes_of = {"delay": ("computation delay [periods]", False), "rate": ("sample rate [Hz]", True),
+               "encoder": ("encoder [counts/rev]", True)}
+    groups = [g for g in ("delay", "rate", "encoder") if g in summary]
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 4.0), constrained_layout=True, squeeze=False)
+    finite = [v for g in groups for p in summary[g] for v in p["rmse_q_worst"].values() if v is not None]
+    top = 10 ** math.ceil(math.log10(max(finite))) if finite else 1.0
+    for ax, g in zip(axes[0], groups):
+        pts = summary[g]
+        xs = [p["x"] for p in pts]
+        for c in labels:
+            _, color, lw, _ = _style(c)
+            ys = [p["rmse_q_worst"].get(c) for p in pts]
+            ax.plot([x for x, y in zip(xs, ys) if y is not None], [y for y in ys if y is not None], marker="o",
+                    ms=4, color=color, lw=lw, label=labels[c])
+            bad = [x for x, y in zip(xs, ys) if y is None]
+            if bad:
+                ax.plot(bad, [top] * len(bad), "x", color=color, ms=8, clip_on=False)
+        for p in pts:
+            if p["covered"]:
+                ax.axvline(p["x"], color="k", lw=0.8, ls=":")
+        ax.set_yscale("log")
+        name, logx = axes_of[g]
+        if logx:
+            ax.set_xscale("log", base=2)
+        ax.set_xticks(xs)
+        ax.set_xticklabels([f"{x:g}" if g != "encoder" else f"2^{int(round(math.log2(x)))}" for x in xs], fontsize=8)
+        ax.set_xlabel(name)
+        ax.set_ylabel("worst-joint RMSE q after settling [rad]")
+        ax.grid(True, which="both", lw=0.3)
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    fig.suptitle((title + "\n" if title else "") + "× = diverged or saturated after settling; dotted line = the "
+                 "certificate's loop (none here: it has exact state and no delay)", fontsize=9)
+    return _save(fig, path)
+
+
 def make_all(design: Mapping, trajs: Mapping[str, Mapping], out_dir, *, eig: Mapping, scenario: Mapping) -> dict:
     """Write every figure of :data:`FIGURES` into ``out_dir``; returns ``{key: file name}``."""
     out_dir = Path(out_dir)

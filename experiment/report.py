@@ -89,6 +89,22 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
                  + " (no saturation after settling; RMSE q after settling at most both tuned baselines' on every "
                    "joint; RMS torque rate at most twice the tuned PD's)"
                  + (f": {v['reason']}." if v.get("reason") else "."))
+        sens = pr.get("sensitivity") or {}
+        if sens:
+            L.append("")
+            L.append(f"One factor of the preset varied at a time (the baselines at the gains tuned above); the worst "
+                     f"joint's RMSE q after settling [rad], — = diverged or saturated after settling:")
+            L.append("")
+            L.append(_row(["point", *(_label(c) for c in ("ts_pdc", "pd_tuned", "computed_torque_tuned"))]))
+            L.append(_row(["---"] * 4))
+            for g in ("delay", "rate", "encoder"):
+                for pt in sens.get(g, []):
+                    v = pt["rmse_q_worst"]
+                    L.append(_row([pt["label"] + (" (certified loop)" if pt["covered"] else ""),
+                                   _e(v.get("ts_pdc")), _e(v.get("pd")), _e(v.get("computed_torque"))]))
+            L.append("")
+            if pr.get("sensitivity_figure"):
+                L.append(f"![sensitivity]({pr['sensitivity_figure']})")
         cl = design.get("certified_loop") or {}
         L.append("")
         L.append("The certificate does not cover this loop: it is for "

@@ -9,6 +9,7 @@ stage runs, and why, is in ``docs/experiment.md``.
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import tempfile
 import time
@@ -23,6 +24,7 @@ from tsfuzzy.cli import say
 from tsfuzzy.errors import ModelError
 from tsfuzzy.fileio import dumps_json, staged_files
 
+from . import sweeps
 from .analysis import path_analysis, vertex_analysis
 from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, _merged, hinf_cases,
                     mc_params, monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
@@ -100,6 +102,16 @@ def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers) -> d
     scn = scenario_with(design, overrides)
     return {"overrides": overrides, "scenario": scn.to_json(), "entries": entries,
             "verdict": preset_verdict(entries), "frozen_vertex_radius": _vertex_radii(design, scn, tuned)}
+
+
+def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name) -> dict:
+    """The preset with one factor varied at a time (experiment.sweeps), the baselines at their tuned gains."""
+    gains = {k: v for r in tuned.values() for k, v in r["gains"].items()}
+    cases = sweeps.sensitivity_cases(overrides, gains)
+    res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
+                    label=f"sensitivity ({name})")
+    scns = [scenario_with(design, _merged(overrides, c.overrides)).to_json() for c in cases]
+    return sweeps.summarize(cases, res, scns, design.get("certified_loop") or {})
 
 
 def _vertex_radii(design: Mapping, scn, tuned: Mapping) -> dict:
@@ -213,6 +225,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
             t0 = time.perf_counter()
             tuning[p] = _tuned(design, pover, gen_dir, binary, workers, f" ({p})")
             realistic[p] = _preset_table(design, p, pover, tuning[p], gen_dir, binary, workers)
+            realistic[p]["sensitivity"] = _sensitivity(design, pover, tuning[p], gen_dir, binary, workers, p)
             timings[f"preset {p}"] = time.perf_counter() - t0
             v = realistic[p]["verdict"]
             say(f"  preset {p:<9} {timings[f'preset {p}']:6.2f} s  ts_pdc rmse q after settling = "
@@ -263,6 +276,11 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
                    "radius": (design.get("design_options") or {}).get("zoh_radius"),
                    "rho_max": (design.get("sampled") or {}).get("rho_max")}
             figs = figures.make_all(design, trajs, stage, eig=eig, scenario=nom.report["scenario"])
+            for p, pr in realistic.items():
+                fname = f"sensitivity_{p}.png"
+                figures.fig_sensitivity(pr["sensitivity"], stage / fname, title=f"{name}: preset {p}, one factor "
+                                        "varied at a time")
+                pr["sensitivity_figure"] = fname
             timings["figures"] = time.perf_counter() - t0
             say(f"  figures          {timings['figures']:6.2f} s  {len(figs)} PNG")
             timings["total"] = time.perf_counter() - t_all
@@ -319,6 +337,7 @@ def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Pa
             text = text.replace(f"]({fname})", f"]({name}_{fname})")
         else:
             text = text.replace(f"![{key}]({fname})", f"*(`build/{name}/{fname}` after `make pipeline`)*")
+    text = re.sub(r"!\[([^\]]*)\]\((sensitivity_[^)]+\.png)\)", rf"*(`build/{name}/\2` after `make pipeline`)*", text)
     with staged_files(docs_dir, last=f"{name}_REPORT.md") as stage:
         (stage / f"{name}_REPORT.md").write_text(text, encoding="utf-8")
         shutil.copyfile(out_dir / head, stage / f"{name}_{head}")

@@ -300,3 +300,39 @@ def test_presets_are_checked_before_any_work(built, tmp_path):
     path.write_text(json.dumps(bad))
     r = _cli("-m", "experiment", str(path), "--out", str(tmp_path / "out"), "--generated", str(built[2]))
     assert r.returncode == 2 and "delay_steps" in r.stderr and not (tmp_path / "out").exists()
+
+
+def test_sensitivity_points_are_valid_scenarios_and_coverage_is_honest(built):
+    """Every point of the sweep is a valid scenario (the filter kept below Nyquist), and only a point
+    with the certificate's own loop (exact state, no delay, its dt) counts as covered."""
+    from experiment import sweeps
+    from harness import preset
+    design = built[0]
+    real = preset(design, "realistic")
+    cases = sweeps.sensitivity_cases(real, {"pd_kp": 7000.0, "pd_kd": 30.0})
+    assert {c.group for c in cases} == {"delay", "rate", "encoder"}
+    scns = [scenario_with(design, X.cases._merged(real, c.overrides)).to_json() for c in cases]
+    for c, s in zip(cases, scns):
+        assert s["sensing"]["velocity_filter_hz"] < 0.5 / s["dt"], c.key
+        assert c.controllers == sweeps.CONTROLLERS
+    assert not any(sweeps.covered(s, design["certified_loop"]) for s in scns)
+    ideal = scenario_with(design, {}).to_json()
+    assert sweeps.covered(ideal, design["certified_loop"])
+    assert not sweeps.covered(ideal, {**design["certified_loop"], "dt": 2e-3})
+
+
+def test_sensitivity_summary_and_figure(tmp_path):
+    from experiment import sweeps
+    from experiment.figures import fig_sensitivity
+    cases = sweeps.sensitivity_cases({"sensing": {"velocity": "difference", "velocity_filter_hz": 200.0}}, {})
+    ok = {"diverged": False, "after_settle": {"rmse_q": [1e-4, 2e-4], "saturated_steps": 0}}
+    sat = {"diverged": False, "after_settle": {"rmse_q": [1e-4, 2e-4], "saturated_steps": 5}}
+    results = [{"controllers": {"ts_pdc": sat if i % 3 == 0 else ok, "pd": ok, "computed_torque": ok}}
+               for i in range(len(cases))]
+    scns = [{"dt": c.overrides.get("dt", 1e-3), "sensing": {"delay_steps": 0, "encoder_counts": 0, "velocity": "exact",
+                                                             **(c.overrides.get("sensing") or {})}} for c in cases]
+    summ = sweeps.summarize(cases, results, scns, {"dt": 1e-3})
+    assert [p["x"] for p in summ["rate"]] == list(sweeps.RATES_HZ)
+    assert summ["delay"][0]["rmse_q_worst"]["ts_pdc"] is None and summ["delay"][0]["rmse_q_worst"]["pd"] == 2e-4
+    path = fig_sensitivity(summ, tmp_path / "s.png", title="t")
+    assert path.stat().st_size > 10_000
