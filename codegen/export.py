@@ -331,33 +331,41 @@ def _header_float(name: str) -> list[str]:
 
 
 def _wrapper_fn(name: str, cname: str, signature: str, inputs, outputs, post: str,
-                fail: str = "0.0") -> str:
-    """One wrapper: check and copy the double arguments into casadi_real arrays, call CasADi, copy back.
+                fail: str = "0.0", *, api: str = "double") -> str:
+    """One wrapper: check the arguments, hand them to CasADi, call it, copy the results back.
 
     ``inputs``/``outputs``: (C expression, size) pairs; size 0 means a scalar passed by value, an
     output expression None a CasADi result the wrapper keeps (the status word). Every input is tested
-    with ``<name>_in_range`` *before* it is converted to casadi_real (converting a double beyond
-    FLT_MAX to float is undefined behaviour, ISO C 6.3.1.5); a failing input, or a failing CasADi
-    call, sets every output to ``fail`` and returns ``<NAME>_STATUS_NONFINITE``.
+    with ``<name>_in_range`` (``_in_range_f`` for ``api="float"``) *before* it is used; a failing input,
+    or a failing CasADi call, sets every output to ``fail`` and returns ``<NAME>_STATUS_NONFINITE``.
+    The double API copies its arguments into casadi_real arrays (converting a double beyond FLT_MAX to
+    float is undefined behaviour, ISO C 6.3.1.5, hence the test first); the float API, whose
+    casadi_real is float, passes them as they are. Both take the results through local arrays, so an
+    output may alias an input.
     """
     N = name.upper()
+    f = "_f" if api == "float" else ""
     L = [signature + " {",
          f"  const casadi_real *cg_arg[{N}_MAX1({cname}_SZ_ARG)];",
          f"  casadi_real *cg_res[{N}_MAX1({cname}_SZ_RES)];",
          f"  casadi_int cg_iw[{N}_MAX1({cname}_SZ_IW)];",
          f"  casadi_real cg_w[{N}_MAX1({cname}_SZ_W)];"]
-    for j, (expr, size) in enumerate(inputs):
-        L.append(f"  casadi_real in{j}[{max(size, 1)}];")
+    if api == "double":
+        for j, (expr, size) in enumerate(inputs):
+            L.append(f"  casadi_real in{j}[{max(size, 1)}];")
     for j, (expr, size) in enumerate(outputs):
         L.append(f"  casadi_real out{j}[{max(size, 1)}];")
     L.append("  int i;")
-    tests = [f"!{name}_in_range(&{expr}, 1)" if size == 0 else f"!{name}_in_range({expr}, {size})"
+    tests = [f"!{name}_in_range{f}(&{expr}, 1)" if size == 0 else f"!{name}_in_range{f}({expr}, {size})"
              for expr, size in inputs]
     clear = "".join(f"    for (i = 0; i < {size}; ++i) {expr}[i] = {fail};\n"
                     for expr, size in outputs if expr is not None)
     failed = f"{clear}    return {N}_STATUS_NONFINITE;\n  }}"
     L.append("  if (" + ("\n      || ".join(tests)) + ") {\n" + failed)
     for j, (expr, size) in enumerate(inputs):
+        if api == "float":
+            L.append(f"  cg_arg[{j}] = {'&' if size == 0 else ''}{expr};")
+            continue
         if size == 0:
             L.append(f"  in{j}[0] = (casadi_real){expr};")
         else:
@@ -366,9 +374,10 @@ def _wrapper_fn(name: str, cname: str, signature: str, inputs, outputs, post: st
     for j, _ in enumerate(outputs):
         L.append(f"  cg_res[{j}] = out{j};")
     L.append(f"  if ({cname}(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {{\n" + failed)
+    cast = "(double)" if api == "double" else ""
     for j, (expr, size) in enumerate(outputs):
         if expr is not None:
-            L.append(f"  for (i = 0; i < {size}; ++i) {expr}[i] = (double)out{j}[i];")
+            L.append(f"  for (i = 0; i < {size}; ++i) {expr}[i] = {cast}out{j}[i];")
     L += [post, "}", ""]
     return "\n".join(L)
 
@@ -414,38 +423,6 @@ def _source(fns: Functions) -> str:
     return "\n".join(L)
 
 
-def _wrapper_fn_f(name: str, cname: str, signature: str, inputs, outputs, post: str,
-                  fail: str = "0.0f") -> str:
-    """One wrapper of the float API: the float arguments go to CasADi as they are (casadi_real is
-    float), the results through local arrays (so an output may alias an input), as :func:`_wrapper_fn`
-    does for the double API. Every input is tested with ``<name>_in_range_f`` first."""
-    N = name.upper()
-    L = [signature + " {",
-         f"  const casadi_real *cg_arg[{N}_MAX1({cname}_SZ_ARG)];",
-         f"  casadi_real *cg_res[{N}_MAX1({cname}_SZ_RES)];",
-         f"  casadi_int cg_iw[{N}_MAX1({cname}_SZ_IW)];",
-         f"  casadi_real cg_w[{N}_MAX1({cname}_SZ_W)];"]
-    for j, (expr, size) in enumerate(outputs):
-        L.append(f"  casadi_real out{j}[{max(size, 1)}];")
-    L.append("  int i;")
-    tests = [f"!{name}_in_range_f(&{expr}, 1)" if size == 0 else f"!{name}_in_range_f({expr}, {size})"
-             for expr, size in inputs]
-    clear = "".join(f"    for (i = 0; i < {size}; ++i) {expr}[i] = {fail};\n"
-                    for expr, size in outputs if expr is not None)
-    failed = f"{clear}    return {N}_STATUS_NONFINITE;\n  }}"
-    L.append("  if (" + ("\n      || ".join(tests)) + ") {\n" + failed)
-    for j, (expr, size) in enumerate(inputs):
-        L.append(f"  cg_arg[{j}] = {'&' if size == 0 else ''}{expr};")
-    for j, _ in enumerate(outputs):
-        L.append(f"  cg_res[{j}] = out{j};")
-    L.append(f"  if ({cname}(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {{\n" + failed)
-    for j, (expr, size) in enumerate(outputs):
-        if expr is not None:
-            L.append(f"  for (i = 0; i < {size}; ++i) {expr}[i] = out{j}[i];")
-    L += [post, "}", ""]
-    return "\n".join(L)
-
-
 def _source_f(fns: Functions) -> str:
     """``<name>_f.c``: the float API of the float build; an inert declaration without ``<NAME>_FLOAT``."""
     name, n = fns.name, fns.n
@@ -474,17 +451,18 @@ def _source_f(fns: Functions) -> str:
         cname = f"{name}_cg_{suffix}"
         sig = (f"int {name}_{suffix}_f(const float x[{N}_NX], const float xr[{N}_NX], "
                f"const float dxr[{N}_NX],\n    float u[{N}_N])")
-        L.append(_wrapper_fn_f(name, cname, sig, ctrl_args, [("u", n), (None, 1)], "  return (int)out1[0];"))
+        L.append(_wrapper_fn(name, cname, sig, ctrl_args, [("u", n), (None, 1)], "  return (int)out1[0];", "0.0f",
+                             api="float"))
     sig = f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX])"
-    L.append(_wrapper_fn_f(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)],
-                           "  return 0;"))
+    L.append(_wrapper_fn(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)],
+                         "  return 0;", "0.0f", api="float"))
     sig = (f"int {name}_plant_step_f(const float x[{N}_NX], const float u[{N}_N], const float w[{N}_N],\n"
            f"    const float p[{N}_NP], float dt, float x_next[{N}_NX])")
     post = (f"  for (i = 0; i < {nx}; ++i) if (!isfinite(x_next[i])) return {N}_STATUS_NONFINITE;\n"
             "  return 0;")
-    L.append(_wrapper_fn_f(name, f"{name}_cg_plant_step", sig,
-                           [("x", nx), ("u", n), ("w", n), ("p", npar), ("dt", 0)], [("x_next", nx)], post,
-                           fail="NAN"))
+    L.append(_wrapper_fn(name, f"{name}_cg_plant_step", sig,
+                         [("x", nx), ("u", n), ("w", n), ("p", npar), ("dt", 0)], [("x_next", nx)], post,
+                         fail="NAN", api="float"))
     L += ["#else", f"typedef int {name}_f_needs_{N}_FLOAT; /* ISO C: a file declares something */",
           f"#endif /* {N}_FLOAT */", ""]
     return "\n".join(L)
