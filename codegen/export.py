@@ -382,10 +382,36 @@ def _wrapper_fn(name: str, cname: str, signature: str, inputs, outputs, post: st
     return "\n".join(L)
 
 
-def _source(fns: Functions) -> str:
+def _wrappers(fns: Functions, api: str) -> list[str]:
+    """The five wrappers of one API (``"double"``: ``<name>_controller`` …; ``"float"``: ``…_f``)."""
     name, n = fns.name, fns.n
     N = name.upper()
     nx, npar = 2 * n, len(fns.param_names)
+    real, sfx, zero = ("double", "", "0.0") if api == "double" else ("float", "_f", "0.0f")
+    L = []
+    ctrl_args = [("x", nx), ("xr", nx), ("dxr", nx)]
+    for suffix in ("controller", "pd_controller", "ct_controller"):
+        sig = (f"int {name}_{suffix}{sfx}(const {real} x[{N}_NX], const {real} xr[{N}_NX], "
+               f"const {real} dxr[{N}_NX],\n    {real} u[{N}_N])")
+        L.append(_wrapper_fn(name, f"{name}_cg_{suffix}", sig, ctrl_args, [("u", n), (None, 1)],
+                             "  return (int)out1[0];", zero, api=api))
+    sig = f"int {name}_reference{sfx}({real} t, {real} xr[{N}_NX], {real} dxr[{N}_NX])"
+    L.append(_wrapper_fn(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)], "  return 0;",
+                         zero, api=api))
+    sig = (f"int {name}_plant_step{sfx}(const {real} x[{N}_NX], const {real} u[{N}_N], const {real} w[{N}_N],\n"
+           f"    const {real} p[{N}_NP], {real} dt, {real} x_next[{N}_NX])")
+    post = (f"  for (i = 0; i < {nx}; ++i) if (!isfinite(x_next[i])) return {N}_STATUS_NONFINITE;\n"
+            "  return 0;")
+    # the plant reports a failed step as NaN, not 0: a diverged simulation must stay visibly diverged
+    L.append(_wrapper_fn(name, f"{name}_cg_plant_step", sig,
+                         [("x", nx), ("u", n), ("w", n), ("p", npar), ("dt", 0)], [("x_next", nx)], post,
+                         fail="NAN", api=api))
+    return L
+
+
+def _source(fns: Functions) -> str:
+    name = fns.name
+    N = name.upper()
     L = [f"/* {name}.c: the plain-double API of {name}.h over the CasADi-generated functions.",
          f" * {GENERATED_MARK}: do not edit; regenerate. */",
          f'#include "{name}.h"', ""]
@@ -403,31 +429,14 @@ def _source(fns: Functions) -> str:
           "    if (!(fabs(v[i]) <= (double)FLT_MAX)) return 0;",
           "  return 1;",
           "}", ""]
-    ctrl_args = [("x", nx), ("xr", nx), ("dxr", nx)]
-    for suffix in ("controller", "pd_controller", "ct_controller"):
-        cname = f"{name}_cg_{suffix}"
-        sig = (f"int {name}_{suffix}(const double x[{N}_NX], const double xr[{N}_NX], "
-               f"const double dxr[{N}_NX],\n    double u[{N}_N])")
-        L.append(_wrapper_fn(name, cname, sig, ctrl_args, [("u", n), (None, 1)],
-                             "  return (int)out1[0];"))
-    sig = f"int {name}_reference(double t, double xr[{N}_NX], double dxr[{N}_NX])"
-    L.append(_wrapper_fn(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)], "  return 0;"))
-    sig = (f"int {name}_plant_step(const double x[{N}_NX], const double u[{N}_N], const double w[{N}_N],\n"
-           f"    const double p[{N}_NP], double dt, double x_next[{N}_NX])")
-    post = (f"  for (i = 0; i < {nx}; ++i) if (!isfinite(x_next[i])) return {N}_STATUS_NONFINITE;\n"
-            "  return 0;")
-    # the plant reports a failed step as NaN, not 0: a diverged simulation must stay visibly diverged
-    L.append(_wrapper_fn(name, f"{name}_cg_plant_step", sig,
-                         [("x", nx), ("u", n), ("w", n), ("p", npar), ("dt", 0)], [("x_next", nx)], post,
-                         fail="NAN"))
+    L += _wrappers(fns, "double")
     return "\n".join(L)
 
 
 def _source_f(fns: Functions) -> str:
     """``<name>_f.c``: the float API of the float build; an inert declaration without ``<NAME>_FLOAT``."""
-    name, n = fns.name, fns.n
+    name = fns.name
     N = name.upper()
-    nx, npar = 2 * n, len(fns.param_names)
     L = [f"/* {name}_f.c: the float API of {name}.h ({name}_*_f) over the CasADi-generated functions, for",
          f" * the float build: compile it and every {name}_cg_*.c with -D{N}_FLOAT. Without that macro",
          " * this file is empty (its functions need casadi_real = float).",
@@ -446,23 +455,7 @@ def _source_f(fns: Functions) -> str:
           "    if (!(fabsf(v[i]) <= FLT_MAX)) return 0;",
           "  return 1;",
           "}", ""]
-    ctrl_args = [("x", nx), ("xr", nx), ("dxr", nx)]
-    for suffix in ("controller", "pd_controller", "ct_controller"):
-        cname = f"{name}_cg_{suffix}"
-        sig = (f"int {name}_{suffix}_f(const float x[{N}_NX], const float xr[{N}_NX], "
-               f"const float dxr[{N}_NX],\n    float u[{N}_N])")
-        L.append(_wrapper_fn(name, cname, sig, ctrl_args, [("u", n), (None, 1)], "  return (int)out1[0];", "0.0f",
-                             api="float"))
-    sig = f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX])"
-    L.append(_wrapper_fn(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)],
-                         "  return 0;", "0.0f", api="float"))
-    sig = (f"int {name}_plant_step_f(const float x[{N}_NX], const float u[{N}_N], const float w[{N}_N],\n"
-           f"    const float p[{N}_NP], float dt, float x_next[{N}_NX])")
-    post = (f"  for (i = 0; i < {nx}; ++i) if (!isfinite(x_next[i])) return {N}_STATUS_NONFINITE;\n"
-            "  return 0;")
-    L.append(_wrapper_fn(name, f"{name}_cg_plant_step", sig,
-                         [("x", nx), ("u", n), ("w", n), ("p", npar), ("dt", 0)], [("x_next", nx)], post,
-                         fail="NAN", api="float"))
+    L += _wrappers(fns, "float")
     L += ["#else", f"typedef int {name}_f_needs_{N}_FLOAT; /* ISO C: a file declares something */",
           f"#endif /* {N}_FLOAT */", ""]
     return "\n".join(L)
