@@ -40,6 +40,15 @@ def _gains(tuned: Mapping) -> str:
     return "; ".join(out)
 
 
+def _loop_cert(c) -> str:
+    """One cell: the implemented-loop certificate's verdict (γ in rad per N m of torque disturbance)."""
+    if not c:
+        return "—"
+    if c.get("holds"):
+        return f"yes, γ = {c['gamma']:.3g} rad/(N m)"
+    return {"radius": "no (radius ≥ ρ)", "infeasible": "no (LMIs infeasible)"}.get(c.get("why"), "no (proof failed)")
+
+
 def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
     """The loop a robot runs (each [scenario.presets] table): the headline comparison, after settling."""
     from harness.__main__ import _chain_text
@@ -72,13 +81,17 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
         if rad:
             L.append(_row(["worst frozen vertex spectral radius, this loop ‡"]
                           + [f"{rad[c]['radius']:.4f} at {tuple(rad[c]['pair'])}" if c in rad else "—" for c in cs]))
+            L.append(_row(["this loop certified (one Lyapunov matrix, ρ = 0.995) ‡"]
+                          + [_loop_cert(rad[c].get("certificate")) if c in rad else "—" for c in cs]))
         L.append("")
         if rad:
             L.append("‡ The loop with this chain (ZOH plant, velocity estimate and filter, delay; not the encoder's "
                      "rounding) frozen at each vertex pair (i, k) of the T-S model, by `lmi.implemented`. Above 1 "
                      "the frozen loop grows at that vertex, so no common Lyapunov matrix proves those gains over the "
                      "whole box; vertex pairs combine premise extremes no state reaches at once, so a controller "
-                     "can still run well along the path. (Computed torque is not a linear feedback: —.)")
+                     "can still run well along the path. The certificate (`lmi.loop_certificate`) asks one Lyapunov "
+                     "matrix to decrease at every frozen vertex loop; a radius ≥ ρ rules it out at once. "
+                     "(Computed torque is not a linear feedback: —.)")
             L.append("")
         tuned = (exp.get("tuning") or {}).get(name) or {}
         if tuned:
@@ -92,7 +105,7 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
         sens = pr.get("sensitivity") or {}
         if sens:
             L.append("")
-            L.append(f"One factor of the preset varied at a time (the baselines at the gains tuned above); the worst "
+            L.append("One factor of the preset varied at a time (the baselines at the gains tuned above); the worst "
                      f"joint's RMSE q after settling [rad], — = diverged or saturated after settling:")
             L.append("")
             L.append(_row(["point", *(_label(c) for c in ("ts_pdc", "pd_tuned", "computed_torque_tuned"))]))

@@ -101,7 +101,7 @@ def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers) -> d
         entries[f"{c}_tuned"] = r.pop("entry")
     scn = scenario_with(design, overrides)
     return {"overrides": overrides, "scenario": scn.to_json(), "entries": entries,
-            "verdict": preset_verdict(entries), "frozen_vertex_radius": _vertex_radii(design, scn, tuned)}
+            "verdict": preset_verdict(entries), "frozen_vertex_radius": _loop_certificates(design, scn, tuned)}
 
 
 def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name) -> dict:
@@ -114,19 +114,26 @@ def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name) -> di
     return sweeps.summarize(cases, res, scns, design.get("certified_loop") or {})
 
 
-def _vertex_radii(design: Mapping, scn, tuned: Mapping) -> dict:
-    """The worst spectral radius of the frozen implemented loop over the vertex pairs (lmi.implemented),
-    for the controllers that are linear feedback on the measured error: the design and both PDs."""
-    from lmi.implemented import Chain, worst_radius
+def _loop_certificates(design: Mapping, scn, tuned: Mapping) -> dict:
+    """For the controllers that are linear feedback on the measured error (the design and both PDs): the
+    worst spectral radius of the frozen implemented loop over the vertex pairs and the common-Lyapunov
+    certificate of that loop (:func:`lmi.loop_certificate.certify`; no solve when a radius is ≥ ρ)."""
+    from lmi.implemented import Chain
+    from lmi.loop_certificate import certify
 
     chain = Chain.of(scn.to_json()["sensing"], scn.dt)
     args = (design["A_vertices"], design["E_vertices"], design["B"], design["D"])
     base = baseline_options(dict(design))
     pd = {"pd": base, "pd_tuned": {**base, **tuned["pd"]["gains"]}} if "pd" in tuned else {"pd": base}
-    out = {"ts_pdc": worst_radius(*args, design["gains"], chain)}
+    gains = {"ts_pdc": design["gains"]}
     for key, g in pd.items():
-        out[key] = worst_radius(*args, np.hstack([np.diag(g["pd_kp"]), np.diag(g["pd_kd"])]), chain)
-    return {k: {"radius": r, "pair": p} for k, (r, p) in out.items()}
+        gains[key] = np.hstack([np.diag(g["pd_kp"]), np.diag(g["pd_kd"])])
+    out = {}
+    for key, F in gains.items():
+        c = certify(*args, F, chain, label=key)
+        out[key] = {"radius": c["worst_radius"], "pair": c["worst_radius_pair"],
+                    "certificate": {k: c.get(k) for k in ("holds", "why", "rho", "gamma", "reason", "worst_margin")}}
+    return out
 
 
 def preset_verdict(entries: Mapping[str, Mapping]) -> dict:

@@ -1,0 +1,85 @@
+"""The implemented-loop certificate (lmi.loop_certificate): its inequalities, its proof and its verdicts."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lmi.implemented import Chain
+from lmi.loop_certificate import (ANGLE_SCALE, _solve, _vertex_loops, certify, inertia_scheduled, prove)
+from lmi.sampled import hinf_sweep
+
+from tests.conftest import run_cli
+
+REALISTIC = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}
+DT = 1e-3
+
+
+def test_bounded_real_inequality_gives_the_l2_gain():
+    """One stable loop: the least γ of the inequality equals the frequency sweep's peak (to 1 %)."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 4))
+    A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
+    Gw = rng.normal(size=(4, 2))
+    C = rng.normal(size=(2, 4))
+    P, g, status = _solve([([0, 0], A, Gw)], C, np.ones(4), 0.999)
+    assert P is not None, status
+    peak = hinf_sweep(A, Gw, C)[0]
+    assert peak <= g * (1 + 1e-6)
+    assert g <= 1.01 * peak
+
+
+@pytest.fixture(scope="module")
+def scheduled(two_link_build):
+    design = two_link_build[0]
+    gains = inertia_scheduled(design["E_vertices"], len(design["A_vertices"]), 60.0, 0.8)
+    chain = Chain.of(REALISTIC, DT)
+    return design, gains, chain, certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"],
+                                         gains, chain)
+
+
+def test_scheduled_pd_is_certified_and_the_bound_contains_every_vertex(scheduled):
+    """The certificate holds, and what it implies is checked independently at every frozen vertex loop:
+    spectral radius below ρ and the ℓ2 gain (frequency sweep) below γ."""
+    design, gains, chain, cert = scheduled
+    assert cert["holds"], cert.get("reason")
+    assert cert["loop"]["delay_steps"] == 1 and cert["loop"]["velocity"] == "difference"
+    assert abs(cert["loop"]["velocity_filter_hz"] - 200.0) < 1e-9
+    loops, C = _vertex_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
+    assert len(loops) == cert["pairs"] == len(design["A_vertices"]) * len(design["E_vertices"])
+    for _, Acl, Gw in loops:
+        assert np.max(np.abs(np.linalg.eigvals(Acl))) < cert["rho"]
+        assert hinf_sweep(Acl, Gw, C / ANGLE_SCALE)[0] <= cert["gamma"]
+
+
+def test_the_proof_is_not_vacuous(scheduled):
+    """The same P fails the numpy proof with γ far below the sweep's peak, or with a much faster decay."""
+    design, gains, chain, cert = scheduled
+    loops, C = _vertex_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
+    P, s = np.array(cert["P_scaled"]), np.array(cert["scale"])
+    assert prove(P, s, loops, C, cert["rho"], cert["gamma"] * ANGLE_SCALE)["holds"]
+    peak = max(hinf_sweep(Acl, Gw, C)[0] for _, Acl, Gw in loops)
+    assert not prove(P, s, loops, C, cert["rho"], 0.5 * peak)["holds"]
+    assert not prove(P, s, loops, C, 0.5, cert["gamma"] * ANGLE_SCALE)["holds"]
+
+
+def test_a_radius_above_rho_rules_the_certificate_out(two_link_build):
+    """The shipped design's gains with one period of delay and the filtered difference: a frozen vertex loop
+    grows, so no common Lyapunov matrix exists and none is claimed."""
+    design = two_link_build[0]
+    cert = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], design["gains"],
+                   Chain.of(REALISTIC, DT))
+    assert not cert["holds"] and cert["why"] == "radius" and cert["gamma"] is None
+    assert cert["worst_radius"] >= cert["rho"]
+
+
+def test_command_line_exit_codes(two_link_build):
+    path = str(two_link_build[1])
+    r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "realistic")
+    assert r.returncode == 3, r.stdout + r.stderr
+    assert "no certificate" in r.stdout
+    r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "nope")
+    assert r.returncode == 2 and "--preset" in r.stderr
+    r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "realistic", "--pd", "1000")
+    assert r.returncode == 2 and "--pd" in r.stderr
+    r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "realistic", "--rho", "1.5")
+    assert r.returncode == 2 and "--rho" in r.stderr
