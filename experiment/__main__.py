@@ -23,12 +23,18 @@ Options
 --runs N         Monte Carlo runs (default 200; 0 skips the stage)
 --seed S         seed of the Monte Carlo draws (default 0)
 --workers W      processes running the harness (default 2)
+--scheduler ADDRESS
+                 run the batches of harness runs (tuning, sweeps, robustness, Monte Carlo) on the Dask
+                 distributed scheduler at ADDRESS (tcp://HOST:PORT; "local": a LocalCluster of W
+                 processes) instead of the local pool; its workers need the toolchain and the same
+                 absolute paths to the generated C and the harness binary (same machine or a shared
+                 filesystem); exit 2 when it cannot be reached within 10 s
 --no-tune        skip the baseline tuning (grid + local search per baseline, on the scenario and on each
                  [scenario.presets] table) and the presets' tables
 --docs DIR       also write DIR/<name>_REPORT.md and DIR/<name>_path.png (the committed example, docs/)
 
-Exit codes: 0 success; 2 bad design.json or option (nothing written); 4 the C does not compile or
-the harness fails (nothing written).
+Exit codes: 0 success; 2 bad design.json or option, or an unreachable --scheduler (nothing written);
+4 the C does not compile or the harness fails (nothing written).
 
 What each stage runs: ``docs/experiment.md``. Python API: :mod:`experiment` (``run_experiment``,
 ``monte_carlo_cases`` + ``run_cases`` for any batch of scenario overrides, ``vertex_analysis``).
@@ -53,12 +59,14 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--runs", type=int, default=200, help="Monte Carlo runs (0 = skip)")
     ap.add_argument("--seed", type=int, default=0, help="Monte Carlo seed")
     ap.add_argument("--workers", type=int, default=2, help="harness processes")
+    ap.add_argument("--scheduler", metavar="ADDRESS",
+                    help="Dask distributed scheduler (tcp://HOST:PORT, or 'local') instead of the process pool")
     ap.add_argument("--no-tune", action="store_true", help="skip the baseline tuning and the presets' tables")
     ap.add_argument("--docs", help="also copy REPORT.md and the path figure to DIR/<name>_REPORT.md, <name>_path.png")
     args = ap.parse_args(argv)
     run_experiment(args.design, out_dir=args.out, gen_dir=args.generated, overrides=parse_overrides(args.set),
-                   runs=args.runs, seed=args.seed, workers=args.workers, set_args=args.set, docs_dir=args.docs,
-                   tune=not args.no_tune)
+                   runs=args.runs, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                   set_args=args.set, docs_dir=args.docs, tune=not args.no_tune)
     return 0
 
 

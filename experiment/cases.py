@@ -1,16 +1,15 @@
 """Batches of harness runs: the cases of the H∞ check, the robustness table and the Monte Carlo.
 
 A :class:`Case` is a key, a label and ``[scenario]`` overrides; :func:`run_cases` runs a list of them
-through the C harness (no CSVs) in a process pool and returns one compact result dict per case, in
-order. The Monte Carlo draws come from ``numpy.random.default_rng(seed)`` up front, so results do
-not depend on the number of workers.
+through the C harness (no CSVs) in a process pool, or on a Dask cluster (:mod:`experiment.executor`),
+and returns one compact result dict per case, in order. The Monte Carlo draws come from
+``numpy.random.default_rng(seed)`` up front, so results do not depend on the number of workers nor
+on the executor.
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import copy
 import math
-import multiprocessing as mp
 import re
 import shutil
 import tempfile
@@ -25,6 +24,7 @@ from harness import compile_harness, read_trajectory, run_harness, scenario_with
 from tsfuzzy.cli import merge, say
 
 from .analysis import _is_default_cz, performance_output
+from .executor import _set_context, current_context, run_batch
 
 ROBUST_FACTORS = (0.7, 0.8, 0.9, 1.1, 1.2, 1.3)
 MC_SPREAD = 0.3          # parameter factors uniform in [1 - s, 1 + s]
@@ -44,12 +44,26 @@ class Case:
     controllers: tuple[str, ...] = ()  # the controllers to run (empty = all)
 
 
-_W: dict = {}  # the worker's context (set by _init)
+@dataclass(frozen=True)
+class CaseContext:
+    """What every case of a batch shares; sent once to each worker (see :mod:`experiment.executor`).
+
+    ``gen_dir`` and ``binary`` are absolute paths: a worker on another host needs the same files at
+    the same paths (a shared filesystem).
+    """
+
+    design: Mapping
+    gen_dir: str
+    binary: str
+    base: Mapping
+    performance: bool = False
+    default_cz: bool = True   # C_z = [I 0]: ‖p‖₂ from the RMSEs, no CSV needed
 
 
-def _init(design: Mapping, gen_dir: str, binary: str, base: Mapping, performance: bool) -> None:
-    _W.clear()
-    _W.update(design=design, gen_dir=gen_dir, binary=binary, base=dict(base), performance=performance)
+def _init(design: Mapping, gen_dir: str, binary: str, base: Mapping, performance: bool,
+          default_cz: bool = True) -> None:
+    """Set this process's context for :func:`_run_case` (one case run by hand, e.g. in a test)."""
+    _set_context(CaseContext(dict(design), str(gen_dir), str(binary), dict(base), performance, default_cz))
 
 
 def _merged(*tables: Mapping) -> dict:
@@ -61,15 +75,20 @@ def _merged(*tables: Mapping) -> dict:
 
 
 def _run_case(case: Case) -> dict:
-    """Run one case in the worker context; the compact result (no trajectories)."""
-    design = _W["design"]
-    over = _merged(_W["base"], case.overrides)
+    """:func:`_run_case_with` in this process's context (set by :func:`_init`)."""
+    return _run_case_with(current_context(), case)
+
+
+def _run_case_with(ctx: CaseContext, case: Case) -> dict:
+    """Run one case in context ``ctx``; the compact result (no trajectories). A pure task."""
+    design = ctx.design
+    over = _merged(ctx.base, case.overrides)
     scn = scenario_with(design, over)
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="tsfuzzy-exp-"))
     try:
-        need_csv = bool(_W["performance"]) and not _W.get("default_cz", True)
-        res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=_W["gen_dir"], binary=_W["binary"],
+        need_csv = bool(ctx.performance) and not ctx.default_cz
+        res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=ctx.gen_dir, binary=ctx.binary,
                           csv=need_csv, compile=False, **({"controllers": case.controllers} if case.controllers else {}))  # compiled once by run_cases, in the parent
         w = scn.disturbance()
         out = {"key": case.key, "label": case.label, "group": case.group, "overrides": dict(case.overrides),
@@ -79,7 +98,7 @@ def _run_case(case: Case) -> dict:
             rows = int(e["steps"])
             d = {k: e.get(k) for k in ("rmse_q", "rmse_dq", "max_abs_u", "domain_exits", "saturated_steps",
                                        "diverged", "diverged_at", "rms_torque_rate", "after_settle")}
-            if _W["performance"]:
+            if ctx.performance:
                 w_l2 = math.sqrt(scn.dt * float(np.sum(w[:rows] ** 2)))
                 if e.get("diverged") or e["rmse_q"] is None or any(v is None for v in e["rmse_q"] + e["rmse_dq"]):
                     p_l2 = math.inf
@@ -105,17 +124,49 @@ def _performance_l2(design: Mapping, tr: Mapping, dt: float) -> float:
 
 
 def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: Mapping | None = None,
-              workers: int = 2, performance: bool = False, label: str = "runs") -> list[dict]:
-    """Run every case (harness without CSVs), in a pool of ``workers`` processes; results in order.
+              workers: int = 2, performance: bool = False, label: str = "runs", scheduler: Any = None) -> list[dict]:
+    """Run every case (harness without CSVs) and return the compact results, in case order.
 
     The harness is compiled (or found up to date) here, in the calling process, before any worker
     starts; the workers only run ``binary``, so they never race on writing it.
+
+    Parameters
+    ----------
+    design
+        The design (design.json as a dict).
+    cases
+        The cases; each one's overrides go on top of ``base``.
+    gen_dir, binary
+        The generated C folder and where the harness binary is (or goes).
+    base
+        ``[scenario]`` overrides of every case.
+    workers
+        Processes of the local pool (1: in this process), or of the LocalCluster for ``"local"``.
+    performance
+        Also measure ``‖w‖₂``, ``‖p‖₂`` and their ratio (the H∞ check).
+    label
+        The progress lines' prefix.
+    scheduler
+        ``None`` (the local pool), ``"local"`` (a Dask LocalCluster for this call), a Dask scheduler
+        address (``tcp://HOST:PORT``, ``--scheduler``) or a ``distributed.Client``; see
+        :mod:`experiment.executor`. A cluster's workers need the toolchain installed and ``gen_dir``
+        and ``binary`` at the same absolute paths (same machine or a shared filesystem).
+
+    Returns
+    -------
+    list of dict
+        One per case: ``key``, ``label``, ``group``, ``overrides``, ``controllers`` and ``wall_s``.
+
+    Raises
+    ------
+    ModelError
+        ``scheduler`` is an address that cannot be reached.
     """
     binary = compile_harness(str(design["name"]), Path(gen_dir), Path(binary))
     perf_default = _is_default_cz(performance_output(design), 2 * int(design["n"])) if performance else True
-    args = (dict(design), str(gen_dir), str(binary), dict(base or {}), performance)
+    ctx = CaseContext(dict(design), str(Path(gen_dir).resolve()), str(Path(binary).resolve()), dict(base or {}),
+                      performance, perf_default)
     t0 = time.perf_counter()
-    results: list[dict | None] = [None] * len(cases)
     last = [t0]
 
     def progress(done):
@@ -126,26 +177,7 @@ def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: 
             eta = el / done * (len(cases) - done)
             say(f"    {label}: {done}/{len(cases)} runs, {el:6.1f} s elapsed, ~{eta:5.1f} s to go")
 
-    if workers <= 1 or len(cases) <= 1:
-        _init(*args)
-        _W["default_cz"] = perf_default
-        for i, c in enumerate(cases):
-            results[i] = _run_case(c)
-            progress(i + 1)
-        return results  # type: ignore[return-value]
-    ctx = mp.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_with_cz,
-                                initargs=(*args, perf_default)) as ex:
-        futs = {ex.submit(_run_case, c): i for i, c in enumerate(cases)}
-        for done, fut in enumerate(cf.as_completed(futs), 1):
-            results[futs[fut]] = fut.result()
-            progress(done)
-    return results  # type: ignore[return-value]
-
-
-def _init_with_cz(design, gen_dir, binary, base, performance, default_cz) -> None:
-    _init(design, gen_dir, binary, base, performance)
-    _W["default_cz"] = default_cz
+    return run_batch(_run_case_with, ctx, list(cases), workers=workers, scheduler=scheduler, progress=progress)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ saturate after ``settle_time`` (otherwise the score is infinite). Stage 1 tries 
 every joint over a logarithmic grid; stage 2 is a coordinate search on each joint's Kp and Kd with
 multiplicative steps 2, √2, 2^¼, keeping a step only when it lowers the score. Every evaluation is a
 C harness run through :func:`experiment.cases.run_cases` (the gains change at run time, see
-``harness/harness.c``), so the result does not depend on the worker count.
+``harness/harness.c``), so the result does not depend on the worker count nor on the executor.
 """
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from typing import Any, Mapping, Sequence
 from tsfuzzy.cli import say
 
 from .cases import Case, run_cases
+from .executor import shared_scheduler
 
 #: Stage 1 grids (Kp in 1/s², Kd in 1/s for computed torque; N·m/rad and N·m·s/rad for the PD).
 GRIDS = {
@@ -47,8 +48,18 @@ def _case(controller: str, kp: Sequence[float], kd: Sequence[float], tag: str) -
 
 
 def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, workers: int = 2,
-         label: str = "") -> dict[str, Any]:
+         label: str = "", scheduler: Any = None) -> dict[str, Any]:
     """The best gains for ``controller`` on the scenario ``base`` (see the module docstring).
+
+    Parameters
+    ----------
+    design
+        The design (design.json as a dict).
+    controller
+        ``"pd"`` or ``"computed_torque"``.
+    gen_dir, binary, base, workers, label, scheduler
+        As for :func:`experiment.cases.run_cases`, which runs every evaluation (``scheduler``: the
+        local pool by default, or a Dask cluster).
 
     Returns
     -------
@@ -58,6 +69,14 @@ def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, wo
     """
     if controller not in GRIDS:
         raise ValueError(f"no tuning grid for {controller!r} (known: {', '.join(GRIDS)})")
+    with shared_scheduler(scheduler, workers) as sched:  # one client for every batch of the search
+        return _search(design, controller, gen_dir=gen_dir, binary=binary, base=base, workers=workers, label=label,
+                       scheduler=sched)
+
+
+def _search(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, workers: int, label: str,
+            scheduler: Any) -> dict[str, Any]:
+    """The grid and the local search of :func:`tune` (its arguments, ``scheduler`` possibly a client)."""
     n = int(design["n"])
     seen: dict[tuple, dict] = {}
 
@@ -67,7 +86,7 @@ def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, wo
             return
         cases = [_case(controller, kp, kd, f"{len(seen) + i}") for i, (kp, kd) in enumerate(new)]
         res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=base, workers=workers,
-                        label=f"tuning {controller}{label} ({what})")
+                        label=f"tuning {controller}{label} ({what})", scheduler=scheduler)
         for p, r in zip(new, res):
             seen[p] = r["controllers"][controller]
 

@@ -1,0 +1,195 @@
+"""Where the runs of a batch execute: in this process, a local process pool, or a Dask cluster.
+
+:func:`run_batch` calls ``fn(context, item)`` for every item and returns the results in item order.
+``context`` (what every item shares) travels once per worker, never through a worker-global set
+by hand on a remote machine:
+
+* ``scheduler=None``: in this process when ``workers <= 1`` (or one item), else a
+  ``concurrent.futures.ProcessPoolExecutor`` of ``workers`` spawned processes, each given the
+  context by its initializer;
+* ``scheduler="local"``: a ``distributed.LocalCluster`` of ``workers`` single-threaded processes,
+  started and closed within the call (quiet: its logging is kept at ERROR);
+* ``scheduler="tcp://host:port"``: the Dask distributed scheduler at that address, reached within
+  :data:`SCHEDULER_TIMEOUT` seconds (else :class:`~tsfuzzy.errors.ModelError` naming
+  ``--scheduler``); the context is scattered to every worker and each item is one task;
+* ``scheduler=<distributed.Client>``: that client, left open.
+
+On a cluster, ``fn`` must be importable by the workers (the same toolchain installed there) and
+every path in the context must name the same file on every worker: the same machine or a shared
+filesystem mounted at the same path.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import logging
+import multiprocessing as mp
+from typing import Any, Callable, Iterator, Sequence
+
+from tsfuzzy.errors import ModelError
+
+SCHEDULER_TIMEOUT = 10.0  #: seconds to reach a scheduler address before giving up
+LOCAL = "local"           #: the ``scheduler`` value that starts a LocalCluster for the call
+
+_CONTEXT: list = []       # this process's context, set by _set_context (the pool's initializer)
+
+
+def _set_context(context: Any) -> None:
+    """Make ``context`` this process's context for :func:`_with_context` and :func:`current_context`."""
+    _CONTEXT[:] = [context]
+
+
+def current_context() -> Any:
+    """The context last set in this process (by a pool's initializer or :func:`_set_context`)."""
+    if not _CONTEXT:
+        raise RuntimeError("no batch context set in this process")
+    return _CONTEXT[0]
+
+
+def _with_context(fn: Callable[[Any, Any], Any], item: Any) -> Any:
+    """``fn(current context, item)``: the task a pool worker runs."""
+    return fn(current_context(), item)
+
+
+def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, workers: int = 2,
+              scheduler: Any = None, progress: Callable[[int], None] | None = None) -> list:
+    """``[fn(context, item) for item in items]``, on the executor that ``scheduler`` names.
+
+    Parameters
+    ----------
+    fn
+        A module-level (picklable by reference) function of ``(context, item)``.
+    context
+        What every call shares; picklable.
+    items
+        The items, one call each.
+    workers
+        Local pool processes (``scheduler=None``) or LocalCluster workers (``"local"``); ignored for
+        a scheduler address or a client, whose cluster has its own workers.
+    scheduler
+        ``None``, ``"local"``, a scheduler address or a ``distributed.Client`` (module docstring).
+    progress
+        Called with the number of items done after each one completes.
+
+    Returns
+    -------
+    list
+        The results, in the order of ``items``.
+
+    Raises
+    ------
+    ModelError
+        The scheduler address is malformed or not reached within :data:`SCHEDULER_TIMEOUT`.
+    """
+    report = progress or (lambda done: None)
+    if not items:
+        return []
+    if scheduler is None and (workers <= 1 or len(items) <= 1):
+        out = []
+        for item in items:
+            out.append(fn(context, item))
+            report(len(out))
+        return out
+    if scheduler is None:
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                    initializer=_set_context, initargs=(context,)) as ex:
+            futs = {ex.submit(_with_context, fn, item): i for i, item in enumerate(items)}
+            return _collect(futs, cf.as_completed, report)
+    from distributed import as_completed
+
+    with dask_client(scheduler, workers) as client:
+        ctx = client.scatter(context, broadcast=True, hash=False)
+        futs = {client.submit(fn, ctx, item, pure=False): i for i, item in enumerate(items)}
+        try:
+            return _collect(futs, as_completed, report)
+        except BaseException:
+            client.cancel(list(futs) + [ctx])
+            raise
+
+
+def _collect(futs: dict, as_completed: Callable, report: Callable[[int], None]) -> list:
+    """The results of ``{future: index}`` in index order, ``report(done)`` as each one completes."""
+    out: list = [None] * len(futs)
+    for done, fut in enumerate(as_completed(list(futs)), 1):
+        out[futs[fut]] = fut.result()
+        report(done)
+    return out
+
+
+@contextlib.contextmanager
+def _quiet(name: str, level: int = logging.ERROR) -> Iterator[None]:
+    """Logger ``name`` (and its children without a level of their own) at ``level`` within the block."""
+    logger = logging.getLogger(name)
+    old = logger.level
+    logger.setLevel(max(level, old))
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+@contextlib.contextmanager
+def shared_scheduler(scheduler: Any, workers: int = 2) -> Iterator[Any]:
+    """``scheduler`` to pass to several batches: ``None`` stays ``None``, anything else one open client.
+
+    So a run of many batches connects to a scheduler address (or starts the ``"local"`` cluster) once,
+    not once per batch.
+
+    Parameters
+    ----------
+    scheduler, workers
+        As for :func:`run_batch`.
+
+    Raises
+    ------
+    ModelError
+        As :func:`dask_client`.
+    """
+    if scheduler is None:
+        yield None
+    else:
+        with dask_client(scheduler, workers) as client:
+            yield client
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: Any, workers: int = 2) -> Iterator[Any]:
+    """A ``distributed.Client`` for ``scheduler``, closed on exit if opened here.
+
+    Parameters
+    ----------
+    scheduler
+        A ``distributed.Client`` (yielded as it is, left open), ``"local"`` (a LocalCluster of
+        ``workers`` single-threaded processes for the duration of the block) or a scheduler address
+        such as ``"tcp://10.0.0.5:8786"``.
+    workers
+        The LocalCluster's worker processes (``"local"`` only).
+
+    Raises
+    ------
+    ModelError
+        The address is malformed or the scheduler is not reached within :data:`SCHEDULER_TIMEOUT`
+        seconds (``where`` is ``command line: --scheduler``).
+    """
+    from distributed import Client, LocalCluster
+
+    if isinstance(scheduler, Client):
+        yield scheduler
+    elif scheduler == LOCAL:
+        # ":0": the scheduler's HTTP server on a free port (its default, 8787, may be taken)
+        with _quiet("distributed"), LocalCluster(n_workers=max(1, int(workers)), threads_per_worker=1,
+                                                 processes=True, dashboard_address=":0",
+                                                 silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+            yield client
+    elif isinstance(scheduler, str):
+        try:
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+        except (OSError, ValueError) as exc:
+            raise ModelError(f"cannot reach a Dask scheduler at {scheduler!r}: {exc}; give a running "
+                             f"scheduler's address, tcp://HOST:PORT, or {LOCAL!r}",
+                             where="command line: --scheduler") from None
+        with client:
+            yield client
+    else:
+        raise TypeError(f"scheduler must be None, {LOCAL!r}, an address or a distributed.Client, "
+                        f"not {type(scheduler).__name__}")
