@@ -106,7 +106,7 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
         if sens:
             L.append("")
             L.append("One factor of the preset varied at a time (the baselines at the gains tuned above); the worst "
-                     f"joint's RMSE q after settling [rad], — = diverged or saturated after settling:")
+                     "joint's RMSE q after settling [rad], — = diverged or saturated after settling:")
             L.append("")
             L.append(_row(["point", *(_label(c) for c in ("ts_pdc", "pd_tuned", "computed_torque_tuned"))]))
             L.append(_row(["---"] * 4))

@@ -28,6 +28,7 @@ from . import sweeps
 from .analysis import path_analysis, vertex_analysis
 from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, _merged, hinf_cases,
                     mc_params, monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
+from .executor import shared_scheduler
 from .report import render_report
 from .tuning import tune
 
@@ -85,17 +86,18 @@ def _tab1(entries: Mapping[str, Mapping], reference_kind: str) -> dict:
 TUNED = ("pd", "computed_torque")
 
 
-def _tuned(design, overrides, gen_dir, binary, workers, label) -> dict:
+def _tuned(design, overrides, gen_dir, binary, workers, label, scheduler=None) -> dict:
     """Both baselines tuned on the scenario ``overrides`` (:func:`experiment.tuning.tune`)."""
-    return {c: tune(design, c, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers, label=label)
-            for c in TUNED}
+    return {c: tune(design, c, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers, label=label,
+                    scheduler=scheduler) for c in TUNED}
 
 
-def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers) -> dict:
+def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers, scheduler=None) -> dict:
     """The certified design, the PD with the model file's gains and both tuned baselines on a preset."""
     cases = [Case("ts_pdc", "certified T-S PDC", {}, name, ("ts_pdc",)),
              Case("pd", "PD, the model file's gains", {}, name, ("pd",))]
-    res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers, label=name)
+    res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers, label=name,
+                    scheduler=scheduler)
     entries = {"ts_pdc": res[0]["controllers"]["ts_pdc"], "pd": res[1]["controllers"]["pd"]}
     for c, r in tuned.items():
         entries[f"{c}_tuned"] = r.pop("entry")
@@ -104,12 +106,12 @@ def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers) -> d
             "verdict": preset_verdict(entries), "frozen_vertex_radius": _loop_certificates(design, scn, tuned)}
 
 
-def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name) -> dict:
+def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name, scheduler=None) -> dict:
     """The preset with one factor varied at a time (experiment.sweeps), the baselines at their tuned gains."""
     gains = {k: v for r in tuned.values() for k, v in r["gains"].items()}
     cases = sweeps.sensitivity_cases(overrides, gains)
     res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
-                    label=f"sensitivity ({name})")
+                    label=f"sensitivity ({name})", scheduler=scheduler)
     scns = [scenario_with(design, _merged(overrides, c.overrides)).to_json() for c in cases]
     return sweeps.summarize(cases, res, scns, design.get("certified_loop") or {})
 
@@ -169,11 +171,24 @@ def _entries(report: Mapping) -> dict:
 
 def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None, gen_dir: str | Path | None = None,
                    overrides: Mapping | None = None, runs: int = 200, seed: int = 0, workers: int = 2,
-                   set_args: Sequence[str] = (), docs_dir: str | Path | None = None, tune: bool = True) -> dict:
+                   set_args: Sequence[str] = (), docs_dir: str | Path | None = None, tune: bool = True,
+                   scheduler: Any = None) -> dict:
     """Every stage of the module docstring; writes REPORT.md, the figures and experiment.json.
 
     ``tune=False`` skips the baseline tuning (and with it the tuned columns and the presets' tables).
+    ``scheduler`` (:mod:`experiment.executor`): ``None`` for the local pool of ``workers`` processes,
+    ``"local"`` or a Dask scheduler address; it is connected (or started) once for every batch, and the
+    results do not depend on it.
     """
+    if workers < 1:
+        raise ModelError(f"must be >= 1, got {workers}", where="command line: --workers")
+    with shared_scheduler(scheduler, workers) as sched:
+        return _experiment(design_path, out_dir=out_dir, gen_dir=gen_dir, overrides=overrides, runs=runs, seed=seed,
+                           workers=workers, set_args=set_args, docs_dir=docs_dir, tune=tune, scheduler=sched)
+
+
+def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers, set_args, docs_dir, tune,
+                scheduler) -> dict:
     from . import figures  # matplotlib: only once the work starts
 
     t_all = time.perf_counter()
@@ -216,7 +231,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
         tuning: dict[str, Any] = {}
         if tune:  # 1b. the baselines tuned on this scenario
             t0 = time.perf_counter()
-            tuning["scenario"] = _tuned(design, overrides, gen_dir, binary, workers, " (scenario)")
+            tuning["scenario"] = _tuned(design, overrides, gen_dir, binary, workers, " (scenario)", scheduler)
             for c, r in tuning["scenario"].items():
                 entries[f"{c}_tuned"] = r.pop("entry")
             timings["tuning"] = time.perf_counter() - t0
@@ -230,9 +245,9 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
         realistic: dict[str, Any] = {}
         for p, pover in presets.items():
             t0 = time.perf_counter()
-            tuning[p] = _tuned(design, pover, gen_dir, binary, workers, f" ({p})")
-            realistic[p] = _preset_table(design, p, pover, tuning[p], gen_dir, binary, workers)
-            realistic[p]["sensitivity"] = _sensitivity(design, pover, tuning[p], gen_dir, binary, workers, p)
+            tuning[p] = _tuned(design, pover, gen_dir, binary, workers, f" ({p})", scheduler)
+            realistic[p] = _preset_table(design, p, pover, tuning[p], gen_dir, binary, workers, scheduler)
+            realistic[p]["sensitivity"] = _sensitivity(design, pover, tuning[p], gen_dir, binary, workers, p, scheduler)
             timings[f"preset {p}"] = time.perf_counter() - t0
             v = realistic[p]["verdict"]
             say(f"  preset {p:<9} {timings[f'preset {p}']:6.2f} s  ts_pdc rmse q after settling = "
@@ -249,7 +264,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
         hcases = hinf_cases(design, scenario_with(design, _merged(overrides, hbase)), va, pa)
         t0 = time.perf_counter()
         hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=_merged(overrides, hbase),
-                         workers=workers, performance=True, label="H-infinity")
+                         workers=workers, performance=True, label="H-infinity", scheduler=scheduler)
         timings["hinf"] = time.perf_counter() - t0
         zeta = float(design["zeta"])
         worst = max((r["controllers"]["ts_pdc"]["ratio"] or 0.0) for r in hres)
@@ -260,7 +275,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
         t0 = time.perf_counter()
         rcases = robustness_cases(design)
         rres = run_cases(design, rcases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
-                         label="robustness")
+                         label="robustness", scheduler=scheduler)
         timings["robustness"] = time.perf_counter() - t0
         say(f"  robustness       {timings['robustness']:6.2f} s  {len(rcases)} plants")
 
@@ -270,7 +285,7 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
             t0 = time.perf_counter()
             mcases = monte_carlo_cases(design, runs, seed)
             mres = run_cases(design, mcases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
-                             label="Monte Carlo")
+                             label="Monte Carlo", scheduler=scheduler)
             timings["monte_carlo"] = time.perf_counter() - t0
             msum = summarize_mc(mres, list(CONTROLLERS))
             say(f"  Monte Carlo      {timings['monte_carlo']:6.2f} s  {runs} runs "
