@@ -26,12 +26,14 @@ import numpy as np
 from tsfuzzy.cli import Parser, run
 from tsfuzzy.errors import DesignError, ModelError
 
+from .center import CenteringError
 from .implemented import Chain, loop_matrices
 from .synthesis import ceil_significant, round_matrix
 
 REL_TOL = 1e-9       # least eigenvalue the diagonally normalised inequalities must show
 SOLVE_SHRINK = 1e-3  # the solve asks for ρ (1 − this): the proof at ρ then has room for rounding
 DIGITS = 9           # significant digits of P as reported (and proved)
+CENTRE_ROOM = 1.1    # the certificate is centred at γ (1 + 10 %), rounded up to 2 digits
 ANGLE_SCALE = 1e4    # the performance output is 10⁴·e_q (0.1 mrad) so that γ² and P are of order 1
 
 PROVES = [
@@ -63,6 +65,25 @@ def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain):
     return loops, C
 
 
+def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain):
+    """``(loops, C, coordinates)``: the frozen loops in the coordinates the certificate uses.
+
+    With one period of delay and gains that change with the E vertex (they follow the inertia), the
+    delayed command is written as an acceleration, ``M_k⁻¹ u_k``: an exact similarity per vertex that
+    makes the loops of a gain scheduled on the inertia alike; otherwise the torque itself.
+    """
+    B, D = np.asarray(B, float), np.asarray(D, float)
+    loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain)
+    G = np.asarray(gains, float)
+    n_e = len(E_vertices)
+    scheduled = bool(chain.delay) and G.ndim == 4 and n_e > 1 and any(
+        not np.array_equal(G[i][k], G[i][0]) for i in range(G.shape[0]) for k in range(n_e))
+    if scheduled:
+        return (_to_acceleration(loops, E_vertices, B.shape[1]), C,
+                "[e; e_q,k-1; v_k-1; M_k^-1 u_k] (the delayed torque in acceleration units of the frozen inertia)")
+    return loops, C, "[e; e_q,k-1; v_k-1; u_k]"
+
+
 def _balancing(Acl: np.ndarray) -> np.ndarray:
     """Diagonal powers of two that normalise the Lyapunov matrix of one stable loop (exact scaling)."""
     import scipy.linalg as sla
@@ -73,17 +94,27 @@ def _balancing(Acl: np.ndarray) -> np.ndarray:
     return np.exp2(np.round(-0.5 * np.log2(np.abs(np.diag(X)))))
 
 
-def _inequalities(P, Acl, Gw, C, rho: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """The two matrices that must be positive definite at one vertex (decay, bounded real)."""
+def _inequalities(P, Acl, Gw, C, rho, gamma, bmat=np.block) -> tuple:
+    """The two matrices that must be positive definite at one vertex, for ``V = ξᵀPξ``: decay
+    ``ρ²P − 𝒜ᵀP𝒜 ≻ 0`` and the bounded-real inequality ``V⁺ − V + |Cξ|²/γ − γ|w|² < 0`` (Schur form).
+
+    ``P`` and ``gamma`` are numbers (numpy, ``bmat = np.block``) or cvxpy expressions (``cp.bmat``).
+    """
     N, n, p = Acl.shape[0], Gw.shape[1], C.shape[0]
-    PA = P @ Acl
-    decay = np.block([[rho ** 2 * P, PA.T], [PA, P]])
+    PA, PG = P @ Acl, P @ Gw
     Z = np.zeros
-    brl = np.block([[P, PA, P @ Gw, Z((N, p))],
-                    [PA.T, P, Z((N, n)), C.T],
-                    [(P @ Gw).T, Z((n, N)), gamma * np.eye(n), Z((n, p))],
-                    [Z((p, N)), C, Z((p, n)), gamma * np.eye(p)]])
+    decay = bmat([[rho ** 2 * P, PA.T], [PA, P]])
+    brl = bmat([[P, Z((N, n)), PA.T, C.T],
+                [Z((n, N)), gamma * np.eye(n), PG.T, Z((n, p))],
+                [PA, PG, P, Z((N, p))],
+                [C, Z((p, n)), Z((p, N)), gamma * np.eye(p)]])
     return decay, brl
+
+
+def _scaled(loops, C, scale):
+    """The loops and C in the coordinates ``ξ = diag(scale) ξ̃`` (exact: powers of two)."""
+    s = np.asarray(scale, float)
+    return [(pr, Acl * s[None, :] / s[:, None], Gw / s[:, None]) for pr, Acl, Gw in loops], C * s[None, :]
 
 
 def _least_normalised(S: np.ndarray) -> float:
@@ -94,51 +125,123 @@ def _least_normalised(S: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(S * d[:, None] * d[None, :])[0])
 
 
-def prove(P, scale, loops, C, rho: float, gamma: float) -> dict:
-    """The numpy proof: both inequalities at every vertex pair for the given (rounded) P, ρ and γ."""
+def prove(P, scale, loops, C, rho: float, gamma: float | None) -> dict:
+    """The numpy proof: both inequalities at every vertex pair for the given (rounded) P, ρ and γ (the
+    decay alone when γ is ``None``)."""
     P = np.asarray(P, float)
-    s = np.asarray(scale, float)
     worst, pair = math.inf, None
     if _least_normalised(P) <= REL_TOL:
         return {"holds": False, "worst_margin": _least_normalised(P), "worst_pair": None, "reason": "P is not positive definite"}
-    for pr, Acl, Gw in loops:
-        At, Gt, Ct = Acl * s[None, :] / s[:, None], Gw / s[:, None], C * s[None, :]
-        for M in _inequalities(P, At, Gt, Ct, rho, gamma):
+    scaled, Ct = _scaled(loops, C, scale)
+    for pr, At, Gt in scaled:
+        for M in _inequalities(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:1 if gamma is None else 2]:
             m = _least_normalised(M)
             if m < worst:
                 worst, pair = m, pr
     return {"holds": bool(worst > REL_TOL), "worst_margin": worst, "worst_pair": pair}
 
 
-def _solve(loops, C, scale, rho: float):
-    """Clarabel (through cvxpy): the least γ with a common P at decay ρ; (P, γ, status) or (None, None, status)."""
+def _cvx_solve(prob) -> bool:
     import cvxpy as cp
 
-    N = loops[0][1].shape[0]
-    s = np.asarray(scale, float)
-    P = cp.Variable((N, N), symmetric=True)
-    g = cp.Variable()
-    cons = [P >> 0]  # the bounded-real inequality is not homogeneous in P: no normalisation of P
-    for _, Acl, Gw in loops:
-        At, Gt, Ct = Acl * s[None, :] / s[:, None], Gw / s[:, None], C * s[None, :]
-        n, p = Gt.shape[1], Ct.shape[0]
-        PA = P @ At
-        Z = np.zeros
-        decay = cp.bmat([[rho ** 2 * P, PA.T], [PA, P]])
-        brl = cp.bmat([[P, PA, P @ Gt, Z((N, p))], [PA.T, P, Z((N, n)), Ct.T],
-                       [(P @ Gt).T, Z((n, N)), g * np.eye(n), Z((n, p))],
-                       [Z((p, N)), Ct, Z((p, n)), g * np.eye(p)]])
-        cons += [(decay + decay.T) / 2 >> 0, (brl + brl.T) / 2 >> 0]
-    prob = cp.Problem(cp.Minimize(g), cons)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             prob.solve(solver=cp.CLARABEL)
     except (cp.error.SolverError, ArithmeticError, ValueError):
-        return None, None, "solver_error"
-    if P.value is None or g.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
-        return None, None, str(prob.status)
-    return np.asarray(P.value, float), float(g.value), str(prob.status)
+        return False
+    return prob.status in ("optimal", "optimal_inaccurate")
+
+
+def _solve(loops, C, scale, rho: float):
+    """Clarabel (through cvxpy), in the coordinates of ``scale``, in two steps: the common P with the
+    largest margin in the decay inequalities (trace P = N), then, in coordinates where that P is the
+    identity, the least γ of the bounded-real inequality with the same decay. Returns ``(P, γ, status)``;
+    γ is ``None`` when only the first step succeeds, P is ``None`` when it fails too."""
+    import cvxpy as cp
+
+    scaled, Ct = _scaled(loops, C, scale)
+    N = scaled[0][1].shape[0]
+    P, t = cp.Variable((N, N), symmetric=True), cp.Variable()
+    cons = [P >> t * np.eye(N), cp.trace(P) == N]
+    for _, At, Gt in scaled:
+        M = _inequalities(P, At, Gt, Ct, rho, 1.0, bmat=cp.bmat)[0]
+        cons.append((M + M.T) / 2 >> t * np.eye(2 * N))
+    prob = cp.Problem(cp.Maximize(t), cons)
+    if not _cvx_solve(prob) or P.value is None or t.value is None or t.value <= 0:
+        return None, None, f"decay: {prob.status}"
+    P0 = (np.asarray(P.value, float) + np.asarray(P.value, float).T) / 2
+    L = np.linalg.cholesky(P0)                    # P0 = L Lᵀ; in ζ = Lᵀ ξ̃ the decay matrix is I
+    Lt, Lti = L.T, np.linalg.inv(L.T)
+    # w and the output in units that make both channels of order one: γ = γ' · sw · sz
+    sw = _pow2(max(np.linalg.norm(Lt @ Gt, 2) for _, _, Gt in scaled))
+    sz = _pow2(np.linalg.norm(Ct @ Lti, 2))
+    Q, g = cp.Variable((N, N), symmetric=True), cp.Variable()
+    cons = [Q >> 0]
+    for _, At, Gt in scaled:
+        for M in _inequalities(Q, Lt @ At @ Lti, Lt @ Gt / sw, Ct @ Lti / sz, rho, g, bmat=cp.bmat):
+            cons.append((M + M.T) / 2 >> 0)
+    prob = cp.Problem(cp.Minimize(g), cons)
+    if not _cvx_solve(prob) or Q.value is None or g.value is None:
+        return P0, None, f"decay: optimal; bounded real: {prob.status}"
+    Qv = (np.asarray(Q.value, float) + np.asarray(Q.value, float).T) / 2
+    # solved with w' = sw w and z' = z / sz; times c = sz / sw it is the inequality for (P, γ) below
+    return L @ Qv @ L.T * (sz / sw), float(g.value) * sw * sz, str(prob.status)
+
+
+def _pow2(v: float) -> float:
+    return float(np.exp2(np.round(np.log2(v)))) if v > 0 else 1.0
+
+
+def _centred(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
+    """The analytic centre of ``{P : both inequalities at every pair}`` at fixed ρ and γ (the decay
+    alone for γ ``None``), by the damped Newton method of :mod:`lmi.center` from ``P``: the same matrix
+    on every machine to round-off, whichever solver path found ``P``."""
+    from scipy import sparse
+
+    from .center import Barrier, central_point
+
+    N = P.shape[0]
+    iu = np.triu_indices(N)
+    scaled, Ct = _scaled(loops, C, scale)
+    count = 1 if gamma is None else 2
+    blocks = []
+    for _, At, Gt in scaled:
+        zero = _inequalities(np.zeros((N, N)), At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:count]
+        cols = [[] for _ in zero]
+        for a, b in zip(*iu):
+            E = _unit_sym(N, a, b)
+            for j, M in enumerate(_inequalities(E, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:count]):
+                cols[j].append((M - zero[j]).reshape(-1))
+        for j, M0 in enumerate(zero):
+            blocks.append((sparse.csr_matrix(np.array(cols[j]).T), M0.reshape(-1), M0.shape[0]))
+    blocks.append((sparse.csr_matrix(np.array([_unit_sym(N, a, b).reshape(-1) for a, b in zip(*iu)]).T),
+                   np.zeros(N * N), N))  # P ≻ 0
+    bar = Barrier.build(len(iu[0]), blocks)
+    cp_ = central_point(bar, P[iu], None, 1.0)
+    out = np.zeros((N, N))
+    out[iu] = cp_.x
+    return out + np.triu(out, 1).T
+
+
+def _unit_sym(N: int, a: int, b: int) -> np.ndarray:
+    E = np.zeros((N, N))
+    E[a, b] = E[b, a] = 1.0
+    return E
+
+
+def _to_acceleration(loops, E_vertices, n: int):
+    """The loops in ``[e; e_q,k−1; ê_v,k−1; M_k⁻¹ u_k]``: the delayed torque in acceleration units of the
+    frozen inertia M_k (the lower right block of E_k); an exact similarity per vertex."""
+    out = []
+    for pr, Acl, Gw in loops:
+        M = np.asarray(E_vertices[pr[1]], float)[n:, n:]
+        T = np.eye(Acl.shape[0])
+        T[-n:, -n:] = np.linalg.inv(M)
+        Ti = np.eye(Acl.shape[0])
+        Ti[-n:, -n:] = M
+        out.append((pr, T @ Acl @ Ti, T @ Gw))
+    return out
 
 
 def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain, rho: float = 0.995,
@@ -175,8 +278,7 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
     if not 0 < rho <= 1:
         raise ValueError(f"rho must lie in (0, 1], got {rho}")
     t0 = time.perf_counter()
-    B, D = np.asarray(B, float), np.asarray(D, float)
-    loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain)
+    loops, C, coords = certified_loops(A_vertices, E_vertices, B, D, gains, chain)
     radii = [float(np.max(np.abs(np.linalg.eigvals(Acl)))) for _, Acl, _ in loops]
     worst = int(np.argmax(radii))
     out = {
@@ -196,6 +298,7 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
                          f"{radii[worst]:.4g} >= rho = {rho}: no common Lyapunov matrix exists")
         out["time"] = time.perf_counter() - t0
         return out
+    out["coordinates"] = coords
     scale = _balancing(loops[worst][1])
     P, g, status = _solve(loops, C, scale, rho * (1.0 - SOLVE_SHRINK))
     out["solver_status"] = status
@@ -206,16 +309,32 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
         return out
     Pr = round_matrix((P + P.T) / 2, DIGITS)
     Pr = (Pr + Pr.T) / 2
-    for grow in (1e-4, 1e-3, 1e-2, 0.1, 1.0):  # γ rounded up, with room for the rounding of P
-        gamma = ceil_significant(g * (1.0 + grow), 4)
-        proof = prove(Pr, scale, loops, C, rho, gamma)
-        if proof["holds"]:
-            break
+    proof, gamma = prove(Pr, scale, loops, C, rho, None), None
+    if proof["holds"] and g is not None:
+        for grow in (1e-4, 1e-3, 1e-2, 0.1, 1.0):  # γ rounded up, with room for the rounding of P
+            full = prove(Pr, scale, loops, C, rho, ceil_significant(g * (1.0 + grow), 4))
+            if full["holds"]:
+                proof, gamma = full, ceil_significant(g * (1.0 + grow), 4)
+                break
+    if proof["holds"]:  # the analytic centre at a γ with room (2 digits, rounded up): machine-independent
+        gamma_c = None if gamma is None else ceil_significant(gamma * CENTRE_ROOM, 2)
+        try:
+            Pc = round_matrix(_centred(Pr, scale, loops, C, rho, gamma_c), DIGITS)
+            Pc = (Pc + Pc.T) / 2
+            centred = prove(Pc, scale, loops, C, rho, gamma_c)
+        except (CenteringError, np.linalg.LinAlgError) as exc:
+            centred = {"holds": False, "reason": str(exc)}
+        out["centring"] = ("analytic centre (lmi.center) at the reported gamma" if centred["holds"] else
+                           f"none: the solver's P ({centred.get('reason') or 'the centre failed the proof'})")
+        if centred["holds"]:
+            proof, Pr, gamma = centred, Pc, gamma_c
     out.update(proof)
     if proof["holds"]:
-        out["gamma"] = gamma / ANGLE_SCALE  # the inequality bounds the gain to 1e4 e_q
+        out["gamma"] = None if gamma is None else ceil_significant(gamma / ANGLE_SCALE, 4)  # it bounds 1e4 e_q
         out["P_scaled"] = Pr.tolist()
         out["scale"] = scale.tolist()
+        if gamma is None:
+            out["gamma_note"] = f"decay proved; no l2-gain bound proved (bounded real: {status})"
     else:
         out["why"] = "proof"
         out["reason"] = (f"the solver's P does not survive the numpy proof (worst margin "
@@ -232,16 +351,30 @@ def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=No
                    design["gains"] if gains is None else gains, Chain.of(sensing, dt), rho, label=label)
 
 
-def inertia_scheduled(E_vertices: Sequence, n_a: int, omega: float, damping: float) -> list:
-    """``F_ik = M_k [ω² I, 2ζω I]`` (M_k the inertia block of E_k), for every pair (i, k): a PD whose
-    stiffness follows the inertia, the gains of design.json's layout."""
+def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping, cancel_matched: bool = True) -> list:
+    """The gains ``F_ik = M_k [diag(ω²), diag(2ζω)] + (A_i − A_c)₂`` of every vertex pair (design.json's
+    layout), ``M_k`` the inertia block of E_k, ``(·)₂`` the actuated rows and ``A_c`` the centre of the
+    A vertices (left out when ``cancel_matched`` is false).
+
+    In the frozen loop ``M_k ë = A_i e − F_ik ê`` this gives ``ë = M_k⁻¹A_c e − K ê + M_k⁻¹(A_i − A_c)(e − ê)``:
+    the same loop at every vertex pair up to the centre's gravity and friction and the measurement's
+    error, whatever the inertia. Every number comes from the vertices and (ω, ζ) of the model file; the
+    products are elementwise, so the same doubles on every machine.
+    """
+    A = [np.asarray(a, float) for a in A_vertices]
+    E = [np.asarray(e, float) for e in E_vertices]
+    n = E[0].shape[0] // 2
+    om, ze = np.broadcast_to(np.asarray(omega, float), (n,)), np.broadcast_to(np.asarray(damping, float), (n,))
+    Ac = np.mean(A, axis=0)
     out = []
-    for _ in range(n_a):
+    for Ai in A:
         row = []
-        for Ek in E_vertices:
-            Ek = np.asarray(Ek, float)
-            n = Ek.shape[0] // 2
-            row.append((Ek[n:, n:] @ np.hstack([omega ** 2 * np.eye(n), 2 * damping * omega * np.eye(n)])).tolist())
+        for Ek in E:
+            M = Ek[n:, n:]
+            F = np.hstack([M * (om * om)[None, :], M * (2.0 * ze * om)[None, :]])  # M·diag(v), elementwise
+            if cancel_matched:
+                F = F + (Ai - Ac)[n:, :]
+            row.append(F.tolist())
         out.append(row)
     return out
 
@@ -291,7 +424,7 @@ def main(argv: Sequence[str]) -> int:
         gains, label = np.hstack([kp * np.eye(n), kd * np.eye(n)]), f"PD {kp:g}/{kd:g}"
     elif args.scheduled:
         om, ze = _pair(args.scheduled, "--scheduled")
-        gains, label = inertia_scheduled(design["E_vertices"], len(design["A_vertices"]), om, ze), \
+        gains, label = inertia_scheduled(design["A_vertices"], design["E_vertices"], om, ze, cancel_matched=False), \
             f"inertia-scheduled PD, omega {om:g} rad/s, zeta {ze:g}"
     if gains is None:
         raise ModelError("has no gains (run the lmi stage)", where=args.design)
