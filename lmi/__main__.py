@@ -34,11 +34,20 @@ def summary(d: dict) -> str:
         f"limit {s['rho_max']}); static disturbance gain {s['static_disturbance_gain']:.3g} rad/(N m)",
         *([f"  worst sampled-loop l2 gain (frequency sweep) = {s['hinf_worst']:.6g} (pair "
            f"{s['hinf_worst_pair']}, {s['hinf_worst_frequency']:.4g} rad/s); "
-           + (f"bounded by zeta ([design].sampled_hinf)" if s.get("hinf_designed") else
+           + ("bounded by zeta ([design].sampled_hinf)" if s.get("hinf_designed") else
               f"{'above' if s['hinf_worst'] > d['zeta'] else 'below'} zeta, not designed for "
               f"([design].sampled_hinf = false)")] if "hinf_worst" in s else []),
         f"  solver {sol['name']}: {sol['status']}, build {sol['build_time']:.3f} s, solve {sol['time']:.3f} s",
     ]
+    impl = d.get("implemented_certificate")
+    if impl:
+        lp = impl["loop"]
+        lines.append(f"  loop as implemented ([design].implemented_loop): delay {lp['delay_steps']}, velocity "
+                     f"{lp['velocity']}, filter {lp['velocity_filter_hz']:g} Hz, {impl['pairs']} frozen vertex loops, "
+                     f"one Lyapunov matrix: decay {impl['rho']:g} per sample, l2 gain <= "
+                     + ("(not proved)" if impl["gamma"] is None else f"{impl['gamma']:.4g} rad/(N m)")
+                     + f" (worst frozen radius {impl['worst_radius']:.4f}, proof margin {impl['worst_margin']:.3g}, "
+                       f"{impl['time']:.1f} s)")
     if d["variant"] == "as_printed":
         h = c["hinf_true_channel"]
         lines.append(f"  as printed: the H-inf bound for the real disturbance channel "

@@ -46,6 +46,9 @@ class DesignOptions:
     sampled_hinf: bool = False
     gain_structure: str = "pdc"
     fixed_gain: tuple | None = None    # n×2n nested tuples (analysis mode)
+    scheduled_gain: tuple | None = None  # (omega n-tuple 1/s, damping n-tuple, cancel_matched) (analysis mode)
+    implemented_loop: tuple | None = None  # (preset name or "", sorted (key, value) of the chain) to certify
+    implemented_rho: float = 0.995
     multiplier_bound: float | None = None
     strictness: float = 1e-6
     central_gap: float = 1.0
@@ -68,7 +71,16 @@ class DesignOptions:
         for key in ("C_z", "fixed_gain"):
             if out[key] is not None:
                 out[key] = [list(r) for r in out[key]]
+        if self.scheduled_gain is not None:
+            om, ze, cancel = self.scheduled_gain
+            out["scheduled_gain"] = {"omega": list(om), "damping": list(ze), "cancel_matched": cancel}
+        if self.implemented_loop is not None:
+            out["implemented_loop"] = {"preset": self.implemented_loop[0] or None, **dict(self.implemented_loop[1])}
         return out
+
+    def implemented_sensing(self) -> dict | None:
+        """The ``[scenario.sensing]`` keys of the loop to certify (``implemented_loop``), or ``None``."""
+        return None if self.implemented_loop is None else dict(self.implemented_loop[1])
 
 
 def _where(key: str) -> str:
@@ -136,6 +148,69 @@ def in_file(exc: ModelError, file: str) -> ModelError:
     located = ModelError(message, where=f"{file}: {where}")
     located.__cause__ = exc.__cause__
     return located
+
+
+CHAIN_KEYS = ("delay_steps", "velocity", "velocity_filter_hz")  # of [scenario.sensing] that the loop model uses
+
+
+def _chain(where: str, raw: Any, dt: float) -> dict:
+    """The loop-model keys of a ``[scenario.sensing]``-like table, checked (the rest of it is ignored)."""
+    if not isinstance(raw, Mapping):
+        raise ModelError(f"must be a table, got {raw!r}", where=where)
+    out = {"delay_steps": raw.get("delay_steps", 0), "velocity": raw.get("velocity", "exact"),
+           "velocity_filter_hz": raw.get("velocity_filter_hz", 0.0)}
+    if isinstance(out["delay_steps"], bool) or out["delay_steps"] not in (0, 1):
+        raise ModelError(f"delay_steps must be 0 or 1, got {out['delay_steps']!r}", where=where)
+    if out["velocity"] not in ("exact", "difference"):
+        raise ModelError(f"velocity must be \"exact\" or \"difference\", got {out['velocity']!r}", where=where)
+    f = out["velocity_filter_hz"]
+    if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 <= f < 0.5 / dt:
+        raise ModelError(f"velocity_filter_hz must be a number in [0, {0.5 / dt:g}) Hz, got {f!r}", where=where)
+    out["velocity_filter_hz"] = float(f)
+    out["dt"] = float(dt)
+    return out
+
+
+def _implemented(value: Any, scenario: Mapping[str, Any], dt: float) -> tuple:
+    """``[design].implemented_loop``: a ``[scenario.presets]`` name (its sensing and dt) or a table."""
+    where = _where("implemented_loop")
+    if isinstance(value, str):
+        presets = scenario.get("presets") or {}
+        if not isinstance(presets, Mapping) or value not in presets or not isinstance(presets[value], Mapping):
+            raise ModelError(f"names no [scenario.presets] table (the model file has: "
+                             f"{', '.join(presets) if isinstance(presets, Mapping) else 'none'}), got {value!r}",
+                             where=where)
+        pr = presets[value]
+        pdt = pr.get("dt", dt)
+        if isinstance(pdt, bool) or not isinstance(pdt, (int, float)) or not pdt > 0:
+            raise ModelError(f"the preset's dt must be a positive number, got {pdt!r}", where=where)
+        sensing = pr.get("sensing", scenario.get("sensing", {}))
+        return value, tuple(sorted(_chain(f"{where} = {value!r}: [scenario.presets.{value}.sensing]", sensing,
+                                          float(pdt)).items()))
+    if isinstance(value, Mapping):
+        extra = set(value) - set(CHAIN_KEYS)
+        if extra:
+            raise ModelError(f"unknown key(s) {sorted(extra)} (known: {', '.join(CHAIN_KEYS)})", where=where)
+        return "", tuple(sorted(_chain(where, value, dt).items()))
+    raise ModelError(f"must be a [scenario.presets] name or a table of {', '.join(CHAIN_KEYS)}, got {value!r}",
+                     where=where)
+
+
+def _scheduled(value: Any, n: int) -> tuple:
+    """``[design].scheduled_gain = {omega, damping, cancel_matched}``."""
+    where = _where("scheduled_gain")
+    if not isinstance(value, Mapping) or not {"omega", "damping"} <= set(value) \
+            or set(value) - {"omega", "damping", "cancel_matched"}:
+        raise ModelError(f"must be a table with omega, damping and optionally cancel_matched, got {value!r}",
+                         where=where)
+    om = _diag_entries("scheduled_gain", value["omega"], n)
+    ze = _diag_entries("scheduled_gain", value["damping"], n)
+    if any(v <= 0 for v in om + ze):
+        raise ModelError(f"omega and damping must be > 0, got {om} and {ze}", where=where)
+    cancel = value.get("cancel_matched", True)
+    if not isinstance(cancel, bool):
+        raise ModelError(f"cancel_matched must be true or false, got {cancel!r}", where=where)
+    return tuple(om), tuple(ze), cancel
 
 
 def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
@@ -247,14 +322,31 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
             F = _matrix("fixed_gain", g, n, (2 * n,))
         kw["fixed_gain"] = tuple(tuple(r) for r in F.tolist())
 
+    if design.get("scheduled_gain") is False:  # false = none (so that --set can switch a model file's off)
+        del design["scheduled_gain"]
+    if design.get("implemented_loop") is False:
+        del design["implemented_loop"]
+    if "scheduled_gain" in design:
+        if "fixed_gain" in design:
+            raise ModelError("give fixed_gain or scheduled_gain, not both", where=_where("scheduled_gain"))
+        kw["scheduled_gain"] = _scheduled(design["scheduled_gain"], n)
+    if "implemented_loop" in design:
+        kw["implemented_loop"] = _implemented(design["implemented_loop"], scenario, float(dt))
+    if "implemented_rho" in design:
+        v = _number("implemented_rho", design["implemented_rho"])
+        if not 0 < v <= 1:
+            raise ModelError(f"must lie in (0, 1], got {v}", where=_where("implemented_rho"))
+        kw["implemented_rho"] = v
+
     if "multiplier_bound" not in design and kw.get("mode", "synthesis") == "synthesis":
         kw["multiplier_bound"] = 1e4
     opts = DesignOptions(**kw)
-    if opts.mode == "analysis" and opts.fixed_gain is None:
+    if opts.mode == "analysis" and opts.fixed_gain is None and opts.scheduled_gain is None:
         raise ModelError("analysis mode certifies a given gain: set fixed_gain (an n×2n matrix or "
-                         "{kp = .., kd = ..})", where=_where("fixed_gain"))
-    if opts.mode == "synthesis" and opts.fixed_gain is not None:
-        raise ModelError("only used with mode = \"analysis\"", where=_where("fixed_gain"))
+                         "{kp = .., kd = ..}) or scheduled_gain", where=_where("fixed_gain"))
+    for key in ("fixed_gain", "scheduled_gain"):
+        if opts.mode == "synthesis" and getattr(opts, key) is not None:
+            raise ModelError("only used with mode = \"analysis\"", where=_where(key))
     # The sampled loop's state is e at the sampling instants; ė there is not a state of the ZOH model
     # (it has a feedthrough from the held u and w), so the sampled bound supports p = C_z1 e only.
     if opts.sampled_hinf and np.any(opts.cz_matrix(n)[:, 2 * n:] != 0):

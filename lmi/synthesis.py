@@ -124,7 +124,7 @@ class _Problem:
         m = sp_loc.size
         P1, P3, P4 = sp_loc.expr("P1"), sp_loc.expr("P3"), sp_loc.expr("P4")
         gamma = sp_loc.expr("gamma") if self.minimize else opts.zeta ** 2
-        Fix = np.asarray(opts.fixed_gain, float) if opts.fixed_gain is not None else None
+        Fix = None if synth else fixed_gains(ar, opts)
         Cz = opts.cz_matrix(n)
         eps = opts.strictness
         self.blocks: list[tuple[sp.csr_matrix, np.ndarray, int, str]] = []
@@ -133,7 +133,7 @@ class _Problem:
         for i, A in enumerate(ar["A"]):
             for k, E in enumerate(ar["E"]):
                 key = _gain_key(opts.gain_structure, i, k, n_e) if synth else None
-                M = sp_loc.expr("M") if synth else Fix @ P1
+                M = sp_loc.expr("M") if synth else Fix[i][k] @ P1
                 if opts.variant == "corrected":
                     L = theorem1.corrected_lmi(A, E, ar["B"], ar["D"], Cz, opts.alpha, P1, P3, P4, M, gamma, m)
                 else:
@@ -175,8 +175,7 @@ class _Problem:
                "gamma": float(sp_loc.value("gamma", xs)[0, 0]) if self.minimize else opts.zeta ** 2}
         n_e = len(ar["E"])
         if opts.mode == "analysis":
-            F = np.asarray(opts.fixed_gain, float)
-            out["F"] = [[F for _ in ar["E"]] for _ in ar["A"]]
+            out["F"] = fixed_gains(ar, opts)
         else:
             try:
                 P1inv = np.linalg.inv(P1)
@@ -192,6 +191,18 @@ class _Problem:
             out["F"] = [[Fs[_gain_key(opts.gain_structure, i, k, n_e)] for k in range(n_e)]
                         for i in range(len(ar["A"]))]
         return out
+
+
+def fixed_gains(ar: dict, opts: DesignOptions) -> list:
+    """Analysis mode's gains ``F[i][k]``: ``[design].fixed_gain`` at every pair, or the inertia-scheduled
+    ``[design].scheduled_gain`` (:func:`lmi.loop_certificate.inertia_scheduled`)."""
+    if opts.scheduled_gain is not None:
+        from .loop_certificate import inertia_scheduled
+
+        om, ze, cancel = opts.scheduled_gain
+        return [[np.asarray(F) for F in row] for row in inertia_scheduled(ar["A"], ar["E"], om, ze, cancel)]
+    F = np.asarray(opts.fixed_gain, float)
+    return [[F for _ in ar["E"]] for _ in ar["A"]]
 
 
 def _numerical(opts: DesignOptions, what: str) -> DesignError:
@@ -270,7 +281,10 @@ def _describe(opts: DesignOptions) -> str:
     z = "minimised ζ" if opts.zeta is None else f"ζ = {opts.zeta}"
     s = (f"ZOH disk ρ = {opts.zoh_radius} at dt = {opts.dt}"
          if opts.mode == "synthesis" and opts.shaping == "zoh_disk" else "no sampled-loop shaping")
-    g = f", fixed gain {np.asarray(opts.fixed_gain).tolist()}" if opts.mode == "analysis" else ""
+    g = ""
+    if opts.mode == "analysis":
+        g = (f", fixed gain {np.asarray(opts.fixed_gain).tolist()}" if opts.fixed_gain is not None else
+             f", inertia-scheduled gain omega {list(opts.scheduled_gain[0])} 1/s, damping {list(opts.scheduled_gain[1])}")
     h = f", sampled H∞ LMI (same ζ) at dt = {opts.dt}" if opts.sampled_hinf else ""
     return f"Theorem 1 ({opts.variant}) with α = {opts.alpha}, {z}, {s}{g}{h}"
 
@@ -354,16 +368,50 @@ def _rounded(vals: dict, opts: DesignOptions) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------
-def certified_loop(opts: DesignOptions) -> dict:
-    """Which loop the certificate covers (design.json ``certified_loop``): the ideal sampled loop."""
+def certified_loop(opts: DesignOptions, implemented: Mapping | None = None) -> dict:
+    """Which loop the certificate covers (design.json ``certified_loop``): the ideal sampled loop, and
+    with ``[design].implemented_loop`` also the implemented one (``implemented``, the result of
+    :func:`lmi.loop_certificate.certify`)."""
     hinf = " and the l2 gain of every ZOH-sampled frozen vertex loop" if opts.sampled_hinf else ""
-    return {
+    out = {
         "dt": opts.dt, "hold": "zero-order", "delay_steps": 0, "measured": "the exact state [q; dq]",
         "velocity": "exact", "encoder_counts": 0, "velocity_filter_hz": 0.0, "effort_weight": 0.0,
         "summary": (f"the continuous-time T-S loop with exact state (Theorem 1){hinf}, every frozen vertex loop "
                     f"sampled at dt = {opts.dt:g} s with a zero-order hold inside |z| <= {opts.zoh_rho_max:g}; "
                     "exact state, no computation delay, no quantization or velocity filter"),
     }
+    if implemented is not None:
+        lp = implemented["loop"]
+        out["implemented"] = {
+            "preset": (opts.implemented_loop or ("",))[0] or None, **lp,
+            "measured": ("q and the backward difference of q through the filter" if lp["velocity"] == "difference"
+                         else "q and dq"),
+            "rho": implemented["rho"], "gamma": implemented["gamma"],
+            "summary": (f"also every frozen vertex loop as implemented: ZOH at dt = {lp['dt']:g} s, "
+                        f"{lp['delay_steps']} period(s) of delay, velocity {lp['velocity']}"
+                        + (f" through a {lp['velocity_filter_hz']:g} Hz low-pass" if lp["velocity_filter_hz"] else "")
+                        + f", one Lyapunov matrix, decay {implemented['rho']:g} per sample"
+                        + (f", l2 gain from w to the angle error <= {implemented['gamma']:.4g} rad/(N m)"
+                           if implemented["gamma"] is not None else "")),
+        }
+    return out
+
+
+def _implemented_certificate(ar: dict, opts: DesignOptions, gains) -> dict | None:
+    """``[design].implemented_loop``: the certificate of the loop as implemented, or exit 3."""
+    if opts.implemented_loop is None:
+        return None
+    from .implemented import Chain
+    from .loop_certificate import certify
+
+    sensing = opts.implemented_sensing()
+    cert = certify(ar["A"], ar["E"], ar["B"], ar["D"], gains, Chain.of(sensing, sensing["dt"]),
+                   opts.implemented_rho, label="design")
+    if not cert["holds"]:
+        raise DesignError(f"{_describe(opts)}: the loop as implemented ([design].implemented_loop) is not "
+                          f"certified: {cert['reason']}. Lower the gains, or raise [design].implemented_rho "
+                          f"(now {opts.implemented_rho}).", where="lmi implemented-loop certificate")
+    return cert
 
 
 def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict:
@@ -456,6 +504,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"{samp['hinf_worst_pair']} above ζ = {zeta:.6g}. Raise [design].strictness (now "
                           f"{opts.strictness}); the excess is numerical.", where="lmi sampled check")
 
+    impl = _implemented_certificate(ar, opts, vals["F"])
     gains = [[np.asarray(F).tolist() for F in row] for row in vals["F"]]
     fmax = max(float(np.linalg.norm(np.asarray(F), 2)) for row in vals["F"] for F in row)
     out = dict(model)
@@ -473,8 +522,10 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         "gain_norm_max": fmax,
         "size": est.as_dict(),
         "design_options": opts.as_dict(),
-        "certified_loop": certified_loop(opts),
+        "certified_loop": certified_loop(opts, impl),
     })
+    if impl is not None:
+        out["implemented_certificate"] = impl
     if opts.C_z is not None:
         out["C_z"] = Cz.tolist()
     return out
