@@ -1,0 +1,128 @@
+"""``python -m experiment.schedule_search build/<name>/design.json --preset P --start W1,..,Z1,..``.
+
+The search that chose the shipped ``[design] scheduled_gain``: a coordinate search on ω and ζ per joint
+of the inertia-scheduled PDC (:func:`lmi.loop_certificate.inertia_scheduled`, matched premises
+cancelled) for the preset's loop, with the baselines' criterion (:func:`experiment.tuning.score`: the
+worst joint's RMSE q after settle_time, infinite when a run saturates after it or diverges, and here
+also when a joint's RMS torque rate after settle_time exceeds ``--max-torque-rate``). Each
+evaluation writes a design.json with those gains, generates its C (``python -m codegen``) and runs the C
+harness on the preset; a step (factors 1.3, 1.14, 1.07, up and down, one parameter at a time) is kept
+when it lowers the score. The best point is then certified for the preset's loop
+(:func:`lmi.loop_certificate.certify`) and printed with its RMSEs, as the values to put in the model
+file. Several minutes (about 10 s per evaluation here); nothing is written outside a temporary folder.
+Exit 0; 2 for bad options.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from harness import preset
+from tsfuzzy.cli import Parser, run, say
+from tsfuzzy.errors import ModelError
+
+from .tuning import score
+
+STEPS = (1.3, 1.14, 1.07)
+
+
+def _evaluate(design: dict, point: np.ndarray, preset_name: str, tmp: Path, tag: str,
+              max_rate: Sequence[float] | None = None) -> tuple[float, list | None]:
+    """The score and RMSEs after settling of the scheduled gains at ``point`` = [ω..., ζ...]."""
+    from lmi.loop_certificate import inertia_scheduled
+
+    n = int(design["n"])
+    d = dict(design)
+    d["gains"] = inertia_scheduled(design["A_vertices"], design["E_vertices"], point[:n], point[n:])
+    folder = tmp / tag
+    folder.mkdir()
+    (folder / "design.json").write_text(json.dumps(d))
+    for args in (["-m", "codegen", str(folder / "design.json"), "--out", str(folder / "gen")],
+                 ["-m", "harness", str(folder / "design.json"), "--generated", str(folder / "gen"), "--out",
+                  str(folder / "run"), "--preset", preset_name, "--controllers", "ts_pdc"]):
+        r = subprocess.run([sys.executable, *args], capture_output=True, text=True)
+        if r.returncode:
+            raise ModelError(f"{' '.join(args[:2])} failed: {r.stderr.strip()[-400:]}", where=tag)
+    entry = json.loads((folder / "run" / "report.json").read_text())["controllers"][0]
+    late = entry.get("after_settle") or {}
+    rate = late.get("rms_torque_rate") or []
+    if max_rate is not None and (len(rate) != len(max_rate) or any(r > m for r, m in zip(rate, max_rate))):
+        return float("inf"), late.get("rmse_q")
+    return score(entry), late.get("rmse_q")
+
+
+def search(design: dict, preset_name: str, start: Sequence[float], max_rate: Sequence[float] | None = None) -> dict:
+    """The coordinate search of the module docstring from ``start`` = [ω₁..ωₙ, ζ₁..ζₙ] (``max_rate``: the
+    largest RMS torque rate after settling per joint, N m/s)."""
+    n = int(design["n"])
+    p = np.asarray(start, float)
+    if p.shape != (2 * n,) or np.any(p <= 0):
+        raise ModelError(f"needs {2 * n} positive numbers (omega per joint, then damping), got {list(start)}",
+                         where="--start")
+    preset(design, preset_name)  # the preset exists and is valid
+    count = 0
+    with tempfile.TemporaryDirectory(prefix="tsfuzzy-schedule-") as tmp:
+        best, rq = _evaluate(design, p, preset_name, Path(tmp), "e0", max_rate)
+        say(f"schedule search: start {p.tolist()}: {best:.4g} rad {rq}")
+        for step in STEPS:
+            improved = True
+            while improved:
+                improved = False
+                for j in range(2 * n):
+                    for f in (step, 1.0 / step):
+                        q = p.copy()
+                        q[j] *= f
+                        count += 1
+                        s, r = _evaluate(design, q, preset_name, Path(tmp), f"e{count}", max_rate)
+                        say(f"  {q.round(6).tolist()}: {s:.4g} rad")
+                        if s < best:
+                            best, rq, p, improved = s, r, q, True
+                            break
+                    if improved:
+                        break
+    return {"omega": p[:n].tolist(), "damping": p[n:].tolist(), "score": best, "rmse_q": rq,
+            "evaluations": count + 1}
+
+
+def _numbers(text: str, option: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ModelError(f"must be numbers separated by commas, got {text!r}", where=option) from None
+
+
+def main(argv: Sequence[str]) -> int:
+    ap = Parser(prog="python -m experiment.schedule_search", description=__doc__.split("\n")[0])
+    ap.add_argument("design", help="build/<name>/design.json")
+    ap.add_argument("--preset", required=True, help="the [scenario.presets] table to search on")
+    ap.add_argument("--start", required=True, metavar="W1,..,Z1,..", help="omega per joint (1/s), then damping")
+    ap.add_argument("--max-torque-rate", metavar="R1,..", help="largest RMS torque rate after settling per joint, N m/s")
+    args = ap.parse_args(argv)
+    start = _numbers(args.start, "--start")
+    max_rate = _numbers(args.max_torque_rate, "--max-torque-rate") if args.max_torque_rate else None
+    try:
+        design = json.loads(Path(args.design).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"cannot read it ({exc})", where=args.design) from None
+    res = search(design, args.preset, start, max_rate)
+    from lmi.implemented import Chain
+    from lmi.loop_certificate import certify, inertia_scheduled
+
+    sc = (design["scenario"].get("presets") or {})[args.preset]
+    gains = inertia_scheduled(design["A_vertices"], design["E_vertices"], res["omega"], res["damping"])
+    cert = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains,
+                   Chain.of(sc.get("sensing"), float(sc.get("dt", design["scenario"].get("dt", 1e-3)))))
+    say(f"best after {res['evaluations']} evaluations: omega = {res['omega']}, damping = {res['damping']}: "
+        f"RMSE q after settling {res['rmse_q']} rad; loop certificate "
+        + (f"holds (gamma {cert['gamma']} rad/(N m))" if cert["holds"] else f"does not hold: {cert['reason']}"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run(main))
