@@ -10,6 +10,7 @@ from typing import Mapping
 
 import numpy as np
 
+from . import sweeps
 from .cases import _wdesc
 
 
@@ -120,8 +121,13 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
                 L.append(f"![sensitivity]({pr['sensitivity_figure']})")
         cl = design.get("certified_loop") or {}
         L.append("")
-        L.append("The certificate does not cover this loop: it is for "
-                 + (cl.get("summary") or "the ideal sampled loop (exact state, no delay)") + ".")
+        if sweeps.covered({"sensing": sc["sensing"], "dt": sc["dt"]}, cl) and cl.get("implemented"):
+            L.append("The certificate covers this loop, apart from the encoder's rounding and measurement noise "
+                     "(bounded measurement errors it leaves out): " + cl["implemented"]["summary"] + ".")
+        else:
+            L.append("The certificate does not cover this loop: it is for "
+                     + (cl.get("summary") or "the ideal sampled loop (exact state, no delay)")
+                     + ("; " + cl["implemented"]["summary"] if cl.get("implemented") else "") + ".")
         L.append("")
     return L
 

@@ -45,11 +45,20 @@ def sensitivity_cases(preset: Mapping[str, Any], tuned_gains: Mapping[str, Any])
 
 
 def covered(point: Mapping[str, Any], certified: Mapping[str, Any]) -> bool:
-    """Whether the certificate's loop (design.json ``certified_loop``) is the loop of this run."""
-    s = point["sensing"]
-    return (not s.get("delay_steps") and not s.get("encoder_counts") and s.get("velocity") == "exact"
-            and not s.get("velocity_filter_hz") and not any(s.get("noise_q") or []) and not any(s.get("noise_dq") or [])
-            and math.isclose(point["dt"], float(certified.get("dt", -1)), rel_tol=1e-12))
+    """Whether a loop the certificate covers (design.json ``certified_loop``: the ideal sampled loop, and
+    its ``implemented`` loop when there is one) is the loop of this run. For the implemented loop the
+    encoder's rounding and measurement noise are not compared: the certificate leaves them out (bounded
+    measurement errors) and says so."""
+    s, dt = point["sensing"], float(point["dt"])
+    ideal = (not s.get("delay_steps") and not s.get("encoder_counts") and s.get("velocity") == "exact"
+             and not s.get("velocity_filter_hz") and not any(s.get("noise_q") or []) and not any(s.get("noise_dq") or [])
+             and math.isclose(dt, float(certified.get("dt", -1)), rel_tol=1e-12))
+    imp = certified.get("implemented")
+    return bool(ideal or (imp and int(s.get("delay_steps") or 0) == int(imp["delay_steps"])
+                          and (s.get("velocity") or "exact") == imp["velocity"]
+                          and math.isclose(float(s.get("velocity_filter_hz") or 0.0), float(imp["velocity_filter_hz"]),
+                                           rel_tol=1e-12, abs_tol=1e-12)
+                          and math.isclose(dt, float(imp["dt"]), rel_tol=1e-12)))
 
 
 def summarize(cases: Sequence[Case], results: Sequence[Mapping], scenarios: Sequence[Mapping],

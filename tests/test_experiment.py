@@ -304,7 +304,8 @@ def test_presets_are_checked_before_any_work(built, tmp_path):
 
 def test_sensitivity_points_are_valid_scenarios_and_coverage_is_honest(built):
     """Every point of the sweep is a valid scenario (the filter kept below Nyquist), and only a point
-    with the certificate's own loop (exact state, no delay, its dt) counts as covered."""
+    with a loop the certificate covers counts as covered: the ideal one (exact state, no delay, its dt)
+    or the implemented one (the preset's delay, velocity estimate, filter and dt; any encoder)."""
     from experiment import sweeps
     from harness import preset
     design = built[0]
@@ -315,7 +316,13 @@ def test_sensitivity_points_are_valid_scenarios_and_coverage_is_honest(built):
     for c, s in zip(cases, scns):
         assert s["sensing"]["velocity_filter_hz"] < 0.5 / s["dt"], c.key
         assert c.controllers == sweeps.CONTROLLERS
-    assert not any(sweeps.covered(s, design["certified_loop"]) for s in scns)
+    cl = design["certified_loop"]
+    covered = {c.key for c, s in zip(cases, scns) if sweeps.covered(s, cl)}
+    same_loop = {c.key for c, s in zip(cases, scns)
+                 if s["dt"] == cl["implemented"]["dt"] and s["sensing"]["delay_steps"] == cl["implemented"]["delay_steps"]
+                 and s["sensing"]["velocity_filter_hz"] == cl["implemented"]["velocity_filter_hz"]}
+    assert covered == same_loop and covered  # the 1 kHz, one-delay points: every encoder, not delay 0 or 2 kHz
+    assert not any(sweeps.covered(s, {k: v for k, v in cl.items() if k != "implemented"}) for s in scns)
     ideal = scenario_with(design, {}).to_json()
     assert sweeps.covered(ideal, design["certified_loop"])
     assert not sweeps.covered(ideal, {**design["certified_loop"], "dt": 2e-3})

@@ -41,15 +41,23 @@ def two_link(tmp_path_factory):
     return out
 
 
+# The shipped model certifies an inertia-scheduled gain (analysis mode); these tests are about the
+# Theorem 1 synthesis, which the same model file runs with these keys switched.
+SYNTHESIS = {"mode": "synthesis", "scheduled_gain": False, "implemented_loop": False}
+SYNTHESIS_SET = ["--set", 'mode="synthesis"', "--set", "scheduled_gain=false", "--set", "implemented_loop=false"]
+
+
 @pytest.fixture(scope="module")
 def model(two_link):
-    return json.loads((two_link / "model.json").read_text())
+    m = json.loads((two_link / "model.json").read_text())
+    m["design"] = {**m["design"], **SYNTHESIS}
+    return m
 
 
 @pytest.fixture(scope="module")
 def designed(two_link):
-    """The default design through the CLI, exactly as the Makefile runs it."""
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(two_link))
+    """The synthesis through the CLI, as the Makefile runs the lmi stage."""
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(two_link), *SYNTHESIS_SET)
     assert r.returncode == 0, r.stderr
     assert "zeta" in r.stdout and "sampled-loop" in r.stdout
     return json.loads((two_link / "design.json").read_text())
@@ -130,7 +138,7 @@ def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed,
     earlier.write_text('{"earlier": true}\n')
     # α = 3000 1/s asks every vertex loop to decay faster than the ZOH disk (|z| ≤ 0.95 at dt = 1 ms,
     # i.e. speeds below ~2000 rad/s) allows: no gain can satisfy both.
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "alpha=3000")
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "alpha=3000", *SYNTHESIS_SET)
     assert r.returncode == 3, r.stderr
     assert "alpha" in r.stderr and "relax" in r.stderr.lower()
     assert earlier.read_text() == '{"earlier": true}\n'
@@ -400,7 +408,7 @@ def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path,
 
     calls: list = []
     _raising_cvxpy_solve(monkeypatch, calls, {cp.CLARABEL})
-    rc = cli_run(main, [str(two_link / "model.json"), "--out", str(tmp_path / "o")])
+    rc = cli_run(main, [str(two_link / "model.json"), "--out", str(tmp_path / "o"), *SYNTHESIS_SET])
     err = capsys.readouterr().err
     assert rc == 3
     assert "fake CLARABEL breakdown: KKT factorisation failed" in err
@@ -488,7 +496,7 @@ def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
 def continuous_only_design(two_link):
     """The shipped model with ``sampled_hinf`` switched off (the code's default)."""
     out = two_link / "continuous_only"
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=false")
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=false", *SYNTHESIS_SET)
     assert r.returncode == 0, r.stderr
     return json.loads((out / "design.json").read_text())
 
@@ -512,7 +520,7 @@ def test_default_design_does_not_bound_the_sampled_loop(continuous_only_design):
 @pytest.fixture(scope="module")
 def sampled_hinf_design(two_link):
     out = two_link / "sampled_hinf"
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=true")
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=true", *SYNTHESIS_SET)
     # Feasible (exit 0), not exit 3: the per-step dissipation carries the dt of the continuous one
     # (V⁺ − V + dt(|p|² − γ|w|²)), so the shared P1 is of Theorem 1's scale; the textbook form without
     # that dt would ask for a P1 ~1000× smaller and is infeasible (see lmi.theorem1).

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lmi.implemented import Chain
-from lmi.loop_certificate import (ANGLE_SCALE, _solve, _vertex_loops, certify, inertia_scheduled, prove)
+from lmi.loop_certificate import ANGLE_SCALE, _solve, certified_loops, certify, inertia_scheduled, prove
 from lmi.sampled import hinf_sweep
 
 from tests.conftest import run_cli
@@ -31,7 +31,7 @@ def test_bounded_real_inequality_gives_the_l2_gain():
 @pytest.fixture(scope="module")
 def scheduled(two_link_build):
     design = two_link_build[0]
-    gains = inertia_scheduled(design["E_vertices"], len(design["A_vertices"]), 60.0, 0.8)
+    gains = inertia_scheduled(design["A_vertices"], design["E_vertices"], 60.0, 0.8, cancel_matched=False)
     chain = Chain.of(REALISTIC, DT)
     return design, gains, chain, certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"],
                                          gains, chain)
@@ -44,7 +44,7 @@ def test_scheduled_pd_is_certified_and_the_bound_contains_every_vertex(scheduled
     assert cert["holds"], cert.get("reason")
     assert cert["loop"]["delay_steps"] == 1 and cert["loop"]["velocity"] == "difference"
     assert abs(cert["loop"]["velocity_filter_hz"] - 200.0) < 1e-9
-    loops, C = _vertex_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
+    loops, C, _ = certified_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
     assert len(loops) == cert["pairs"] == len(design["A_vertices"]) * len(design["E_vertices"])
     for _, Acl, Gw in loops:
         assert np.max(np.abs(np.linalg.eigvals(Acl))) < cert["rho"]
@@ -54,7 +54,7 @@ def test_scheduled_pd_is_certified_and_the_bound_contains_every_vertex(scheduled
 def test_the_proof_is_not_vacuous(scheduled):
     """The same P fails the numpy proof with γ far below the sweep's peak, or with a much faster decay."""
     design, gains, chain, cert = scheduled
-    loops, C = _vertex_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
+    loops, C, _ = certified_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
     P, s = np.array(cert["P_scaled"]), np.array(cert["scale"])
     assert prove(P, s, loops, C, cert["rho"], cert["gamma"] * ANGLE_SCALE)["holds"]
     peak = max(hinf_sweep(Acl, Gw, C)[0] for _, Acl, Gw in loops)
@@ -63,18 +63,36 @@ def test_the_proof_is_not_vacuous(scheduled):
 
 
 def test_a_radius_above_rho_rules_the_certificate_out(two_link_build):
-    """The shipped design's gains with one period of delay and the filtered difference: a frozen vertex loop
-    grows, so no common Lyapunov matrix exists and none is claimed."""
+    """PD 1000/30 with one period of delay and the filtered difference: a frozen vertex loop grows, so no
+    common Lyapunov matrix exists and none is claimed."""
     design = two_link_build[0]
-    cert = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], design["gains"],
-                   Chain.of(REALISTIC, DT))
+    F = np.hstack([1000.0 * np.eye(2), 30.0 * np.eye(2)])
+    cert = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], F, Chain.of(REALISTIC, DT))
     assert not cert["holds"] and cert["why"] == "radius" and cert["gamma"] is None
     assert cert["worst_radius"] >= cert["rho"]
 
 
+def test_the_shipped_design_is_certified_for_its_preset(two_link_build):
+    """The lmi stage certified the shipped gains for the loop of the preset `realistic` (and refuses a
+    design whose loop it cannot certify, exit 3): design.json says which loop, and the proof holds again
+    here from design.json's numbers alone."""
+    design = two_link_build[0]
+    cert = design["implemented_certificate"]
+    assert cert["holds"] and cert["gamma"] > 0
+    impl = design["certified_loop"]["implemented"]
+    assert impl["preset"] == "realistic" and impl["delay_steps"] == 1 and impl["velocity"] == "difference"
+    assert abs(impl["velocity_filter_hz"] - 200.0) < 1e-9 and impl["dt"] == DT
+    loops, C, coords = certified_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"],
+                                       design["gains"], Chain.of(REALISTIC, DT))
+    assert coords == cert["coordinates"]
+    again = prove(np.array(cert["P_scaled"]), np.array(cert["scale"]), loops, C, cert["rho"],
+                  cert["gamma"] * ANGLE_SCALE)
+    assert again["holds"]
+
+
 def test_command_line_exit_codes(two_link_build):
     path = str(two_link_build[1])
-    r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "realistic")
+    r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "realistic", "--pd", "1000,30")
     assert r.returncode == 3, r.stdout + r.stderr
     assert "no certificate" in r.stdout
     r = run_cli("-m", "lmi.loop_certificate", path, "--preset", "nope")

@@ -294,6 +294,10 @@ def validate(model: str | Path, *, set_design: Sequence[str] = (), set_scenario:
                 raise
             # a parser that needs more of the model than the file gives: derive it, then check again
             return validate(model, set_design=set_design, set_scenario=set_scenario, build=True)
+    if failed & {"[scenario]", "[scenario.presets]"}:
+        # [design].implemented_loop = "<preset>" reads that preset's sensing: the harness's own error about
+        # it is the one to show, not the same value again through lmi's reading of it
+        errors = [e for e in errors if "implemented_loop = " not in (e.where or "")]
     return errors
 
 
