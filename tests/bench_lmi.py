@@ -43,6 +43,10 @@ def _row(label: str, fn) -> None:
     print(f"  {label:<34} build {s['build_time']:6.3f} s  solve {s['time']:7.3f} s  {s['status']:<18} "
           f"zeta {d['zeta']:.4g}  max|F| {d['gain_norm_max']:.4g}  cert margin {c['worst_margin']:.3g}  "
           f"ZOH |eig| {sol['worst_modulus']:.4f}")
+    impl = d.get("implemented_certificate")
+    if impl:
+        print(f"  {'':<34} + implemented-loop certificate {impl['time']:.1f} s (gamma {impl['gamma']}); "
+              f"whole stage {time.perf_counter() - t0:.1f} s (target for two_link: 5 s)")
 
 
 def main() -> None:
@@ -61,13 +65,17 @@ def main() -> None:
                 print(f"{name}: no model")
                 continue
             print(f"{name}: {len(m['A_vertices'])} A rules x {len(m['E_vertices'])} E rules")
-            runs = [("clarabel synthesis", {}),
-                    ("clarabel, continuous H-inf only", {"sampled_hinf": False}),
-                    ("clarabel as_printed", {"variant": "as_printed"}),
-                    ("clarabel analysis PD[1000,30]", {"mode": "analysis",
+            # the Theorem 1 synthesis (the shipped two-link file certifies a scheduled gain instead)
+            synth = {"mode": "synthesis", "scheduled_gain": False, "implemented_loop": False, "sampled_hinf": True,
+                     "zeta": "minimize"}
+            runs = [("the model file's own design", {}),
+                    ("clarabel synthesis", synth),
+                    ("clarabel, continuous H-inf only", {**synth, "sampled_hinf": False}),
+                    ("clarabel as_printed", {**synth, "variant": "as_printed"}),
+                    ("clarabel analysis PD[1000,30]", {**synth, "mode": "analysis",
                                                        "fixed_gain": {"kp": 1000.0, "kd": 30.0}})]
             if not args.skip_scs:
-                runs.append((f"scs synthesis (<= {args.scs_time_limit:g} s)", {"solver": "scs"}))
+                runs.append((f"scs synthesis (<= {args.scs_time_limit:g} s)", {**synth, "solver": "scs"}))
             for label, ov in runs:
                 _row(label, lambda: design(m, ov))
                 if name == "three_link":
