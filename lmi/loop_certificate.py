@@ -288,8 +288,10 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
                  "velocity": "difference" if chain.difference else "exact", "velocity_filter_pole": chain.pole,
                  "velocity_filter_hz": (-math.log(chain.pole) / (2 * math.pi * chain.dt)) if chain.pole else 0.0},
         "method": ("common P over every frozen vertex loop: decay LMI [[rho^2 P, A'P], [P A, P]] > 0 and the "
-                   "discrete bounded-real LMI from the held torque disturbance to 1e4 e_q, solved by Clarabel, "
-                   f"P rounded to {DIGITS} significant digits and gamma rounded up, both re-proved with numpy"),
+                   "primal discrete bounded-real LMI from the held torque disturbance to 1e4 e_q, solved by "
+                   "Clarabel (decay margin first, then the least gamma), P the analytic centre (lmi.center) at "
+                   f"gamma rounded up to 2 digits, rounded to {DIGITS} significant digits, both LMIs re-proved "
+                   "with numpy at those numbers"),
         "proves": PROVES, "does_not_prove": DOES_NOT_PROVE,
     }
     if radii[worst] >= rho:
