@@ -20,6 +20,7 @@ calls, nothing else.
 """
 from __future__ import annotations
 
+import math
 import re
 import tempfile
 from pathlib import Path
@@ -265,6 +266,7 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         f" * Same arguments, units and status as {name}_controller. */",
         f"int {name}_ct_controller(const double x[{N}_NX], const double xr[{N}_NX], const double dxr[{N}_NX],",
         f"    double u[{N}_N]);", "",
+        *_measure_header(name, _implemented_loop(design)),
     ]
     ri = fns.reference_info
     if ri.get("kind") == "path":
@@ -409,7 +411,7 @@ def _wrappers(fns: Functions, api: str) -> list[str]:
     return L
 
 
-def _source(fns: Functions) -> str:
+def _source(fns: Functions, design: dict) -> str:
     name = fns.name
     N = name.upper()
     L = [f"/* {name}.c: the plain-double API of {name}.h over the CasADi-generated functions.",
@@ -430,7 +432,80 @@ def _source(fns: Functions) -> str:
           "  return 1;",
           "}", ""]
     L += _wrappers(fns, "double")
+    L += _measure_source(name, _implemented_loop(design))
     return "\n".join(L)
+
+
+def _implemented_loop(design: dict) -> dict | None:
+    """design.json's certified implemented loop when it estimates the velocity by difference, else None."""
+    loop = (design.get("certified_loop") or {}).get("implemented")
+    return loop if loop and loop.get("velocity") == "difference" else None
+
+
+def _measure_header(name: str, loop: dict | None) -> list[str]:
+    """The declarations of the velocity estimate (always) and of the certified loop's own (with one)."""
+    N = name.upper()
+    L = [
+        "/* Velocity estimate by backward difference through a first-order low-pass, one sample:",
+        " *   v = (q - q_prev) / dt,   vf = a vf_prev + (1 - a) v,   y = [q; vf]",
+        " * q     [in]     measured angles (rad), N entries (the encoder reading)",
+        " * a     [in]     filter pole exp(-2 pi f dt) (0 = no filter)",
+        " * dt    [in]     sample period (s)",
+        " * state [in,out] [q_prev; vf_prev] (rad, rad/s), NX entries, held by the caller: no hidden",
+        f" *                state; set it with {name}_measure_init at the first sample (then v = vf = 0)",
+        " * y     [out]    [q; vf], the x argument of the controllers; must not alias state.",
+        " * The C harness measures through this function (harness/harness.c). */",
+        f"void {name}_velocity_estimate(const double q[{N}_N], double a, double dt, double state[{N}_NX],",
+        f"    double y[{N}_NX]);", "",
+        f"/* state = [q; 0]: the first {name}_velocity_estimate then gives v = vf = 0. */",
+        f"void {name}_measure_init(const double q[{N}_N], double state[{N}_NX]);", "",
+    ]
+    if loop is not None:
+        L += [
+            "/* The velocity estimate the loop certificate assumes ([design].implemented_loop"
+            + (f" = \"{loop['preset']}\"" if loop.get("preset") else "") + "):",
+            f" * dt = {loop['dt']:g} s, first-order filter at {loop['velocity_filter_hz']:g} Hz "
+            f"(pole exp(-2 pi f dt)), {loop['delay_steps']} period(s) of delay",
+            " * between the sample and the torque it produces (the caller applies u one period later).",
+            f" * {name}_measure(q, state, y) = {name}_velocity_estimate(q, {N}_MEASURE_POLE, {N}_MEASURE_DT, state, y). */",
+            f"#define {N}_MEASURE_DT {_c_double(loop['dt'])}",
+            f"#define {N}_MEASURE_POLE {_c_double(_pole(loop))}",
+            f"void {name}_measure(const double q[{N}_N], double state[{N}_NX], double y[{N}_NX]);", "",
+        ]
+    return L
+
+
+def _pole(loop: dict) -> float:
+    """``exp(−2π f dt)``: the same expression as lmi.implemented.Chain and harness.scenario.Sensing."""
+    f = float(loop["velocity_filter_hz"])
+    return math.exp(-2.0 * math.pi * f * float(loop["dt"])) if f else 0.0
+
+
+def _measure_source(name: str, loop: dict | None) -> list[str]:
+    N = name.upper()
+    L = [
+        f"void {name}_velocity_estimate(const double q[{N}_N], double a, double dt, double state[{N}_NX],",
+        f"    double y[{N}_NX]) {{",
+        "  int j;",
+        f"  for (j = 0; j < {N}_N; ++j) {{",
+        "    const double v = (q[j] - state[j]) / dt;",
+        f"    const double vf = a * state[{N}_N + j] + (1.0 - a) * v;",
+        "    state[j] = y[j] = q[j];",
+        f"    state[{N}_N + j] = y[{N}_N + j] = vf;",
+        "  }",
+        "}", "",
+        f"void {name}_measure_init(const double q[{N}_N], double state[{N}_NX]) {{",
+        "  int j;",
+        f"  for (j = 0; j < {N}_N; ++j) {{",
+        "    state[j] = q[j];",
+        f"    state[{N}_N + j] = 0.0;",
+        "  }",
+        "}", "",
+    ]
+    if loop is not None:
+        L += [f"void {name}_measure(const double q[{N}_N], double state[{N}_NX], double y[{N}_NX]) {{",
+              f"  {name}_velocity_estimate(q, {N}_MEASURE_POLE, {N}_MEASURE_DT, state, y);", "}", ""]
+    return L
 
 
 def _source_f(fns: Functions) -> str:
@@ -537,7 +612,7 @@ def generate(design: dict, fns: Functions) -> dict[str, str]:
         files[cname + ".c"], files[cname + ".h"] = _precision(c, N), _precision(h, N, header=True)
     sizes = work_sizes(fns, files)
     files[f"{name}.h"] = _header(design, fns, sizes)
-    files[f"{name}.c"] = _source(fns)
+    files[f"{name}.c"] = _source(fns, design)
     csrc = sorted(f for f in files if f.endswith(".c"))  # the double build (and -Dcasadi_real=float)
     files[f"{name}_f.c"] = _source_f(fns)
     csrc_f = sorted(f for f in files if f.endswith(".c") and f != f"{name}.c")  # the float build

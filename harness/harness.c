@@ -276,19 +276,28 @@ static void add_row(sums *m, long k, const double *x, const double *xr, const do
     }
 }
 
-/* The measurement chain: y from the true x at row k (filter state and previous angles in vf, qm_last). */
-static void measure(const config *c, long k, const double *x, const double *noise, double *qm_last, double *vf,
-                    double *y) {
+/* The measurement chain: y from the true x at row k (st = [previous measured angles; filter state]).
+ * The velocity by difference is the generated estimate, the one the loop certificate assumes. */
+static void measure(const config *c, long k, const double *x, const double *noise, double *st, double *y) {
+    double q[NU];
     int j;
     for (j = 0; j < NU; ++j) {
-        double q = c->enc_step > 0 ? floor(x[j] / c->enc_step + 0.5) * c->enc_step : x[j], v;
-        if (noise) q += noise[j];
-        v = c->vel_diff ? (k > 0 ? (q - qm_last[j]) / c->dt : 0.0) : x[NU + j];
-        vf[j] = k > 0 ? c->filt_a * vf[j] + (1.0 - c->filt_a) * v : v;
-        qm_last[j] = q;
-        y[j] = q;
-        y[NU + j] = noise ? vf[j] + noise[NU + j] : vf[j];
+        q[j] = c->enc_step > 0 ? floor(x[j] / c->enc_step + 0.5) * c->enc_step : x[j];
+        if (noise) q[j] += noise[j];
     }
+    if (c->vel_diff) {
+        if (k == 0) H_FN(_measure_init)(q, st);
+        H_FN(_velocity_estimate)(q, c->filt_a, c->dt, st, y);
+    } else {
+        for (j = 0; j < NU; ++j) {
+            const double v = x[NU + j];
+            st[NU + j] = k > 0 ? c->filt_a * st[NU + j] + (1.0 - c->filt_a) * v : v;
+            st[j] = y[j] = q[j];
+            y[NU + j] = st[NU + j];
+        }
+    }
+    if (noise)
+        for (j = 0; j < NU; ++j) y[NU + j] += noise[NU + j];
 }
 
 /* Controller `which` at (y, xc, dxc), with the run-time gain change of a baseline (see pd_delta). */
@@ -309,7 +318,7 @@ static int command(int which, const config *c, const double *y, const double *xc
 /* One closed-loop run; fills traj (steps x NCOL) and the stats. */
 static void run_loop(int which, const config *c, const double *W, const double *N, double *traj, stats *s) {
     double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
-    double qm_last[NU], vf[NU];
+    double st[NX];
     const double h = c->dt / c->substeps;
     int pending_sat = 0;
     long k;
@@ -317,6 +326,7 @@ static void run_loop(int which, const config *c, const double *W, const double *
     memset(s, 0, sizeof *s);
     memset(pending, 0, sizeof pending);
     memset(u_last, 0, sizeof u_last);
+    memset(st, 0, sizeof st);
     H_FN(_reference)(0.0, xr, dxr);
     for (i = 0; i < NX; ++i) x[i] = xr[i] + c->e0[i];
     for (k = 0; k < c->steps; ++k) {
@@ -325,7 +335,7 @@ static void run_loop(int which, const config *c, const double *W, const double *
         double *row = traj + (size_t)k * NCOL;
         int status, sat = 0;
         H_FN(_reference)(t, xr, dxr);
-        measure(c, k, x, N ? N + (size_t)k * NX : NULL, qm_last, vf, y);
+        measure(c, k, x, N ? N + (size_t)k * NX : NULL, st, y);
         if (c->delay && c->ref_ahead) H_FN(_reference)(t + c->dt, xc, dxc);
         else { memcpy(xc, xr, sizeof xc); memcpy(dxc, dxr, sizeof dxc); }
         status = command(which, c, y, xc, dxc, cmd);

@@ -686,7 +686,7 @@ def test_every_file_compiles_cleanly_without_mutable_state(gen, tmp_path):
             assert not undefined & {"malloc", "calloc", "realloc", "free"}, f"heap use in {src.name}"
             # external linkage only for the API (<name>.c) and CasADi's exported entry points
             defined = {ln.split()[-1] for ln in syms.splitlines() if re.search(r" [TRDB] ", ln)}
-            exported = set(re.findall(r"^(?:CASADI_SYMBOL_EXPORT |int )[^(=;]*?\b(\w+)\(", src.read_text(), re.M))
+            exported = set(re.findall(r"^(?:CASADI_SYMBOL_EXPORT |int |void )[^(=;]*?\b(\w+)\(", src.read_text(), re.M))
             assert defined <= exported, f"external symbols in {src.name} beyond the API: {defined - exported}"
             if "_cg_" in src.name:
                 assert not any(re.search(r"_cg_\w+_(fabs|sq|fmin|fmax|sign|f\d+|s\d+)$", d) for d in defined)

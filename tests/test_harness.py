@@ -498,6 +498,8 @@ int toy_ct_controller(const double x[2], const double xr[2], const double dxr[2]
 int toy_reference(double t, double xr[2], double dxr[2]);
 int toy_plant_step(const double x[2], const double u[1], const double w[1], const double p[2], double dt,
                    double x_next[2]);
+void toy_velocity_estimate(const double q[1], double a, double dt, double state[2], double y[2]);
+void toy_measure_init(const double q[1], double state[2]);
 #endif
 """
 TOY_C = """#include <math.h>
@@ -518,6 +520,11 @@ int toy_plant_step(const double x[2], const double u[1], const double w[1], cons
   double v = x[1] + dt * (u[0] + w[0] - p[1] * x[1]) / p[0];
   x_next[0] = x[0] + dt * v; x_next[1] = v; return 0;
 }
+void toy_velocity_estimate(const double q[1], double a, double dt, double state[2], double y[2]) {
+  double v = (q[0] - state[0]) / dt;
+  state[1] = y[1] = a * state[1] + (1.0 - a) * v; state[0] = y[0] = q[0];
+}
+void toy_measure_init(const double q[1], double state[2]) { state[0] = q[0]; state[1] = 0.0; }
 """
 
 

@@ -195,3 +195,26 @@ int two_link_plant_step(const double x[TWO_LINK_NX], const double u[TWO_LINK_N],
   for (i = 0; i < 4; ++i) if (!isfinite(x_next[i])) return TWO_LINK_STATUS_NONFINITE;
   return 0;
 }
+
+void two_link_velocity_estimate(const double q[TWO_LINK_N], double a, double dt, double state[TWO_LINK_NX],
+    double y[TWO_LINK_NX]) {
+  int j;
+  for (j = 0; j < TWO_LINK_N; ++j) {
+    const double v = (q[j] - state[j]) / dt;
+    const double vf = a * state[TWO_LINK_N + j] + (1.0 - a) * v;
+    state[j] = y[j] = q[j];
+    state[TWO_LINK_N + j] = y[TWO_LINK_N + j] = vf;
+  }
+}
+
+void two_link_measure_init(const double q[TWO_LINK_N], double state[TWO_LINK_NX]) {
+  int j;
+  for (j = 0; j < TWO_LINK_N; ++j) {
+    state[j] = q[j];
+    state[TWO_LINK_N + j] = 0.0;
+  }
+}
+
+void two_link_measure(const double q[TWO_LINK_N], double state[TWO_LINK_NX], double y[TWO_LINK_NX]) {
+  two_link_velocity_estimate(q, TWO_LINK_MEASURE_POLE, TWO_LINK_MEASURE_DT, state, y);
+}

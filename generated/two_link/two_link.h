@@ -91,6 +91,29 @@ int two_link_pd_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
 int two_link_ct_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
     double u[TWO_LINK_N]);
 
+/* Velocity estimate by backward difference through a first-order low-pass, one sample:
+ *   v = (q - q_prev) / dt,   vf = a vf_prev + (1 - a) v,   y = [q; vf]
+ * q     [in]     measured angles (rad), N entries (the encoder reading)
+ * a     [in]     filter pole exp(-2 pi f dt) (0 = no filter)
+ * dt    [in]     sample period (s)
+ * state [in,out] [q_prev; vf_prev] (rad, rad/s), NX entries, held by the caller: no hidden
+ *                state; set it with two_link_measure_init at the first sample (then v = vf = 0)
+ * y     [out]    [q; vf], the x argument of the controllers; must not alias state.
+ * The C harness measures through this function (harness/harness.c). */
+void two_link_velocity_estimate(const double q[TWO_LINK_N], double a, double dt, double state[TWO_LINK_NX],
+    double y[TWO_LINK_NX]);
+
+/* state = [q; 0]: the first two_link_velocity_estimate then gives v = vf = 0. */
+void two_link_measure_init(const double q[TWO_LINK_N], double state[TWO_LINK_NX]);
+
+/* The velocity estimate the loop certificate assumes ([design].implemented_loop = "realistic"):
+ * dt = 0.001 s, first-order filter at 200 Hz (pole exp(-2 pi f dt)), 1 period(s) of delay
+ * between the sample and the torque it produces (the caller applies u one period later).
+ * two_link_measure(q, state, y) = two_link_velocity_estimate(q, TWO_LINK_MEASURE_POLE, TWO_LINK_MEASURE_DT, state, y). */
+#define TWO_LINK_MEASURE_DT 0.001
+#define TWO_LINK_MEASURE_POLE 0.2846095433360293
+void two_link_measure(const double q[TWO_LINK_N], double state[TWO_LINK_NX], double y[TWO_LINK_NX]);
+
 /* Reference trajectory ([scenario.reference]):
  * The seed's path for the end effector (m, base at the origin, y up): start [-0.25, -0.6], then 0.5 m along +x,
  * then 0.25 m along +y, then one counter-clockwise circle of radius 0.15 m; quintic time scaling,

@@ -1,0 +1,53 @@
+"""The generated velocity estimate (<name>_measure, <name>_velocity_estimate): the certified chain in C.
+
+The C is compared with the measurement chain of the Python twin (harness.scenario.Sensing, the
+definition harness.c and harness/simulate.py share) on a random angle sequence: equal bit for bit, and
+its constants are the certified loop's of design.json.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from tests.test_codegen import compile_shared
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
+
+
+def _python_chain(q: np.ndarray, a: float, dt: float) -> np.ndarray:
+    """[q; vf] per sample, as Sensing defines it: v = 0 at k = 0, then the difference, filtered."""
+    out, vf, last = [], np.zeros(q.shape[1]), q[0]
+    for k, qk in enumerate(q):
+        v = (qk - last) / dt if k > 0 else np.zeros_like(qk)
+        vf = a * vf + (1.0 - a) * v if k > 0 else v
+        last = qk
+        out.append(np.concatenate([qk, vf]))
+    return np.array(out)
+
+
+def test_measure_is_the_certified_chain_bit_for_bit(two_link_build, tmp_path):
+    design, _, gen = two_link_build
+    loop = design["certified_loop"]["implemented"]
+    folder = tmp_path / "c"
+    shutil.copytree(gen, folder)
+    lib = ctypes.CDLL(str(compile_shared(folder, "two_link")))
+    header = (folder / "two_link.h").read_text()
+    dt = float(header.split("#define TWO_LINK_MEASURE_DT ")[1].split()[0])
+    pole = float(header.split("#define TWO_LINK_MEASURE_POLE ")[1].split()[0])
+    assert dt == loop["dt"]
+    assert pole == math.exp(-2.0 * math.pi * loop["velocity_filter_hz"] * loop["dt"])
+    rng = np.random.default_rng(5)
+    q = np.cumsum(rng.normal(scale=1e-3, size=(500, 2)), axis=0)
+    arr = ctypes.c_double * 2
+    st, y = (ctypes.c_double * 4)(), (ctypes.c_double * 4)()
+    got = []
+    for k, qk in enumerate(q):
+        if k == 0:
+            lib.two_link_measure_init(arr(*qk), st)
+        lib.two_link_measure(arr(*qk), st, y)
+        got.append(list(y))
+    assert np.array_equal(np.array(got), _python_chain(q, pole, dt))
