@@ -32,7 +32,7 @@ from .synthesis import ceil_significant, round_matrix
 
 REL_TOL = 1e-9       # least eigenvalue the diagonally normalised inequalities must show
 SOLVE_SHRINK = 1e-3  # the solve asks for ρ (1 − this): the proof at ρ then has room for rounding
-DIGITS = 9           # significant digits of P as reported (and proved)
+DIGITS = 9           # significant digits of P as reported (and proved), of each entry's row and column scale
 CENTRE_ROOM = 1.1    # the certificate is centred at γ (1 + 10 %), rounded up to 2 digits
 ANGLE_SCALE = 1e4    # the performance output is 10⁴·e_q (0.1 mrad) so that γ² and P are of order 1
 
@@ -318,10 +318,10 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
             if full["holds"]:
                 proof, gamma = full, ceil_significant(g * (1.0 + grow), 4)
                 break
-    if proof["holds"]:  # the analytic centre at a γ with room (2 digits, rounded up): machine-independent
+    if proof["holds"]:  # the analytic centre at a γ and a ρ with room: the same on every machine
         gamma_c = None if gamma is None else ceil_significant(gamma * CENTRE_ROOM, 2)
         try:
-            Pc = round_matrix(_centred(Pr, scale, loops, C, rho, gamma_c), DIGITS)
+            Pc = round_matrix(_centred(Pr, scale, loops, C, rho * (1.0 - SOLVE_SHRINK), gamma_c), DIGITS)
             Pc = (Pc + Pc.T) / 2
             centred = prove(Pc, scale, loops, C, rho, gamma_c)
         except (CenteringError, np.linalg.LinAlgError) as exc:

@@ -69,8 +69,18 @@ def test_design_and_c_identical_for_every_blas_kernel(tmp_path):
             assert c[name] == ref_c[name], f"{name} differs under OPENBLAS_CORETYPE={kernel or '(unset)'}"
         # what the solver itself returned does differ between kernels; the written design does not
         assert d["certificate"]["holds"]
-    # the certificate was proved on exactly the written numbers: they are the rounded ones
+        if "implemented_certificate" in ref_d:  # the loop certificate's verdict and gamma (2 digits) too; its P
+            # is the analytic centre to 9 digits, and its last digits may follow the kernel (docs/lmi.md)
+            assert d["implemented_certificate"]["holds"]
+            for key in ("scale", "gamma"):
+                assert json.dumps(d["implemented_certificate"][key]) == json.dumps(ref_d["implemented_certificate"][key]), \
+                    f"implemented_certificate.{key} differs under {kernel or 'default'}"
+    # the certificate was proved on exactly the written numbers: they are the rounded ones (synthesis) or
+    # the model file's own gains (analysis: computed from the vertices elementwise, so already the same)
     from lmi.synthesis import round_matrix
     digits = ref_d["design_options"]["gain_digits"]
-    for F in [F for row in ref_d["gains"] for F in row] + [ref_d[k] for k in ("P1", "P3", "P4")]:
+    rounded = [ref_d[k] for k in ("P1", "P3", "P4")]
+    if ref_d["mode"] == "synthesis":
+        rounded += [F for row in ref_d["gains"] for F in row]
+    for F in rounded:
         assert round_matrix(F, digits).tolist() == F
