@@ -43,8 +43,10 @@ def two_link(tmp_path_factory):
 
 # The shipped model certifies an inertia-scheduled gain (analysis mode); these tests are about the
 # Theorem 1 synthesis, which the same model file runs with these keys switched.
-SYNTHESIS = {"mode": "synthesis", "scheduled_gain": False, "implemented_loop": False}
-SYNTHESIS_SET = ["--set", 'mode="synthesis"', "--set", "scheduled_gain=false", "--set", "implemented_loop=false"]
+SYNTHESIS = {"mode": "synthesis", "scheduled_gain": False, "implemented_loop": False, "zeta": "minimize",
+             "sampled_hinf": True}
+SYNTHESIS_SET = ["--set", 'mode="synthesis"', "--set", "scheduled_gain=false", "--set", "implemented_loop=false",
+                 "--set", 'zeta="minimize"', "--set", "sampled_hinf=true"]  # later --set of a test override these
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +140,7 @@ def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed,
     earlier.write_text('{"earlier": true}\n')
     # α = 3000 1/s asks every vertex loop to decay faster than the ZOH disk (|z| ≤ 0.95 at dt = 1 ms,
     # i.e. speeds below ~2000 rad/s) allows: no gain can satisfy both.
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "alpha=3000", *SYNTHESIS_SET)
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), *SYNTHESIS_SET, "--set", "alpha=3000")
     assert r.returncode == 3, r.stderr
     assert "alpha" in r.stderr and "relax" in r.stderr.lower()
     assert earlier.read_text() == '{"earlier": true}\n'
@@ -496,7 +498,7 @@ def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
 def continuous_only_design(two_link):
     """The shipped model with ``sampled_hinf`` switched off (the code's default)."""
     out = two_link / "continuous_only"
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=false", *SYNTHESIS_SET)
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), *SYNTHESIS_SET, "--set", "sampled_hinf=false")
     assert r.returncode == 0, r.stderr
     return json.loads((out / "design.json").read_text())
 
@@ -520,7 +522,7 @@ def test_default_design_does_not_bound_the_sampled_loop(continuous_only_design):
 @pytest.fixture(scope="module")
 def sampled_hinf_design(two_link):
     out = two_link / "sampled_hinf"
-    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), "--set", "sampled_hinf=true", *SYNTHESIS_SET)
+    r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(out), *SYNTHESIS_SET, "--set", "sampled_hinf=true")
     # Feasible (exit 0), not exit 3: the per-step dissipation carries the dt of the continuous one
     # (V⁺ − V + dt(|p|² − γ|w|²)), so the shared P1 is of Theorem 1's scale; the textbook form without
     # that dt would ask for a P1 ~1000× smaller and is infeasible (see lmi.theorem1).
