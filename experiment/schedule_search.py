@@ -114,10 +114,12 @@ def main(argv: Sequence[str]) -> int:
     from lmi.implemented import Chain
     from lmi.loop_certificate import certify, inertia_scheduled
 
-    sc = (design["scenario"].get("presets") or {})[args.preset]
+    from lmi.options import preset_chain
+
+    chain = preset_chain(args.preset, design.get("scenario"))
     gains = inertia_scheduled(design["A_vertices"], design["E_vertices"], res["omega"], res["damping"])
     cert = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains,
-                   Chain.of(sc.get("sensing"), float(sc.get("dt", design["scenario"].get("dt", 1e-3)))))
+                   Chain.of(chain, chain["dt"]))
     say(f"best after {res['evaluations']} evaluations: omega = {res['omega']}, damping = {res['damping']}: "
         f"RMSE q after settling {res['rmse_q']} rad; loop certificate "
         + (f"holds (gamma {cert['gamma']} rad/(N m))" if cert["holds"] else f"does not hold: {cert['reason']}"))

@@ -382,13 +382,15 @@ def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping
 
 
 def _preset_loop(design: Mapping, name: str) -> tuple[dict, float]:
-    scn = design.get("scenario") or {}
-    presets = scn.get("presets") or {}
+    """The sensing and dt of a preset, as ``[design].implemented_loop`` reads them (``--preset``)."""
+    from .options import preset_chain
+
+    presets = (design.get("scenario") or {}).get("presets") or {}
     if name not in presets:
         raise ModelError(f"no preset {name!r} (the model file has: {', '.join(presets) or 'none'})",
                          where="--preset")
-    pr = presets[name]
-    return dict(pr.get("sensing") or scn.get("sensing") or {}), float(pr.get("dt", scn.get("dt", 1e-3)))
+    chain = preset_chain(name, design.get("scenario"))
+    return chain, chain["dt"]
 
 
 def _pair(text: str, option: str) -> tuple[float, float]:

@@ -196,6 +196,14 @@ def _implemented(value: Any, scenario: Mapping[str, Any], dt: float) -> tuple:
                      where=where)
 
 
+def preset_chain(name: str, scenario: Mapping[str, Any] | None) -> dict:
+    """The loop-model keys (``delay_steps``, ``velocity``, ``velocity_filter_hz``, ``dt``) of the
+    ``[scenario.presets.<name>]`` table, checked as ``[design].implemented_loop = "<name>"`` is."""
+    scenario = dict(scenario or {})
+    dt = scenario.get("dt", DEFAULT_DT)
+    return dict(_implemented(name, scenario, float(dt))[1])
+
+
 def _scheduled(value: Any, n: int) -> tuple:
     """``[design].scheduled_gain = {omega, damping, cancel_matched}``."""
     where = _where("scheduled_gain")
