@@ -191,6 +191,10 @@ def test_analysis_mode_certifies_the_pd_baseline(model):
     ("zoh_radius", 1.5), ("zoh_rho_max", 1.0), ("alpha", "fast"), ("strictness", 0), ("max_rule_pairs", 0),
     ("C_z", [[1, 0]]), ("fixed_gain", {"kp": 1}), ("no_such_option", 1), ("fallback_scs", "yes"),
     ("sampled_hinf", "yes"), ("sampled_hinf", 1),
+    ("scheduled_gain", {"omega": 100.0}), ("scheduled_gain", {"omega": -1.0, "damping": 0.5}),
+    ("scheduled_gain", {"omega": [1.0, 2.0, 3.0], "damping": 0.5}), ("scheduled_gain", {"omega": 1, "damping": 1, "x": 1}),
+    ("implemented_loop", "nope"), ("implemented_loop", {"delay_steps": 2}), ("implemented_loop", {"encoder_counts": 1}),
+    ("implemented_loop", {"velocity_filter_hz": 600.0}), ("implemented_loop", 3), ("implemented_rho", 1.5),
 ])
 def test_bad_options_name_the_key(key, value):
     from lmi import parse_design
@@ -559,3 +563,31 @@ def test_sampled_hinf_needs_cz2_zero():
         parse_design({"sampled_hinf": True, "C_z": cz}, {"dt": 0.001}, 2)
     assert exc.value.exit_code == 2 and "[design].sampled_hinf" in str(exc.value)
     assert parse_design({"C_z": cz}, {"dt": 0.001}, 2).C_z is not None  # fine without the option
+
+
+def test_an_implemented_loop_it_cannot_certify_is_exit_3(model):
+    """The Theorem 1 synthesis's gains with [design].implemented_loop = "realistic": a frozen loop of that
+    chain grows (radius 1.22), so the stage refuses the design instead of writing a certificate it lacks."""
+    from lmi import design
+
+    with pytest.raises(DesignError) as exc:
+        design(model, {"implemented_loop": "realistic"})
+    assert exc.value.exit_code == 3
+    assert "implemented_loop" in str(exc.value) and "spectral radius" in str(exc.value)
+
+
+def test_scheduled_gain_is_certified_in_analysis_mode(model):
+    """scheduled_gain's gains are F_ik = M_k [w^2 I, 2 z w I] + (A_i - A_c) lower rows, written unrounded, and
+    Theorem 1 certifies exactly them (the shipped design's route, without its loop certificate)."""
+    from lmi import design
+
+    d = design(model, {"mode": "analysis", "scheduled_gain": {"omega": 100.0, "damping": 0.7}, "zeta": 1.0,
+                       "sampled_hinf": False})
+    assert d["certificate"]["holds"] and d["mode"] == "analysis" and "implemented_certificate" not in d
+    A = np.array(d["A_vertices"])
+    Ac = A.mean(axis=0)
+    for i, row in enumerate(d["gains"]):
+        for k, F in enumerate(row):
+            M = np.array(d["E_vertices"][k])[2:, 2:]
+            want = np.hstack([M * 1e4, M * 140.0]) + (A[i] - Ac)[2:, :]
+            assert np.allclose(F, want, rtol=1e-12, atol=1e-12)
