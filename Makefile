@@ -33,7 +33,7 @@ $(BUILD_STAMP): .venv/.installed
 COMMON_SRC   := $(filter-out tsfuzzy/__main__.py,$(wildcard tsfuzzy/*.py)) modelgen/spec.py
 MODELGEN_SRC := $(wildcard modelgen/*.py) $(COMMON_SRC)
 LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
-CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) $(COMMON_SRC)
+CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) lmi/implemented.py lmi/sampled.py $(COMMON_SRC)
 HARNESS_SRC  := harness/harness.c $(wildcard harness/*.py) codegen/functions.py $(COMMON_SRC)
 EXPERIMENT_SRC := $(wildcard experiment/*.py) codegen/reference_np.py lmi/implemented.py lmi/sampled.py lmi/loop_certificate.py lmi/synthesis.py $(COMMON_SRC)
 GEN          := generated/$(NAME)

@@ -20,7 +20,6 @@ calls, nothing else.
 """
 from __future__ import annotations
 
-import math
 import re
 import tempfile
 from pathlib import Path
@@ -476,9 +475,10 @@ def _measure_header(name: str, loop: dict | None) -> list[str]:
 
 
 def _pole(loop: dict) -> float:
-    """``exp(−2π f dt)``: the same expression as lmi.implemented.Chain and harness.scenario.Sensing."""
-    f = float(loop["velocity_filter_hz"])
-    return math.exp(-2.0 * math.pi * f * float(loop["dt"])) if f else 0.0
+    """The filter pole of the certified loop, as the certificate itself computed it (lmi.implemented.Chain)."""
+    from lmi.implemented import Chain
+
+    return Chain.of(loop, float(loop["dt"])).pole
 
 
 def _measure_source(name: str, loop: dict | None) -> list[str]:
