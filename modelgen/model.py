@@ -17,6 +17,7 @@ from .bounds import PremiseBound, certify_range
 from .descriptor import Descriptor, descriptor_form
 from .dynamics import Dynamics, derive
 from tsfuzzy.errors import ModelError
+from .polytope import EPolytope, VertexCheck, e_polytope, vertex_check
 from .premises import AffineSplit, affine_split, functional_rank
 from .spec import ModelSpec
 from .ts import RULE_ORDER, TSPart, ts_part
@@ -46,6 +47,8 @@ class TSModel:
     standard: StandardForm
     minimal: dict  # {"A": (premises, functional lower bound), "E": (...)}
     timings: dict = field(default_factory=dict)
+    E_check: VertexCheck | None = None  # λ_min(E) at the E box vertices
+    E_polytope: EPolytope | None = None  # certified E premise polytope, when a box vertex is not PD
 
     @property
     def states(self) -> tuple[sp.Symbol, ...]:
@@ -94,6 +97,9 @@ def standard_form_count(dyn: Dynamics, desc: Descriptor, box, *, samples: int = 
 def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> TSModel:
     """Derive the certified T-S descriptor model of a model file.
 
+    Then checks E at its box vertices and, when one is not positive definite, encloses the E premises
+    in a certified polytope with E positive definite at its vertices (:mod:`modelgen.polytope`).
+
     Parameters
     ----------
     spec : ModelSpec
@@ -108,7 +114,8 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
     Raises
     ------
     ModelError
-        A premise without a bound on the domain, G(0) ≠ 0, unsupported expressions.
+        A premise without a bound on the domain, G(0) ≠ 0, unsupported expressions, E premises
+        that no polytope with E positive definite at its vertices encloses within the cut budget.
 
     Examples
     --------
@@ -154,7 +161,53 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
     E_ts = ts_part(E_split, bounds[pA:], names[pA:], "E")
     std = standard_form_count(dyn, desc, box)
     step("vertices", f"{A_ts.rules} A rules x {E_ts.rules} E rules; standard form {std.rules} rules")
-    return TSModel(spec, dyn, desc, E_split, A_split, E_ts, A_ts, std, minimal, timings)
+    E_check = vertex_check(E_ts.vertices)  # instantaneous: no entry in timings
+    if progress:
+        progress(f"  {'E check':<12} {time.perf_counter() - clock[0]:6.2f} s  {e_vertex_line(E_check)}")
+    E_poly = None
+    if not E_check.positive_definite:
+        E_poly = certified_e_polytope(E_split, E_ts, box, where=f"{spec.path}: E premises")
+        step("E polytope", f"{E_poly.cuts} cuts -> {len(E_poly.vertices)} vertices, all E positive definite "
+                           f"(min lambda_min {E_poly.min_lambda_min:.4g} >= margin {E_poly.margin:.4g})")
+    return TSModel(spec, dyn, desc, E_split, A_split, E_ts, A_ts, std, minimal, timings, E_check, E_poly)
+
+
+def e_vertex_line(check: VertexCheck) -> str:
+    """One line saying plainly how many E box vertices are not positive definite."""
+    bad, total, worst = len(check.indefinite_vertices), len(check.lambda_min), min(check.lambda_min)
+    if check.positive_definite:
+        return f"all {total} E box vertices positive definite (min lambda_min {worst:.4g})"
+    return (f"{bad} of {total} E box vertices are NOT positive definite (min lambda_min {worst:.4g}): "
+            "building a certified E polytope")
+
+
+def certified_e_polytope(E_split: AffineSplit, E_ts: TSPart, box, *, where: str) -> EPolytope:
+    """:func:`modelgen.polytope.e_polytope` of the model's E premises.
+
+    Parameters
+    ----------
+    E_split : AffineSplit
+        ``E = E0 + Σ z_j E_j`` (exact).
+    E_ts : TSPart
+        Its premises with their certified bounds.
+    box : mapping
+        The domain box the premise bounds were certified on.
+    where : str
+        Prefix of a :class:`ModelError` (file and field).
+
+    Returns
+    -------
+    EPolytope
+    """
+    try:
+        return e_polytope(
+            np.array(E_split.X0.tolist(), dtype=float),
+            [np.array(T.tolist(), dtype=float) for T in E_split.terms],
+            [p.expr for p in E_ts.premises], [p.name for p in E_ts.premises],
+            [p.bound for p in E_ts.premises], box,
+        )
+    except ModelError as exc:
+        raise ModelError(str(exc), where=where) from None
 
 
 def _mat(M) -> list:
@@ -197,6 +250,8 @@ def to_json(model: TSModel) -> dict:
         "D": _mat(np.array(desc.D.tolist(), dtype=float)),
         "E0": _mat(np.array(model.E_split.X0.tolist(), dtype=float)),
         "A0": _mat(np.array(model.A_split.X0.tolist(), dtype=float)),
+        "E_vertex_check": None if model.E_check is None else model.E_check.to_json(),
+        "E_polytope": None if model.E_polytope is None else model.E_polytope.to_json(),
         "rules": {"A": model.A_ts.rules, "E": model.E_ts.rules,
                   "standard_form": model.standard.rules, "standard_form_premises": model.standard.premises},
         "descriptor": {"E": _smat(model.E_num), "A": _smat(model.A_num),

@@ -81,4 +81,49 @@ def markdown(model: TSModel) -> str:
         f"{model.standard.rules} rules.",
         "",
     ]
+    out += _e_polytope_section(model)
     return "\n".join(out)
+
+
+def _e_polytope_section(model: TSModel) -> list[str]:
+    """The E box-vertex check and, if built, the certified E polytope (model.json ``E_polytope``)."""
+    check, poly = model.E_check, model.E_polytope
+    if check is None:
+        return []
+    bad, total = len(check.indefinite_vertices), len(check.lambda_min)
+    lam = ", ".join(f"{v:.4g}" for v in check.lambda_min)
+    out = ["## E at its box vertices", "",
+           f"$\\lambda_{{\\min}}(E_k)$ at the {total} box vertices (rule order): {lam}.", ""]
+    if check.positive_definite:
+        out += ["Every box vertex of E is positive definite: the box vertices serve the LMIs as they are.", ""]
+        return out
+    out += [
+        f"**{bad} of {total} box vertices are not positive definite** (k = "
+        f"{', '.join(str(k) for k in check.indefinite_vertices)}): these premise combinations are not reached "
+        "by any configuration, and an LMI with $-\\mathrm{He}(E_k P_4) < 0$ there is infeasible.",
+        "",
+    ]
+    if poly is None:
+        return out
+    n_cut = sum(h.kind == "cut" for h in poly.halfspaces)
+    out += [
+        "### Certified E polytope",
+        "",
+        f"The premise box cut by {poly.cuts} certified planes $n \\cdot z \\le d$ ($d$ an interval upper "
+        f"bound of $n \\cdot z(x)$ over the domain, $n$ from the eigenvector of the worst vertex): "
+        f"{len(poly.halfspaces) - n_cut} box facets + {n_cut} cuts, {len(poly.vertices)} vertices, "
+        f"$\\min_v \\lambda_{{\\min}}(E(v)) = {poly.min_lambda_min:.4g}$ (margin {poly.margin:.4g} = "
+        f"{poly.margin_fraction:g} x the sampled physical minimum {poly.lambda_physical:.4g}), {poly.time_s:.2f} s. "
+        "E is affine in z, so it is positive definite on the whole polytope, which contains every "
+        "premise vector of the domain.",
+        "",
+        "| cut | normal (" + ", ".join(poly.premises) + ") | offset | sampled max | removed vertex's "
+        "$\\lambda_{\\min}$ |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for j, h in enumerate((h for h in poly.halfspaces if h.kind == "cut"), start=1):
+        normal = ", ".join(f"{c:.6g}" for c in h.normal)
+        out.append(f"| {j} | {normal} | {h.offset:.9g} | {h.proof['sampled_max']:.9g} | "
+                   f"{h.removes['lambda_min']:.4g} |")
+    out.append("")
+    return out
