@@ -39,7 +39,7 @@ def _evaluate(design: dict, point: np.ndarray, preset_name: str, tmp: Path, tag:
 
     n = int(design["n"])
     d = dict(design)
-    d["gains"] = inertia_scheduled(design["A_vertices"], design["E_vertices"], point[:n], point[n:])
+    d["gains"] = inertia_scheduled(design["A_vertices"], design["E_vertices"], point[:n], point[n:]).tolist()
     folder = tmp / tag
     folder.mkdir()
     (folder / "design.json").write_text(json.dumps(d))

@@ -37,7 +37,9 @@ def summary(d: dict) -> str:
            + ("bounded by zeta ([design].sampled_hinf)" if s.get("hinf_designed") else
               f"{'above' if s['hinf_worst'] > d['zeta'] else 'below'} zeta, not designed for "
               f"([design].sampled_hinf = false)")] if "hinf_worst" in s else []),
-        f"  solver {sol['name']}: {sol['status']}, build {sol['build_time']:.3f} s, solve {sol['time']:.3f} s",
+        f"  solver {sol['name']} ({sol.get('interface', '')}): {sol['status']}, build {sol['build_time']:.3f} s, "
+        f"setup {sol.get('setup_time', 0.0):.3f} s, solve {sol.get('solve_time', sol['time']):.3f} s"
+        + (f", {sol['iterations']} iterations" if sol.get('iterations') is not None else ""),
     ]
     impl = d.get("implemented_certificate")
     if impl:

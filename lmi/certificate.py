@@ -105,6 +105,73 @@ def _congruenced(A, E, B, D, P1, P3, P4, M, alpha, zeta, Cz):
                      [Z1, Z2, np.zeros((p, n)), -np.eye(p)]])
 
 
+def _T(X: np.ndarray) -> np.ndarray:
+    return np.swapaxes(X, -1, -2)
+
+
+def _lam_max_stack(S: np.ndarray) -> np.ndarray:
+    return np.linalg.eigvalsh((S + _T(S)) / 2)[..., -1]
+
+
+def _scaled_lam_max_stack(S: np.ndarray) -> np.ndarray:
+    """:func:`_scaled_lam_max` of each matrix of a stack."""
+    S = (S + _T(S)) / 2
+    dg = np.abs(np.diagonal(S, axis1=-2, axis2=-1))
+    d = np.exp2(-np.round(np.log2(np.sqrt(np.where(dg > 0, dg, 1.0)))))
+    return np.linalg.eigvalsh(S * d[..., :, None] * d[..., None, :])[..., -1]
+
+
+def _corrected_stack(A, Es, B, D, Fs, P1, P3, P4, Pinv, EP, Cz, alpha, zeta):
+    """One A corner against a stack of E vertices and gains (the corrected variant), vectorised:
+    per pair the scaled λ_max of Ω, its unscaled λ_max, the least ζ of the true channel (NaN: Q is not
+    negative definite) and λ_max of the congruenced LMI. The same matrices as the per-pair helpers
+    above, assembled by slicing instead of np.block."""
+    K = len(Es)
+    N, n = B.shape
+    p = Cz.shape[0]
+    Astar = np.zeros((K, 2 * N, 2 * N))
+    Astar[:, :N, N:] = np.eye(N)
+    Astar[:, N:, :N] = A[None] - B[None] @ Fs
+    Astar[:, N:, N:] = -Es
+    Dstar = np.vstack([np.zeros((N, n)), D])
+    Q = _T(Astar) @ Pinv + Pinv.T[None] @ Astar + (alpha * (EP + EP.T) + Cz.T @ Cz)[None]
+    Q = (Q + _T(Q)) / 2
+    R = Pinv.T @ Dstar
+    qmax = _lam_max_stack(Q)
+    zt = np.full(K, np.nan)
+    neg = qmax < 0
+    if np.any(neg):
+        Sz = R.T[None] @ np.linalg.solve(-Q[neg], np.broadcast_to(R, (int(neg.sum()),) + R.shape))
+        zt[neg] = np.sqrt(np.maximum(_lam_max_stack(Sz), 0.0))
+    Om = np.zeros((K, 2 * N + n, 2 * N + n))
+    Om[:, :2 * N, :2 * N] = Q
+    Om[:, :2 * N, 2 * N:] = R
+    Om[:, 2 * N:, :2 * N] = R.T
+    Om[:, 2 * N:, 2 * N:] = -zeta ** 2 * np.eye(n)
+    M = Fs @ P1
+    Cz1, Cz2 = Cz[:, :N], Cz[:, N:]
+    Xi = -P3 - P3.T + 2 * alpha * P1
+    Phi = A[None] @ P1 - B[None] @ M + Es @ P3 + P4.T[None]
+    EP4 = Es @ P4
+    Pi = -EP4 - _T(EP4)
+    Z1, Z2 = Cz1 @ P1 - Cz2 @ P3, Cz2 @ P4
+    a, b, c = N, 2 * N, 2 * N + n
+    L = np.zeros((K, c + p, c + p))
+    L[:, :a, :a] = Xi
+    L[:, :a, a:b] = _T(Phi)
+    L[:, :a, c:] = Z1.T
+    L[:, a:b, :a] = Phi
+    L[:, a:b, a:b] = Pi
+    L[:, a:b, b:c] = D
+    L[:, a:b, c:] = Z2.T
+    L[:, b:c, a:b] = D.T
+    L[:, b:c, b:c] = -zeta ** 2 * np.eye(n)
+    L[:, c:, :a] = Z1
+    L[:, c:, a:b] = Z2
+    L[:, c:, c:] = -np.eye(p)
+    return _scaled_lam_max_stack(Om), _lam_max_stack(Om), zt, _lam_max_stack(L)
+
+
 def check(A_vertices, E_vertices, B, D, gains, P1, P3, P4, alpha: float, zeta: float,
           Cz: np.ndarray, variant: str = "corrected") -> dict:
     """Check a solution; returns a JSON-ready dict whose ``holds`` is the verdict."""
@@ -156,7 +223,22 @@ def check(A_vertices, E_vertices, B, D, gains, P1, P3, P4, alpha: float, zeta: f
     zeta_true = 0.0
     true_ok = True
     all_ok = True
-    for i, A in enumerate(A_vertices):
+    Es = np.asarray(E_vertices, float)
+    for i, A in enumerate(A_vertices if variant == "corrected" else []):
+        A = np.asarray(A, float)
+        Fs = np.asarray(gains[i], float)
+        scaled, lam, zt, lam_L = _corrected_stack(A, Es, B, D, Fs, P1, P3, P4, Pinv, EP, Cz, alpha, zeta)
+        if zeta_true is not None:
+            zeta_true = None if np.any(np.isnan(zt)) else max(zeta_true, float(np.max(zt)))
+        true_ok &= bool(np.all(scaled < -REL_TOL))
+        all_ok &= bool(np.all(scaled < -REL_TOL))
+        k = int(np.argmax(scaled))
+        if scaled[k] > worst["scaled"]:
+            worst = {"scaled": float(scaled[k]), "max_eig": float(lam[k]), "pair": [i, k]}
+        k = int(np.argmax(lam_L))
+        if lam_L[k] > worst_lmi:
+            worst_lmi, worst_lmi_pair = float(lam_L[k]), [i, k]
+    for i, A in enumerate(A_vertices if variant != "corrected" else []):
         A = np.asarray(A, float)
         for k, E in enumerate(E_vertices):
             E = np.asarray(E, float)

@@ -353,32 +353,28 @@ def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=No
                    design["gains"] if gains is None else gains, Chain.of(sensing, dt), rho, label=label)
 
 
-def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping, cancel_matched: bool = True) -> list:
+def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping,
+                      cancel_matched: bool = True) -> np.ndarray:
     """The gains ``F_ik = M_k [diag(ω²), diag(2ζω)] + (A_i − A_c)₂`` of every vertex pair (design.json's
-    layout), ``M_k`` the inertia block of E_k, ``(·)₂`` the actuated rows and ``A_c`` the centre of the
-    A vertices (left out when ``cancel_matched`` is false).
+    layout, as an array of shape (n_A, n_E, n, 2n); ``.tolist()`` for JSON), ``M_k`` the inertia block of
+    E_k, ``(·)₂`` the actuated rows and ``A_c`` the centre of the A vertices (left out when
+    ``cancel_matched`` is false).
 
     In the frozen loop ``M_k ë = A_i e − F_ik ê`` this gives ``ë = M_k⁻¹A_c e − K ê + M_k⁻¹(A_i − A_c)(e − ê)``:
     the same loop at every vertex pair up to the centre's gravity and friction and the measurement's
     error, whatever the inertia. Every number comes from the vertices and (ω, ζ) of the model file; the
     products are elementwise, so the same doubles on every machine.
     """
-    A = [np.asarray(a, float) for a in A_vertices]
-    E = [np.asarray(e, float) for e in E_vertices]
-    n = E[0].shape[0] // 2
+    A = np.asarray(A_vertices, float)
+    E = np.asarray(E_vertices, float)
+    n = E.shape[-1] // 2
     om, ze = np.broadcast_to(np.asarray(omega, float), (n,)), np.broadcast_to(np.asarray(damping, float), (n,))
-    Ac = np.mean(A, axis=0)
-    out = []
-    for Ai in A:
-        row = []
-        for Ek in E:
-            M = Ek[n:, n:]
-            F = np.hstack([M * (om * om)[None, :], M * (2.0 * ze * om)[None, :]])  # M·diag(v), elementwise
-            if cancel_matched:
-                F = F + (Ai - Ac)[n:, :]
-            row.append(F.tolist())
-        out.append(row)
-    return out
+    M = E[:, n:, n:]                                                   # (n_E, n, n)
+    FE = np.concatenate([M * (om * om)[None, None, :], M * (2.0 * ze * om)[None, None, :]], axis=2)
+    F = np.broadcast_to(FE[None], (len(A),) + FE.shape).copy()
+    if cancel_matched:
+        F = F + (A - np.mean(A, axis=0))[:, None, n:, :]
+    return F
 
 
 def _preset_loop(design: Mapping, name: str) -> tuple[dict, float]:

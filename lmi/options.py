@@ -26,6 +26,7 @@ MODES = ("synthesis", "analysis")
 SHAPINGS = ("zoh_disk", "none")
 STRUCTURES = ("pdc", "E_rules", "common")
 SOLVERS = ("clarabel", "scs")
+PREMISE_SETS = ("auto", "box", "polytope")
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class DesignOptions:
     gain_digits: int = 7
     solver: str = "clarabel"
     fallback_scs: bool = False
+    premise_set: str = "auto"          # E premises over their box, or modelgen's certified polytope
     max_rule_pairs: int = 1024
     max_lmi_rows: int = 40000
 
@@ -309,6 +311,8 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
         kw["gain_digits"] = v
     if "solver" in design:
         kw["solver"] = _choice("solver", design["solver"], SOLVERS)
+    if "premise_set" in design:
+        kw["premise_set"] = _choice("premise_set", design["premise_set"], PREMISE_SETS)
     for key in ("fallback_scs", "sampled_hinf"):
         if key in design:
             if not isinstance(design[key], bool):

@@ -15,17 +15,43 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg as sla
+
+
+TAYLOR_TERMS = 16     # of exp(Y) for ‖Y‖∞ ≤ 1/4 after scaling: remainder below 1e-21 relative
+
+
+def expm_stack(X: np.ndarray) -> np.ndarray:
+    """``exp`` of each matrix of a stack ``(..., m, m)``: scaling and squaring of a Taylor polynomial,
+    vectorised over the stack (scipy's expm loops in Python per matrix: 18,432 ZOH matrices of the
+    three-link check took minutes, this takes well under a second). Each matrix is scaled by its own
+    ``2^-s`` so that ``‖X 2^-s‖∞ ≤ 1/4`` and squared ``s`` times."""
+    X = np.asarray(X, float)
+    shape = X.shape
+    X = X.reshape((-1,) + shape[-2:])
+    norm = np.max(np.sum(np.abs(X), axis=-1), axis=-1)
+    s = np.maximum(0, np.ceil(np.log2(np.maximum(norm, 1e-300) / 0.25))).astype(int)
+    Y = X / (2.0 ** s)[:, None, None]
+    I = np.broadcast_to(np.eye(shape[-1]), Y.shape)
+    R = I.copy()
+    for j in range(TAYLOR_TERMS, 0, -1):  # Horner: I + Y/1 (I + Y/2 (I + …))
+        R = I + (Y @ R) / j
+    for step in range(int(s.max(initial=0))):
+        sq = s > step
+        R[sq] = R[sq] @ R[sq]
+    return R.reshape(shape)
 
 
 def zoh(A: np.ndarray, B: np.ndarray, E: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation of ``E ẋ = A x + B u`` at ``dt``: ``(Ad, Bd)``."""
+    """Zero-order-hold discretisation of ``E ẋ = A x + B u`` at ``dt``: ``(Ad, Bd)``. ``A`` and ``E``
+    may be stacks ``(..., N, N)`` (one discretisation per frozen loop, vectorised), ``B`` is ``N × m``."""
+    A, E, B = (np.asarray(a, float) for a in (A, E, B))
     N, m = B.shape
-    Z = np.zeros((N + m, N + m))
-    Z[:N, :N] = np.linalg.solve(E, A)
-    Z[:N, N:] = np.linalg.solve(E, B)
-    X = sla.expm(Z * dt)
-    return X[:N, :N], X[:N, N:]
+    lead = np.broadcast_shapes(A.shape[:-2], E.shape[:-2])
+    Z = np.zeros(lead + (N + m, N + m))
+    Z[..., :N, :N] = np.linalg.solve(np.broadcast_to(E, lead + (N, N)), np.broadcast_to(A, lead + (N, N)))
+    Z[..., :N, N:] = np.linalg.solve(np.broadcast_to(E, lead + (N, N)), np.broadcast_to(B, lead + (N, m)))
+    X = expm_stack(Z * dt)
+    return X[..., :N, :N], X[..., :N, N:]
 
 
 GRID_UNIFORM = 20001   # points on [0, π]
@@ -97,6 +123,9 @@ def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
     return best, best_t
 
 
+SWEEP_RECORD_PAIRS = 256  # above this many pairs the (informational) ℓ2-gain sweep is skipped
+
+
 def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float, D=None, C1=None,
                   zeta: float | None = None) -> dict:
     """Largest ZOH eigenvalue modulus over all vertex pairs, the slowest continuous mode and, with
@@ -107,31 +136,42 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float, D
     (``passes`` is the verdict).
     """
     B = np.asarray(B, float)
+    pairs = len(A_vertices) * len(E_vertices)
+    # the sweep is a few ms per pair: recorded for information on small models, always when it is the
+    # [design].sampled_hinf acceptance
+    sweep = D is not None and C1 is not None and (zeta is not None or pairs <= SWEEP_RECORD_PAIRS)
     hinf, hinf_pair, hinf_theta = -1.0, None, None
     worst, worst_pair = -1.0, None
     worst_re, worst_re_pair = -np.inf, None
     n = B.shape[1]
     static = 0.0
-    for i, A in enumerate(A_vertices):
-        A = np.asarray(A, float)
-        for k, E in enumerate(E_vertices):
-            E = np.asarray(E, float)
-            F = np.asarray(gains[i][k], float)
-            with_hinf = D is not None and C1 is not None
-            Ad, BB = zoh(A, np.hstack([B, np.asarray(D, float)]) if with_hinf else B, E, dt)
-            Bd, Bw = BB[:, :n], BB[:, n:]  # u and the held disturbance w, one exponential
-            rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ F))))
-            if with_hinf:
-                h, th = hinf_sweep(Ad - Bd @ F, Bw, np.asarray(C1, float))
+    Av = np.asarray(A_vertices, float)
+    Ev = np.asarray(E_vertices, float)
+    Fv = np.asarray(gains, float)                      # (n_A, n_E, n, 2n)
+    nA, nE = len(Av), len(Ev)
+    with_D = D is not None and C1 is not None
+    Bfull = np.hstack([B, np.asarray(D, float)]) if with_D else B
+    for i in range(nA):  # one A corner at a time: all E vertices in one vectorised step
+        Ad, BB = zoh(Av[i][None], Bfull, Ev, dt)
+        Bd, Bw = BB[..., :n], BB[..., n:]              # u and the held disturbance w, one exponential
+        Phi = Ad - Bd @ Fv[i]
+        rho = np.max(np.abs(np.linalg.eigvals(Phi)), axis=-1)
+        k = int(np.argmax(rho))
+        if rho[k] > worst:
+            worst, worst_pair = float(rho[k]), [i, k]
+        Acl = Av[i][None] - B[None] @ Fv[i]
+        re = np.max(np.linalg.eigvals(np.linalg.solve(Ev, Acl)).real, axis=-1)
+        k = int(np.argmax(re))
+        if re[k] > worst_re:
+            worst_re, worst_re_pair = float(re[k]), [i, k]
+        # steady state of E ė = (A − BF) e + B w: how far a constant unit torque pushes the angles
+        st = np.linalg.norm(np.linalg.solve(Acl, np.broadcast_to(B, (nE,) + B.shape))[:, :n], 2, axis=(-2, -1))
+        static = max(static, float(np.max(st)))
+        if sweep:
+            for k in range(nE):
+                h, th = hinf_sweep(Phi[k], Bw[k], np.asarray(C1, float))
                 if h > hinf:
                     hinf, hinf_pair, hinf_theta = h, [i, k], th
-            if rho > worst:
-                worst, worst_pair = rho, [i, k]
-            re = float(np.max(np.linalg.eigvals(np.linalg.solve(E, A - B @ F)).real))
-            # steady state of E ė = (A − BF) e + B w: how far a constant unit torque pushes the angles
-            static = max(static, float(np.linalg.norm(np.linalg.solve(A - B @ F, B)[:n], 2)))
-            if re > worst_re:
-                worst_re, worst_re_pair = re, [i, k]
     out = {
         "dt": dt,
         "method": "zero-order hold, exact discretisation of each frozen vertex loop E_k^-1(A_i - B F_ik)",
@@ -145,6 +185,9 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float, D
         "static_disturbance_gain_meaning": "max over vertex pairs of ||angle error|| per N m of constant "
                                            "torque disturbance (the PD baseline [1000 I, 30 I] has 1.0e-3)",
     }
+    if D is not None and C1 is not None and not sweep:
+        out["hinf_skipped"] = (f"{pairs} vertex pairs > {SWEEP_RECORD_PAIRS}: the l2-gain sweep is only run "
+                               "when [design].sampled_hinf makes it an acceptance test")
     if hinf_pair is not None:
         out.update({
             "hinf_worst": hinf,

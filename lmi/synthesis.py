@@ -23,9 +23,10 @@ import scipy.sparse as sp
 
 from tsfuzzy.errors import DesignError, ModelError
 
-from . import center, certificate, sampled, theorem1
+from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff
 from .options import DesignOptions, parse_design
+from tsfuzzy.vertices import affinity_defect, interpolate, normalized
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -69,7 +70,62 @@ def _arrays(model: Mapping[str, Any]) -> dict:
         if np.linalg.cond(E) > 1e12:
             raise ModelError(f"E vertex {k} is singular (the descriptor model needs an invertible E)",
                              where="model.json: E_vertices")
-    return {"A": Av, "E": Ev, "B": B, "D": D, "N": N, "n": n}
+    prem_E = [q for q in prem if isinstance(q, Mapping) and q.get("matrix") == "E"]
+    return {"A": Av, "E": Ev, "B": B, "D": D, "N": N, "n": n, "E_lmi": Ev,
+            "E_premises": [str(q.get("name")) for q in prem_E],
+            "E_min": [float(q["min"]) for q in prem_E], "E_max": [float(q["max"]) for q in prem_E]}
+
+
+def premise_set(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tuple[dict, dict]:
+    """The E matrices the LMIs range over, chosen by ``[design].premise_set``.
+
+    ``"box"``: the 2^p corners of the E premises' certified box (model.json ``E_vertices``).
+    ``"polytope"``: the vertices of modelgen's certified polytope (model.json ``E_polytope``: the box
+    cut by facets whose offsets are interval-certified over the domain), E there being the affine
+    interpolation of the box corners (:func:`tsfuzzy.vertices.interpolate`). ``"auto"``: the box when
+    every box corner has E ≻ 0, else the polytope; an indefinite E at a vertex makes the −He(E_k P4)
+    block infeasible whatever the gains (docs/lmi.md, "Premise sets").
+
+    Returns the arrays with ``E_lmi`` set, and the record for design.json.
+    """
+    lam = [float(np.linalg.eigvalsh((E + E.T) / 2)[0]) for E in ar["E"]]
+    box_pd = min(lam) > 0
+    choice = opts.premise_set
+    poly = model.get("E_polytope")
+    if choice == "auto":
+        choice = "box" if box_pd or not poly else "polytope"
+    record = {"requested": opts.premise_set, "used": choice, "box_vertices": len(ar["E"]),
+              "box_lambda_min": min(lam), "box_indefinite": [k for k, v in enumerate(lam) if v <= 0]}
+    if choice == "box":
+        if not box_pd:
+            raise DesignError(f"E is not positive definite at E box corner(s) {record['box_indefinite']} "
+                              f"(lambda_min down to {min(lam):.3g}): Theorem 1's block -He(E_k P4) < 0 cannot hold "
+                              "there whatever the gains. Set [design].premise_set = \"polytope\" (or \"auto\") "
+                              "to use modelgen's certified E polytope", where="lmi premise set")
+        return ar, record
+    if not poly:
+        raise ModelError("premise_set = \"polytope\" but model.json has no E_polytope (modelgen computes one "
+                         "only when a box corner of the E premises has an indefinite E)",
+                         where="[design].premise_set")
+    names = list(poly.get("premises") or [])
+    if names != ar["E_premises"]:
+        raise ModelError(f"E_polytope is over premises {names}, the model's E premises are {ar['E_premises']}",
+                         where="model.json: E_polytope.premises")
+    Z = np.asarray(poly.get("vertices"), float)
+    if Z.ndim != 2 or Z.shape[1] != len(names) or not np.all(np.isfinite(Z)):
+        raise ModelError(f"must be a list of points with {len(names)} coordinates", where="model.json: E_polytope.vertices")
+    E_lmi = np.array([interpolate(ar["E"], normalized(z, ar["E_min"], ar["E_max"])) for z in Z])
+    lam_p = [float(np.linalg.eigvalsh((E + E.T) / 2)[0]) for E in E_lmi]
+    record.update({"polytope_vertices": len(Z), "polytope_lambda_min": min(lam_p),
+                   "polytope_facets": len(poly.get("halfspaces") or []),
+                   "meaning": "the LMIs hold at every (A box corner, E polytope vertex) pair; they are affine in "
+                              "the premises for gains affine in them, so they hold on the product of the A box "
+                              "and the polytope, which contains the premise image over the domain (modelgen's "
+                              "interval proof of every facet, model.json E_polytope)"})
+    if min(lam_p) <= 0:
+        raise DesignError(f"E is not positive definite at E_polytope vertex {int(np.argmin(lam_p))} "
+                          f"(lambda_min {min(lam_p):.3g}): no descriptor LMI can hold there", where="lmi premise set")
+    return {**ar, "E_lmi": E_lmi}, record
 
 
 def _gain_key(structure: str, i: int, k: int, n_e: int) -> int:
@@ -85,34 +141,58 @@ def _gain_count(structure: str, n_a: int, n_e: int) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
-def size_guard(ar: dict, opts: DesignOptions) -> theorem1.SizeEstimate:
-    """Refuse (DesignError) before building when the problem is larger than the configured limits."""
-    n_a, n_e, n = len(ar["A"]), len(ar["E"]), ar["n"]
+def size_guard(ar: dict, opts: DesignOptions, distinct: list | None = None) -> theorem1.SizeEstimate:
+    """Count the formulation actually chosen (premise set, distinct closed loops, sampled LMIs) and
+    refuse (DesignError) before building when it exceeds the configured limits, with its estimated time
+    and memory and the options that would shrink it."""
+    n_a, n_e, n = len(ar["A"]), len(ar["E_lmi"]), ar["n"]
     p = opts.cz_matrix(n).shape[0]
-    gv = 0 if opts.mode == "analysis" else _gain_count(opts.gain_structure, n_a, n_e)
-    est = theorem1.estimate(n_a, n_e, n, p, opts.variant,
-                            opts.shaping == "zoh_disk" and opts.mode == "synthesis", gv, opts.sampled_hinf)
-    if est.rule_pairs > opts.max_rule_pairs or est.lmi_rows > opts.max_lmi_rows:
-        pa, pe = int(math.log2(n_a)), int(math.log2(n_e))
+    synth = opts.mode == "synthesis"
+    gv = _gain_count(opts.gain_structure, n_a, n_e) if synth else 0
+    if distinct is None and not synth:
+        distinct = distinct_pairs(ar, opts, fixed_gains(ar, opts))
+    est = theorem1.estimate(n_a, n_e, n, p, opts.variant, opts.shaping == "zoh_disk" and synth, gv,
+                            opts.sampled_hinf, None if synth else len(distinct))
+    built = est.lmis - 1  # the LMIs per rule pair that are built (P1 > 0 aside)
+    if built > opts.max_rule_pairs or est.lmi_rows > opts.max_lmi_rows:
+        pa, pe = int(math.log2(n_a)), len(ar["E_premises"])
+        shrink = []
+        if synth or opts.scheduled_gain is None:
+            shrink.append("mode = \"analysis\" with scheduled_gain (it cancels the matched A premises, so the "
+                          f"A box drops out of Theorem 1: {est.rule_pairs} pairs become {n_e})")
+        if opts.sampled_hinf:
+            shrink.append(f"sampled_hinf = false (removes {est.rule_pairs} sampled LMIs)")
+        if synth and opts.shaping == "zoh_disk":
+            shrink.append(f"shaping = \"none\" (removes {est.rule_pairs} ZOH-disk LMIs; the sampled check "
+                          "still runs)")
+        if synth and opts.gain_structure == "pdc":
+            shrink.append(f"gain_structure = \"E_rules\" ({n_a * n_e} gains become {n_e})")
+        shrink.append("narrow the domain so that premises become constant or can be merged")
         raise DesignError(
-            f"refusing to build: {n_a} A rules × {n_e} E rules = {est.rule_pairs} rule pairs, "
-            f"{est.lmis} LMIs with {est.lmi_rows} rows and {est.variables} variables, above the limits "
-            f"[design].max_rule_pairs = {opts.max_rule_pairs} / [design].max_lmi_rows = {opts.max_lmi_rows}. "
-            f"Every A premise doubles the pairs ({pa} A premises, {pe} E premises): narrow the domain so "
-            f"that premises become constant or can be merged, use fewer premises in the model, or "
-            f"(knowing it may take a long time) raise the limits.", where="lmi size guard")
+            f"refusing to build: {n_a} A rules × {n_e} E vertices = {est.rule_pairs} rule pairs, "
+            f"{built} LMIs with {est.lmi_rows} rows and {est.variables} variables (estimated "
+            f"{_duration(est.seconds())} and {est.memory_bytes() / 2 ** 30:.2g} GiB for Clarabel), above the "
+            f"limits [design].max_rule_pairs = {opts.max_rule_pairs} LMIs / [design].max_lmi_rows = "
+            f"{opts.max_lmi_rows}. {pa} A premises, {pe} E premises. To shrink it: {'; '.join(shrink)}; or "
+            f"(knowing the estimate) raise the limits.", where="lmi size guard")
     return est
+
+
+def _duration(s: float) -> str:
+    return f"{s:.2g} s" if s < 120 else (f"{s / 60:.2g} min" if s < 7200 else f"{s / 3600:.2g} h")
 
 
 # ---------------------------------------------------------------------------------------------------
 class _Problem:
     """The LMIs of one design as (G, c, size) triples over a global decision vector x: G x + c ⪰ 0."""
 
-    def __init__(self, ar: dict, opts: DesignOptions):
+    def __init__(self, ar: dict, opts: DesignOptions, fixed: Any = None, distinct: list | None = None):
+        """``fixed`` (analysis mode's gains over the LMIs' vertex pairs) and ``distinct`` (the pairs whose
+        Theorem 1 LMI is built) are computed here when not given."""
         t0 = time.perf_counter()
         self.ar, self.opts = ar, opts
         N, n = ar["N"], ar["n"]
-        n_a, n_e = len(ar["A"]), len(ar["E"])
+        n_a, n_e = len(ar["A"]), len(ar["E_lmi"])
         synth = opts.mode == "synthesis"
         self.minimize = opts.zeta is None
         sp_loc = theorem1.shared_space(N, n, self.minimize, synth)
@@ -124,21 +204,27 @@ class _Problem:
         m = sp_loc.size
         P1, P3, P4 = sp_loc.expr("P1"), sp_loc.expr("P3"), sp_loc.expr("P4")
         gamma = sp_loc.expr("gamma") if self.minimize else opts.zeta ** 2
-        Fix = None if synth else fixed_gains(ar, opts)
+        Fix = None if synth else (fixed_gains(ar, opts) if fixed is None else fixed)
         Cz = opts.cz_matrix(n)
         eps = opts.strictness
         self.blocks: list[tuple[sp.csr_matrix, np.ndarray, int, str]] = []
 
         self._add(-P1, None, eps, "P1 > 0")
-        for i, A in enumerate(ar["A"]):
-            for k, E in enumerate(ar["E"]):
+        self.distinct = distinct_pairs(ar, opts, Fix) if distinct is None else distinct
+        for (i, k) in self.distinct:
+            A, E = ar["A"][i], ar["E_lmi"][k]
+            key = _gain_key(opts.gain_structure, i, k, n_e) if synth else None
+            M = sp_loc.expr("M") if synth else Fix[i][k] @ P1
+            if opts.variant == "corrected":
+                L = theorem1.corrected_lmi(A, E, ar["B"], ar["D"], Cz, opts.alpha, P1, P3, P4, M, gamma, m)
+            else:
+                L = theorem1.as_printed_lmi(A, E, ar["B"], ar["D"], opts.alpha, P1, P3, P4, M, gamma, m)
+            self._add(L, key, eps, f"Theorem 1 ({opts.variant}) pair ({i},{k})")
+        per_pair = (synth and opts.shaping == "zoh_disk") or opts.sampled_hinf
+        for i, A in enumerate(ar["A"] if per_pair else []):
+            for k, E in enumerate(ar["E_lmi"]):
                 key = _gain_key(opts.gain_structure, i, k, n_e) if synth else None
                 M = sp_loc.expr("M") if synth else Fix[i][k] @ P1
-                if opts.variant == "corrected":
-                    L = theorem1.corrected_lmi(A, E, ar["B"], ar["D"], Cz, opts.alpha, P1, P3, P4, M, gamma, m)
-                else:
-                    L = theorem1.as_printed_lmi(A, E, ar["B"], ar["D"], opts.alpha, P1, P3, P4, M, gamma, m)
-                self._add(L, key, eps, f"Theorem 1 ({opts.variant}) pair ({i},{k})")
                 if synth and opts.shaping == "zoh_disk":
                     Ad, Bd = sampled.zoh(A, ar["B"], E, opts.dt)
                     Lz = theorem1.zoh_disk_lmi(Ad, Bd, opts.zoh_radius, P1, M, m)
@@ -193,16 +279,44 @@ class _Problem:
         return out
 
 
-def fixed_gains(ar: dict, opts: DesignOptions) -> list:
-    """Analysis mode's gains ``F[i][k]``: ``[design].fixed_gain`` at every pair, or the inertia-scheduled
-    ``[design].scheduled_gain`` (:func:`lmi.loop_certificate.inertia_scheduled`)."""
+def fixed_gains(ar: dict, opts: DesignOptions, E_key: str = "E_lmi") -> list:
+    """Analysis mode's gains ``F[i][k]`` at the pairs (A box corner i, E vertex k of ``ar[E_key]``: the
+    LMIs' vertex set by default, ``"E"`` for the box corners the controller interpolates):
+    ``[design].fixed_gain`` at every pair, or the inertia-scheduled ``[design].scheduled_gain``
+    (:func:`lmi.loop_certificate.inertia_scheduled`, linear in E_k and A_i, so affine in the premises)."""
+    Ev = ar.get(E_key, ar["E"])
     if opts.scheduled_gain is not None:
         from .loop_certificate import inertia_scheduled
 
         om, ze, cancel = opts.scheduled_gain
-        return [[np.asarray(F) for F in row] for row in inertia_scheduled(ar["A"], ar["E"], om, ze, cancel)]
+        return inertia_scheduled(ar["A"], Ev, om, ze, cancel)
     F = np.asarray(opts.fixed_gain, float)
-    return [[F for _ in ar["E"]] for _ in ar["A"]]
+    return np.broadcast_to(F, (len(ar["A"]), len(Ev)) + F.shape)
+
+
+CLOSED_LOOP_DIGITS = 11  # closed loops equal to this many significant digits share one Theorem 1 LMI
+
+
+def distinct_pairs(ar: dict, opts: DesignOptions, gains: list | None) -> list[tuple[int, int]]:
+    """The rule pairs whose Theorem 1 LMIs are built: all of them in synthesis; in analysis, one pair
+    per distinct frozen closed loop ``(A_i − B F_ik, E_k)``. Theorem 1 sees the pair only through
+    ``A_i P1 − B F_ik P1 = (A_i − B F_ik) P1`` and ``E_k``, so pairs with equal closed loops have equal
+    LMIs. With the matched premises cancelled (``scheduled_gain``: ``F_ik ∋ (A_i − A_c)``, B = [0; I])
+    every A corner gives the same closed loop and the A box drops out of the problem exactly: 512 × 8
+    pairs of the three-link arm become 8. Equality is judged to :data:`CLOSED_LOOP_DIGITS` digits
+    (``A_i − (A_i − A_c)`` is ``A_c`` only to rounding); the certificate then checks every pair with
+    its own numbers, so the collapse cannot hide a failing pair."""
+    n_a, n_e = len(ar["A"]), len(ar["E_lmi"])
+    if opts.mode == "synthesis" or gains is None:
+        return [(i, k) for i in range(n_a) for k in range(n_e)]
+    Acl = np.asarray(ar["A"])[:, None] - ar["B"] @ np.asarray(gains, float)       # (n_A, n_E, N, N)
+    scale = np.maximum(np.max(np.abs(Acl), axis=(2, 3), keepdims=True), 1e-300)
+    keys = np.round(Acl / scale, CLOSED_LOOP_DIGITS) + 0.0                         # + 0.0: no −0
+    seen: dict = {}
+    for i in range(n_a):
+        for k in range(n_e):
+            seen.setdefault((k, keys[i, k].tobytes()), (i, k))
+    return sorted(seen.values(), key=lambda ik: (ik[1], ik[0]))
 
 
 def _numerical(opts: DesignOptions, what: str) -> DesignError:
@@ -217,44 +331,75 @@ SCS_MAX_ITERS = 50000
 SCS_TIME_LIMIT = 60.0  # s
 
 
+def _bound_rows(prob: _Problem, bound: float | None) -> tuple[sp.csr_matrix, np.ndarray] | None:
+    """``|P3_ij|, |P4_ij| ≤ bound`` as ``K x ≤ h`` (see docs/lmi.md), or None without a bound."""
+    if bound is None:
+        return None
+    N = prob.ar["N"]
+    a, m = N * (N + 1) // 2, 2 * N * N
+    I = sp.csr_matrix((np.ones(m), (np.arange(m), a + np.arange(m))), shape=(m, prob.nv))
+    return sp.vstack([I, -I], format="csr"), np.full(2 * m, float(bound))
+
+
 def _solve(prob: _Problem, solver: str) -> tuple[np.ndarray, dict]:
-    import cvxpy as cp
+    """Minimise ζ² (or find a feasible point) over the LMIs: Clarabel through its native API
+    (:mod:`lmi.conic`, no modelling layer), SCS through cvxpy. The info has build, setup and solve
+    times separately."""
+    objective = None
+    if prob.minimize:
+        objective = np.zeros(prob.nv)
+        objective[prob.gamma_index] = 1.0
+    # the centring's set (analysis mode bounds the multipliers for the centring): the solver's point is
+    # then inside it, and the centring needs no phase 1
+    bounds = _bound_rows(prob, CENTRING_BOUND if prob.opts.multiplier_bound is None else prob.opts.multiplier_bound)
+    if solver == "clarabel":
+        cp_ = conic.build(prob.nv, [(G, c, s) for G, c, s, _ in prob.blocks], objective,
+                          *(bounds or (None, None)))
+        try:
+            res = conic.solve(cp_)
+        except (BaseException) as exc:  # Clarabel raises PanicException (a BaseException) on bad data
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+                raise
+            raise DesignError(f"the solver clarabel failed on {_describe(prob.opts)} over "
+                              f"{len(prob.ar['A']) * len(prob.ar['E'])} rule pairs: {str(exc).rstrip('.')}. "
+                              f"This usually means the LMIs are infeasible or numerically borderline. To relax: "
+                              f"{_relax_hint(prob.opts)}"
+                              f"{'' if prob.opts.fallback_scs else '; or set [design].fallback_scs = true'}.",
+                              where="lmi solve") from None
+        info = {"name": solver, "status": res.status, "interface": "clarabel native API (lmi.conic)",
+                "build_time": prob.assembly_time + cp_.build_time, "setup_time": res.setup_time,
+                "solve_time": res.solve_time, "time": res.setup_time + res.solve_time,
+                "solver_time": res.solve_time, "iterations": res.iterations,
+                "conic_rows": cp_.rows, "psd_blocks": len(cp_.psd_sizes)}
+        return res.x, info
+    import cvxpy as cvx
 
     t0 = time.perf_counter()
-    x = cp.Variable(prob.nv)
-    cons = [cp.reshape(G @ x + c, (s, s), order="C") >> 0 for G, c, s, _ in prob.blocks]
-    if prob.minimize:
-        obj = cp.Minimize(x[prob.gamma_index])
-    else:
-        obj = cp.Minimize(0)
-    if prob.opts.multiplier_bound is not None:  # |P3_ij|, |P4_ij| ≤ bound: see docs/lmi.md
-        N = prob.ar["N"]
-        a = N * (N + 1) // 2
-        cons.append(cp.abs(x[a:a + 2 * N * N]) <= prob.opts.multiplier_bound)
-    problem = cp.Problem(obj, cons)
-    kwargs: dict[str, Any] = {}
-    if solver == "scs":
-        kwargs = {"eps_abs": SCS_EPS, "eps_rel": SCS_EPS, "max_iters": SCS_MAX_ITERS,
-                  "time_limit_secs": SCS_TIME_LIMIT}
+    x = cvx.Variable(prob.nv)
+    cons = [cvx.reshape(G @ x + c, (s, s), order="C") >> 0 for G, c, s, _ in prob.blocks]
+    if bounds is not None:
+        cons.append(bounds[0] @ x <= bounds[1])
+    problem = cvx.Problem(cvx.Minimize(objective @ x) if objective is not None else cvx.Minimize(0), cons)
+    kwargs = {"eps_abs": SCS_EPS, "eps_rel": SCS_EPS, "max_iters": SCS_MAX_ITERS,
+              "time_limit_secs": SCS_TIME_LIMIT}
     t1 = time.perf_counter()
     try:
         with warnings.catch_warnings():  # "solution may be inaccurate": the status and certificate say it
             warnings.simplefilter("ignore", UserWarning)
-            problem.solve(solver=cp.CLARABEL if solver == "clarabel" else cp.SCS, **kwargs)
-    except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
+            problem.solve(solver=cvx.SCS, **kwargs)
+    except (cvx.error.SolverError, ArithmeticError, ValueError) as exc:
         raise DesignError(f"the solver {solver} failed on {_describe(prob.opts)} over "
                           f"{len(prob.ar['A']) * len(prob.ar['E'])} rule pairs: {str(exc).rstrip('.')}. This usually means "
                           f"the LMIs are infeasible or numerically borderline. To relax: "
-                          f"{_relax_hint(prob.opts)}"
-                          f"{'' if prob.opts.fallback_scs or solver == 'scs' else '; or set [design].fallback_scs = true'}.",
-                          where="lmi solve") from None
+                          f"{_relax_hint(prob.opts)}.", where="lmi solve") from None
     t2 = time.perf_counter()
     comp = float(problem.compilation_time or 0.0)
-    info = {"name": solver, "status": problem.status,
-            "time": (t2 - t1) - comp,
-            "solver_time": float(problem.solver_stats.solve_time or 0.0),
-            "iterations": problem.solver_stats.num_iters,
-            "build_time": prob.assembly_time + (t1 - t0) + comp}
+    solve_t = float(problem.solver_stats.solve_time or 0.0)
+    info = {"name": solver, "status": problem.status, "interface": "cvxpy",
+            "build_time": prob.assembly_time + (t1 - t0) + comp,
+            "setup_time": max((t2 - t1) - comp - solve_t, 0.0), "solve_time": solve_t,
+            "time": (t2 - t1) - comp, "solver_time": solve_t,
+            "iterations": problem.solver_stats.num_iters}
     return (None if x.value is None else np.asarray(x.value, float)), info
 
 
@@ -321,14 +466,12 @@ CENTRING_BOUND = 1e4  # |P3_ij|, |P4_ij| bound of the centring when [design].mul
 
 def _central(prob: _Problem, x0: np.ndarray) -> tuple[np.ndarray, dict]:
     """The central point of the design's LMIs (see :mod:`lmi.center`) from the solver's solution."""
-    opts, N = prob.opts, prob.ar["N"]
+    opts = prob.opts
     t0 = time.perf_counter()
     # The central point needs a bounded set: without [design].multiplier_bound (analysis mode) the
     # multipliers are bounded for the centring only (a fixed number: the result must not depend on x0).
     bound = CENTRING_BOUND if opts.multiplier_bound is None else opts.multiplier_bound
-    a, m = N * (N + 1) // 2, 2 * N * N
-    I = sp.csr_matrix((np.ones(m), (np.arange(m), a + np.arange(m))), shape=(m, prob.nv))
-    A, b = sp.vstack([I, -I]), np.full(2 * m, bound)
+    A, b = _bound_rows(prob, bound)
     bar = center.Barrier.build(prob.nv, [(G, c, s) for G, c, s, _ in prob.blocks], A, b)
     c = None
     if prob.minimize:
@@ -405,7 +548,7 @@ def _implemented_certificate(ar: dict, opts: DesignOptions, gains) -> dict | Non
     from .loop_certificate import certify
 
     sensing = opts.implemented_sensing()
-    cert = certify(ar["A"], ar["E"], ar["B"], ar["D"], gains, Chain.of(sensing, sensing["dt"]),
+    cert = certify(ar["A"], ar["E_lmi"], ar["B"], ar["D"], gains, Chain.of(sensing, sensing["dt"]),
                    opts.implemented_rho, label="design")
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the loop as implemented ([design].implemented_loop) is not "
@@ -428,9 +571,25 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if opts.variant == "as_printed" and opts.C_z is not None:
         raise ModelError("the printed eq. 29 has its own output rows; C_z applies to the corrected "
                          "variant only", where="[design].C_z")
-    est = size_guard(ar, opts)
+    clock = [time.perf_counter()]
+    times: dict[str, float] = {}
 
-    prob = _Problem(ar, opts)
+    def lap(name: str) -> None:  # wall time of each step, for design.json's "times" (not a result)
+        now = time.perf_counter()
+        times[name] = round(now - clock[0], 4)
+        clock[0] = now
+
+    ar, pset = premise_set(model, ar, opts)
+    if pset["used"] == "polytope" and opts.mode == "synthesis":
+        raise ModelError("synthesis over the E polytope needs gains affine in the E premises, which the PDC "
+                         "synthesis does not make: use mode = \"analysis\" with scheduled_gain (or fixed_gain), "
+                         "or premise_set = \"box\"", where="[design].premise_set with [design].mode")
+    fixed = None if opts.mode == "synthesis" else fixed_gains(ar, opts)
+    distinct = distinct_pairs(ar, opts, fixed)
+    est = size_guard(ar, opts, distinct)
+    lap("size_guard")
+    prob = _Problem(ar, opts, fixed, distinct)
+    lap("lmi_assembly")
     solvers = [opts.solver] + (["scs"] if opts.fallback_scs and opts.solver != "scs" else [])
     last: Exception | None = None
     for solver in solvers:
@@ -450,7 +609,9 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     solver_zeta = math.sqrt(max(prob.values(x)["gamma"], 0.0)) if prob.minimize else opts.zeta
     # The solver's optimum is flat and its last digits follow the BLAS kernel: the design is instead
     # the unique central point, rounded, and the certificate below is of exactly the rounded numbers.
+    lap("solve")
     xc, centring = _central(prob, x)
+    lap("centring")
     vals = prob.values(xc)
     if "error" in centring:  # analysis mode without a central point: the solver's numbers, unrounded
         vals = {**vals, "zeta": math.sqrt(max(vals["gamma"], 0.0))}
@@ -460,11 +621,14 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     info["zeta"] = solver_zeta
     Cz = opts.cz_matrix(ar["n"])
     try:
-        cert = certificate.check(ar["A"], ar["E"], ar["B"], ar["D"], vals["F"], vals["P1"], vals["P3"],
+        cert = certificate.check(ar["A"], ar["E_lmi"], ar["B"], ar["D"], vals["F"], vals["P1"], vals["P3"],
                                  vals["P4"], opts.alpha, zeta, Cz, opts.variant)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise _numerical(opts, f"the certificate check could not evaluate it ({exc})") from None
+    lap("certificate")
     cert["solver_status"] = status
+    cert["premise_set"] = pset["used"]
+    cert["distinct_closed_loops"] = len(prob.distinct)
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the solver says '{status}' but the independent certificate "
                           f"does not hold (worst margin {cert.get('worst_margin')} at pair "
@@ -473,7 +637,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"(now {opts.strictness}), or relax: {_relax_hint(opts)}.",
                           where="lmi certificate")
     try:
-        samp = sampled.sampled_check(ar["A"], ar["E"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max,
+        samp = sampled.sampled_check(ar["A"], ar["E_lmi"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max,
                                      D=ar["D"], C1=Cz[:, :ar["N"]],
                                      zeta=zeta if opts.sampled_hinf else None)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -504,8 +668,20 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"{samp['hinf_worst_pair']} above ζ = {zeta:.6g}. Raise [design].strictness (now "
                           f"{opts.strictness}); the excess is numerical.", where="lmi sampled check")
 
+    lap("sampled_check")
     impl = _implemented_certificate(ar, opts, vals["F"])
-    gains = [[np.asarray(F).tolist() for F in row] for row in vals["F"]]
+    lap("implemented_certificate")
+    # design.json's gains are at the box corners (the controller's product memberships interpolate them);
+    # over a polytope they are the same affine gains the certificate checked at its vertices.
+    box_gains = vals["F"] if pset["used"] == "box" else fixed_gains(ar, opts, "E")
+    if pset["used"] == "polytope":
+        defect = max(affinity_defect(np.array([row[k] for row in box_gains for k in range(len(ar["E"]))])
+                                     .reshape(len(ar["A"]) * len(ar["E"]), -1)), 0.0)
+        pset["gain_affinity_defect"] = defect
+        if defect > 1e-9:
+            raise DesignError(f"the gains are not affine in the premises (relative second difference {defect:.3g}): "
+                              "the polytope's vertex conditions would not cover them", where="lmi premise set")
+    gains = [[np.asarray(F).tolist() for F in row] for row in box_gains]
     fmax = max(float(np.linalg.norm(np.asarray(F), 2)) for row in vals["F"] for F in row)
     out = dict(model)
     out.update({
@@ -521,6 +697,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         "sampled": samp,
         "gain_norm_max": fmax,
         "size": est.as_dict(),
+        "premise_set": pset,
+        "times": times,
         "design_options": opts.as_dict(),
         "certified_loop": certified_loop(opts, impl),
     })

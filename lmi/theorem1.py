@@ -94,25 +94,61 @@ def lmi_size(variant: str, n: int, p: int) -> int:
 
 @dataclass(frozen=True)
 class SizeEstimate:
-    rule_pairs: int
-    lmis: int
+    """What a formulation will cost, counted before anything is built."""
+    rule_pairs: int        # all (A corner, E vertex) pairs the certificate checks
+    lmis: int              # LMIs built (Theorem 1 for the distinct pairs, plus the per-pair sampled ones)
     lmi_rows: int
     variables: int
+    block_sizes: tuple = ()   # (size, count) of the semidefinite blocks
+
+    def cone_work(self) -> float:
+        """Σ over blocks of d³, d = s(s+1)/2 the block's triangle: the dense factorisation work of one
+        interior-point iteration, which dominates Clarabel's time on these problems."""
+        return float(sum(c * (s * (s + 1) / 2) ** 3 for s, c in self.block_sizes))
+
+    def seconds(self) -> float:
+        """Order-of-magnitude setup + solve time on the reference machine (2 cores): ``cone_work`` times
+        :data:`SECONDS_PER_WORK`, calibrated on three measurements that agree within 30 %: two-link
+        analysis (2 blocks of 14 rows, 0.03 s), three-link analysis over the E polytope (36 of 21 rows,
+        4 s), three-link full PDC, Theorem 1 only (4,096 of 21 rows, about 630 s)."""
+        return self.cone_work() * SECONDS_PER_WORK
+
+    def memory_bytes(self) -> float:
+        """Order of magnitude of the solver's memory: :data:`BYTES_PER_TRIANGLE_SQUARED` per squared
+        triangle entry (the cones' scaling blocks and their factors), calibrated as ``seconds``
+        (three-link full PDC: 3.2 GB)."""
+        return float(sum(c * (s * (s + 1) / 2) ** 2 for s, c in self.block_sizes)) * BYTES_PER_TRIANGLE_SQUARED
 
     def as_dict(self) -> dict:
         return {"rule_pairs": self.rule_pairs, "lmis": self.lmis, "lmi_rows": self.lmi_rows,
-                "variables": self.variables}
+                "variables": self.variables,
+                "blocks": [{"size": s, "count": c} for s, c in self.block_sizes],
+                "estimated_seconds": self.seconds(), "estimated_memory_bytes": self.memory_bytes()}
+
+
+SECONDS_PER_WORK = 1.2e-8         # s per unit of SizeEstimate.cone_work (see SizeEstimate.seconds)
+BYTES_PER_TRIANGLE_SQUARED = 15.0  # bytes per squared triangle entry (see SizeEstimate.memory_bytes)
 
 
 def estimate(n_a: int, n_e: int, n: int, p: int, variant: str, shaping: bool, gain_vars: int,
-             hinf_sampled: bool = False) -> SizeEstimate:
-    """Count rule pairs, LMIs, LMI rows and decision variables before anything is built."""
+             hinf_sampled: bool = False, theorem_pairs: int | None = None) -> SizeEstimate:
+    """Count rule pairs, LMIs, LMI rows and decision variables before anything is built.
+    ``theorem_pairs`` is the number of distinct Theorem 1 LMIs (all pairs unless analysis mode found
+    equal closed loops, :func:`lmi.synthesis.distinct_pairs`); the sampled LMIs are per pair."""
     N = 2 * n
     pairs = n_a * n_e
-    per = lmi_size(variant, n, p) + (2 * N if shaping else 0) + (2 * N + n + p if hinf_sampled else 0)
-    lmis = pairs * (1 + int(shaping) + int(hinf_sampled)) + 1
+    tp = pairs if theorem_pairs is None else theorem_pairs
+    t_size = lmi_size(variant, n, p)
+    blocks = [(N, 1), (t_size, tp)]
+    if shaping:
+        blocks.append((2 * N, pairs))
+    if hinf_sampled:
+        blocks.append((2 * N + n + p, pairs))
+    blocks = tuple((s, c) for s, c in blocks if c)
+    lmis = sum(c for _, c in blocks)
+    rows = sum(s * c for s, c in blocks)
     variables = N * (N + 1) // 2 + 2 * N * N + 1 + gain_vars * n * N
-    return SizeEstimate(pairs, lmis, pairs * per + N, variables)
+    return SizeEstimate(pairs, lmis, rows, variables, blocks)
 
 
 def shared_space(N: int, n: int, with_gamma: bool, with_M: bool) -> Space:

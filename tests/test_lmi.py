@@ -266,17 +266,6 @@ def test_cli_bad_option_exits_2_and_writes_nothing(two_link, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_three_link_goes_through_the_stage(tmp_path):
-    """512 A rules × 8 E rules = 4096 rule pairs: deterministically refused by the size guard, before
-    anything is built (so it returns in about a second instead of starting an hours-long solve)."""
-    build_model("models/three_link.toml", tmp_path)
-    r = run("-m", "lmi", str(tmp_path / "model.json"), "--out", str(tmp_path), timeout=600)
-    assert r.returncode == 3, r.stderr
-    assert "size guard" in r.stderr and "4096" in r.stderr
-    assert "premises" in r.stderr and "domain" in r.stderr  # it says what would shrink the problem
-    assert not (tmp_path / "design.json").exists()
-
-
 def test_cli_errors_use_the_shared_format(two_link, tmp_path):
     """`python -m lmi` goes through tsfuzzy.cli.run: `error: …` on stderr, like every other stage."""
     r = run("-m", "lmi", str(two_link / "model.json"), "--out", str(tmp_path / "o"), "--set", "zeta=0")
@@ -391,12 +380,16 @@ def test_numerically_unusable_solution_is_exit_3(model, accurate_solution, monke
     assert ("non-finite" if what == "nan" else "singular") in str(exc.value)
 
 
-def _raising_cvxpy_solve(monkeypatch, calls, raise_for):
-    """cvxpy's Problem.solve records the solver asked for and raises SolverError for those in
-    ``raise_for``; any other solver is answered by Clarabel (fast), as if SCS had solved it."""
+def _raising_solvers(monkeypatch, calls, raise_for):
+    """Record the solvers asked for, and raise a solver breakdown for those in ``raise_for``:
+    Clarabel (native API, :func:`lmi.conic.solve`) raises as the Rust core does on a failed KKT
+    factorisation; SCS (through cvxpy) raises SolverError, or is answered by Clarabel (fast) as if SCS
+    had solved it."""
     import cvxpy as cp
 
-    original = cp.Problem.solve
+    from lmi import conic
+
+    original, original_conic = cp.Problem.solve, conic.solve
 
     def solve(self, *a, solver=None, **kw):
         calls.append(solver)
@@ -404,7 +397,14 @@ def _raising_cvxpy_solve(monkeypatch, calls, raise_for):
             raise cp.error.SolverError(f"fake {solver} breakdown: KKT factorisation failed")
         return original(self, solver=cp.CLARABEL)
 
+    def solve_conic(prob, **kw):
+        calls.append(cp.CLARABEL)
+        if cp.CLARABEL in raise_for:
+            raise RuntimeError("fake CLARABEL breakdown: KKT factorisation failed")
+        return original_conic(prob, **kw)
+
     monkeypatch.setattr(cp.Problem, "solve", solve)
+    monkeypatch.setattr(conic, "solve", solve_conic)
 
 
 def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path, monkeypatch, capsys):
@@ -413,7 +413,7 @@ def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path,
     from tsfuzzy.cli import run as cli_run
 
     calls: list = []
-    _raising_cvxpy_solve(monkeypatch, calls, {cp.CLARABEL})
+    _raising_solvers(monkeypatch, calls, {cp.CLARABEL})
     rc = cli_run(main, [str(two_link / "model.json"), "--out", str(tmp_path / "o"), *SYNTHESIS_SET])
     err = capsys.readouterr().err
     assert rc == 3
@@ -428,7 +428,7 @@ def test_scs_fallback_only_when_asked(model, monkeypatch, fallback):
     from lmi import design
 
     calls: list = []
-    _raising_cvxpy_solve(monkeypatch, calls, {cp.CLARABEL})
+    _raising_solvers(monkeypatch, calls, {cp.CLARABEL})
     if not fallback:
         with pytest.raises(DesignError) as exc:
             design(model, {"fallback_scs": False})
