@@ -1,8 +1,8 @@
 """Benchmark of the lmi stage: ``python -m tests.bench_lmi [--scs-time-limit S] [--skip-scs]``.
 
 For each shipped model (two-link; three-link if present) it builds the model through modelgen's CLI,
-then runs the design with Clarabel and with SCS and prints build time (LMI assembly + cvxpy compile),
-solve time, status, ζ, max ‖F‖, the certificate margin and the worst sampled-loop modulus. Nothing is
+then runs the design with Clarabel and with SCS and prints build time (LMI assembly + conic build),
+Clarabel's setup and solve times, status, ζ, max ‖F‖, the certificate margin and the worst sampled-loop modulus. Nothing is
 asserted: a failed certificate or a size-guard refusal is printed as the outcome.
 """
 from __future__ import annotations
@@ -40,9 +40,13 @@ def _row(label: str, fn) -> None:
               f"{str(exc)[:220]}")
         return
     s, c, sol = d["solver"], d["certificate"], d["sampled"]
-    print(f"  {label:<34} build {s['build_time']:6.3f} s  solve {s['time']:7.3f} s  {s['status']:<18} "
+    print(f"  {label:<34} build {s['build_time']:6.3f} s  setup {s.get('setup_time', 0.0):6.3f} s  "
+          f"solve {s.get('solve_time', s['time']):7.3f} s  {s['status']:<18} "
           f"zeta {d['zeta']:.4g}  max|F| {d['gain_norm_max']:.4g}  cert margin {c['worst_margin']:.3g}  "
           f"ZOH |eig| {sol['worst_modulus']:.4f}")
+    steps = "  ".join(f"{k} {v:.2f} s" for k, v in (d.get("times") or {}).items())
+    print(f"  {'':<34} {d['certificate']['rule_pairs']} pairs checked, {d['size']['lmis']} LMIs built; {steps}; "
+          f"whole stage {time.perf_counter() - t0:.1f} s")
     impl = d.get("implemented_certificate")
     if impl:
         print(f"  {'':<34} + implemented-loop certificate {impl['time']:.1f} s (gamma {impl['gamma']}); "
@@ -76,10 +80,13 @@ def main() -> None:
                                                        "fixed_gain": {"kp": 1000.0, "kd": 30.0}})]
             if not args.skip_scs:
                 runs.append((f"scs synthesis (<= {args.scs_time_limit:g} s)", {**synth, "solver": "scs"}))
+            if name == "three_link":  # its file's own design; the synthesis variants are refused over
+                runs = [runs[0],          # the polytope, and over the box by its indefinite E corners
+                        ("full PDC synthesis on the box", {**synth, "premise_set": "box"})]
             for label, ov in runs:
                 _row(label, lambda: design(m, ov))
-                if name == "three_link":
-                    break  # the size guard answers the same for every variant
+        print("three_link target: the whole stage (model file's design) well under the pipeline's 5 min; "
+              "build < 10 % of setup + solve")
 
 
 if __name__ == "__main__":
