@@ -47,7 +47,8 @@ def summary(d: dict) -> str:
         lines.append(f"  loop as implemented ([design].implemented_loop): delay {lp['delay_steps']}, velocity "
                      f"{lp['velocity']}, filter {lp['velocity_filter_hz']:g} Hz, {impl['pairs']} frozen vertex loops, "
                      f"one Lyapunov matrix: decay {impl['rho']:g} per sample, l2 gain <= "
-                     + ("(not proved)" if impl["gamma"] is None else f"{impl['gamma']:.4g} rad/(N m)")
+                     + ("(not proved)" if impl["gamma"] is None else
+                        f"{impl['gamma']:.4g} from w [N m] to {impl.get('performance_output', 'e_q')}")
                      + f" (worst frozen radius {impl['worst_radius']:.4f}, proof margin {impl['worst_margin']:.3g}, "
                        f"{impl['time']:.1f} s)")
     if d["variant"] == "as_printed":

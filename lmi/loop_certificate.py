@@ -50,36 +50,51 @@ DOES_NOT_PROVE = [
 ]
 
 
-def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain):
-    """``[(pair, 𝒜_cl, 𝒢)]`` of every frozen implemented loop and the performance rows ``C``."""
+def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weight: float = 0.0):
+    """``[(pair, 𝒜_cl, 𝒢)]`` of every frozen implemented loop and its performance rows: ``C`` (one
+    matrix for every loop: 10⁴ e_q) or, with an effort weight W > 0, one per loop (10⁴ [e_q; W u_k],
+    u_k = −F_ik H ξ_k the command computed at the sample, W in rad/(N m))."""
     G = np.asarray(gains, float)
-    loops = []
+    loops, Cs = [], []
+    n = np.asarray(B).shape[1]
     for i, Ai in enumerate(A_vertices):
         for k, Ek in enumerate(E_vertices):
             Acal, Bcal, Gw, H = loop_matrices(Ai, Ek, B, D, chain)
             F = G if G.ndim == 2 else G[i][k]
             loops.append(([i, k], Acal - Bcal @ F @ H, Gw))
-    n = np.asarray(B).shape[1]
+            if effort_weight:
+                Cq = np.zeros((n, Acal.shape[0]))
+                Cq[:, :n] = np.eye(n)
+                Cs.append(ANGLE_SCALE * np.vstack([Cq, -effort_weight * (F @ H)]))
+    if effort_weight:
+        return loops, Cs
     C = np.zeros((n, loops[0][1].shape[0]))
     C[:, :n] = ANGLE_SCALE * np.eye(n)
     return loops, C
 
 
-def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain):
-    """``(loops, C, coordinates)``: the frozen loops in the coordinates the certificate uses.
+def _per_loop(C, loops) -> list:
+    """The performance rows of each loop: ``C`` is one matrix for all, or a list aligned with ``loops``."""
+    return list(C) if isinstance(C, list) else [C] * len(loops)
+
+
+def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weight: float = 0.0):
+    """``(loops, C, coordinates)``: the frozen loops in the coordinates the certificate uses, and their
+    performance rows (one matrix, or one per loop with an effort weight: see :func:`_vertex_loops`).
 
     With one period of delay and gains that change with the E vertex (they follow the inertia), the
     delayed command is written as an acceleration, ``M_k⁻¹ u_k``: an exact similarity per vertex that
     makes the loops of a gain scheduled on the inertia alike; otherwise the torque itself.
     """
     B, D = np.asarray(B, float), np.asarray(D, float)
-    loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain)
+    loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
     G = np.asarray(gains, float)
     n_e = len(E_vertices)
     scheduled = bool(chain.delay) and G.ndim == 4 and n_e > 1 and any(
         not np.array_equal(G[i][k], G[i][0]) for i in range(G.shape[0]) for k in range(n_e))
     if scheduled:
-        return (_to_acceleration(loops, E_vertices, B.shape[1]), C,
+        loops, C = _to_acceleration(loops, E_vertices, B.shape[1], C)
+        return (loops, C,
                 "[e; e_q,k-1; v_k-1; M_k^-1 u_k] (the delayed torque in acceleration units of the frozen inertia)")
     return loops, C, "[e; e_q,k-1; v_k-1; u_k]"
 
@@ -112,9 +127,11 @@ def _inequalities(P, Acl, Gw, C, rho, gamma, bmat=np.block) -> tuple:
 
 
 def _scaled(loops, C, scale):
-    """The loops and C in the coordinates ``ξ = diag(scale) ξ̃`` (exact: powers of two)."""
+    """The loops and their performance rows (a list, one per loop) in the coordinates
+    ``ξ = diag(scale) ξ̃`` (exact: powers of two)."""
     s = np.asarray(scale, float)
-    return [(pr, Acl * s[None, :] / s[:, None], Gw / s[:, None]) for pr, Acl, Gw in loops], C * s[None, :]
+    return ([(pr, Acl * s[None, :] / s[:, None], Gw / s[:, None]) for pr, Acl, Gw in loops],
+            [Ci * s[None, :] for Ci in _per_loop(C, loops)])
 
 
 def _least_normalised(S: np.ndarray) -> float:
@@ -132,8 +149,8 @@ def prove(P, scale, loops, C, rho: float, gamma: float | None) -> dict:
     worst, pair = math.inf, None
     if _least_normalised(P) <= REL_TOL:
         return {"holds": False, "worst_margin": _least_normalised(P), "worst_pair": None, "reason": "P is not positive definite"}
-    scaled, Ct = _scaled(loops, C, scale)
-    for pr, At, Gt in scaled:
+    scaled, Cts = _scaled(loops, C, scale)
+    for (pr, At, Gt), Ct in zip(scaled, Cts):
         for M in _inequalities(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:1 if gamma is None else 2]:
             m = _least_normalised(M)
             if m < worst:
@@ -160,11 +177,11 @@ def _solve(loops, C, scale, rho: float):
     γ is ``None`` when only the first step succeeds, P is ``None`` when it fails too."""
     import cvxpy as cp
 
-    scaled, Ct = _scaled(loops, C, scale)
+    scaled, Cts = _scaled(loops, C, scale)
     N = scaled[0][1].shape[0]
     P, t = cp.Variable((N, N), symmetric=True), cp.Variable()
     cons = [P >> t * np.eye(N), cp.trace(P) == N]
-    for _, At, Gt in scaled:
+    for (_, At, Gt), Ct in zip(scaled, Cts):
         M = _inequalities(P, At, Gt, Ct, rho, 1.0, bmat=cp.bmat)[0]
         cons.append((M + M.T) / 2 >> t * np.eye(2 * N))
     prob = cp.Problem(cp.Maximize(t), cons)
@@ -175,10 +192,10 @@ def _solve(loops, C, scale, rho: float):
     Lt, Lti = L.T, np.linalg.inv(L.T)
     # w and the output in units that make both channels of order one: γ = γ' · sw · sz
     sw = _pow2(max(np.linalg.norm(Lt @ Gt, 2) for _, _, Gt in scaled))
-    sz = _pow2(np.linalg.norm(Ct @ Lti, 2))
+    sz = _pow2(max(np.linalg.norm(Ct @ Lti, 2) for Ct in Cts))
     Q, g = cp.Variable((N, N), symmetric=True), cp.Variable()
     cons = [Q >> 0]
-    for _, At, Gt in scaled:
+    for (_, At, Gt), Ct in zip(scaled, Cts):
         for M in _inequalities(Q, Lt @ At @ Lti, Lt @ Gt / sw, Ct @ Lti / sz, rho, g, bmat=cp.bmat):
             cons.append((M + M.T) / 2 >> 0)
     prob = cp.Problem(cp.Minimize(g), cons)
@@ -203,10 +220,10 @@ def _centred(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
 
     N = P.shape[0]
     iu = np.triu_indices(N)
-    scaled, Ct = _scaled(loops, C, scale)
+    scaled, Cts = _scaled(loops, C, scale)
     count = 1 if gamma is None else 2
     blocks = []
-    for _, At, Gt in scaled:
+    for (_, At, Gt), Ct in zip(scaled, Cts):
         zero = _inequalities(np.zeros((N, N)), At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:count]
         cols = [[] for _ in zero]
         for a, b in zip(*iu):
@@ -230,22 +247,24 @@ def _unit_sym(N: int, a: int, b: int) -> np.ndarray:
     return E
 
 
-def _to_acceleration(loops, E_vertices, n: int):
+def _to_acceleration(loops, E_vertices, n: int, C):
     """The loops in ``[e; e_q,k−1; ê_v,k−1; M_k⁻¹ u_k]``: the delayed torque in acceleration units of the
-    frozen inertia M_k (the lower right block of E_k); an exact similarity per vertex."""
-    out = []
-    for pr, Acl, Gw in loops:
+    frozen inertia M_k (the lower right block of E_k); an exact similarity per vertex. Per-loop
+    performance rows transform with it (``C T⁻¹``); the shared angle rows do not touch the torque."""
+    out, Cs = [], []
+    for (pr, Acl, Gw), Ci in zip(loops, _per_loop(C, loops)):
         M = np.asarray(E_vertices[pr[1]], float)[n:, n:]
         T = np.eye(Acl.shape[0])
         T[-n:, -n:] = np.linalg.inv(M)
         Ti = np.eye(Acl.shape[0])
         Ti[-n:, -n:] = M
         out.append((pr, T @ Acl @ Ti, T @ Gw))
-    return out
+        Cs.append(Ci @ Ti)
+    return out, (Cs if isinstance(C, list) else C)
 
 
 def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain, rho: float = 0.995,
-            *, label: str = "") -> dict:
+            *, label: str = "", effort_weight: float = 0.0) -> dict:
     """Certify the frozen implemented loops of ``gains`` with one Lyapunov matrix (see module docstring).
 
     Parameters
@@ -261,6 +280,9 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
         The decay per sample to certify, in (0, 1].
     label : str
         Names the gains in the result.
+    effort_weight : float
+        W ≥ 0 in rad/(N m): the performance output is ``[e_q; W u]`` (u the command computed at the
+        sample), so γ also bounds the torque the disturbance provokes, weighted by W. 0: the angle error.
 
     Returns
     -------
@@ -278,7 +300,9 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
     if not 0 < rho <= 1:
         raise ValueError(f"rho must lie in (0, 1], got {rho}")
     t0 = time.perf_counter()
-    loops, C, coords = certified_loops(A_vertices, E_vertices, B, D, gains, chain)
+    if not (effort_weight >= 0 and math.isfinite(effort_weight)):
+        raise ValueError(f"effort_weight must be a finite number >= 0, got {effort_weight}")
+    loops, C, coords = certified_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
     radii = [float(np.max(np.abs(np.linalg.eigvals(Acl)))) for _, Acl, _ in loops]
     worst = int(np.argmax(radii))
     out = {
@@ -286,9 +310,13 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
         "worst_radius": radii[worst], "worst_radius_pair": loops[worst][0], "pairs": len(loops),
         "loop": {"dt": chain.dt, "hold": "zero-order", "delay_steps": chain.delay,
                  "velocity": "difference" if chain.difference else "exact", "velocity_filter_pole": chain.pole,
-                 "velocity_filter_hz": (-math.log(chain.pole) / (2 * math.pi * chain.dt)) if chain.pole else 0.0},
+                 "velocity_filter_hz": (-math.log(chain.pole) / (2 * math.pi * chain.dt)) if chain.pole else 0.0,
+                 "effort_weight": float(effort_weight)},
+        "performance_output": ("e_q (the angle error)" if not effort_weight else
+                               f"[e_q; W u] with W = {effort_weight:g} rad/(N m), u the command computed at the sample"),
         "method": ("common P over every frozen vertex loop: decay LMI [[rho^2 P, A'P], [P A, P]] > 0 and the "
-                   "primal discrete bounded-real LMI from the held torque disturbance to 1e4 e_q, solved by "
+                   "primal discrete bounded-real LMI from the held torque disturbance to 1e4 times the performance "
+                   "output, solved by "
                    "Clarabel (decay margin first, then the least gamma), P the analytic centre (lmi.center) at "
                    f"gamma rounded up to 2 digits, rounded to {DIGITS} significant digits, both LMIs re-proved "
                    "with numpy at those numbers"),
@@ -346,11 +374,12 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
 
 
 def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=None, rho: float = 0.995,
-                   label: str = "ts_pdc") -> dict:
+                   label: str = "ts_pdc", effort_weight: float = 0.0) -> dict:
     """:func:`certify` for a design.json value, the chain of ``sensing`` at ``dt`` and ``gains``
     (default: the design's own)."""
     return certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"],
-                   design["gains"] if gains is None else gains, Chain.of(sensing, dt), rho, label=label)
+                   design["gains"] if gains is None else gains, Chain.of(sensing, dt), rho, label=label,
+                   effort_weight=effort_weight)
 
 
 def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping,
@@ -407,9 +436,13 @@ def main(argv: Sequence[str]) -> int:
     g.add_argument("--pd", metavar="KP,KD", help="certify the PD [KP I, KD I] instead of the design's gains")
     g.add_argument("--scheduled", metavar="OMEGA,ZETA", help="certify F_k = M_k [OMEGA^2 I, 2 ZETA OMEGA I]")
     ap.add_argument("--rho", type=float, default=0.995, help="decay per sample to certify (default 0.995)")
+    ap.add_argument("--effort-weight", type=float, default=0.0, metavar="W",
+                    help="performance output [e_q; W u], W in rad/(N m) (default 0: the angle error)")
     args = ap.parse_args(argv)
     if not 0 < args.rho <= 1:
         raise ModelError(f"must lie in (0, 1], got {args.rho}", where="--rho")
+    if not (args.effort_weight >= 0 and math.isfinite(args.effort_weight)):
+        raise ModelError(f"must be a finite number >= 0, got {args.effort_weight}", where="--effort-weight")
     try:
         with open(args.design, encoding="utf-8") as fh:
             design = json.load(fh)
@@ -428,13 +461,14 @@ def main(argv: Sequence[str]) -> int:
             f"inertia-scheduled PD, omega {om:g} rad/s, zeta {ze:g}"
     if gains is None:
         raise ModelError("has no gains (run the lmi stage)", where=args.design)
-    c = certify_design(design, sensing, dt, gains, args.rho, label)
+    c = certify_design(design, sensing, dt, gains, args.rho, label, args.effort_weight)
     lp = c["loop"]
     print(f"loop of preset {args.preset!r}: dt {lp['dt']:g} s, ZOH, delay {lp['delay_steps']}, velocity "
           f"{lp['velocity']}, filter {lp['velocity_filter_hz']:.4g} Hz; {c['pairs']} vertex pairs")
     print(f"{label}: worst frozen spectral radius {c['worst_radius']:.4f} at {c['worst_radius_pair']}")
     if c["holds"]:
-        print(f"certificate holds: rho = {c['rho']:g}, gamma = {c['gamma']:.4g} rad/(N m) (margin "
+        print(f"certificate holds: rho = {c['rho']:g}, gamma = {c['gamma']:.4g} from w [N m] to "
+              f"{c['performance_output']} (margin "
               f"{c['worst_margin']:.3g}, {c['time']:.1f} s)")
         return 0
     print(f"no certificate: {c['reason']} ({c['time']:.1f} s)")

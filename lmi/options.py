@@ -50,6 +50,7 @@ class DesignOptions:
     scheduled_gain: tuple | None = None  # (omega n-tuple 1/s, damping n-tuple, cancel_matched) (analysis mode)
     implemented_loop: tuple | None = None  # (preset name or "", sorted (key, value) of the chain) to certify
     implemented_rho: float = 0.995
+    effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
     multiplier_bound: float | None = None
     strictness: float = 1e-6
     central_gap: float = 1.0
@@ -344,6 +345,11 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
         kw["scheduled_gain"] = _scheduled(design["scheduled_gain"], n)
     if "implemented_loop" in design:
         kw["implemented_loop"] = _implemented(design["implemented_loop"], scenario, float(dt))
+    if "effort_weight" in design:
+        v = _number("effort_weight", design["effort_weight"])
+        if v < 0:
+            raise ModelError(f"must be >= 0 (rad per N m), got {v}", where=_where("effort_weight"))
+        kw["effort_weight"] = v
     if "implemented_rho" in design:
         v = _number("implemented_rho", design["implemented_rho"])
         if not 0 < v <= 1:

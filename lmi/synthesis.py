@@ -534,7 +534,7 @@ def certified_loop(opts: DesignOptions, implemented: Mapping | None = None) -> d
                         f"{lp['delay_steps']} period(s) of delay, velocity {lp['velocity']}"
                         + (f" through a {lp['velocity_filter_hz']:g} Hz low-pass" if lp["velocity_filter_hz"] else "")
                         + f", one Lyapunov matrix, decay {implemented['rho']:g} per sample"
-                        + (f", l2 gain from w to the angle error <= {implemented['gamma']:.4g} rad/(N m)"
+                        + (f", l2 gain from w to {implemented['performance_output']} <= {implemented['gamma']:.4g}"
                            if implemented["gamma"] is not None else "")),
         }
     return out
@@ -549,7 +549,7 @@ def _implemented_certificate(ar: dict, opts: DesignOptions, gains) -> dict | Non
 
     sensing = opts.implemented_sensing()
     cert = certify(ar["A"], ar["E_lmi"], ar["B"], ar["D"], gains, Chain.of(sensing, sensing["dt"]),
-                   opts.implemented_rho, label="design")
+                   opts.implemented_rho, label="design", effort_weight=opts.effort_weight)
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the loop as implemented ([design].implemented_loop) is not "
                           f"certified: {cert['reason']}. Lower the gains, or raise [design].implemented_rho "

@@ -51,6 +51,31 @@ def test_scheduled_pd_is_certified_and_the_bound_contains_every_vertex(scheduled
         assert hinf_sweep(Acl, Gw, C / ANGLE_SCALE)[0] <= cert["gamma"]
 
 
+def test_effort_weight_bounds_the_torque_too(scheduled):
+    """With W > 0 the performance output is [e_q; W u], u = −F_ik H ξ the command computed at the sample:
+    the certificate's γ contains the swept ℓ2 gain of that output at every frozen vertex loop (computed
+    here from the loop matrices, not from the certificate's rows), and it is no smaller than without W."""
+    from lmi.implemented import loop_matrices
+
+    design, gains, chain, cert = scheduled
+    W = 1e-3
+    cw = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain,
+                 cert["rho"], effort_weight=W)
+    assert cw["holds"], cw.get("reason")
+    assert cw["loop"]["effort_weight"] == W and "W u" in cw["performance_output"]
+    assert cw["gamma"] >= cert["gamma"]
+    n = int(design["n"])
+    G = np.asarray(gains, float)
+    for i, A in enumerate(design["A_vertices"]):
+        for k, E in enumerate(design["E_vertices"]):
+            Acal, Bcal, Gw, H = loop_matrices(A, E, design["B"], design["D"], chain)
+            F = G if G.ndim == 2 else G[i][k]
+            Cq = np.zeros((n, Acal.shape[0]))
+            Cq[:, :n] = np.eye(n)
+            out = np.vstack([Cq, -W * (F @ H)])
+            assert hinf_sweep(Acal - Bcal @ F @ H, Gw, out)[0] <= cw["gamma"]
+
+
 def test_the_proof_is_not_vacuous(scheduled):
     """The same P fails the numpy proof with γ far below the sweep's peak, or with a much faster decay."""
     design, gains, chain, cert = scheduled
