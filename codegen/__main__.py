@@ -28,7 +28,7 @@ from tsfuzzy.errors import CodegenError, ModelError
 from tsfuzzy.fileio import replaced_dir
 
 from .export import GENERATED_MARK, generate
-from .functions import build_functions, load_design
+from .functions import BLEND_MAX_TERMS, build_functions, load_design
 
 __all__ = ["CFLAGS", "compile_check", "load_design", "main"]
 
@@ -88,8 +88,11 @@ def main(argv) -> int:
     t0 = time.perf_counter()
     design = load_design(args.design)
     fns = build_functions(design, substeps=args.substeps)
+    blend = ("" if fns.controller_blend == "nested" else
+             f", gains blended from a table ({len(design['A_vertices']) * len(design['E_vertices'])} rule pairs: "
+             f"more than {BLEND_MAX_TERMS} multiply-adds as straight-line code)")
     say(f"codegen: {args.design} ({fns.name}, n = {fns.n}); controller "
-        f"{fns.controller.n_instructions()} CasADi instructions")
+        f"{fns.controller.n_instructions()} CasADi instructions{blend}")
     files = generate(design, fns)
     out = Path(args.out or f"generated/{fns.name}")
     check_out_folder(out, fns.name)

@@ -56,8 +56,8 @@ def _unit(name: str, chain: bool) -> str:
 
 
 def _renamed(f: ca.Function, name: str) -> ca.Function:
-    """The same SX function under another C symbol name."""
-    args = f.sx_in()
+    """The same SX (or MX: a controller with a gain table) function under another C symbol name."""
+    args = f.mx_in() if f.is_a("MXFunction") else f.sx_in()
     return ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
 
 

@@ -1,7 +1,8 @@
 """The CasADi functions behind the generated C: controller, baselines, plant and reference.
 
 :func:`build_functions` takes a design dict (:func:`load_design` reads design.json) and returns
-:class:`Functions`, SX ``casadi.Function`` objects on dense SI column vectors: ``controller``, ``pd``,
+:class:`Functions`, SX ``casadi.Function`` objects (the controller MX when its gains need a table,
+:data:`BLEND_MAX_TERMS`) on dense SI column vectors: ``controller``, ``pd``,
 ``computed_torque`` ``(x[2n], xr[2n], dxr[2n]) -> (u[n], status[1])``; ``plant_rhs`` ``(x, u[n], w[n],
 p[np]) -> xdot``; ``plant_step`` ``(x, u, w, p, dt[1]) -> x_next`` (``substeps`` RK4 steps of
 ``dt/substeps``, default 1); ``reference`` ``(t[1]) -> (xr, dxr)``. ``status`` is 0, ``STATUS_OUTSIDE``
@@ -33,6 +34,13 @@ STATUS_NONFINITE = 2
 FINITE_MAX = float(np.finfo(np.float32).max)
 
 BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0}
+
+#: The largest gain blend written as straight-line code (multiply-adds of the nested multilinear form,
+#: :func:`_blend`). Gains affine in the premises (the inertia-scheduled PDC) need a few hundred even for
+#: 4096 rule pairs; gains that differ at every pair (a synthesis) need (pairs − 1) per gain entry, and
+#: the three-link chain's 4096 × 18 gave 295,000 CasADi instructions in one C function that gcc -O2
+#: did not compile in 4 minutes and 6 GB. Above this budget the blend is a table (:func:`_pdc_table`).
+BLEND_MAX_TERMS = 10_000
 
 # Defaults of [scenario.reference] for a planar two-link arm (see reference_options()).
 PATH_DEFAULTS = {
@@ -66,6 +74,9 @@ class Functions:
     substeps: int = 1
     reference_info: dict = field(default_factory=dict)
     baselines: dict = field(default_factory=dict)
+    #: How the controller blends its gains: ``"nested"`` (straight-line multilinear form) or ``"table"``
+    #: (rule weights times a constant table, above :data:`BLEND_MAX_TERMS`).
+    controller_blend: str = "nested"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -115,7 +126,11 @@ def _const(a) -> ca.SX:
     return ca.SX(ca.DM(np.asarray(a, dtype=float)))
 
 
-def _blend(t: list, vertices: np.ndarray) -> ca.SX:
+class _BlendTooLarge(Exception):
+    """Raised by :func:`_blend` when the nested form needs more multiply-adds than its budget."""
+
+
+def _blend(t: list, vertices: np.ndarray, max_terms: int | None = None) -> ca.SX:
     """``Σ_i h_i(t) V_i`` for rule weights ``h_i = Π_j w_j^{i_j}`` (premise 1 the most significant
     digit; digit 0 weighs ``w_j^0 = 1 − t_j``, digit 1 weighs ``w_j^1 = t_j``), evaluated exactly as
     the nested multilinear form ``B(V) = B(V_{0…}) + t_1 · B(V_{1…} − V_{0…})``.
@@ -124,12 +139,15 @@ def _blend(t: list, vertices: np.ndarray) -> ca.SX:
     multiply-add per non-zero difference: an entry that depends on one premise only is ``a + t·b``,
     an entry equal at every vertex is a constant. Mathematically identical to the rule sum (the
     weights sum to one); rounding differs by a few ulps.
+
+    ``max_terms``: raise :class:`_BlendTooLarge` as soon as the form needs more multiply-adds than that.
     """
     p = len(t)
     nv, r, c = vertices.shape
     if nv != 2 ** p:
         raise CodegenError(f"design.json: {nv} vertices for {p} premises")
     V = vertices.reshape((2,) * p + (r, c))
+    terms = [0]
 
     def rec(j, T):
         if j == p:
@@ -139,6 +157,9 @@ def _blend(t: list, vertices: np.ndarray) -> ca.SX:
         a, d = rec(j + 1, T[0]), T[1] - T[0]
         if not np.any(d):
             return a
+        terms[0] += 1
+        if max_terms is not None and terms[0] > max_terms:
+            raise _BlendTooLarge
         return a + t[j] * rec(j + 1, d)
 
     out = ca.SX(r, c)
@@ -253,24 +274,81 @@ def _feedforward(m: _Model, tA, tE, xr, dxr):
     return ca.mtimes(_const(m.B2inv), r)
 
 
-def _finish(m: _Model, fname, x, xr, dxr, u):
+def _finished(m: _Model, x, xr, dxr, u):
+    """(u, status): u zeroed when an input or u is not finite, the status word (:func:`_status`)."""
     ok, status = _status(m, x, xr, dxr, u)
-    u = ca.if_else(ok, u, ca.SX.zeros(m.n))  # (c ? u : 0) + (!c ? 0 : 0): a NaN in u is dropped
+    return ca.if_else(ok, u, ca.SX.zeros(m.n)), status  # (c ? u : 0) + (!c ? 0 : 0): a NaN in u is dropped
+
+
+def _finish(m: _Model, fname, x, xr, dxr, u):
+    u, status = _finished(m, x, xr, dxr, u)
     return ca.Function(fname, [x, xr, dxr], [u, status], ["x", "xr", "dxr"], ["u", "status"])
 
 
 def _pdc(m: _Model, fname: str, gains: np.ndarray) -> ca.Function:
-    """u = u_ff − Σ_i Σ_k h_i v_k F_ik (x − x_r) with gains[i][k] (n × 2n)."""
+    """u = u_ff − Σ_i Σ_k h_i v_k F_ik (x − x_r) with gains[i][k] (n × 2n).
+
+    The blend is the nested multilinear form (:func:`_blend`) up to :data:`BLEND_MAX_TERMS`
+    multiply-adds, else a table (:func:`_pdc_table`)."""
     x, xr, dxr = _inputs(m)
     tA, tE = _memberships(m, x)
     nA, nE = gains.shape[:2]
     # pair (i, k) = digits of i (A premises) then of k (E premises): weight h_i v_k
-    F = _blend(tA + tE, gains.reshape(nA * nE, m.n, 2 * m.n))
+    try:
+        F = _blend(tA + tE, gains.reshape(nA * nE, m.n, 2 * m.n), BLEND_MAX_TERMS)
+    except _BlendTooLarge:
+        return _pdc_table(m, fname, x, xr, dxr, tA, tE, _feedforward(m, tA, tE, xr, dxr), gains)
     u = _feedforward(m, tA, tE, xr, dxr) - ca.mtimes(F, x - xr)
     return _finish(m, fname, x, xr, dxr, u)
 
 
-def _gain_option(design, m: _Model, opts: dict, key: str) -> np.ndarray:
+def _rule_weights(t: list) -> ca.SX:
+    """The weights ``Π_j w_j^{i_j}`` of all ``2^p`` rules of premises ``t`` in the rule order (premise 1
+    the most significant digit; digit 0 weighs ``1 − t_j``, digit 1 ``t_j``): a column of 2^p entries,
+    by Kronecker products (2^(p+1) − 4 multiplications)."""
+    w = None
+    for tj in t:
+        lo = 1.0 - tj
+        w = [lo, tj] if w is None else [wi * f for wi in w for f in (lo, tj)]
+    return ca.vertcat(*w) if w else ca.SX(1.0)  # no premise: one rule of weight 1
+
+
+def _pdc_table(m: _Model, fname: str, x, xr, dxr, tA: list, tE: list, uff, gains: np.ndarray) -> ca.Function:
+    """The PDC of :func:`_pdc` for gains whose nested form is too large for straight-line code.
+
+    With the rule weights ``h`` (A rules) and ``v`` (E rules) of :func:`_rule_weights` (SX) and the
+    gains as a constant table ``T[k·n·2n + e, i] = F_ik[e]`` (``e`` the row-major entry of F), the blend
+    is two CasADi MX products, ``G = T h`` (all A rules at once, for every E rule) and ``F = G v``, which
+    the C export writes as ``static const`` arrays and loops. Code size and compile time then grow
+    with the table, not with the gains' structure (the three-link chain's 4096 pairs: 16 s of codegen,
+    6 s of gcc -O2, 0.67 MB of object code); a call costs (pairs × n × 2n) multiply-adds in CasADi's
+    dense product, each output one dependent chain of 2^pA additions (about 130 µs for those 4096
+    pairs, against about 0.35 µs for gains affine in the premises), and keeps
+    ``2^pA + (2^pE + 1) n 2n`` numbers in its work array. Mathematically the same blend as the
+    nested form (the weights are ≥ 0 and sum to one; rounding differs by a few ulps)."""
+    n, (nA, nE) = m.n, gains.shape[:2]
+    nF = n * 2 * n
+    rules = ca.Function(f"{fname}_rules", [x, xr, dxr], [uff, _rule_weights(tA), _rule_weights(tE)])
+    us = ca.SX.sym("u", n)
+    finish = ca.Function(f"{fname}_finish", [x, xr, dxr, us], list(_finished(m, x, xr, dxr, us)))
+    X, XR, DXR = ca.MX.sym("x", 2 * n), ca.MX.sym("xr", 2 * n), ca.MX.sym("dxr", 2 * n)
+    uffm, h, v = rules(X, XR, DXR)
+    table = ca.DM(np.ascontiguousarray(gains.reshape(nA, nE * nF).T))
+    G = ca.reshape(ca.mtimes(table, h), nF, nE)   # column-major: G[e, k] = Σ_i h_i F_ik[e]
+    F = ca.reshape(ca.mtimes(G, v), 2 * n, n).T   # Σ_k v_k G[:, k], entries row-major -> F (n × 2n)
+    u, status = finish(X, XR, DXR, uffm - ca.mtimes(F, X - XR))
+    return ca.Function(fname, [X, XR, DXR], [u, status], ["x", "xr", "dxr"], ["u", "status"])
+
+
+@dataclass(frozen=True)
+class _Sizes:
+    """What :func:`baseline_options` reads of a design: the joint count and the [scenario] table."""
+
+    n: int
+    scenario: dict
+
+
+def _gain_option(design, m: _Model | _Sizes, opts: dict, key: str) -> np.ndarray:
     val = opts.get(key, BASELINE_DEFAULTS[key])
     arr = np.atleast_1d(np.array(val, dtype=object))
     try:
@@ -285,8 +363,20 @@ def _gain_option(design, m: _Model, opts: dict, key: str) -> np.ndarray:
 
 
 def baseline_options(design: dict, m: _Model | None = None) -> dict:
-    """The resolved ``[scenario.baselines]`` gains (lists of n floats), validated."""
-    m = m or _Model(design)
+    """The resolved ``[scenario.baselines]`` gains (lists of n floats), validated.
+
+    Without ``m`` only ``n`` and ``scenario`` of the design are read (the harness calls this for every
+    run: parsing the vertices and gains of a large design each time would cost more than the run).
+    """
+    if m is None:
+        scen = design.get("scenario") or {}
+        if not isinstance(scen, dict):
+            raise ModelError("must be a table", where=f"{design.get('model_file')}: [scenario]")
+        try:
+            n = int(design["n"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CodegenError(f"design.json: missing or malformed key {exc}") from None
+        m = _Sizes(n, scen)
     opts = m.scenario.get("baselines", {})
     if not isinstance(opts, dict):
         raise ModelError("must be a table", where=_where(design, "baselines"))
@@ -539,4 +629,5 @@ def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
     ref, info = _reference(design, m)
     return Functions(controller=controller, pd=pd, computed_torque=ct, plant_rhs=rhs, plant_step=step,
                      reference=ref, p_nominal=list(m.p_nominal), name=m.name, n=n,
-                     param_names=list(m.params), substeps=substeps, reference_info=info, baselines=base)
+                     param_names=list(m.params), substeps=substeps, reference_info=info, baselines=base,
+                     controller_blend="table" if controller.is_a("MXFunction") else "nested")

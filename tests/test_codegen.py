@@ -832,3 +832,37 @@ def test_cmake_and_makefile_fragment(gen, fns, tmp_path):
         r = subprocess.run(["cmake", "--build", str(b)], capture_output=True, text=True)
         assert r.returncode == 0, r.stdout + r.stderr
         assert subprocess.run([str(b / "app")], capture_output=True).returncode == 0
+
+
+@needs_gcc
+def test_gain_table_above_the_blend_budget(design, fns, tmp_path, monkeypatch):
+    """Gains too many for straight-line code (here forced by BLEND_MAX_TERMS = 0; the three-link chain's
+    4096 pairs of a synthesis need 73,000 multiply-adds) are blended from a constant table: the
+    controller becomes an MX function, its C a static const array and loops, strict-clean in the double
+    and float builds, and equal to the nested form (the CasADi VM of the shipped controller) to 1e-10."""
+    import codegen.functions as cf
+
+    monkeypatch.setattr(cf, "BLEND_MAX_TERMS", 0)
+    tab = cf.build_functions(design)
+    assert tab.controller_blend == "table" and fns.controller_blend == "nested"
+    assert tab.controller.is_a("MXFunction")
+    files = write_generated(design, tmp_path / "gen")
+    src = files[f"{tab.name}_cg_controller.c"]
+    assert re.search(r"static const casadi_real casadi_c\d+\[\d+\]", src)
+    lib = CLib(compile_shared(tmp_path / "gen", tab.name), tab.name, tab.n, len(tab.p_nominal))
+    float_dir = tmp_path / "gen_float"
+    float_dir.mkdir()
+    for f in (tmp_path / "gen").glob("*.[ch]"):
+        shutil.copy(f, float_dir / f.name)
+    compile_shared(float_dir, tab.name, extra=[f"-D{tab.name.upper()}_FLOAT", "-Wdouble-promotion", "-Wconversion"],
+                   out="libf.so")
+    X, XR, DXR = random_points(design, 300, seed=5)
+    Xo, XRo, DXRo = random_points(design, 100, seed=6, inside=False)
+    for x, xr, dxr in zip(np.vstack([X, Xo]), np.vstack([XR, XRo]), np.vstack([DXR, DXRo])):
+        u, s = lib.controller(x, xr, dxr)
+        u0, s0 = fns.controller(x, xr, dxr)
+        u0 = np.array(u0).ravel()
+        assert s == int(s0)
+        assert np.all(np.abs(u - u0) <= 1e-10 * (1 + np.abs(u0))), (x, u, u0)
+    u, s = lib.controller(np.full(2 * tab.n, np.nan), XR[0], DXR[0])
+    assert s == 2 and not np.any(u)
