@@ -6,6 +6,7 @@ input; a matching key skips the build. Failures raise :class:`~tsfuzzy.errors.Co
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import re
@@ -80,11 +81,20 @@ def generated_sources(gen_dir: Path, name: str) -> list[Path]:
 
 
 def _compiler_id() -> str:
+    """The first line of ``$CC --version`` (:data:`CC`): the compiler's identity in the build key and
+    in report.json."""
+    return _version_line(CC)
+
+
+@functools.lru_cache(maxsize=None)
+def _version_line(cc: str) -> str:
+    """``cc --version``'s first line, asked once per process and compiler (every harness run records
+    it, and a batch of the experiment makes hundreds of runs)."""
     try:
-        out = subprocess.run([CC, "--version"], capture_output=True, text=True, timeout=30)
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.TimeoutExpired) as exc:
-        raise CodegenError(f"no C compiler {CC!r}: {exc}", where="harness") from None
-    return out.stdout.splitlines()[0] if out.stdout else CC
+        raise CodegenError(f"no C compiler {cc!r}: {exc}", where="harness") from None
+    return out.stdout.splitlines()[0] if out.stdout else cc
 
 
 def compile_harness(name: str, gen_dir: Path, dest: Path, cflags: str = DEFAULT_CFLAGS) -> Path:
