@@ -90,7 +90,7 @@ def _run_case_with(ctx: CaseContext, case: Case) -> dict:
         need_csv = bool(ctx.performance) and not ctx.default_cz
         res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=ctx.gen_dir, binary=ctx.binary,
                           csv=need_csv, compile=False, **({"controllers": case.controllers} if case.controllers else {}))  # compiled once by run_cases, in the parent
-        w = scn.disturbance()
+        w = scn.disturbance() if ctx.performance else None  # the harness made its own copy
         out = {"key": case.key, "label": case.label, "group": case.group, "overrides": dict(case.overrides),
                "controllers": {}}
         for e in res.report["controllers"]:

@@ -7,6 +7,10 @@ by hand on a remote machine:
 * ``scheduler=None``: in this process when ``workers <= 1`` (or one item), else a
   ``concurrent.futures.ProcessPoolExecutor`` of ``workers`` spawned processes, each given the
   context by its initializer;
+* ``scheduler=<LocalPool>``: that pool of ``workers`` spawned processes, kept open over many batches
+  (:func:`shared_executor`): starting a pool costs about 1.4 s per process (Python, numpy, CasADi),
+  more than a batch of ten 20 s harness runs, so a search of many small batches (the tuning) pays it
+  once. Each batch's context is pickled once and unpickled once per worker (cached by a token);
 * ``scheduler="local"``: a ``distributed.LocalCluster`` of ``workers`` single-threaded processes,
   started and closed within the call (quiet: its logging is kept at ERROR);
 * ``scheduler="tcp://host:port"``: the Dask distributed scheduler at that address, reached within
@@ -22,8 +26,10 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import itertools
 import logging
 import multiprocessing as mp
+import pickle
 from typing import Any, Callable, Iterator, Sequence
 
 from tsfuzzy.errors import ModelError
@@ -51,6 +57,59 @@ def _with_context(fn: Callable[[Any, Any], Any], item: Any) -> Any:
     return fn(current_context(), item)
 
 
+_BLOBS: dict = {}   # token -> unpickled context, in a LocalPool worker (the last few batches)
+_BLOBS_KEPT = 4
+
+
+def _with_blob(fn: Callable[[Any, Any], Any], token: int, blob: bytes, item: Any) -> Any:
+    """``fn(context, item)`` with the context of batch ``token``, unpickled once per worker: the task a
+    :class:`LocalPool` worker runs."""
+    ctx = _BLOBS.get(token)
+    if ctx is None:
+        ctx = pickle.loads(blob)
+        _BLOBS[token] = ctx
+        while len(_BLOBS) > _BLOBS_KEPT:
+            del _BLOBS[next(iter(_BLOBS))]  # the oldest batch's
+    return fn(ctx, item)
+
+
+class LocalPool:
+    """A local pool of ``workers`` spawned processes kept open over many batches (see the module docstring).
+
+    Use it as a context manager (:func:`shared_executor` opens one) and pass it as ``scheduler`` to
+    :func:`run_batch`. The results are those of the per-batch pool: every task is pure and gets its
+    batch's context.
+    """
+
+    def __init__(self, workers: int):
+        self.workers = max(1, int(workers))
+        self._ex: cf.ProcessPoolExecutor | None = None
+        self._tokens = itertools.count()
+
+    def __enter__(self) -> "LocalPool":
+        self._ex = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+            self._ex = None
+
+    def run(self, fn: Callable[[Any, Any], Any], context: Any, items: Sequence,
+            report: Callable[[int], None]) -> list:
+        """``[fn(context, item) for item in items]`` on the pool, in item order."""
+        if self._ex is None:
+            raise RuntimeError("LocalPool used outside its with block")
+        token, blob = next(self._tokens), pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL)
+        futs = {self._ex.submit(_with_blob, fn, token, blob, item): i for i, item in enumerate(items)}
+        try:
+            return _collect(futs, cf.as_completed, report)
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+
+
 def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, workers: int = 2,
               scheduler: Any = None, progress: Callable[[int], None] | None = None) -> list:
     """``[fn(context, item) for item in items]``, on the executor that ``scheduler`` names.
@@ -65,9 +124,10 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
         The items, one call each.
     workers
         Local pool processes (``scheduler=None``) or LocalCluster workers (``"local"``); ignored for
-        a scheduler address or a client, whose cluster has its own workers.
+        a :class:`LocalPool`, a scheduler address or a client, which have their own workers.
     scheduler
-        ``None``, ``"local"``, a scheduler address or a ``distributed.Client`` (module docstring).
+        ``None``, a :class:`LocalPool`, ``"local"``, a scheduler address or a ``distributed.Client``
+        (module docstring).
     progress
         Called with the number of items done after each one completes.
 
@@ -84,6 +144,10 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
     report = progress or (lambda done: None)
     if not items:
         return []
+    if isinstance(scheduler, LocalPool):
+        if scheduler.workers <= 1 or len(items) <= 1:
+            return run_batch(fn, context, items, workers=1, progress=progress)
+        return scheduler.run(fn, context, items, report)
     if scheduler is None and (workers <= 1 or len(items) <= 1):
         out = []
         for item in items:
@@ -130,10 +194,11 @@ def _quiet(name: str, level: int = logging.ERROR) -> Iterator[None]:
 
 @contextlib.contextmanager
 def shared_scheduler(scheduler: Any, workers: int = 2) -> Iterator[Any]:
-    """``scheduler`` to pass to several batches: ``None`` stays ``None``, anything else one open client.
+    """``scheduler`` to pass to several batches: ``None`` (and a :class:`LocalPool`) stays as it is,
+    anything else one open client.
 
     So a run of many batches connects to a scheduler address (or starts the ``"local"`` cluster) once,
-    not once per batch.
+    not once per batch. :func:`shared_executor` also keeps one local pool for them.
 
     Parameters
     ----------
@@ -145,11 +210,34 @@ def shared_scheduler(scheduler: Any, workers: int = 2) -> Iterator[Any]:
     ModelError
         As :func:`dask_client`.
     """
-    if scheduler is None:
-        yield None
+    if scheduler is None or isinstance(scheduler, LocalPool):
+        yield scheduler
     else:
         with dask_client(scheduler, workers) as client:
             yield client
+
+
+@contextlib.contextmanager
+def shared_executor(scheduler: Any, workers: int = 2) -> Iterator[Any]:
+    """:func:`shared_scheduler`, except that ``None`` with ``workers > 1`` opens one :class:`LocalPool`
+    for every batch of the block (``workers <= 1``: ``None``, every run in this process).
+
+    Parameters
+    ----------
+    scheduler, workers
+        As for :func:`run_batch`.
+
+    Raises
+    ------
+    ModelError
+        As :func:`dask_client`.
+    """
+    if scheduler is None and int(workers) > 1:
+        with LocalPool(workers) as pool:
+            yield pool
+    else:
+        with shared_scheduler(scheduler, workers) as sched:
+            yield sched
 
 
 @contextlib.contextmanager

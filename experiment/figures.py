@@ -400,7 +400,7 @@ def fig_eigenvalues(cont: np.ndarray, disc: np.ndarray, alpha: float, path, *, d
 def fig_sensitivity(summary: Mapping[str, Sequence[Mapping]], path, *, title: str = "") -> Path:
     """One panel per swept factor (delay, sample rate, encoder): the worst joint's RMSE q after settling
     per controller (log scale); a run that diverged or saturated after settling is an × on the top edge;
-    a point the certificate's loop covers is ringed."""
+    a point the certificate's loop covers has a dotted vertical line."""
     labels = {"ts_pdc": "certified T-S PDC", "pd": "PD (tuned on the preset)",
               "computed_torque": "computed torque (tuned on the preset)"}
     axes_of = {"delay": ("computation delay [periods]", False), "rate": ("sample rate [Hz]", True),
@@ -433,8 +433,10 @@ def fig_sensitivity(summary: Mapping[str, Sequence[Mapping]], path, *, title: st
         ax.set_ylabel("worst-joint RMSE q after settling [rad]")
         ax.grid(True, which="both", lw=0.3)
     axes[0][0].legend(fontsize=7, loc="upper left")
+    covered = any(p["covered"] for g in groups for p in summary[g])
     fig.suptitle((title + "\n" if title else "") + "× = diverged or saturated after settling; dotted line = the "
-                 "certificate's loop (none here: it has exact state and no delay)", fontsize=9)
+                 "certificate's loop" + ("" if covered else " (none here: it has exact state and no delay)"),
+                 fontsize=9)
     return _save(fig, path)
 
 
@@ -453,5 +455,6 @@ def make_all(design: Mapping, trajs: Mapping[str, Mapping], out_dir, *, eig: Map
     fig_memberships(design, main, out_dir / FIGURES["memberships"], title=f"{name}: premises and memberships")
     fig_eigenvalues(eig["continuous"], eig["sampled"], float(design["alpha"]), out_dir / FIGURES["eigenvalues"],
                     dt=float(eig["dt"]), radius=eig.get("radius"), rho_max=eig.get("rho_max"),
-                    title=f"{name}: closed-loop eigenvalues of the {eig['pairs']} vertex pairs (i, k)")
+                    title=f"{name}: closed-loop eigenvalues of the {eig['pairs']} vertex pairs (i, k)"
+                    + (" (k: a vertex of the E premises' polytope)" if eig.get("premise_set") == "polytope" else ""))
     return dict(FIGURES)

@@ -41,12 +41,23 @@ def _gains(tuned: Mapping) -> str:
     return "; ".join(out)
 
 
+def _polytope_note(exp: Mapping) -> str:
+    """`` (k: …)`` when the vertex pairs are over the E polytope rather than the E box (else empty)."""
+    eig = exp.get("eigenvalues") or {}
+    if eig.get("premise_set") != "polytope":
+        return ""
+    return (f" (i: an A box corner, k: one of the {eig.get('E_count')} vertices of the E premises' certified "
+            "polytope, where the certificate holds: some E box corners have an indefinite E)")
+
+
 def _loop_cert(c) -> str:
     """One cell: the implemented-loop certificate's verdict (γ in rad per N m of torque disturbance)."""
     if not c:
         return "—"
     if c.get("holds"):
         return f"yes, γ = {c['gamma']:.3g} rad/(N m)"
+    if c.get("why") == "size":
+        return "not attempted (too many vertex pairs for the experiment)"
     return {"radius": "no (radius ≥ ρ)", "infeasible": "no (LMIs infeasible)"}.get(c.get("why"), "no (proof failed)")
 
 
@@ -87,7 +98,8 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
         L.append("")
         if rad:
             L.append("‡ The loop with this chain (ZOH plant, velocity estimate and filter, delay; not the encoder's "
-                     "rounding) frozen at each vertex pair (i, k) of the T-S model, by `lmi.implemented`. Above 1 "
+                     "rounding) frozen at each vertex pair (i, k) of the T-S model" + _polytope_note(exp)
+                     + ", by `lmi.implemented`. Above 1 "
                      "the frozen loop grows at that vertex, so no common Lyapunov matrix proves those gains over the "
                      "whole box; vertex pairs combine premise extremes no state reaches at once, so a controller "
                      "can still run well along the path. The certificate (`lmi.loop_certificate`) asks one Lyapunov "
@@ -245,7 +257,7 @@ def _hinf_section(design: Mapping, exp: Mapping) -> list[str]:
     L.append("")
     L.append(_row(["frozen loop", "continuous time", "ZOH-sampled at dt"]))
     L.append(_row(["---"] * 3))
-    L.append(_row([f"worst of the {exp['eigenvalues']['pairs']} vertex pairs (i, k)",
+    L.append(_row([f"worst of the {exp['eigenvalues']['pairs']} vertex pairs (i, k)" + _polytope_note(exp),
                    f"{fv['peak_gain_continuous']:.4g} at {fv['peak_frequency_continuous']:.4g} rad/s, pair "
                    f"{tuple(fv['peak_pair_continuous'])}",
                    f"{fv['peak_gain_sampled']:.4g} at {fv['peak_frequency_sampled']:.4g} rad/s, pair "

@@ -28,7 +28,7 @@ from . import sweeps
 from .analysis import path_analysis, vertex_analysis
 from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, _merged, hinf_cases,
                     mc_params, monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
-from .executor import shared_scheduler
+from .executor import shared_executor
 from .report import render_report
 from .tuning import tune
 
@@ -116,26 +116,90 @@ def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name, sched
     return sweeps.summarize(cases, res, scns, design.get("certified_loop") or {})
 
 
+#: Most vertex pairs for which the experiment solves the implemented-loop certificate of a preset itself
+#: (:func:`lmi.loop_certificate.certify`, once per linear controller). Its LMIs grow with the pairs:
+#: the two-link model's 32 take about 15 s; the three-link chain's 4096 box pairs (state 15 with the
+#: preset's chain) ran out of 23 GB. Above it only the frozen spectral radii are computed (which alone
+#: can rule a certificate out), and the design's own loop takes the certificate of design.json when the
+#: lmi stage made one for this chain (``[design].implemented_loop``).
+MAX_CERTIFY_PAIRS = 256
+LOOP_RHO = 0.995  #: the decay per sample the preset's loop certificates ask for (certify's default)
+
+
 def _loop_certificates(design: Mapping, scn, tuned: Mapping) -> dict:
     """For the controllers that are linear feedback on the measured error (the design and both PDs): the
     worst spectral radius of the frozen implemented loop over the vertex pairs and the common-Lyapunov
-    certificate of that loop (:func:`lmi.loop_certificate.certify`; no solve when a radius is ≥ ρ)."""
+    certificate of that loop (:func:`loop_certificates`)."""
     from lmi.implemented import Chain
-    from lmi.loop_certificate import certify
 
     chain = Chain.of(scn.to_json()["sensing"], scn.dt)
-    args = (design["A_vertices"], design["E_vertices"], design["B"], design["D"])
     base = baseline_options(dict(design))
     pd = {"pd": base, "pd_tuned": {**base, **tuned["pd"]["gains"]}} if "pd" in tuned else {"pd": base}
-    gains = {"ts_pdc": design["gains"]}
+    gains = {"ts_pdc": None}
     for key, g in pd.items():
         gains[key] = np.hstack([np.diag(g["pd_kp"]), np.diag(g["pd_kd"])])
+    return loop_certificates(design, chain, gains)
+
+
+def loop_certificates(design: Mapping, chain, gains: Mapping[str, Any]) -> dict:
+    """``{key: {"radius", "pair", "certificate"}}`` for the implemented loop ``chain``
+    (:class:`lmi.implemented.Chain`) of each gain set: None (the design's own), gains in design.json's
+    layout (at the box corners) or one n×2n matrix for every pair.
+
+    The vertex pairs are those of the design's certificate (:func:`experiment.analysis.frozen_pairs`: the
+    box, or the E polytope). Up to :data:`MAX_CERTIFY_PAIRS` pairs, :func:`lmi.loop_certificate.certify`
+    (the worst frozen spectral radius, then the LMIs unless it is ≥ ρ); above, the radius alone
+    (``why = "size"``), from the loop matrices computed once for every gain set, or for the design's own
+    gains the certificate design.json holds for that chain."""
+    from lmi.implemented import loop_matrices
+    from lmi.loop_certificate import certify
+
+    from .analysis import frozen_pairs
+
+    keys = ("holds", "why", "rho", "gamma", "reason", "worst_margin")
+    sets = {key: frozen_pairs(design, F) for key, F in gains.items()}
+    first = next(iter(sets.values()))
+    A, E, B, D = (np.asarray(design["A_vertices"], float), first["E_vertices"], np.asarray(design["B"], float),
+                  np.asarray(design["D"], float))
+    pairs = len(first["pairs"])
     out = {}
-    for key, F in gains.items():
-        c = certify(*args, F, chain, label=key)
-        out[key] = {"radius": c["worst_radius"], "pair": c["worst_radius_pair"],
-                    "certificate": {k: c.get(k) for k in ("holds", "why", "rho", "gamma", "reason", "worst_margin")}}
+    if pairs <= MAX_CERTIFY_PAIRS:
+        for key, fp in sets.items():
+            c = certify(A, E, B, D, fp["gains"], chain, LOOP_RHO, label=key)
+            out[key] = {"radius": c["worst_radius"], "pair": c["worst_radius_pair"],
+                        "certificate": {k: c.get(k) for k in keys}}
+        return out
+    mats = [loop_matrices(A[i], E[k], B, D, chain) for i, k in first["pairs"]]  # the same for every gain set
+    Acal = np.array([m[0] for m in mats])
+    Bcal = np.array([m[1] for m in mats])
+    H = mats[0][3]
+    own = design.get("implemented_certificate") or {}
+    for key, fp in sets.items():
+        radii = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ fp["F"] @ H)), axis=1)
+        worst = int(np.argmax(radii))
+        radius, pair = float(radii[worst]), [int(v) for v in first["pairs"][worst]]
+        if radius >= LOOP_RHO:
+            cert = {"holds": False, "why": "radius", "rho": LOOP_RHO, "gamma": None, "worst_margin": None,
+                    "reason": f"the frozen loop at vertex pair {pair} has spectral radius {radius:.4g} >= rho = "
+                              f"{LOOP_RHO}: no common Lyapunov matrix exists"}
+        elif gains[key] is None and own and _same_loop(own.get("loop") or {}, chain) and own.get("rho") == LOOP_RHO:
+            cert = {**{k: own.get(k) for k in keys}, "source": "design.json implemented_certificate (the lmi stage's)"}
+        else:
+            cert = {"holds": None, "why": "size", "rho": LOOP_RHO, "gamma": None, "worst_margin": None,
+                    "reason": f"not attempted: {pairs} vertex pairs, above the experiment's limit of "
+                              f"{MAX_CERTIFY_PAIRS} for this LMI solve (experiment.run.MAX_CERTIFY_PAIRS)"}
+        out[key] = {"radius": radius, "pair": pair, "certificate": cert}
     return out
+
+
+def _same_loop(loop: Mapping, chain) -> bool:
+    """Whether a certificate's ``loop`` (design.json ``implemented_certificate.loop``) is ``chain``'s."""
+    try:
+        return (math.isclose(float(loop["dt"]), chain.dt, rel_tol=1e-12) and int(loop["delay_steps"]) == chain.delay
+                and (loop["velocity"] == "difference") == chain.difference
+                and math.isclose(float(loop["velocity_filter_pole"]), chain.pole, rel_tol=1e-12, abs_tol=1e-15))
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 def preset_verdict(entries: Mapping[str, Mapping]) -> dict:
@@ -177,12 +241,12 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
 
     ``tune=False`` skips the baseline tuning (and with it the tuned columns and the presets' tables).
     ``scheduler`` (:mod:`experiment.executor`): ``None`` for the local pool of ``workers`` processes,
-    ``"local"`` or a Dask scheduler address; it is connected (or started) once for every batch, and the
-    results do not depend on it.
+    ``"local"`` or a Dask scheduler address; it is connected (or started, the local pool too) once for
+    every batch, and the results do not depend on it.
     """
     if workers < 1:
         raise ModelError(f"must be >= 1, got {workers}", where="command line: --workers")
-    with shared_scheduler(scheduler, workers) as sched:
+    with shared_executor(scheduler, workers) as sched:
         return _experiment(design_path, out_dir=out_dir, gen_dir=gen_dir, overrides=overrides, runs=runs, seed=seed,
                            workers=workers, set_args=set_args, docs_dir=docs_dir, tune=tune, scheduler=sched)
 
@@ -295,6 +359,7 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
         with staged_files(out_dir, last="REPORT.md") as stage:  # the make target moves last
             t0 = time.perf_counter()
             eig = {"continuous": va["continuous"], "sampled": va["sampled"], "dt": scn.dt, "pairs": va["pairs"],
+                   "premise_set": va["premise_set"],
                    "radius": (design.get("design_options") or {}).get("zoh_radius"),
                    "rho_max": (design.get("sampled") or {}).get("rho_max")}
             figs = figures.make_all(design, trajs, stage, eig=eig, scenario=nom.report["scenario"])
@@ -323,8 +388,8 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
                                                               "peak_frequency_sampled", "peak_pair_sampled")},
                          "frozen_path": pa,
                          "cases": hres},
-                "eigenvalues": {k: va[k] for k in ("dt", "pairs", "slowest_real_part", "fastest_real_part",
-                                                   "largest_sampled_modulus")},
+                "eigenvalues": {k: va[k] for k in ("dt", "pairs", "premise_set", "E_count", "slowest_real_part",
+                                                   "fastest_real_part", "largest_sampled_modulus")},
                 "robustness": {"factors": list(ROBUST_FACTORS),
                                "groups": [{"label": g, "params": p} for g, p in robustness_groups(design)],
                                "cases": rres},

@@ -39,7 +39,8 @@ def _evaluate(design: dict, point: np.ndarray, preset_name: str, tmp: Path, tag:
 
     n = int(design["n"])
     d = dict(design)
-    d["gains"] = inertia_scheduled(design["A_vertices"], design["E_vertices"], point[:n], point[n:]).tolist()
+    d["gains"] = np.asarray(inertia_scheduled(design["A_vertices"], design["E_vertices"], point[:n],
+                                              point[n:])).tolist()
     folder = tmp / tag
     folder.mkdir()
     (folder / "design.json").write_text(json.dumps(d))
@@ -112,17 +113,19 @@ def main(argv: Sequence[str]) -> int:
         raise ModelError(f"cannot read it ({exc})", where=args.design) from None
     res = search(design, args.preset, start, max_rate)
     from lmi.implemented import Chain
-    from lmi.loop_certificate import certify, inertia_scheduled
-
+    from lmi.loop_certificate import inertia_scheduled
     from lmi.options import preset_chain
+
+    from .run import loop_certificates
 
     chain = preset_chain(args.preset, design.get("scenario"))
     gains = inertia_scheduled(design["A_vertices"], design["E_vertices"], res["omega"], res["damping"])
-    cert = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains,
-                   Chain.of(chain, chain["dt"]))
+    cert = loop_certificates(design, Chain.of(chain, chain["dt"]), {"scheduled": gains})["scheduled"]["certificate"]
+    verdict = (f"holds (gamma {cert['gamma']} rad/(N m))" if cert["holds"] else
+               f"{cert['reason']}; [design].implemented_loop certifies it in the lmi stage"
+               if cert.get("why") == "size" else f"does not hold: {cert['reason']}")
     say(f"best after {res['evaluations']} evaluations: omega = {res['omega']}, damping = {res['damping']}: "
-        f"RMSE q after settling {res['rmse_q']} rad; loop certificate "
-        + (f"holds (gamma {cert['gamma']} rad/(N m))" if cert["holds"] else f"does not hold: {cert['reason']}"))
+        f"RMSE q after settling {res['rmse_q']} rad; loop certificate {verdict}")
     return 0
 
 

@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 from tsfuzzy.cli import say
 
 from .cases import Case, run_cases
-from .executor import shared_scheduler
+from .executor import shared_executor
 
 #: Stage 1 grids (Kp in 1/s², Kd in 1/s for computed torque; N·m/rad and N·m·s/rad for the PD).
 GRIDS = {
@@ -69,7 +69,7 @@ def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, wo
     """
     if controller not in GRIDS:
         raise ValueError(f"no tuning grid for {controller!r} (known: {', '.join(GRIDS)})")
-    with shared_scheduler(scheduler, workers) as sched:  # one client for every batch of the search
+    with shared_executor(scheduler, workers) as sched:  # one pool or client for every batch of the search
         return _search(design, controller, gen_dir=gen_dir, binary=binary, base=base, workers=workers, label=label,
                        scheduler=sched)
 

@@ -82,3 +82,19 @@ def test_serial_and_pool_share_the_task(batch):
     one = X.run_cases(design, cases[:2], gen_dir=gen, binary=binary, base=BASE, workers=1)
     two = X.run_cases(design, cases[:2], gen_dir=gen, binary=binary, base=BASE, workers=2)
     assert _timeless(one) == _timeless(two)
+
+
+def test_a_kept_local_pool_gives_the_per_batch_pools_results(batch):
+    """One LocalPool (what run_experiment and tune open once) runs batches with different contexts and
+    gives the results of a pool started for each batch; workers <= 1 stays in this process."""
+    design, gen, binary, cases = batch
+    other = {"duration": 0.3}
+    fresh = [X.run_cases(design, cases[:3], gen_dir=gen, binary=binary, base=b, workers=2) for b in (BASE, other)]
+    with executor.shared_executor(None, 2) as pool:
+        assert isinstance(pool, executor.LocalPool)
+        kept = [X.run_cases(design, cases[:3], gen_dir=gen, binary=binary, base=b, scheduler=pool)
+                for b in (BASE, other, BASE)]
+    assert [_timeless(r) for r in kept] == [_timeless(r) for r in fresh + fresh[:1]]
+    assert not mp.active_children(), "the pool's processes are stopped"
+    with executor.shared_executor(None, 1) as nothing:
+        assert nothing is None

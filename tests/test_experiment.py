@@ -343,3 +343,90 @@ def test_sensitivity_summary_and_figure(tmp_path):
     assert summ["delay"][0]["rmse_q_worst"]["ts_pdc"] is None and summ["delay"][0]["rmse_q_worst"]["pd"] == 2e-4
     path = fig_sensitivity(summ, tmp_path / "s.png", title="t")
     assert path.stat().st_size > 10_000
+
+
+# ----------------------------------------------------------------------------------------------
+# the frozen-loop analysis (experiment/analysis.py)
+
+
+def test_largest_singular_values_are_numpys():
+    """The closed-form σ_max (Gram matrices of size 1 to 3, eigvalsh above) is the SVD's, and the pruned
+    search (Frobenius bounds) finds the same maximum at the same point."""
+    from experiment.analysis import _sigma_max, _sigma_max_where_needed
+
+    rng = np.random.default_rng(1)
+    for p, n in ((6, 3), (4, 2), (3, 1), (5, 4), (2, 3), (1, 1)):
+        G = rng.standard_normal((7, 60, p, n)) + 1j * rng.standard_normal((7, 60, p, n))
+        G[:, 10] *= 5.0  # a peak
+        ref = np.linalg.norm(G, ord=2, axis=(-2, -1))
+        assert np.allclose(_sigma_max(G), ref, rtol=1e-13, atol=0.0)
+        pruned = _sigma_max_where_needed(G)
+        assert np.array_equal(np.argmax(pruned, axis=1), np.argmax(ref, axis=1))
+        assert np.allclose(pruned.max(axis=1), ref.max(axis=1), rtol=1e-13, atol=0.0)
+
+
+def test_modal_responses_equal_the_linear_solves(built):
+    """The frozen vertex loops' responses from their modes equal a linear solve per frequency."""
+    from experiment.analysis import _Frozen, _grid, frozen_pairs, performance_output
+
+    design = built[0]
+    fp = frozen_pairs(design)
+    fr = _Frozen(fp["A"], fp["E"], np.asarray(design["B"], float), np.asarray(design["D"], float), fp["F"], 1e-3,
+                 performance_output(design))
+    om = np.broadcast_to(_grid(1e-3, 50), (len(fr), 50))
+    for sampled in (False, True):
+        G, ref = fr.response(om, sampled), fr._solved(om, sampled, np.arange(len(fr)))
+        assert np.allclose(G, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+
+
+def test_frozen_pairs_follow_the_certificates_premise_set(built):
+    """Over the E polytope (design.json premise_set.used), the vertex pairs are (A corner, polytope vertex)
+    with E and the gains interpolated there; otherwise the box corners."""
+    from experiment.analysis import frozen_pairs, vertex_analysis
+
+    design = built[0]
+    box = frozen_pairs(design)
+    nA, nE = len(design["A_vertices"]), len(design["E_vertices"])
+    assert box["set"] == "box" and len(box["pairs"]) == nA * nE
+    prem = [p for p in design["premises"] if p["matrix"] == "E"]
+    lo, hi = [p["min"] for p in prem], [p["max"] for p in prem]
+    poly = {"premises": [p["name"] for p in prem], "vertices": [lo, hi, [(a + b) / 2 for a, b in zip(lo, hi)]]}
+    d = {**design, "E_polytope": poly, "premise_set": {"used": "polytope"}}
+    fp = frozen_pairs(d)
+    assert fp["set"] == "polytope" and fp["E_count"] == 3 and len(fp["pairs"]) == nA * 3
+    E, F = np.asarray(design["E_vertices"]), np.asarray(design["gains"])
+    if nE == 2:  # one E premise: the polytope's vertices are the two corners and the middle
+        assert np.allclose(fp["E_vertices"], [E[0], E[1], (E[0] + E[1]) / 2], rtol=1e-14, atol=1e-15)
+        assert np.allclose(fp["gains"], np.stack([F[:, 0], F[:, 1], (F[:, 0] + F[:, 1]) / 2], axis=1),
+                           rtol=1e-14, atol=1e-10)
+    va = vertex_analysis(d, 1e-3, points=60)
+    assert va["pairs"] == nA * 3 and va["premise_set"] == "polytope" and va["peak_pair_sampled"][1] < 3
+
+
+def test_loop_certificates_above_the_pair_limit_give_the_radius_alone(built, monkeypatch):
+    """Above MAX_CERTIFY_PAIRS the preset's loop certificates are not solved: the worst frozen spectral
+    radius (the same as certify's), ruled out when ≥ ρ, and for the design's own gains the certificate
+    design.json holds for that loop."""
+    import experiment.run as R
+    from lmi.implemented import Chain
+
+    design = built[0]
+    n = int(design["n"])
+    chain = Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, float(design["sampled"]["dt"]))
+    pd = np.hstack([np.diag([1000.0] * n), np.diag([30.0] * n)])
+    solved = R.loop_certificates(design, chain, {"pd": pd})["pd"]
+    monkeypatch.setattr(R, "MAX_CERTIFY_PAIRS", 0)
+    quick = R.loop_certificates(design, chain, {"ts_pdc": None, "pd": pd, "given": np.asarray(design["gains"])})
+    assert math.isclose(quick["pd"]["radius"], solved["radius"], rel_tol=1e-12)
+    assert quick["pd"]["pair"] == solved["pair"]
+    assert quick["pd"]["certificate"]["why"] == solved["certificate"]["why"] == "radius"
+    given = quick["given"]["certificate"]  # the design's gains given explicitly: not design.json's certificate
+    assert math.isclose(quick["given"]["radius"], quick["ts_pdc"]["radius"], rel_tol=1e-15)
+    if quick["given"]["radius"] < R.LOOP_RHO:
+        assert given["why"] == "size" and given["holds"] is None
+    own = design.get("implemented_certificate")
+    if own and own.get("holds"):
+        ts = quick["ts_pdc"]
+        assert math.isclose(ts["radius"], own["worst_radius"], rel_tol=1e-9)
+        assert ts["certificate"]["holds"] and ts["certificate"]["gamma"] == own["gamma"]
+        assert "design.json" in ts["certificate"]["source"]
