@@ -40,8 +40,24 @@ def bench_modelgen(repeats: int = 3) -> None:
     print(f"  (median of {repeats}; CLI includes interpreter start and imports)")
 
 
+def bench_three_link_controller() -> None:
+    """The three-link controller (issue 11 target: <= 1 us per call at -O2), on its model file's own
+    design: modelgen and lmi into a scratch folder, then tests.bench_controller on that design.json."""
+    import os
+
+    print("three-link controller (target <= 1000 ns per call; the two-link target below does not apply)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for args in (["-m", "modelgen", "build", "models/three_link.toml", "--out", tmp],
+                     ["-m", "lmi", f"{tmp}/model.json", "--out", tmp]):
+            subprocess.run([sys.executable, *args], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run([sys.executable, "-m", "tests.bench_controller"], check=True,
+                       env={**os.environ, "TSFUZZY_DESIGN": f"{tmp}/design.json"})
+
+
 def main() -> int:
     bench_modelgen()
+    print()
+    bench_three_link_controller()
     import tests
     for mod in sorted(m.name for m in pkgutil.iter_modules(tests.__path__) if m.name.startswith("bench_")):
         print()
