@@ -313,18 +313,29 @@ def test_c_controller_equals_vm(fns, clib, design):
 
 
 @needs_gcc
-def test_c_controller_equals_numpy_reference(design, clib):
+def numpy_gap(design: dict, clib, count: int, seed: int) -> float:
+    """Largest relative difference ``|u_C − u_numpy| / (1 + |u_numpy|)`` of the compiled controller and
+    the numpy twin of design.json (:class:`codegen.reference_np.NumpyController`) over ``count`` random
+    points inside the domain, where both must report status 0."""
     from codegen.reference_np import NumpyController
 
     ref = NumpyController(design)
-    X, XR, DXR = random_points(design, 10_000, seed=2)
+    X, XR, DXR = random_points(design, count, seed=seed)
     worst = 0.0
     for x, xr, dxr in zip(X, XR, DXR):
         u_np, s_np = ref(x, xr, dxr)
         u_c, s_c = clib.controller(x, xr, dxr)
         assert s_c == s_np == 0
         worst = max(worst, float(np.max(np.abs(u_c - u_np) / (1 + np.abs(u_np)))))
+    return worst
+
+
+def test_c_controller_equals_numpy_reference(design, clib):
+    from codegen.reference_np import NumpyController
+
+    worst = numpy_gap(design, clib, 10_000, seed=2)
     assert worst <= 1e-10, worst
+    ref = NumpyController(design)
     # outside the domain both clamp the same way
     X, XR, DXR = random_points(design, 500, seed=5, inside=False)
     for x, xr, dxr in zip(X, XR, DXR):

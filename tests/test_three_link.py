@@ -15,7 +15,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from tests.test_codegen import HAVE_GCC, PY, ROOT, CLib, compile_shared, model_json, random_points, write_generated
+from tests.test_codegen import HAVE_GCC, PY, ROOT, CLib, compile_shared, model_json, numpy_gap, write_generated
 
 TOL = 1e-9
 
@@ -44,19 +44,11 @@ def test_design_is_certified_over_the_polytope(three):
 @pytest.mark.skipif(not HAVE_GCC, reason="gcc not installed")
 def test_c_controller_equals_numpy_reference(three):
     from codegen.functions import build_functions
-    from codegen.reference_np import NumpyController
 
     design, _, gen = three
     fns = build_functions(design)
     clib = CLib(compile_shared(gen, fns.name), fns.name, fns.n, len(fns.p_nominal))
-    ref = NumpyController(design)
-    X, XR, DXR = random_points(design, 3000, seed=11)
-    worst = 0.0
-    for x, xr, dxr in zip(X, XR, DXR):
-        u_np, s_np = ref(x, xr, dxr)
-        u_c, s_c = clib.controller(x, xr, dxr)
-        assert s_c == s_np == 0
-        worst = max(worst, float(np.max(np.abs(u_c - u_np) / (1 + np.abs(u_np)))))
+    worst = numpy_gap(design, clib, 3000, seed=11)
     assert worst <= 1e-10, worst
 
 
