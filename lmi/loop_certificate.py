@@ -40,7 +40,7 @@ PROVES = [
     "one quadratic Lyapunov function V = xi' P xi (xi: the error, the previous measured angle, the filter "
     "state, the command waiting in the delay) decreases by the factor rho^2 per sample at every frozen "
     "vertex loop, and the l2 gain of every frozen vertex loop from the held torque disturbance to the "
-    "angle error is below gamma",
+    "performance output (the angle error; [e_q; W u] with an effort weight W) is below gamma",
 ]
 DOES_NOT_PROVE = [
     "the time-varying blend: the ZOH vertex plants are not an exact polytope of the frozen plants, and the "
