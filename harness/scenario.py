@@ -19,7 +19,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from tsfuzzy.errors import ModelError
-from modelgen.spec import DEFAULT_DT
+from tsfuzzy.defaults import DEFAULT_DT
 
 #: Sub-tables of ``[scenario]`` read by other modules (skipped here).
 FOREIGN_KEYS = frozenset({"reference", "baselines", "presets"})
@@ -38,7 +38,7 @@ MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded traj
 
 DEFAULTS: dict[str, Any] = {
     "duration": 20.0,
-    "dt": DEFAULT_DT,  # 0.001 s; modelgen.spec holds the one value
+    "dt": DEFAULT_DT,  # 0.001 s; tsfuzzy.defaults holds the one value
     "substeps": 1,
     "initial_error": 0.0,
     "torque_limit": 50.0,

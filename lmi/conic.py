@@ -52,6 +52,7 @@ class ConicProblem:
     psd_sizes: tuple[int, ...]
     linear_rows: int
     build_time: float
+    equality_rows: int = 0  # the first rows of A: b − A x = 0 (Clarabel's zero cone)
 
     @property
     def rows(self) -> int:
@@ -59,7 +60,8 @@ class ConicProblem:
 
 
 def build(nv: int, blocks: Sequence[tuple[sp.spmatrix, np.ndarray, int]], objective: np.ndarray | None = None,
-          K: sp.spmatrix | None = None, h: np.ndarray | None = None) -> ConicProblem:
+          K: sp.spmatrix | None = None, h: np.ndarray | None = None, *,
+          Aeq: sp.spmatrix | np.ndarray | None = None, beq: np.ndarray | None = None) -> ConicProblem:
     """Stack ``G_j x + c_j ⪰ 0`` (each ``G_j`` an ``s_j² × nv`` sparse matrix, ``c_j`` the row-major
     vectorised constant) and ``K x ≤ h`` into Clarabel's ``A x + s = b``.
 
@@ -74,6 +76,8 @@ def build(nv: int, blocks: Sequence[tuple[sp.spmatrix, np.ndarray, int]], object
         ``q`` of the linear objective (zero: a feasibility problem).
     K, h : sparse matrix and array, optional
         Linear inequalities ``K x ≤ h``.
+    Aeq, beq : matrix and array, optional
+        Linear equalities ``Aeq x = beq``.
 
     Returns
     -------
@@ -81,6 +85,11 @@ def build(nv: int, blocks: Sequence[tuple[sp.spmatrix, np.ndarray, int]], object
     """
     t0 = time.perf_counter()
     As, bs, sizes = [], [], []
+    eq = 0
+    if Aeq is not None:
+        As.append(sp.csr_matrix(Aeq))
+        bs.append(np.asarray(beq, float))
+        eq = As[0].shape[0]
     for G, c, s in blocks:
         idx, scale = _triangle(s)
         G = sp.csr_matrix(G)
@@ -95,7 +104,7 @@ def build(nv: int, blocks: Sequence[tuple[sp.spmatrix, np.ndarray, int]], object
     A = sp.vstack(As, format="csc") if As else sp.csc_matrix((0, nv))
     b = np.concatenate(bs) if bs else np.zeros(0)
     q = np.zeros(nv) if objective is None else np.asarray(objective, float)
-    return ConicProblem(q, A, b, tuple(sizes), lin, time.perf_counter() - t0)
+    return ConicProblem(q, A, b, tuple(sizes), lin, time.perf_counter() - t0, eq)
 
 
 @dataclass(frozen=True)
@@ -107,22 +116,29 @@ class ConicResult:
     solve_time: float
 
 
-def solve(prob: ConicProblem, *, max_iter: int = 200, verbose: bool = False) -> ConicResult:
+def solve(prob: ConicProblem, *, max_iter: int = 200, verbose: bool = False,
+          settings: dict | None = None) -> ConicResult:
     """Solve with Clarabel's native API (single-threaded, so the path does not depend on the machine's
     core count). The numerical result still depends on the BLAS kernel in its last digits: the design
-    stage replaces it by the analytic centre (:mod:`lmi.center`)."""
+    stage replaces it by the analytic centre (:mod:`lmi.center`). ``settings``: further Clarabel
+    settings by name (``DefaultSettings`` attributes)."""
     import clarabel
 
     t0 = time.perf_counter()
-    settings = clarabel.DefaultSettings()
-    settings.verbose = verbose
-    settings.max_iter = max_iter
-    settings.max_threads = 1
-    cones = [clarabel.PSDTriangleConeT(s) for s in prob.psd_sizes]
+    opts = clarabel.DefaultSettings()
+    opts.verbose = verbose
+    opts.max_iter = max_iter
+    opts.max_threads = 1
+    for key, value in (settings or {}).items():
+        if not hasattr(opts, key):
+            raise ValueError(f"Clarabel has no setting {key!r}")
+        setattr(opts, key, value)
+    cones = [clarabel.ZeroConeT(prob.equality_rows)] if prob.equality_rows else []
+    cones += [clarabel.PSDTriangleConeT(s) for s in prob.psd_sizes]
     if prob.linear_rows:
         cones.append(clarabel.NonnegativeConeT(prob.linear_rows))
     nv = prob.A.shape[1]
-    solver = clarabel.DefaultSolver(sp.csc_matrix((nv, nv)), prob.q, prob.A, prob.b, cones, settings)
+    solver = clarabel.DefaultSolver(sp.csc_matrix((nv, nv)), prob.q, prob.A, prob.b, cones, opts)
     t1 = time.perf_counter()
     sol = solver.solve()
     t2 = time.perf_counter()

@@ -34,6 +34,9 @@ REL_TOL = 1e-9       # least eigenvalue the diagonally normalised inequalities m
 SOLVE_SHRINK = 1e-3  # the solve asks for ρ (1 − this): the proof at ρ then has room for rounding
 DIGITS = 9           # significant digits of P as reported (and proved), of each entry's row and column scale
 CENTRE_ROOM = 1.1    # the certificate is centred at γ (1 + 10 %), rounded up to 2 digits
+# The KKT system of many small cones coupled by every entry of P: faer's supernodal LDLᵀ is about twice
+# as fast as QDLDL here, and the numpy proof (not the solver's accuracy) is what certifies
+CLARABEL_SETTINGS = {"direct_solve_method": "faer", "iterative_refinement_enable": False}
 ANGLE_SCALE = 1e4    # the performance output is 10⁴·e_q (0.1 mrad) so that γ² and P are of order 1
 
 PROVES = [
@@ -109,15 +112,17 @@ def _balancing(Acl: np.ndarray) -> np.ndarray:
     return np.exp2(np.round(-0.5 * np.log2(np.abs(np.diag(X)))))
 
 
-def _inequalities(P, Acl, Gw, C, rho, gamma, bmat=np.block) -> tuple:
+def _inequalities(P, Acl, Gw, C, rho, gamma) -> tuple:
     """The two matrices that must be positive definite at one vertex, for ``V = ξᵀPξ``: decay
     ``ρ²P − 𝒜ᵀP𝒜 ≻ 0`` and the bounded-real inequality ``V⁺ − V + |Cξ|²/γ − γ|w|² < 0`` (Schur form).
 
-    ``P`` and ``gamma`` are numbers (numpy, ``bmat = np.block``) or cvxpy expressions (``cp.bmat``).
+    These Schur forms are what :func:`prove` checks; the solver and the centring use the equivalent
+    compact forms of :func:`_compact`.
     """
     N, n, p = Acl.shape[0], Gw.shape[1], C.shape[0]
     PA, PG = P @ Acl, P @ Gw
     Z = np.zeros
+    bmat = np.block
     decay = bmat([[rho ** 2 * P, PA.T], [PA, P]])
     brl = bmat([[P, Z((N, n)), PA.T, C.T],
                 [Z((n, N)), gamma * np.eye(n), PG.T, Z((n, p))],
@@ -158,52 +163,126 @@ def prove(P, scale, loops, C, rho: float, gamma: float | None) -> dict:
     return {"holds": bool(worst > REL_TOL), "worst_margin": worst, "worst_pair": pair}
 
 
-def _cvx_solve(prob) -> bool:
-    import cvxpy as cp
+def _compact(P, Acl, Gw, C, rho, gamma, *, lifted: bool = False) -> tuple:
+    """The inequalities of :func:`_inequalities` with the copy of ``P`` that carries ``𝒜`` and the
+    output block removed by Schur complements (exact, ``P ≻ 0``, ``γ > 0``): decay
+    ``ρ²P − 𝒜ᵀP𝒜 ⪰ 0`` (N × N) and the bounded-real matrix
+    ``[[P − 𝒜ᵀP𝒜 − CᵀC/γ, −𝒜ᵀP𝒢], [−𝒢ᵀP𝒜, γI − 𝒢ᵀP𝒢]]`` (N + n). The same feasible set in (P, γ) as
+    the Schur forms, in cones a fifth of their side: the interior-point solver's work per step grows
+    with the cube of each cone's triangle. ``lifted``: the bounded-real matrix times γ, in ``P' = γP``
+    and ``g = γ²`` (passed as ``P`` and ``gamma``), ``[[P' − 𝒜ᵀP'𝒜 − CᵀC, −𝒜ᵀP'𝒢], [−𝒢ᵀP'𝒜,
+    gI − 𝒢ᵀP'𝒢]]``: affine in (P', g), for the solve that minimises γ. ``P`` may be a stack
+    (``(..., N, N)``); so are the results."""
+    P = np.asarray(P, float)
+    n = Gw.shape[1]
+    PA, PG = P @ Acl, P @ Gw
+    AtPA = Acl.T @ PA
+    decay = rho ** 2 * P - AtPA
+    CtC = C.T @ C if lifted else C.T @ C / gamma
+    brl = np.concatenate([
+        np.concatenate([P - AtPA - CtC, -(Acl.T @ PG)], axis=-1),
+        np.concatenate([-(Gw.T @ PA), gamma * np.eye(n) - Gw.T @ PG], axis=-1)], axis=-2)
+    return decay, brl
 
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.CLARABEL)
-    except (cp.error.SolverError, ArithmeticError, ValueError):
-        return False
-    return prob.status in ("optimal", "optimal_inaccurate")
+
+def _affine_blocks(loops, Cts, rho: float, gamma: float | None, *, gamma_free: bool = False,
+                   margin: bool = False) -> tuple[int, list]:
+    """The compact inequalities (:func:`_compact`) of every loop as affine maps ``G x + c`` of
+    ``x = [upper triangle of P; extra]`` in the block format of :mod:`lmi.conic` and
+    :mod:`lmi.center`, plus ``P ⪰ 0``. ``gamma_free``: the lifted bounded-real inequality, ``x`` the
+    triangle of ``P' = γP`` and ``g = γ²``; ``margin``: the extra variable is a margin ``t``
+    subtracted from every block (decay only); neither: no extra variable, γ fixed (or the decay alone
+    for γ ``None``). Returns ``(number of variables, blocks)``."""
+    from scipy import sparse
+
+    N = loops[0][1].shape[0]
+    iu = np.triu_indices(N)
+    nP = len(iu[0])
+    nv = nP + (1 if gamma_free or margin else 0)
+    units = np.zeros((nP, N, N))
+    units[np.arange(nP), iu[0], iu[1]] = 1.0
+    units[np.arange(nP), iu[1], iu[0]] = 1.0
+    count = 1 if (gamma is None and not gamma_free) else 2
+    g0 = 0.0 if gamma_free else (1.0 if gamma is None else gamma)
+    blocks = []
+    for (_, At, Gt), Ct in zip(loops, Cts):
+        zero = _compact(np.zeros((N, N)), At, Gt, Ct, rho, g0, lifted=gamma_free)
+        lin = _compact(units, At, Gt, Ct, rho, g0, lifted=gamma_free)
+        for j in range(count):
+            s = zero[j].shape[0]
+            cols = (lin[j] - zero[j]).reshape(nP, -1)
+            if gamma_free:
+                one = _compact(np.zeros((N, N)), At, Gt, Ct, rho, 1.0, lifted=True)[j]
+                extra = (one - zero[j]).reshape(1, -1)
+            elif margin:
+                extra = -np.eye(s).reshape(1, -1)
+            else:
+                extra = np.zeros((0, s * s))
+            blocks.append((sparse.csr_matrix(np.vstack([cols, extra]).T), zero[j].reshape(-1), s))
+    cols = units.reshape(nP, -1)
+    extra = (-np.eye(N).reshape(1, -1) if margin else np.zeros((nv - nP, N * N)))
+    blocks.append((sparse.csr_matrix(np.vstack([cols, extra]).T), np.zeros(N * N), N))
+    return nv, blocks
 
 
-def _solve(loops, C, scale, rho: float):
-    """Clarabel (through cvxpy), in the coordinates of ``scale``, in two steps: the common P with the
-    largest margin in the decay inequalities (trace P = N), then, in coordinates where that P is the
-    identity, the least γ of the bounded-real inequality with the same decay. Returns ``(P, γ, status)``;
-    γ is ``None`` when only the first step succeeds, P is ``None`` when it fails too."""
-    import cvxpy as cp
+def _clarabel(nv: int, blocks, objective, Aeq=None, beq=None):
+    """Solve with :mod:`lmi.conic` (Clarabel's native API): ``x`` or ``None``, and the status."""
+    from . import conic
 
-    scaled, Cts = _scaled(loops, C, scale)
+    res = conic.solve(conic.build(nv, blocks, objective, Aeq=Aeq, beq=beq), settings=CLARABEL_SETTINGS)
+    return res.x, res.status
+
+
+def _least_gamma(scaled, Cts, rho: float, L: np.ndarray):
+    """The least γ of the (lifted, :func:`_compact`) bounded-real inequality with the decay ρ, in the
+    coordinates ``ζ = Lᵀ ξ̃``, by Clarabel: ``(P, γ, status)`` in the coordinates of ``scaled``, or
+    ``(None, None, status)``."""
     N = scaled[0][1].shape[0]
-    P, t = cp.Variable((N, N), symmetric=True), cp.Variable()
-    cons = [P >> t * np.eye(N), cp.trace(P) == N]
-    for (_, At, Gt), Ct in zip(scaled, Cts):
-        M = _inequalities(P, At, Gt, Ct, rho, 1.0, bmat=cp.bmat)[0]
-        cons.append((M + M.T) / 2 >> t * np.eye(2 * N))
-    prob = cp.Problem(cp.Maximize(t), cons)
-    if not _cvx_solve(prob) or P.value is None or t.value is None or t.value <= 0:
-        return None, None, f"decay: {prob.status}"
-    P0 = (np.asarray(P.value, float) + np.asarray(P.value, float).T) / 2
-    L = np.linalg.cholesky(P0)                    # P0 = L Lᵀ; in ζ = Lᵀ ξ̃ the decay matrix is I
+    iu = np.triu_indices(N)
     Lt, Lti = L.T, np.linalg.inv(L.T)
     # w and the output in units that make both channels of order one: γ = γ' · sw · sz
     sw = _pow2(max(np.linalg.norm(Lt @ Gt, 2) for _, _, Gt in scaled))
     sz = _pow2(max(np.linalg.norm(Ct @ Lti, 2) for Ct in Cts))
-    Q, g = cp.Variable((N, N), symmetric=True), cp.Variable()
-    cons = [Q >> 0]
-    for (_, At, Gt), Ct in zip(scaled, Cts):
-        for M in _inequalities(Q, Lt @ At @ Lti, Lt @ Gt / sw, Ct @ Lti / sz, rho, g, bmat=cp.bmat):
-            cons.append((M + M.T) / 2 >> 0)
-    prob = cp.Problem(cp.Minimize(g), cons)
-    if not _cvx_solve(prob) or Q.value is None or g.value is None:
-        return P0, None, f"decay: optimal; bounded real: {prob.status}"
-    Qv = (np.asarray(Q.value, float) + np.asarray(Q.value, float).T) / 2
-    # solved with w' = sw w and z' = z / sz; times c = sz / sw it is the inequality for (P, γ) below
-    return L @ Qv @ L.T * (sz / sw), float(g.value) * sw * sz, str(prob.status)
+    moved = [(pr, Lt @ At @ Lti, Lt @ Gt / sw) for pr, At, Gt in scaled]
+    nv, blocks = _affine_blocks(moved, [Ct @ Lti / sz for Ct in Cts], rho, None, gamma_free=True)
+    objective = np.zeros(nv)
+    objective[-1] = 1.0                                    # minimise g = γ'²
+    x, status = _clarabel(nv, blocks, objective)
+    if x is None or not x[-1] > 0:
+        return None, None, status
+    g = math.sqrt(float(x[-1]))
+    Q = np.zeros((N, N))
+    Q[iu] = x[:-1] / g                                     # P' = γ' Q
+    Q = Q + np.triu(Q, 1).T
+    # solved with w' = sw w and z' = z / sz; times c = sz / sw it is the inequality for (P, γ)
+    return L @ Q @ L.T * (sz / sw), g * sw * sz, status
+
+
+def _solve(loops, C, scale, rho: float):
+    """Clarabel (:mod:`lmi.conic`, no modelling layer) on the compact inequalities
+    (:func:`_compact`), in the coordinates of ``scale``, in two steps: the common P with the largest
+    margin in the decay inequalities (trace P = N), then, in coordinates where that P is the identity,
+    the least γ of the bounded-real inequality with the same decay (:func:`_least_gamma`; in one step
+    from the balanced coordinates the solve takes more iterations and ends less accurate). Returns
+    ``(P, γ, status)``; γ is ``None`` when only the first step succeeds, P is ``None`` when it fails
+    too."""
+    scaled, Cts = _scaled(loops, C, scale)
+    N = scaled[0][1].shape[0]
+    iu = np.triu_indices(N)
+    nv, blocks = _affine_blocks(scaled, Cts, rho, None, margin=True)
+    objective = np.zeros(nv)
+    objective[-1] = -1.0                                   # maximise the margin t
+    trace = np.where(iu[0] == iu[1], 1.0, 0.0)[None, :]
+    x, status1 = _clarabel(nv, blocks, objective, np.hstack([trace, [[0.0]]]), np.array([float(N)]))
+    if x is None or x[-1] <= 0:
+        return None, None, f"decay: {status1}"
+    P0 = np.zeros((N, N))
+    P0[iu] = x[:-1]
+    P0 = P0 + np.triu(P0, 1).T
+    P, g, status2 = _least_gamma(scaled, Cts, rho, np.linalg.cholesky(P0))  # P0 = L Lᵀ
+    if P is None:
+        return P0, None, f"decay: optimal; bounded real: {status2}"
+    return P, g, status2
 
 
 def _pow2(v: float) -> float:
@@ -211,40 +290,20 @@ def _pow2(v: float) -> float:
 
 
 def _centred(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
-    """The analytic centre of ``{P : both inequalities at every pair}`` at fixed ρ and γ (the decay
-    alone for γ ``None``), by the damped Newton method of :mod:`lmi.center` from ``P``: the same matrix
-    on every machine to round-off, whichever solver path found ``P``."""
-    from scipy import sparse
-
+    """The analytic centre of ``{P : both inequalities at every pair}`` (their compact forms,
+    :func:`_compact`) at fixed ρ and γ (the decay alone for γ ``None``), by the damped Newton method of
+    :mod:`lmi.center` from ``P``: the same matrix on every machine to round-off, whichever solver path
+    found ``P``."""
     from .center import Barrier, central_point
 
     N = P.shape[0]
     iu = np.triu_indices(N)
     scaled, Cts = _scaled(loops, C, scale)
-    count = 1 if gamma is None else 2
-    blocks = []
-    for (_, At, Gt), Ct in zip(scaled, Cts):
-        zero = _inequalities(np.zeros((N, N)), At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:count]
-        cols = [[] for _ in zero]
-        for a, b in zip(*iu):
-            E = _unit_sym(N, a, b)
-            for j, M in enumerate(_inequalities(E, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:count]):
-                cols[j].append((M - zero[j]).reshape(-1))
-        for j, M0 in enumerate(zero):
-            blocks.append((sparse.csr_matrix(np.array(cols[j]).T), M0.reshape(-1), M0.shape[0]))
-    blocks.append((sparse.csr_matrix(np.array([_unit_sym(N, a, b).reshape(-1) for a, b in zip(*iu)]).T),
-                   np.zeros(N * N), N))  # P ≻ 0
-    bar = Barrier.build(len(iu[0]), blocks)
-    cp_ = central_point(bar, P[iu], None, 1.0)
+    nv, blocks = _affine_blocks(scaled, Cts, rho, gamma)
+    cp_ = central_point(Barrier.build(nv, blocks), P[iu], None, 1.0)
     out = np.zeros((N, N))
     out[iu] = cp_.x
     return out + np.triu(out, 1).T
-
-
-def _unit_sym(N: int, a: int, b: int) -> np.ndarray:
-    E = np.zeros((N, N))
-    E[a, b] = E[b, a] = 1.0
-    return E
 
 
 def _to_acceleration(loops, E_vertices, n: int, C):

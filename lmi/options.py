@@ -19,7 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from tsfuzzy.errors import ModelError
-from modelgen.spec import DEFAULT_DT
+from tsfuzzy.defaults import DEFAULT_DT
 
 VARIANTS = ("corrected", "as_printed")
 MODES = ("synthesis", "analysis")
@@ -32,10 +32,10 @@ PREMISE_SETS = ("auto", "box", "polytope")
 @dataclass(frozen=True)
 class DesignOptions:
     """Validated ``[design]`` options plus the sample period ``dt`` of ``[scenario]`` (optional there:
-    :data:`modelgen.spec.DEFAULT_DT` when absent, recorded in ``dt_source``)."""
+    :data:`tsfuzzy.defaults.DEFAULT_DT` when absent, recorded in ``dt_source``)."""
 
     dt: float
-    dt_source: str = "[scenario].dt"   # or "default" (modelgen.spec.DEFAULT_DT, no dt in the model)
+    dt_source: str = "[scenario].dt"   # or "default" (tsfuzzy.defaults.DEFAULT_DT, no dt in the model)
     mode: str = "synthesis"
     variant: str = "corrected"
     alpha: float = 0.5

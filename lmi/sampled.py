@@ -73,26 +73,30 @@ def _sigma_modal(Phi, Bw, C1):
     if np.linalg.cond(V) > 1e6:
         return lambda theta: _sigma(Phi, Bw, C1, theta)
     L, R = C1 @ V, np.linalg.solve(V, Bw)
+    p, n = L.shape[0], R.shape[1]
+    LR = (L.T[:, :, None] * R[:, None, :]).reshape(len(lam), p * n)   # mode k's term L[:, k] R[k, :]
 
     def f(theta):
         z = np.exp(1j * np.asarray(theta, float))
-        G = (L[None] / (z[:, None] - lam[None, :])[:, None, :]) @ R   # (t, p, n)
-        H = np.swapaxes(G.conj(), 1, 2) @ G                           # GᴴG, (t, n, n)
-        if H.shape[1] == 2:  # the largest eigenvalue of a 2×2 Hermitian matrix, in closed form
-            a, d, b = H[:, 0, 0].real, H[:, 1, 1].real, H[:, 0, 1]
+        G = ((1.0 / (z[:, None] - lam[None, :])) @ LR).reshape(len(z), p, n)   # (t, p, n), one product
+        if n == 2:  # the largest eigenvalue of the 2×2 Hermitian GᴴG, in closed form, from G's columns
+            g0, g1 = G[:, :, 0], G[:, :, 1]
+            a = np.sum(g0.real ** 2 + g0.imag ** 2, axis=1)
+            d = np.sum(g1.real ** 2 + g1.imag ** 2, axis=1)
+            b = np.sum(g0.conj() * g1, axis=1)
             top = (a + d) / 2 + np.sqrt(((a - d) / 2) ** 2 + np.abs(b) ** 2)
         else:
-            top = np.linalg.eigvalsh(H)[:, -1]
+            top = np.linalg.eigvalsh(np.swapaxes(G.conj(), 1, 2) @ G)[:, -1]
         return np.sqrt(np.maximum(top, 0.0))
     return f
 
 
-def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
-    """ℓ2 gain of ``x⁺ = Φx + Bw w, p = C1 x`` by frequency sweep: ``(gain, θ at the peak)`` with θ in
-    rad per sample (ω = θ/dt). ``inf`` when Φ is not Schur stable."""
-    from scipy.optimize import minimize_scalar
+REFINE_SHARE = 0.9  # grid peaks below this share of the best are not refined: refinement on this grid
+                    # moves a peak by far less than the remaining 10 %
 
-    Phi, Bw, C1 = (np.asarray(X, float) for X in (Phi, Bw, C1))
+
+def _hinf_grid(Phi, Bw, C1) -> tuple[np.ndarray, np.ndarray] | tuple[float, float]:
+    """σ_max on the sweep's grid, ``(θ, σ)``; ``(inf, θ of the unstable pole)`` when Φ is not Schur."""
     eig = np.linalg.eigvals(Phi)
     if np.max(np.abs(eig)) >= 1:
         return math.inf, float(np.abs(np.angle(eig[np.argmax(np.abs(eig))])))
@@ -101,13 +105,18 @@ def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
     theta = np.unique(np.clip(np.concatenate([
         np.linspace(0.0, math.pi, GRID_UNIFORM), near, math.pi - near,
         poles, poles - 1e-6, poles + 1e-6]), 0.0, math.pi))
-    g = _sigma_modal(Phi, Bw, C1)(theta)
-    # refine the largest local maxima of the grid (a bounded scalar search between the neighbours),
-    # every value from here on by the direct solve
+    return theta, _sigma_modal(Phi, Bw, C1)(theta)
+
+
+def _hinf_refine(Phi, Bw, C1, theta: np.ndarray, g: np.ndarray) -> tuple[float, float]:
+    """The largest local maxima of the grid values ``g`` refined by a bounded scalar search between
+    their neighbours, every value from here on by the direct solve: ``(gain, θ)``."""
+    from scipy.optimize import minimize_scalar
+
     gp = np.concatenate([[-np.inf], g, [-np.inf]])
     peaks = np.flatnonzero((g >= gp[:-2]) & (g >= gp[2:]))
     peaks = peaks[np.argsort(-g[peaks])][:4]
-    peaks = peaks[g[peaks] >= 0.9 * g[peaks[0]]]  # on this grid refinement moves a peak by far less
+    peaks = peaks[g[peaks] >= REFINE_SHARE * g[peaks[0]]]
     best, best_t = -1.0, 0.0
     for j in peaks:
         gj = float(_sigma(Phi, Bw, C1, theta[j:j + 1])[0])
@@ -121,6 +130,37 @@ def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
         if -r.fun > best:
             best, best_t = float(-r.fun), float(r.x)
     return best, best_t
+
+
+def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
+    """ℓ2 gain of ``x⁺ = Φx + Bw w, p = C1 x`` by frequency sweep: ``(gain, θ at the peak)`` with θ in
+    rad per sample (ω = θ/dt). ``inf`` when Φ is not Schur stable."""
+    Phi, Bw, C1 = (np.asarray(X, float) for X in (Phi, Bw, C1))
+    theta, g = _hinf_grid(Phi, Bw, C1)
+    if not isinstance(theta, np.ndarray):
+        return theta, g
+    return _hinf_refine(Phi, Bw, C1, theta, g)
+
+
+def worst_hinf(loops) -> tuple[float, int, float]:
+    """The worst :func:`hinf_sweep` gain over ``loops`` (``(Φ, Bw, C1)`` triples): ``(gain, index, θ)``.
+    Only the loops whose grid peak is within :data:`REFINE_SHARE` of the best grid peak are refined:
+    the others cannot hold the maximum."""
+    grids, top = [], -1.0
+    for j, (Phi, Bw, C1) in enumerate(loops):
+        theta, g = _hinf_grid(Phi, Bw, C1)
+        if not isinstance(theta, np.ndarray):
+            return theta, j, g                     # unstable: the gain is infinite
+        grids.append((theta, g))
+        top = max(top, float(np.max(g)))
+    best, best_j, best_t = -1.0, -1, 0.0
+    for j, ((Phi, Bw, C1), (theta, g)) in enumerate(zip(loops, grids)):
+        if np.max(g) < REFINE_SHARE * top:
+            continue
+        h, t = _hinf_refine(Phi, Bw, C1, theta, g)
+        if h > best:
+            best, best_j, best_t = h, j, t
+    return best, best_j, best_t
 
 
 SWEEP_RECORD_PAIRS = 256  # above this many pairs the (informational) ℓ2-gain sweep is skipped
@@ -151,6 +191,8 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float, D
     nA, nE = len(Av), len(Ev)
     with_D = D is not None and C1 is not None
     Bfull = np.hstack([B, np.asarray(D, float)]) if with_D else B
+    C1v = np.asarray(C1, float) if with_D else None
+    swept = []                                         # the sampled loops of the ℓ2-gain sweep
     for i in range(nA):  # one A corner at a time: all E vertices in one vectorised step
         Ad, BB = zoh(Av[i][None], Bfull, Ev, dt)
         Bd, Bw = BB[..., :n], BB[..., n:]              # u and the held disturbance w, one exponential
@@ -168,10 +210,10 @@ def sampled_check(A_vertices, E_vertices, B, gains, dt: float, rho_max: float, D
         st = np.linalg.norm(np.linalg.solve(Acl, np.broadcast_to(B, (nE,) + B.shape))[:, :n], 2, axis=(-2, -1))
         static = max(static, float(np.max(st)))
         if sweep:
-            for k in range(nE):
-                h, th = hinf_sweep(Phi[k], Bw[k], np.asarray(C1, float))
-                if h > hinf:
-                    hinf, hinf_pair, hinf_theta = h, [i, k], th
+            swept += [(Phi[k], Bw[k], C1v) for k in range(nE)]
+    if swept:
+        hinf, j, hinf_theta = worst_hinf(swept)
+        hinf_pair = [j // nE, j % nE]
     out = {
         "dt": dt,
         "method": "zero-order hold, exact discretisation of each frozen vertex loop E_k^-1(A_i - B F_ik)",

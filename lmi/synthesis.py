@@ -643,7 +643,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise _numerical(opts, f"the sampled-loop check could not evaluate it ({exc})") from None
     samp["dt_source"] = ("[scenario].dt" if opts.dt_source == "[scenario].dt" else
-                         f"default (no [scenario].dt in the model: modelgen.spec.DEFAULT_DT = {opts.dt} s)")
+                         f"default (no [scenario].dt in the model: tsfuzzy.defaults.DEFAULT_DT = {opts.dt} s)")
     samp["hinf_designed"] = opts.sampled_hinf
     if opts.sampled_hinf:
         samp["hinf_meaning"] = ("[design].sampled_hinf: the discrete bounded-real LMI with the same P1, M_ik "

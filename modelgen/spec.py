@@ -28,7 +28,7 @@ TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario"
 ROBOT_KEYS = {"gravity", "links"}
 LINK_KEYS = {"mass", "length", "com", "inertia", "friction"}
 DOMAIN_KEYS = {"q", "dq"}
-DEFAULT_DT = 0.001  # s, [scenario].dt when the model file gives none (DESIGN.md default scenario)
+from tsfuzzy.defaults import DEFAULT_DT  # noqa: F401  (re-exported: the model file's default dt)
 
 
 @dataclass(frozen=True)

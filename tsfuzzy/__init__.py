@@ -3,6 +3,7 @@
 * :mod:`tsfuzzy.errors` — :class:`ToolchainError` and the exit code of each kind (DESIGN.md).
 * :mod:`tsfuzzy.cli` — the argument parser, ``run(main)`` (error → message + exit code), ``--set``.
 * :mod:`tsfuzzy.fileio` — JSON formatting and writes that leave earlier outputs intact.
+* :mod:`tsfuzzy.defaults` — defaults more than one stage applies to a model file (the sample period).
 
 Its library modules import no stage, so every stage (modelgen → lmi → codegen → harness →
 experiment) may import them; ``python -m tsfuzzy`` / the ``tsfuzzy`` command (:mod:`tsfuzzy.__main__`)
