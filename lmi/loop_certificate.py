@@ -18,7 +18,6 @@ import json
 import math
 import sys
 import time
-import warnings
 from typing import Mapping, Sequence
 
 import numpy as np

@@ -28,7 +28,6 @@ TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario"
 ROBOT_KEYS = {"gravity", "links"}
 LINK_KEYS = {"mass", "length", "com", "inertia", "friction"}
 DOMAIN_KEYS = {"q", "dq"}
-from tsfuzzy.defaults import DEFAULT_DT  # noqa: F401  (re-exported: the model file's default dt)
 
 
 @dataclass(frozen=True)

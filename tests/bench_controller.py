@@ -22,7 +22,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from tests.test_codegen import CFLAGS, design_json, design_source, random_points, stack_usage, write_generated
 

@@ -217,9 +217,9 @@ def test_bad_dt_names_the_scenario_key(scenario):
 
 
 def test_missing_dt_uses_the_toolchain_default(model):
-    """[scenario].dt is optional (README, harness): lmi uses modelgen.spec.DEFAULT_DT and says so."""
+    """[scenario].dt is optional (README, harness): lmi uses tsfuzzy.defaults.DEFAULT_DT and says so."""
     from lmi import design, parse_design
-    from modelgen.spec import DEFAULT_DT
+    from tsfuzzy.defaults import DEFAULT_DT
 
     assert parse_design({}, {}, 2).dt == DEFAULT_DT
     assert parse_design({}, None, 2).dt_source == "default"
