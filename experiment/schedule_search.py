@@ -4,9 +4,12 @@ The search that chose the shipped ``[design] scheduled_gain``: a coordinate sear
 of the inertia-scheduled PDC (:func:`lmi.loop_certificate.inertia_scheduled`, matched premises
 cancelled) for the preset's loop, with the baselines' criterion (:func:`experiment.tuning.score`: the
 worst joint's RMSE q after settle_time, infinite when a run saturates after it or diverges, and here
-also when a joint's RMS torque rate after settle_time exceeds ``--max-torque-rate``). Each
-evaluation writes a design.json with those gains, generates its C (``python -m codegen``) and runs the C
-harness on the preset; a step (factors 1.3, 1.14, 1.07, up and down, one parameter at a time) is kept
+also when a joint's RMS torque rate after settle_time exceeds ``--max-torque-rate``). With
+``--relative-to R1,..`` the score is the largest over joints of the RMSE q after settle_time divided
+by ``R_j`` (the per-joint target, e.g. the better tuned baseline's RMSE at that joint): below 1 means
+at most ``R_j`` on every joint, the issue's per-joint target, where the worst-joint score cannot see
+a joint that is not the worst. Each evaluation writes a design.json with those gains, generates its C
+(``python -m codegen``) and runs the C harness on the preset; a step (factors 1.3, 1.14, 1.07, up and down, one parameter at a time) is kept
 when it lowers the score. The best point is then certified for the preset's loop
 (:func:`lmi.loop_certificate.certify`) and printed with its RMSEs, as the values to put in the model
 file. Several minutes (about 10 s per evaluation here); nothing is written outside a temporary folder.
@@ -15,6 +18,7 @@ Exit 0; 2 for bad options.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -33,8 +37,10 @@ STEPS = (1.3, 1.14, 1.07)
 
 
 def _evaluate(design: dict, point: np.ndarray, preset_name: str, tmp: Path, tag: str,
-              max_rate: Sequence[float] | None = None) -> tuple[float, list | None]:
-    """The score and RMSEs after settling of the scheduled gains at ``point`` = [ω..., ζ...]."""
+              max_rate: Sequence[float] | None = None,
+              relative: Sequence[float] | None = None) -> tuple[float, list | None]:
+    """The score and RMSEs after settling of the scheduled gains at ``point`` = [ω..., ζ...]
+    (``relative``: per-joint RMSE the score divides by, see the module docstring)."""
     from lmi.loop_certificate import inertia_scheduled
 
     n = int(design["n"])
@@ -55,13 +61,20 @@ def _evaluate(design: dict, point: np.ndarray, preset_name: str, tmp: Path, tag:
     rate = late.get("rms_torque_rate") or []
     if max_rate is not None and (len(rate) != len(max_rate) or any(r > m for r, m in zip(rate, max_rate))):
         return float("inf"), late.get("rmse_q")
-    return score(entry), late.get("rmse_q")
+    if relative is None or not math.isfinite(score(entry)):
+        return score(entry), late.get("rmse_q")
+    return max(r / t for r, t in zip(late["rmse_q"], relative)), late.get("rmse_q")
 
 
-def search(design: dict, preset_name: str, start: Sequence[float], max_rate: Sequence[float] | None = None) -> dict:
+def search(design: dict, preset_name: str, start: Sequence[float], max_rate: Sequence[float] | None = None,
+           relative: Sequence[float] | None = None) -> dict:
     """The coordinate search of the module docstring from ``start`` = [ω₁..ωₙ, ζ₁..ζₙ] (``max_rate``: the
-    largest RMS torque rate after settling per joint, N m/s)."""
+    largest RMS torque rate after settling per joint, N m/s; ``relative``: per-joint RMSE q, rad, the
+    score divides by)."""
     n = int(design["n"])
+    for name, v in (("--max-torque-rate", max_rate), ("--relative-to", relative)):
+        if v is not None and (len(v) != n or not all(x > 0 and math.isfinite(x) for x in v)):
+            raise ModelError(f"needs {n} positive numbers (one per joint), got {list(v)}", where=name)
     p = np.asarray(start, float)
     if p.shape != (2 * n,) or np.any(p <= 0):
         raise ModelError(f"needs {2 * n} positive numbers (omega per joint, then damping), got {list(start)}",
@@ -69,8 +82,9 @@ def search(design: dict, preset_name: str, start: Sequence[float], max_rate: Seq
     preset(design, preset_name)  # the preset exists and is valid
     count = 0
     with tempfile.TemporaryDirectory(prefix="tsfuzzy-schedule-") as tmp:
-        best, rq = _evaluate(design, p, preset_name, Path(tmp), "e0", max_rate)
-        say(f"schedule search: start {p.tolist()}: {best:.4g} rad {rq}")
+        unit = "rad" if relative is None else "of the per-joint target"
+        best, rq = _evaluate(design, p, preset_name, Path(tmp), "e0", max_rate, relative)
+        say(f"schedule search: start {p.tolist()}: {best:.4g} {unit} {rq}")
         for step in STEPS:
             improved = True
             while improved:
@@ -80,8 +94,8 @@ def search(design: dict, preset_name: str, start: Sequence[float], max_rate: Seq
                         q = p.copy()
                         q[j] *= f
                         count += 1
-                        s, r = _evaluate(design, q, preset_name, Path(tmp), f"e{count}", max_rate)
-                        say(f"  {q.round(6).tolist()}: {s:.4g} rad")
+                        s, r = _evaluate(design, q, preset_name, Path(tmp), f"e{count}", max_rate, relative)
+                        say(f"  {q.round(6).tolist()}: {s:.4g} {unit}")
                         if s < best:
                             best, rq, p, improved = s, r, q, True
                             break
@@ -104,14 +118,17 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--preset", required=True, help="the [scenario.presets] table to search on")
     ap.add_argument("--start", required=True, metavar="W1,..,Z1,..", help="omega per joint (1/s), then damping")
     ap.add_argument("--max-torque-rate", metavar="R1,..", help="largest RMS torque rate after settling per joint, N m/s")
+    ap.add_argument("--relative-to", metavar="R1,..",
+                    help="score = max over joints of RMSE q after settling / R_j (rad; default: the worst RMSE)")
     args = ap.parse_args(argv)
     start = _numbers(args.start, "--start")
     max_rate = _numbers(args.max_torque_rate, "--max-torque-rate") if args.max_torque_rate else None
+    relative = _numbers(args.relative_to, "--relative-to") if args.relative_to else None
     try:
         design = json.loads(Path(args.design).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ModelError(f"cannot read it ({exc})", where=args.design) from None
-    res = search(design, args.preset, start, max_rate)
+    res = search(design, args.preset, start, max_rate, relative)
     from lmi.implemented import Chain
     from lmi.loop_certificate import inertia_scheduled
     from lmi.options import preset_chain

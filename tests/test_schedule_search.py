@@ -22,12 +22,23 @@ def test_an_evaluation_is_the_harness_run_of_the_shipped_gains(two_link_build, t
     entry = json.loads((tmp_path / "run" / "report.json").read_text())["controllers"][0]
     assert s == score(entry) and rq == entry["after_settle"]["rmse_q"]
     assert np.isfinite(s)
+    # the per-joint score: the largest ratio to the per-joint targets, so at targets equal to the run's
+    # own RMSEs it is exactly 1, and halving one joint's target doubles the score through that joint
+    late = entry["after_settle"]["rmse_q"]
+    s1, _ = _evaluate(design, np.array(sg["omega"] + sg["damping"]), "realistic", tmp_path, "r1", None, late)
+    assert s1 == 1.0
+    s2, _ = _evaluate(design, np.array(sg["omega"] + sg["damping"]), "realistic", tmp_path, "r2", None,
+                      [late[0] / 2, late[1]])
+    assert s2 == 2.0
 
 
 def test_bad_options_exit_2(two_link_build):
     path = str(two_link_build[1])
     for args, key in ((["--start", "1,2"], "--start"), (["--start", "a,b,c,d"], "--start"),
-                      (["--start", "1,2,3,4", "--max-torque-rate", "x"], "--max-torque-rate")):
+                      (["--start", "1,2,3,4", "--max-torque-rate", "x"], "--max-torque-rate"),
+                      (["--start", "1,2,3,4", "--max-torque-rate", "1,2,3"], "--max-torque-rate"),
+                      (["--start", "1,2,3,4", "--relative-to", "1e-5,0"], "--relative-to"),
+                      (["--start", "1,2,3,4", "--relative-to", "1e-5"], "--relative-to")):
         r = run_cli("-m", "experiment.schedule_search", path, "--preset", "realistic", *args)
         assert r.returncode == 2 and key in r.stderr, r.stderr
     r = run_cli("-m", "experiment.schedule_search", path, "--preset", "nope", "--start", "1,2,3,4")
