@@ -9,11 +9,11 @@ also when a joint's RMS torque rate after settle_time exceeds ``--max-torque-rat
 by ``R_j`` (the per-joint target, e.g. the better tuned baseline's RMSE at that joint): below 1 means
 at most ``R_j`` on every joint, the issue's per-joint target, where the worst-joint score cannot see
 a joint that is not the worst. Each evaluation writes a design.json with those gains, generates its C
-(``python -m codegen``) and runs the C harness on the preset; a step (factors 1.3, 1.14, 1.07, up and down, one parameter at a time) is kept
-when it lowers the score. The best point is then certified for the preset's loop
-(:func:`lmi.loop_certificate.certify`) and printed with its RMSEs, as the values to put in the model
-file. Several minutes (about 10 s per evaluation here); nothing is written outside a temporary folder.
-Exit 0; 2 for bad options.
+(``python -m codegen``) and runs the C harness on the preset; a step (factors 1.3, 1.14, 1.07, up and
+down, one parameter at a time) is kept when it lowers the score. The best point is then certified for
+the preset's loop (:func:`lmi.loop_certificate.certify`) and printed with its RMSEs, as the values to
+put in the model file. Several minutes (about 10 s per evaluation here); nothing is written outside a
+temporary folder. Exit 0; 2 for bad options.
 """
 from __future__ import annotations
 
