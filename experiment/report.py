@@ -136,6 +136,17 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
         if sweeps.covered({"sensing": sc["sensing"], "dt": sc["dt"]}, cl) and cl.get("implemented"):
             L.append("The certificate covers this loop, apart from the encoder's rounding and measurement noise "
                      "(bounded measurement errors it leaves out): " + cl["implemented"]["summary"] + ".")
+            ratios = pr.get("l2_ratio_after_settle") or {}
+            gamma = (design.get("implemented_certificate") or {}).get("gamma")
+            if ratios.get("ts_pdc") is not None and gamma:
+                others = ", ".join(f"{_label(c)} {v:.3g}" for c, v in ratios.items()
+                                   if c != "ts_pdc" and v is not None)
+                verdict = "below" if ratios["ts_pdc"] <= gamma else "ABOVE"
+                L.append("")
+                L.append(f"Measured ‖e_q‖₂ / ‖w‖₂ over t ≥ {sc['settle_time']:g} s: certified T-S PDC "
+                         f"{ratios['ts_pdc']:.3g} rad/(N m), {verdict} the certified γ = {gamma:g} (the angle error "
+                         f"also carries the initial error's tail and the encoder's rounding, so this over-states "
+                         f"w's share; evidence, not a proof); {others} (no bound).")
         else:
             L.append("The certificate does not cover this loop: it is for "
                      + (cl.get("summary") or "the ideal sampled loop (exact state, no delay)")

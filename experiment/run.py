@@ -103,7 +103,25 @@ def _preset_table(design, name, overrides, tuned, gen_dir, binary, workers, sche
         entries[f"{c}_tuned"] = r.pop("entry")
     scn = scenario_with(design, overrides)
     return {"overrides": overrides, "scenario": scn.to_json(), "entries": entries,
-            "verdict": preset_verdict(entries), "frozen_vertex_radius": _loop_certificates(design, scn, tuned)}
+            "verdict": preset_verdict(entries), "frozen_vertex_radius": _loop_certificates(design, scn, tuned),
+            "l2_ratio_after_settle": l2_ratios(entries, scn.disturbance(), scn.settle_row)}
+
+
+def l2_ratios(entries: Mapping[str, Mapping], w: np.ndarray, first: int) -> dict:
+    """``‖e_q‖₂ / ‖w‖₂`` over the rows after settling, per controller (``None`` when it diverged): the
+    measured counterpart of the implemented-loop certificate's γ. The angle error also carries the
+    initial error's tail and the encoder's rounding, which are not w's doing, so the ratio over-states
+    the disturbance's share; below γ it is consistent with the bound, it cannot prove it."""
+    out = {}
+    for c, e in entries.items():
+        late = e.get("after_settle") or {}
+        rq, rows = late.get("rmse_q"), late.get("rows") or 0
+        if e.get("diverged") or not rows or not rq or any(v is None for v in rq):
+            out[c] = None
+            continue
+        ws = np.asarray(w, float)[first:first + rows]
+        out[c] = float(np.sqrt(rows * np.sum(np.square(rq))) / np.sqrt(np.sum(ws ** 2)))
+    return out
 
 
 def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name, scheduler=None) -> dict:

@@ -174,6 +174,27 @@ def test_report_md_links_every_figure_and_table(result):
     assert not (out / "report.json").exists() and not list(out.glob("trajectory_*.csv"))
 
 
+def test_l2_ratio_after_settling_matches_a_recorded_trajectory(built, tmp_path):
+    """The preset table's ‖e_q‖₂/‖w‖₂ after settling is the CSV's angle error over the rows t ≥ settle_time
+    against the same rows' disturbance samples; a diverged run has none."""
+    from experiment.run import l2_ratios
+    from harness import read_trajectory, run_harness
+
+    design, _, gen, binary = built
+    over = {"duration": 1.0, "settle_time": 0.4, "initial_error": [0.01, -0.01, 0.0, 0.0]}
+    scn = scenario_with(design, over)
+    rep = run_harness(design, scn, out_dir=tmp_path / "csv", gen_dir=gen, binary=binary, csv=True,
+                      controllers=["ts_pdc"])
+    tr = read_trajectory(tmp_path / "csv" / "trajectory_ts_pdc.csv")
+    first, n = scn.settle_row, int(design["n"])
+    e = (tr["x"] - tr["xr"])[first:, :n]
+    w = scn.disturbance()[first:first + len(e)]
+    entries = {c["controller"]: c for c in rep.report["controllers"]}
+    r = l2_ratios(entries, scn.disturbance(), first)
+    assert r["ts_pdc"] == pytest.approx(math.sqrt(float(np.sum(e ** 2)) / float(np.sum(w ** 2))), rel=1e-9)
+    assert l2_ratios({"x": {**entries["ts_pdc"], "diverged": True}}, scn.disturbance(), first) == {"x": None}
+
+
 def test_docs_copy(built, result):
     out, _, _ = result
     name = built[0]["name"]
