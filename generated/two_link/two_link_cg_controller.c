@@ -281,8 +281,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a31=(a31*a10);
   a14=(a14+a31);
   a13=(a13-a14);
-  a14=TWO_LINK_REAL(4.5563137750632986e+03);
-  a31=TWO_LINK_REAL(1.3684455473399685e+04);
+  a14=TWO_LINK_REAL(8.0614952839300713e+03);
+  a31=TWO_LINK_REAL(2.4200000000000007e+04);
   a31=(a31*a20);
   a31=(a17?a31:0);
   a14=(a14+a31);
@@ -308,8 +308,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a26=(a04-a08);
   a23=(a23*a26);
   a14=(a14+a23);
-  a23=TWO_LINK_REAL(3.2861066303054997e+01);
-  a33=TWO_LINK_REAL(1.0158319890916502e+02);
+  a23=TWO_LINK_REAL(3.9526346666666662e+01);
+  a33=TWO_LINK_REAL(1.2157904000000005e+02);
   a33=(a33*a20);
   a33=(a17?a33:0);
   a23=(a23+a33);
@@ -371,8 +371,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a27=(a27*a10);
   a11=(a11+a27);
   a18=(a18-a11);
-  a11=-TWO_LINK_REAL(1.1418639221865683e+03);
-  a27=TWO_LINK_REAL(6.8422277366998424e+03);
+  a11=-TWO_LINK_REAL(2.0181592994032624e+03);
+  a27=TWO_LINK_REAL(1.2100000000000004e+04);
   a27=(a27*a20);
   a27=(a17?a27:0);
   a11=(a11+a27);
@@ -391,8 +391,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a22=(a22+a25);
   a22=(a22*a26);
   a11=(a11+a22);
-  a22=-TWO_LINK_REAL(8.9652665757637564e+00);
-  a26=TWO_LINK_REAL(5.0791599454582517e+01);
+  a22=-TWO_LINK_REAL(1.0631586666666674e+01);
+  a26=TWO_LINK_REAL(6.0789520000000024e+01);
   a26=(a26*a20);
   a17=(a17?a26:0);
   a22=(a22+a17);
