@@ -15,23 +15,40 @@ import sympy as sp
 
 from tsfuzzy.errors import CodegenError
 
-#: Below this |x| sinc uses its Taylor polynomial ``1 - x²/6 + x⁴/120``. The first omitted term,
-#: x⁶/5040, is < 2.0e-22 there (far below half an ulp of sinc ≈ 1, 1.1e-16); above it sin(x)/x is
-#: accurate to about 1 ulp because sin is and the division adds half an ulp.
-SINC_SWITCH = 1e-3
+#: Below this |x| sinc uses its Taylor polynomial ``1 − x²/6 + x⁴/120 − x⁶/5040 + x⁸/362880``. The
+#: first omitted term, x¹⁰/39916800, is < 2.5e-21 there (far below half an ulp of sinc ≈ 1,
+#: 1.1e-16); above it sin(x)/x is accurate to about 1 ulp with ``ca.sin``, and to ε/|x| ≤ 20 ε with a
+#: sine of absolute error ε (the angle-sum expansion of :func:`to_sx`: ε ≤ 8e-16 for two angles, so
+#: ≤ 1.6e-14 relative).
+SINC_SWITCH = 0.05
 
 
-def sinc(x):
-    """``sin(x)/x`` with ``sinc(0) = 1``, no NaN anywhere on the finite reals, ~1 ulp accurate.
+def sinc(x, sin_x=None):
+    """``sin(x)/x`` with ``sinc(0) = 1``, no NaN anywhere on the finite reals.
 
-    The quotient is evaluated on a *safe* argument (1 where |x| < :data:`SINC_SWITCH`), so neither
-    branch of the (non-short-circuit) ``if_else`` ever computes 0/0: the generated C evaluates both.
+    ``sin(x)`` (``sin_x``, default ``ca.sin(x)``: :func:`to_sx` passes the angle-sum expansion, so that
+    the sine is shared with the other uses of the joint angles) is divided by a *safe* denominator (1
+    where |x| < :data:`SINC_SWITCH`), so neither branch of the (non-short-circuit) ``if_else`` ever
+    computes 0/0: the generated C evaluates both. Accuracy: :data:`SINC_SWITCH`.
     """
     small = ca.fabs(x) < SINC_SWITCH
     xs = ca.if_else(small, 1.0, x)
     x2 = x * x
-    taylor = 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0))
-    return ca.if_else(small, taylor, ca.sin(xs) / xs)
+    taylor = 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0))))
+    return ca.if_else(small, taylor, (ca.sin(x) if sin_x is None else sin_x) / xs)
+
+
+def _angle_sum(arg: sp.Expr) -> tuple[sp.Expr, sp.Expr] | None:
+    """``(a, b)`` with ``arg = a + b`` when ``arg`` is a sum of joint angles with coefficients ±1
+    (``q1 + q2``, ``q2 − q1 + q3``): its sine and cosine are then expanded, ``sin(a + b) = sin a cos b +
+    cos a sin b``, so that every angle's sine and cosine are computed once (gcc merges them into one
+    ``sincos`` call) instead of one libm call per distinct sum. None otherwise."""
+    if not arg.is_Add:
+        return None
+    for t in arg.args:
+        if not (t.is_Symbol or (t.is_Mul and len(t.args) == 2 and t.args[0] == -1 and t.args[1].is_Symbol)):
+            return None
+    return arg.args[0], sp.Add(*arg.args[1:])
 
 
 _FUNCS = {
@@ -110,6 +127,12 @@ def to_sx(expr: sp.Expr, symbols: Mapping[str, ca.SX], cache: dict | None = None
                 out = 1.0 / ca.sqrt(base)
             else:
                 out = base ** go(ex)
+        elif e.func in (sp.sin, sp.cos) and _angle_sum(e.args[0]) is not None:
+            a, b = _angle_sum(e.args[0])
+            sa, ca_, sb, cb = go(sp.sin(a)), go(sp.cos(a)), go(sp.sin(b)), go(sp.cos(b))
+            out = sa * cb + ca_ * sb if e.func is sp.sin else ca_ * cb - sa * sb
+        elif e.func is sp.sinc:
+            out = sinc(go(e.args[0]), go(sp.sin(e.args[0])))
         elif e.func in _FUNCS:
             out = _FUNCS[e.func](*[go(a) for a in e.args])
         else:

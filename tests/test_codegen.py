@@ -266,6 +266,45 @@ def test_sinc_c_accuracy_and_no_nan(tmp_path):
         assert _ulps(yout.value, _sinc_exact(p)) <= 1.0, (p, yout.value)
 
 
+def test_angle_sums_are_expanded_and_stay_accurate():
+    """sin, cos and sinc of a sum of joint angles are translated through sin a cos b + cos a sin b (one
+    sine and cosine per angle; SINC_SWITCH's bound). Against mpmath: |sin, cos error| <= 8e-16 for two
+    angles (the angles' sines and cosines, two products and a sum, each rounding ~1.1e-16 of a term of
+    size <= 1) and 1.5e-15 for three (nested); the sinc of a two-angle sum x within 8e-16/|x| plus its
+    rounding, also next to the Taylor switch and where x is ~0; and the sum's own sine is not
+    computed: only each angle's sine and cosine."""
+    import mpmath as mp
+    import sympy as sp
+
+    from codegen.translate import SINC_SWITCH, to_sx
+
+    q1, q2, q3 = sp.symbols("q1 q2 q3")
+    syms = {n: ca.SX.sym(n) for n in ("q1", "q2", "q3")}
+    exprs = [sp.sinc(q1 + q2), sp.sin(q1 + q2), sp.cos(q1 - q2 + q3), sp.sin(-q1 + q2 + q3)]
+    f = ca.Function("f", [syms["q1"], syms["q2"], syms["q3"]], [to_sx(e, syms) for e in exprs])
+    rng = np.random.default_rng(5)
+    for j in range(3000):
+        v = rng.uniform(-np.pi, np.pi, 3)
+        if j % 3 == 0:   # the sum near 0 and around the switch
+            v[1] = -v[0] + rng.choice([-1, 1]) * rng.choice([1e-9, 1e-4, SINC_SWITCH * 0.999,
+                                                             SINC_SWITCH * 1.001, 0.3])
+        a, b, c = (mp.mpf(float(t)) for t in v)
+        got = [float(t) for t in f(*v)]
+        s12 = mp.mpf(float(v[0] + v[1]))       # the sum as the double the code forms
+        want_sinc = mp.mpf(1) if s12 == 0 else mp.sin(s12) / s12
+        # the expanded sine's absolute error over |x|, plus the quotient's own rounding
+        bound = 8e-16 / max(abs(s12), SINC_SWITCH) + 2.3e-16 * abs(want_sinc)
+        assert abs(got[0] - want_sinc) <= bound, (v, got[0])
+        assert abs(got[1] - mp.sin(a + b)) <= 8e-16
+        assert abs(got[2] - mp.cos(a - b + c)) <= 1.5e-15   # three angles: two nested expansions
+        assert abs(got[3] - mp.sin(-a + b + c)) <= 1.5e-15
+    g = ca.Function("g", [syms["q1"], syms["q2"]], [to_sx(sp.sinc(q1 + q2) + sp.cos(q2), syms)])
+    trig = [g.instruction_id(k) for k in range(g.n_instructions())
+            if g.instruction_id(k) in (ca.OP_SIN, ca.OP_COS)]
+    # sin q1, cos q1, sin q2, cos q2 (gcc pairs them into sincos); unexpanded it would be sin(q1 + q2), cos q2
+    assert sorted(trig) == sorted([ca.OP_SIN, ca.OP_COS] * 2)
+
+
 def test_translator_matches_sympy():
     """Every descriptor and dynamics string of model.json: translate() vs sympy at random points."""
     import sympy as sp
