@@ -225,10 +225,17 @@ def _affine_blocks(loops, Cts, rho: float, gamma: float | None, *, gamma_free: b
 
 
 def _clarabel(nv: int, blocks, objective, Aeq=None, beq=None):
-    """Solve with :mod:`lmi.conic` (Clarabel's native API): ``x`` or ``None``, and the status."""
+    """Solve with :mod:`lmi.conic` (Clarabel's native API): ``x`` or ``None``, and the status. A
+    Clarabel build without faer refuses :data:`CLARABEL_SETTINGS`; then its default LDLᵀ solves."""
     from . import conic
 
-    res = conic.solve(conic.build(nv, blocks, objective, Aeq=Aeq, beq=beq), settings=CLARABEL_SETTINGS)
+    prob = conic.build(nv, blocks, objective, Aeq=Aeq, beq=beq)
+    try:
+        res = conic.solve(prob, settings=CLARABEL_SETTINGS)
+    except Exception as exc:  # Clarabel raises a bare Exception for settings its build lacks
+        if "settings" not in str(exc).lower():
+            raise
+        res = conic.solve(prob)
     return res.x, res.status
 
 

@@ -51,6 +51,18 @@ def test_scheduled_pd_is_certified_and_the_bound_contains_every_vertex(scheduled
         assert hinf_sweep(Acl, Gw, C / ANGLE_SCALE)[0] <= cert["gamma"]
 
 
+def test_a_clarabel_without_faer_solves_with_its_default(scheduled, monkeypatch):
+    """The certificate asks Clarabel for faer's LDLᵀ; a build that refuses that setting falls back to its
+    default solver, with the same verdict and γ (P is the solver's here: these gains' centre is not
+    reached in 200 Newton steps, so its last digits follow the solver)."""
+    import lmi.loop_certificate as lc
+
+    design, gains, chain, cert = scheduled
+    monkeypatch.setattr(lc, "CLARABEL_SETTINGS", {"direct_solve_method": "no_such_solver"})
+    again = certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"], gains, chain)
+    assert again["holds"] and again["gamma"] == cert["gamma"]
+
+
 def test_effort_weight_bounds_the_torque_too(scheduled):
     """With W > 0 the performance output is [e_q; W u], u = −F_ik H ξ the command computed at the sample:
     the certificate's γ contains the swept ℓ2 gain of that output at every frozen vertex loop (computed
