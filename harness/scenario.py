@@ -20,6 +20,7 @@ import numpy as np
 
 from tsfuzzy.errors import ModelError
 from tsfuzzy.defaults import DEFAULT_DT
+from tsfuzzy.sensing import filter_pole
 
 #: Sub-tables of ``[scenario]`` read by other modules (skipped here).
 FOREIGN_KEYS = frozenset({"reference", "baselines", "presets"})
@@ -97,8 +98,9 @@ class Sensing:
         return 2.0 * math.pi / self.encoder_counts if self.encoder_counts else 0.0
 
     def filter_pole(self, dt: float) -> float:
-        """``a = exp(−2π f dt)`` of the velocity filter (0 = none), computed once, here, for C and Python."""
-        return math.exp(-2.0 * math.pi * self.velocity_filter_hz * dt) if self.velocity_filter_hz else 0.0
+        """``a = exp(−2π f dt)`` of the velocity filter (0 = none): :func:`tsfuzzy.sensing.filter_pole`, the
+        one definition the certificate (lmi), the generated constants (codegen), C and Python share."""
+        return filter_pole(self.velocity_filter_hz, dt)
 
     @property
     def ideal(self) -> bool:

@@ -14,11 +14,12 @@ loop would be stable, so a radius above 1 at a vertex rules out a vertex certifi
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
+
+from tsfuzzy.sensing import filter_pole
 
 from .sampled import zoh
 
@@ -35,9 +36,8 @@ class Chain:
     @staticmethod
     def of(sensing: Mapping | None, dt: float) -> "Chain":
         s = sensing or {}
-        f = float(s.get("velocity_filter_hz") or 0.0)
         return Chain(dt=float(dt), difference=s.get("velocity") == "difference",
-                     pole=math.exp(-2.0 * math.pi * f * dt) if f else 0.0, delay=int(s.get("delay_steps") or 0))
+                     pole=filter_pole(s.get("velocity_filter_hz") or 0.0, dt), delay=int(s.get("delay_steps") or 0))
 
     @property
     def ideal(self) -> bool:

@@ -24,6 +24,7 @@ import numpy as np
 
 from tsfuzzy.cli import Parser, run
 from tsfuzzy.errors import DesignError, ModelError
+from tsfuzzy.sensing import filter_hz
 
 from .center import CenteringError
 from .implemented import Chain, loop_matrices
@@ -375,7 +376,7 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
         "worst_radius": radii[worst], "worst_radius_pair": loops[worst][0], "pairs": len(loops),
         "loop": {"dt": chain.dt, "hold": "zero-order", "delay_steps": chain.delay,
                  "velocity": "difference" if chain.difference else "exact", "velocity_filter_pole": chain.pole,
-                 "velocity_filter_hz": (-math.log(chain.pole) / (2 * math.pi * chain.dt)) if chain.pole else 0.0,
+                 "velocity_filter_hz": filter_hz(chain.pole, chain.dt),
                  "effort_weight": float(effort_weight)},
         "performance_output": ("e_q (the angle error)" if not effort_weight else
                                f"[e_q; W u] with W = {effort_weight:g} rad/(N m), u the command computed at the sample"),

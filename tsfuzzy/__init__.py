@@ -4,6 +4,7 @@
 * :mod:`tsfuzzy.cli` — the argument parser, ``run(main)`` (error → message + exit code), ``--set``.
 * :mod:`tsfuzzy.fileio` — JSON formatting and writes that leave earlier outputs intact.
 * :mod:`tsfuzzy.defaults` — defaults more than one stage applies to a model file (the sample period).
+* :mod:`tsfuzzy.sensing` — the measurement chain's formulas more than one stage evaluates (the filter pole).
 
 Its library modules import no stage, so every stage (modelgen → lmi → codegen → harness →
 experiment) may import them; ``python -m tsfuzzy`` / the ``tsfuzzy`` command (:mod:`tsfuzzy.__main__`)
