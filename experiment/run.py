@@ -111,7 +111,8 @@ def l2_ratios(entries: Mapping[str, Mapping], w: np.ndarray, first: int) -> dict
     """``‖e_q‖₂ / ‖w‖₂`` over the rows after settling, per controller (``None`` when it diverged): the
     measured counterpart of the implemented-loop certificate's γ. The angle error also carries the
     initial error's tail and the encoder's rounding, which are not w's doing, so the ratio over-states
-    the disturbance's share; below γ it is consistent with the bound, it cannot prove it."""
+    the disturbance's share; below γ it is consistent with the bound, it cannot prove it. ``None`` also
+    when the disturbance is zero after settling."""
     out = {}
     for c, e in entries.items():
         late = e.get("after_settle") or {}
@@ -119,8 +120,9 @@ def l2_ratios(entries: Mapping[str, Mapping], w: np.ndarray, first: int) -> dict
         if e.get("diverged") or not rows or not rq or any(v is None for v in rq):
             out[c] = None
             continue
-        ws = np.asarray(w, float)[first:first + rows]
-        out[c] = float(np.sqrt(rows * np.sum(np.square(rq))) / np.sqrt(np.sum(ws ** 2)))
+        w2 = float(np.sum(np.asarray(w, float)[first:first + rows] ** 2))
+        ratio = math.sqrt(rows * float(np.sum(np.square(rq)))) / math.sqrt(w2) if w2 > 0 else math.inf
+        out[c] = ratio if math.isfinite(ratio) else None   # no disturbance after settling: no ratio
     return out
 
 

@@ -176,7 +176,7 @@ def test_report_md_links_every_figure_and_table(result):
 
 def test_l2_ratio_after_settling_matches_a_recorded_trajectory(built, tmp_path):
     """The preset table's ‖e_q‖₂/‖w‖₂ after settling is the CSV's angle error over the rows t ≥ settle_time
-    against the same rows' disturbance samples; a diverged run has none."""
+    against the same rows' disturbance samples; a diverged run, or one without disturbance, has none."""
     from experiment.run import l2_ratios
     from harness import read_trajectory, run_harness
 
@@ -193,6 +193,7 @@ def test_l2_ratio_after_settling_matches_a_recorded_trajectory(built, tmp_path):
     r = l2_ratios(entries, scn.disturbance(), first)
     assert r["ts_pdc"] == pytest.approx(math.sqrt(float(np.sum(e ** 2)) / float(np.sum(w ** 2))), rel=1e-9)
     assert l2_ratios({"x": {**entries["ts_pdc"], "diverged": True}}, scn.disturbance(), first) == {"x": None}
+    assert l2_ratios(entries, np.zeros_like(scn.disturbance()), first) == {"ts_pdc": None}   # no w: no ratio
 
 
 def test_docs_copy(built, result):
