@@ -143,20 +143,26 @@ def hinf_sweep(Phi, Bw, C1) -> tuple[float, float]:
 
 
 def worst_hinf(loops) -> tuple[float, int, float]:
-    """The worst :func:`hinf_sweep` gain over ``loops`` (``(Φ, Bw, C1)`` triples): ``(gain, index, θ)``.
-    Only the loops whose grid peak is within :data:`REFINE_SHARE` of the best grid peak are refined:
-    the others cannot hold the maximum."""
-    grids, top = [], -1.0
+    """The worst :func:`hinf_sweep` gain over ``loops`` (``(Φ, Bw, C1)`` triples, at least one):
+    ``(gain, index, θ)``. Only the loops whose grid peak is within :data:`REFINE_SHARE` of the best
+    grid peak are refined (refinement moves a peak by far less than the remaining 10 %, the same rule
+    as within a loop); their grids are the only ones kept, pruned as the best peak rises."""
+    if not loops:
+        raise ValueError("worst_hinf needs at least one loop")
+    kept, top = [], -1.0                           # (index, θ, σ, grid peak) of the candidates
     for j, (Phi, Bw, C1) in enumerate(loops):
         theta, g = _hinf_grid(Phi, Bw, C1)
         if not isinstance(theta, np.ndarray):
             return theta, j, g                     # unstable: the gain is infinite
-        grids.append((theta, g))
-        top = max(top, float(np.max(g)))
+        peak = float(np.max(g))
+        if peak >= REFINE_SHARE * top:
+            kept.append((j, theta, g, peak))
+        if peak > top:
+            top = peak
+            kept = [c for c in kept if c[3] >= REFINE_SHARE * top]
     best, best_j, best_t = -1.0, -1, 0.0
-    for j, ((Phi, Bw, C1), (theta, g)) in enumerate(zip(loops, grids)):
-        if np.max(g) < REFINE_SHARE * top:
-            continue
+    for j, theta, g, _ in kept:
+        Phi, Bw, C1 = loops[j]
         h, t = _hinf_refine(Phi, Bw, C1, theta, g)
         if h > best:
             best, best_j, best_t = h, j, t

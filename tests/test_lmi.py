@@ -472,6 +472,29 @@ def test_hinf_sweep_on_a_known_resonance():
     assert hinf_sweep(np.array([[1.01]]), np.array([[1.0]]), np.array([[1.0]]))[0] == np.inf
 
 
+def test_worst_hinf_refines_only_what_can_hold_the_maximum():
+    """worst_hinf (grid every loop, refine those within REFINE_SHARE of the best grid peak) returns the
+    same gain, loop and frequency as the sweep of every loop, on random stable 2-input loops; an
+    unstable loop gives inf at the first one; an empty list is an error."""
+    from lmi.sampled import hinf_sweep, worst_hinf
+
+    rng = np.random.default_rng(12)
+    for trial in range(6):
+        loops = []
+        for _ in range(7):
+            Phi = rng.normal(size=(4, 4))
+            Phi *= rng.uniform(0.5, 0.97) / np.max(np.abs(np.linalg.eigvals(Phi)))
+            loops.append((Phi, rng.normal(size=(4, 2)), rng.normal(size=(2, 4))))
+        each = [hinf_sweep(*lp) for lp in loops]
+        j = int(np.argmax([h for h, _ in each]))
+        g, jj, th = worst_hinf(loops)
+        assert (g, jj, th) == (each[j][0], j, each[j][1])
+    unstable = (np.diag([1.01, 0.2, 0.1, 0.3]), np.ones((4, 2)), np.ones((2, 4)))
+    assert worst_hinf([loops[0], unstable, unstable])[:2] == (np.inf, 1)
+    with pytest.raises(ValueError):
+        worst_hinf([])
+
+
 def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
     """With P1 free and F fixed, minimising γ under the sampled LMI alone gives the swept ℓ2 gain: the
     LMI (with its √dt scaling of Bw and C_z1) bounds exactly Σ|p_k|²/Σ|w_k|², no dt factor."""
