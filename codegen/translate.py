@@ -17,9 +17,9 @@ from tsfuzzy.errors import CodegenError
 
 #: Below this |x| sinc uses its Taylor polynomial ``1 − x²/6 + x⁴/120 − x⁶/5040 + x⁸/362880``. The
 #: first omitted term, x¹⁰/39916800, is < 2.5e-21 there (far below half an ulp of sinc ≈ 1,
-#: 1.1e-16); above it sin(x)/x is accurate to about 1 ulp with ``ca.sin``, and to ε/|x| ≤ 20 ε with a
-#: sine of absolute error ε (the angle-sum expansion of :func:`to_sx`: ε ≤ 8e-16 for two angles, so
-#: ≤ 1.6e-14 relative).
+#: 1.1e-16); above it sin(x)/x is accurate to about 1 ulp with ``ca.sin``, and, with a sine of
+#: absolute error ε (the angle-sum expansion of :func:`to_sx`: ε ≤ 8e-16 for two angles), to ε/|x| ≤
+#: 1.6e-14 *absolute* (not relative: near the zeros of sinc, x = ±π, ±2π, the relative error grows).
 SINC_SWITCH = 0.05
 
 

@@ -271,8 +271,8 @@ def test_angle_sums_are_expanded_and_stay_accurate():
     sine and cosine per angle; SINC_SWITCH's bound). Against mpmath: |sin, cos error| <= 8e-16 for two
     angles (the angles' sines and cosines, two products and a sum, each rounding ~1.1e-16 of a term of
     size <= 1) and 1.5e-15 for three (nested); the sinc of a two-angle sum x within 8e-16/|x| plus its
-    rounding, also next to the Taylor switch and where x is ~0; and the sum's own sine is not
-    computed: only each angle's sine and cosine."""
+    rounding above the Taylor switch and within 2 ulps below it (x ~ 0 included); and the sum's own
+    sine is not computed: only each angle's sine and cosine."""
     import mpmath as mp
     import sympy as sp
 
@@ -288,16 +288,20 @@ def test_angle_sums_are_expanded_and_stay_accurate():
         if j % 3 == 0:   # the sum near 0 and around the switch
             v[1] = -v[0] + rng.choice([-1, 1]) * rng.choice([1e-9, 1e-4, SINC_SWITCH * 0.999,
                                                              SINC_SWITCH * 1.001, 0.3])
-        a, b, c = (mp.mpf(float(t)) for t in v)
         got = [float(t) for t in f(*v)]
-        s12 = mp.mpf(float(v[0] + v[1]))       # the sum as the double the code forms
-        want_sinc = mp.mpf(1) if s12 == 0 else mp.sin(s12) / s12
-        # the expanded sine's absolute error over |x|, plus the quotient's own rounding
-        bound = 8e-16 / max(abs(s12), SINC_SWITCH) + 2.3e-16 * abs(want_sinc)
-        assert abs(got[0] - want_sinc) <= bound, (v, got[0])
-        assert abs(got[1] - mp.sin(a + b)) <= 8e-16
-        assert abs(got[2] - mp.cos(a - b + c)) <= 1.5e-15   # three angles: two nested expansions
-        assert abs(got[3] - mp.sin(-a + b + c)) <= 1.5e-15
+        with mp.workdps(40):
+            a, b, c = (mp.mpf(float(t)) for t in v)
+            s12 = mp.mpf(float(v[0] + v[1]))       # the sum as the double the code forms
+            want = [mp.mpf(1) if s12 == 0 else mp.sin(s12) / s12, mp.sin(a + b), mp.cos(a - b + c),
+                    mp.sin(-a + b + c)]
+            err = [float(abs(mp.mpf(x) - y)) for x, y in zip(got, want)]
+        ws = abs(float(want[0]))
+        if abs(float(s12)) < SINC_SWITCH:          # the Taylor branch: a couple of ulps
+            assert err[0] <= 2 * np.spacing(ws), (v, got[0])
+        else:   # the expanded sine's absolute error over |x|, plus the quotient's own rounding
+            assert err[0] <= 8e-16 / abs(float(s12)) + 2.3e-16 * ws, (v, got[0])
+        assert err[1] <= 8e-16
+        assert err[2] <= 1.5e-15 and err[3] <= 1.5e-15   # three angles: two nested expansions
     g = ca.Function("g", [syms["q1"], syms["q2"]], [to_sx(sp.sinc(q1 + q2) + sp.cos(q2), syms)])
     trig = [g.instruction_id(k) for k in range(g.n_instructions())
             if g.instruction_id(k) in (ca.OP_SIN, ca.OP_COS)]
