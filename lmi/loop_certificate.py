@@ -168,8 +168,8 @@ def _compact(P, Acl, Gw, C, rho, gamma, *, lifted: bool = False) -> tuple:
     output block removed by Schur complements (exact, ``P ≻ 0``, ``γ > 0``): decay
     ``ρ²P − 𝒜ᵀP𝒜 ⪰ 0`` (N × N) and the bounded-real matrix
     ``[[P − 𝒜ᵀP𝒜 − CᵀC/γ, −𝒜ᵀP𝒢], [−𝒢ᵀP𝒜, γI − 𝒢ᵀP𝒢]]`` (N + n). The same feasible set in (P, γ) as
-    the Schur forms, in cones a fifth of their side: the interior-point solver's work per step grows
-    with the cube of each cone's triangle. ``lifted``: the bounded-real matrix times γ, in ``P' = γP``
+    the Schur forms, in cones of half their side (a quarter of their triangle): the interior-point
+    solver's work per step grows with the cube of each cone's triangle. ``lifted``: the bounded-real matrix times γ, in ``P' = γP``
     and ``g = γ²`` (passed as ``P`` and ``gamma``), ``[[P' − 𝒜ᵀP'𝒜 − CᵀC, −𝒜ᵀP'𝒢], [−𝒢ᵀP'𝒜,
     gI − 𝒢ᵀP'𝒢]]``: affine in (P', g), for the solve that minimises γ. ``P`` may be a stack
     (``(..., N, N)``); so are the results."""
