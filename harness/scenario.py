@@ -20,6 +20,7 @@ import numpy as np
 
 from tsfuzzy.errors import ModelError
 from tsfuzzy.defaults import DEFAULT_DT
+from tsfuzzy import sensing
 from tsfuzzy.sensing import filter_pole
 
 #: Sub-tables of ``[scenario]`` read by other modules (skipped here).
@@ -32,7 +33,6 @@ KEYS = (
 #: The keys of ``[scenario.sensing]``, the measurement chain between the plant and every controller.
 SENSING_KEYS = ("encoder_counts", "velocity", "velocity_filter_hz", "noise_q", "noise_dq", "noise_seed",
                 "delay_steps", "delay_reference")
-VELOCITY = ("exact", "difference")
 DELAY_REFERENCE = ("sample", "applied")
 NOISE_COMPONENTS = 8
 MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded trajectory gets silly
@@ -422,29 +422,30 @@ def parse_sensing(raw: Mapping[str, Any] | None, *, n: int, dt: float, file: str
             raise ModelError(f"unknown key (known: {', '.join(SENSING_KEYS)})", where=w(key))
     get = lambda key: raw.get(key, SENSING_DEFAULTS[key])  # noqa: E731
     counts = _integer(get("encoder_counts"), w("encoder_counts"), 0, 2**40)
-    velocity = get("velocity")
-    if velocity not in VELOCITY:
-        raise ModelError(f"expected one of {', '.join(map(repr, VELOCITY))}, got {velocity!r}", where=w("velocity"))
-    f = _number(get("velocity_filter_hz"), w("velocity_filter_hz"))
-    nyquist = 0.5 / dt
-    if not 0 <= f < nyquist:
-        raise ModelError(f"must be in [0, {nyquist:g}) Hz (below the Nyquist frequency of dt; 0 = no filter), "
-                         f"got {f}", where=w("velocity_filter_hz"))
+    velocity = _chain_value(sensing.velocity_kind, w("velocity"), get("velocity"))
+    f = _chain_value(sensing.filter_cutoff, w("velocity_filter_hz"),
+                     _number(get("velocity_filter_hz"), w("velocity_filter_hz")), dt)
     nq = _per_joint(get("noise_q"), n, w("noise_q"), "rad per joint")
     ndq = _per_joint(get("noise_dq"), n, w("noise_dq"), "rad/s per joint")
     for key, v in (("noise_q", nq), ("noise_dq", ndq)):
         if any(x < 0 for x in v):
             raise ModelError(f"a standard deviation, must be non-negative, got {list(v)}", where=w(key))
     seed = _integer(get("noise_seed"), w("noise_seed"), 0, 2**63 - 1)
-    delay = get("delay_steps")
-    if isinstance(delay, bool) or delay not in (0, 1):
-        raise ModelError(f"0 or 1 periods of computation delay are supported, got {delay!r}", where=w("delay_steps"))
+    delay = _chain_value(sensing.delay_periods, w("delay_steps"), get("delay_steps"))
     ref = get("delay_reference")
     if ref not in DELAY_REFERENCE:
         raise ModelError(f"expected one of {', '.join(map(repr, DELAY_REFERENCE))}, got {ref!r}",
                          where=w("delay_reference"))
     return Sensing(encoder_counts=counts, velocity=velocity, velocity_filter_hz=f, noise_q=nq, noise_dq=ndq,
-                   noise_seed=seed, delay_steps=int(delay), delay_reference=ref)
+                   noise_seed=seed, delay_steps=delay, delay_reference=ref)
+
+
+def _chain_value(check, where: str, *args):
+    """A :mod:`tsfuzzy.sensing` check, its message turned into a ModelError naming ``where``."""
+    try:
+        return check(*args)
+    except sensing.SensingValueError as exc:
+        raise ModelError(str(exc), where=where) from None
 
 
 def scenario_of(design: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:

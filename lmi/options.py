@@ -19,6 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from tsfuzzy.errors import ModelError
+from tsfuzzy import sensing
 from tsfuzzy.defaults import DEFAULT_DT
 
 VARIANTS = ("corrected", "as_printed")
@@ -160,16 +161,14 @@ def _chain(where: str, raw: Any, dt: float) -> dict:
     """The loop-model keys of a ``[scenario.sensing]``-like table, checked (the rest of it is ignored)."""
     if not isinstance(raw, Mapping):
         raise ModelError(f"must be a table, got {raw!r}", where=where)
-    out = {"delay_steps": raw.get("delay_steps", 0), "velocity": raw.get("velocity", "exact"),
-           "velocity_filter_hz": raw.get("velocity_filter_hz", 0.0)}
-    if isinstance(out["delay_steps"], bool) or out["delay_steps"] not in (0, 1):
-        raise ModelError(f"delay_steps must be 0 or 1, got {out['delay_steps']!r}", where=where)
-    if out["velocity"] not in ("exact", "difference"):
-        raise ModelError(f"velocity must be \"exact\" or \"difference\", got {out['velocity']!r}", where=where)
-    f = out["velocity_filter_hz"]
-    if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 <= f < 0.5 / dt:
-        raise ModelError(f"velocity_filter_hz must be a number in [0, {0.5 / dt:g}) Hz, got {f!r}", where=where)
-    out["velocity_filter_hz"] = float(f)
+    out = {}
+    for key, check, default, args in (("delay_steps", sensing.delay_periods, 0, ()),
+                                      ("velocity", sensing.velocity_kind, "exact", ()),
+                                      ("velocity_filter_hz", sensing.filter_cutoff, 0.0, (dt,))):
+        try:   # the checks the harness applies to [scenario.sensing] (one definition, tsfuzzy.sensing)
+            out[key] = check(raw.get(key, default), *args)
+        except sensing.SensingValueError as exc:
+            raise ModelError(f"{key}: {exc}", where=where) from None
     out["dt"] = float(dt)
     return out
 

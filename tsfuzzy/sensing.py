@@ -15,3 +15,34 @@ def filter_pole(velocity_filter_hz: float, dt: float) -> float:
 def filter_hz(pole: float, dt: float) -> float:
     """The inverse of :func:`filter_pole`: the cut-off in Hz of the pole ``a`` at ``dt`` (0 for a = 0)."""
     return -math.log(pole) / (2.0 * math.pi * dt) if pole else 0.0
+
+
+VELOCITY = ("exact", "difference")  # what the controller gets as the joint speed
+
+
+class SensingValueError(ValueError):
+    """A measurement-chain value out of its range; the caller names the file and key."""
+
+
+def velocity_kind(value) -> str:
+    """``velocity``: ``"exact"`` (the true speed) or ``"difference"`` (backward difference of the
+    measured angles)."""
+    if value not in VELOCITY:
+        raise SensingValueError(f"expected one of {', '.join(map(repr, VELOCITY))}, got {value!r}")
+    return value
+
+
+def filter_cutoff(value: float, dt: float) -> float:
+    """``velocity_filter_hz``: a number in [0, Nyquist of dt) (0 = no filter)."""
+    nyquist = 0.5 / dt
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < nyquist:
+        raise SensingValueError(f"must be in [0, {nyquist:g}) Hz (below the Nyquist frequency of dt; 0 = no "
+                                f"filter), got {value!r}")
+    return float(value)
+
+
+def delay_periods(value) -> int:
+    """``delay_steps``: 0 or 1 periods of computation delay."""
+    if isinstance(value, bool) or value not in (0, 1):
+        raise SensingValueError(f"0 or 1 periods of computation delay are supported, got {value!r}")
+    return int(value)
