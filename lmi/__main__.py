@@ -51,6 +51,11 @@ def summary(d: dict) -> str:
                         f"{impl['gamma']:.4g} from w [N m] to {impl.get('performance_output', 'e_q')}")
                      + f" (worst frozen radius {impl['worst_radius']:.4f}, proof margin {impl['worst_margin']:.3g}, "
                        f"{impl['time']:.1f} s)")
+    syn = d.get("implemented_synthesis")
+    if syn:
+        lines.append(f"  implemented-loop synthesis ([design].implemented_synthesis, from {syn['start']}): least gamma "
+                     f"{syn['gamma_start']:.4g} -> {syn['gamma']:.4g} rad/(N m) in {syn['rounds']} rounds "
+                     f"({syn['stopped']}; {syn['time']:.1f} s)")
     if d["variant"] == "as_printed":
         h = c["hinf_true_channel"]
         lines.append(f"  as printed: the H-inf bound for the real disturbance channel "

@@ -52,6 +52,7 @@ class DesignOptions:
     implemented_loop: tuple | None = None  # (preset name or "", sorted (key, value) of the chain) to certify
     implemented_rho: float = 0.995
     effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
+    implemented_synthesis: tuple | None = None  # (rounds, tolerance): refine the start gains for that loop
     multiplier_bound: float | None = None
     strictness: float = 1e-6
     central_gap: float = 1.0
@@ -80,6 +81,8 @@ class DesignOptions:
             out["scheduled_gain"] = {"omega": list(om), "damping": list(ze), "cancel_matched": cancel}
         if self.implemented_loop is not None:
             out["implemented_loop"] = {"preset": self.implemented_loop[0] or None, **dict(self.implemented_loop[1])}
+        if self.implemented_synthesis is not None:
+            out["implemented_synthesis"] = dict(zip(SYNTHESIS_DEFAULTS, self.implemented_synthesis))
         return out
 
     def implemented_sensing(self) -> dict | None:
@@ -204,6 +207,32 @@ def preset_chain(name: str, scenario: Mapping[str, Any] | None) -> dict:
     scenario = dict(scenario or {})
     dt = scenario.get("dt", DEFAULT_DT)
     return dict(_implemented(name, scenario, float(dt))[1])
+
+
+# [design].implemented_synthesis = true: at most 6 P–F rounds, stopping when one lowers γ by < 1 %
+SYNTHESIS_DEFAULTS = {"iterations": 6, "tolerance": 0.01}
+
+
+def _synthesis(value: Any) -> tuple:
+    """``[design].implemented_synthesis``: ``true`` (the defaults of :mod:`lmi.loop_synthesis`) or a
+    table of ``iterations`` (P–F rounds, ≥ 1) and ``tolerance`` (stop when a round lowers γ by less than
+    this fraction, in [0, 1))."""
+    where = _where("implemented_synthesis")
+    if value is True:
+        return tuple(SYNTHESIS_DEFAULTS.values())
+    if not isinstance(value, Mapping):
+        raise ModelError(f"must be true, false or a table of {', '.join(SYNTHESIS_DEFAULTS)}, got {value!r}",
+                         where=where)
+    extra = set(value) - set(SYNTHESIS_DEFAULTS)
+    if extra:
+        raise ModelError(f"unknown key(s) {sorted(extra)} (known: {', '.join(SYNTHESIS_DEFAULTS)})", where=where)
+    rounds = value.get("iterations", SYNTHESIS_DEFAULTS["iterations"])
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
+        raise ModelError(f"iterations: must be an integer >= 1, got {rounds!r}", where=where)
+    tol = value.get("tolerance", SYNTHESIS_DEFAULTS["tolerance"])
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 <= tol < 1:
+        raise ModelError(f"tolerance: must be a number in [0, 1), got {tol!r}", where=where)
+    return (rounds, float(tol))
 
 
 def _scheduled(value: Any, n: int) -> tuple:
@@ -338,12 +367,16 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
         del design["scheduled_gain"]
     if design.get("implemented_loop") is False:
         del design["implemented_loop"]
+    if design.get("implemented_synthesis") is False:
+        del design["implemented_synthesis"]
     if "scheduled_gain" in design:
         if "fixed_gain" in design:
             raise ModelError("give fixed_gain or scheduled_gain, not both", where=_where("scheduled_gain"))
         kw["scheduled_gain"] = _scheduled(design["scheduled_gain"], n)
     if "implemented_loop" in design:
         kw["implemented_loop"] = _implemented(design["implemented_loop"], scenario, float(dt))
+    if "implemented_synthesis" in design:
+        kw["implemented_synthesis"] = _synthesis(design["implemented_synthesis"])
     if "effort_weight" in design:
         v = _number("effort_weight", design["effort_weight"])
         if v < 0:
@@ -364,6 +397,15 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
     for key in ("fixed_gain", "scheduled_gain"):
         if opts.mode == "synthesis" and getattr(opts, key) is not None:
             raise ModelError("only used with mode = \"analysis\"", where=_where(key))
+    if opts.implemented_synthesis is not None:
+        # it refines given gains for the implemented loop: it needs that loop and gains to start from
+        if opts.implemented_loop is None:
+            raise ModelError("refines the gains for the loop of [design].implemented_loop: set it too",
+                             where=_where("implemented_synthesis"))
+        if opts.mode != "analysis":
+            raise ModelError("starts from the gains of mode = \"analysis\" (scheduled_gain or fixed_gain), "
+                             "which its result then replaces; Theorem 1 synthesis has no implemented-loop "
+                             "certificate to start from", where=_where("implemented_synthesis"))
     # The sampled loop's state is e at the sampling instants; ė there is not a state of the ZOH model
     # (it has a feedthrough from the held u and w), so the sampled bound supports p = C_z1 e only.
     if opts.sampled_hinf and np.any(opts.cz_matrix(n)[:, 2 * n:] != 0):

@@ -21,6 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 import scipy.sparse as sp
 
+from tsfuzzy.cli import say
 from tsfuzzy.errors import DesignError, ModelError
 
 from . import center, certificate, conic, sampled, theorem1
@@ -205,6 +206,7 @@ class _Problem:
         P1, P3, P4 = sp_loc.expr("P1"), sp_loc.expr("P3"), sp_loc.expr("P4")
         gamma = sp_loc.expr("gamma") if self.minimize else opts.zeta ** 2
         Fix = None if synth else (fixed_gains(ar, opts) if fixed is None else fixed)
+        self.fixed = Fix  # analysis: the gains the LMIs are built for (the file's, or refined ones)
         Cz = opts.cz_matrix(n)
         eps = opts.strictness
         self.blocks: list[tuple[sp.csr_matrix, np.ndarray, int, str]] = []
@@ -261,7 +263,7 @@ class _Problem:
                "gamma": float(sp_loc.value("gamma", xs)[0, 0]) if self.minimize else opts.zeta ** 2}
         n_e = len(ar["E"])
         if opts.mode == "analysis":
-            out["F"] = fixed_gains(ar, opts)
+            out["F"] = self.fixed
         else:
             try:
                 P1inv = np.linalg.inv(P1)
@@ -430,6 +432,8 @@ def _describe(opts: DesignOptions) -> str:
     if opts.mode == "analysis":
         g = (f", fixed gain {np.asarray(opts.fixed_gain).tolist()}" if opts.fixed_gain is not None else
              f", inertia-scheduled gain omega {list(opts.scheduled_gain[0])} 1/s, damping {list(opts.scheduled_gain[1])}")
+        if opts.implemented_synthesis is not None:
+            g += " refined for the implemented loop ([design].implemented_synthesis)"
     h = f", sampled H∞ LMI (same ζ) at dt = {opts.dt}" if opts.sampled_hinf else ""
     return f"Theorem 1 ({opts.variant}) with α = {opts.alpha}, {z}, {s}{g}{h}"
 
@@ -557,6 +561,33 @@ def _implemented_certificate(ar: dict, opts: DesignOptions, gains) -> dict | Non
     return cert
 
 
+def _refined_gains(ar: dict, opts: DesignOptions, start) -> tuple[np.ndarray, dict]:
+    """``[design].implemented_synthesis``: the start gains refined for the implemented loop by
+    :func:`lmi.loop_synthesis.refine`, and design.json's record of it; exit 3 when the start is not
+    certified for that loop."""
+    from .implemented import Chain
+    from .loop_synthesis import refine
+
+    sensing = opts.implemented_sensing()
+    rounds, tol = opts.implemented_synthesis
+    say(f"lmi: implemented-loop synthesis (P-F alternation, at most {rounds} rounds) from the "
+        f"{'scheduled' if opts.scheduled_gain is not None else 'fixed'} gains")
+    try:
+        out = refine(ar["A"], ar["E_lmi"], ar["B"], ar["D"], start, Chain.of(sensing, sensing["dt"]),
+                     opts.implemented_rho, effort_weight=opts.effort_weight, iterations=rounds, tolerance=tol,
+                     progress=say)
+    except ValueError as exc:
+        raise DesignError(f"[design].implemented_synthesis: {exc}. Start from gains the implemented-loop "
+                          f"certificate accepts (lower them, or raise [design].implemented_rho, now "
+                          f"{opts.implemented_rho}).", where="lmi implemented-loop synthesis") from None
+    record = {k: v for k, v in out.items() if k != "gains"}
+    record["start"] = "scheduled_gain" if opts.scheduled_gain is not None else "fixed_gain"
+    record["method"] = ("P-F alternation (lmi.loop_synthesis): the implemented-loop certificate's least gamma and "
+                        "analytic-centre P for fixed gains, then per vertex pair the least gamma of the decay and "
+                        "bounded-real LMIs in F for that P and the centre of those gains; the best round's gains")
+    return out["gains"], record
+
+
 def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict:
     """Solve, certify and check a design for ``model`` (a model.json value). Pure: returns a new dict.
 
@@ -585,6 +616,14 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                          "synthesis does not make: use mode = \"analysis\" with scheduled_gain (or fixed_gain), "
                          "or premise_set = \"box\"", where="[design].premise_set with [design].mode")
     fixed = None if opts.mode == "synthesis" else fixed_gains(ar, opts)
+    refined = None
+    if opts.implemented_synthesis is not None:
+        if pset["used"] == "polytope":
+            raise ModelError("the refined gains are per vertex pair, not affine in the E premises: the polytope's "
+                             "vertex conditions would not cover them; use premise_set = \"box\"",
+                             where="[design].implemented_synthesis with [design].premise_set")
+        fixed, refined = _refined_gains(ar, opts, fixed)
+        lap("implemented_synthesis")
     distinct = distinct_pairs(ar, opts, fixed)
     est = size_guard(ar, opts, distinct)
     lap("size_guard")
@@ -704,6 +743,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     })
     if impl is not None:
         out["implemented_certificate"] = impl
+    if refined is not None:
+        out["implemented_synthesis"] = refined
     if opts.C_z is not None:
         out["C_z"] = Cz.tolist()
     return out

@@ -1,0 +1,247 @@
+"""Gains for the loop as implemented, by iterative LMIs: the P–F alternation from certified start gains.
+
+The implemented loop's gains act on what the controller measures (``[e_q; ê_v]``, :mod:`lmi.implemented`),
+which is output feedback: with a common Lyapunov matrix the decay and bounded-real conditions are
+bilinear in (P, F), and the convex sufficient conditions for static output feedback that we tried are
+infeasible for this loop (README, "LMI synthesis for the implemented loop"). Each condition is an LMI in
+P for fixed gains (the certificate of :mod:`lmi.loop_certificate`) and an LMI in the gains for fixed P.
+:func:`refine` alternates the two, from start gains the certificate accepts:
+
+1. **P step.** For the current gains, the least γ of the implemented-loop certificate (decay ρ per
+   sample, ℓ2 gain γ from the held torque disturbance to the performance output ``[e_q; W u]``), then
+   the analytic centre P of its LMIs at γ·1.1 rounded up to 2 digits (an interior point: the next step
+   has room, and the point does not depend on the solver's path).
+2. **F step.** For that P, every vertex pair's gains ``F_ik`` separately (they no longer share a
+   variable): the least γ of the pair's decay and bounded-real LMIs (Schur forms, linear in F for fixed
+   P), then the analytic centre of that pair's gains at the rounded level, rounded to
+   :data:`DIGITS` significant digits.
+
+Both steps keep the previous gains feasible, so the certificate's least γ cannot rise by more than the
+P step's room; the best gains seen are returned. It is a local method: it improves the start's
+certified γ, it does not find the best gains, and it optimises the certified bound (the worst-case ℓ2
+gain, which peaks near the loop's resonance), not the RMSE of a particular disturbance. The gains it
+returns are then certified like any other: by :func:`lmi.loop_certificate.certify` (and, in the lmi
+stage, by Theorem 1 and the sampled-loop check too).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import sparse
+
+from . import loop_certificate as lc
+from .center import Barrier, CenteringError, central_point
+from .implemented import Chain, loop_matrices
+from .options import SYNTHESIS_DEFAULTS
+from .synthesis import ceil_significant, round_matrix
+
+DIGITS = 9           # significant digits of each step's gains (entry's row and column scale)
+F_ROOM = 0.05        # the F step's gains are the centre at its least γ (1 + 5 %), rounded up to 3 digits
+ITERATIONS = SYNTHESIS_DEFAULTS["iterations"]   # P–F rounds at most
+TOLERANCE = SYNTHESIS_DEFAULTS["tolerance"]     # stop when a round lowers the least γ by less than this fraction
+
+
+def _pair_parts(A_vertices, E_vertices, B, D, chain: Chain, start) -> tuple[dict, np.ndarray]:
+    """The open-loop parts ``(𝒜, ℬ, 𝒢, H)`` of every pair in the certificate's coordinates: the delayed
+    command as an acceleration ``M_k⁻¹ u`` (with one period of delay), then the diagonal powers of two
+    that balance the start gains' worst loop. Also the angle rows ``C`` (10⁴ e_q) in those coordinates."""
+    B, D = np.asarray(B, float), np.asarray(D, float)
+    n = B.shape[1]
+    parts, cl = {}, []
+    for i, Ai in enumerate(A_vertices):
+        for k, Ek in enumerate(E_vertices):
+            Acal, Bcal, Gw, H = loop_matrices(Ai, Ek, B, D, chain)
+            N = Acal.shape[0]
+            T, Ti = np.eye(N), np.eye(N)
+            if chain.delay:
+                M = np.asarray(Ek, float)[n:, n:]
+                T[-n:, -n:], Ti[-n:, -n:] = np.linalg.inv(M), M
+            parts[(i, k)] = (T @ Acal @ Ti, T @ Bcal, T @ Gw, H @ Ti)
+            cl.append(parts[(i, k)][0] - parts[(i, k)][1] @ start[i][k] @ parts[(i, k)][3])
+    radii = [float(np.max(np.abs(np.linalg.eigvals(X)))) for X in cl]
+    s = lc._balancing(cl[int(np.argmax(radii))])
+    S, Si = np.diag(s), np.diag(1.0 / s)
+    hat = {pr: (Si @ At @ S, Si @ Bt, Si @ Gt, Ht @ S) for pr, (At, Bt, Gt, Ht) in parts.items()}
+    C = np.zeros((n, len(s)))
+    C[:, :n] = lc.ANGLE_SCALE * np.eye(n)
+    return hat, C @ S
+
+
+def _performance(C: np.ndarray, F, H, weight: float):
+    """The performance rows: 10⁴ e_q, and 10⁴ W u (u = −F H ξ, the command computed at the sample)."""
+    return np.vstack([C, -lc.ANGLE_SCALE * weight * (F @ H)]) if weight else C
+
+
+def _p_step(hat: dict, C, F: dict, rho: float, weight: float):
+    """``(least γ, centred P)`` of the certificate's LMIs for the gains ``F`` (γ scaled by 10⁴), or
+    ``(None, None)`` when the certificate's solve fails."""
+    loops = [(pr, At - Bt @ F[pr] @ Ht, Gt) for pr, (At, Bt, Gt, Ht) in hat.items()]
+    Cs = [_performance(C, F[pr], hat[pr][3], weight) for pr in hat]
+    one = np.ones(loops[0][1].shape[0])
+    P, g, _ = lc._solve(loops, Cs, one, rho)
+    if P is None or g is None:
+        return None, None
+    P = (P + P.T) / 2
+    try:
+        Pc = lc._centred(P, one, loops, Cs, rho, ceil_significant(g * lc.CENTRE_ROOM, 2))
+        P = (Pc + Pc.T) / 2
+    except (CenteringError, np.linalg.LinAlgError):
+        pass                       # the solver's P: the F step then has less room
+    return g, P
+
+
+def _affine(fn: Callable[[np.ndarray], np.ndarray], nv: int):
+    """``fn`` (affine in x, symmetric matrix values) as a block ``(G, c, s)`` of :mod:`lmi.conic`."""
+    c = fn(np.zeros(nv))
+    cols = [(fn(np.eye(nv)[j]) - c).reshape(-1) for j in range(nv)]
+    return sparse.csr_matrix(np.array(cols).T), c.reshape(-1), c.shape[0]
+
+
+def _f_step_pair(parts, C, F0: np.ndarray, L: np.ndarray, rho: float, weight: float):
+    """The pair's gains for the fixed P = L Lᵀ: least γ of its decay and bounded-real LMIs in the
+    coordinates where P is the identity, then the centre at that γ with room. Returns ``(F, γ)`` or
+    ``(F0, None)`` when the small problem fails (the pair keeps its gains)."""
+    At, Bt, Gt, Ht = parts
+    Lt = L.T
+    Lti = np.linalg.inv(Lt)
+    A, Bm, G, H, C0 = Lt @ At @ Lti, Lt @ Bt, Lt @ Gt, Ht @ Lti, C @ Lti
+    n, m = F0.shape
+    N = A.shape[0]
+    # F = F0 + Db X Dh: X in units where Bm Db and Dh H have unit columns and rows
+    Db = np.diag(1.0 / np.linalg.norm(Bm, axis=0))
+    Dh = np.diag(1.0 / np.linalg.norm(H, axis=1))
+    nx = n * m
+
+    def gains(x):
+        return F0 + Db @ x[:nx].reshape(n, m) @ Dh
+
+    def decay(x):
+        Acl = A - Bm @ gains(x) @ H
+        return np.block([[rho ** 2 * np.eye(N), Acl.T], [Acl, np.eye(N)]])
+
+    def brl(x, gamma=None):
+        F = gains(x)
+        Acl = A - Bm @ F @ H
+        Cz = _performance(C0, F, H, weight)
+        p = Cz.shape[0]
+        g = x[nx] if gamma is None else gamma
+        Z = np.zeros
+        return np.block([[np.eye(N), Z((N, n)), Acl.T, Cz.T],
+                         [Z((n, N)), g * np.eye(n), G.T, Z((n, p))],
+                         [Acl, G, np.eye(N), Z((N, p))],
+                         [Cz, Z((p, n)), Z((p, N)), g * np.eye(p)]])
+
+    nv = nx + 1
+    objective = np.zeros(nv)
+    objective[nx] = 1.0
+    x, _ = lc._clarabel(nv, [_affine(decay, nv), _affine(brl, nv)], objective)
+    if x is None or not x[nx] > 0:
+        return F0, None
+    level = ceil_significant(float(x[nx]) * (1.0 + F_ROOM), 3)
+    try:
+        bar = Barrier.build(nx, [_affine(lambda y: decay(np.r_[y, 0.0]), nx),
+                                 _affine(lambda y: brl(np.r_[y, 0.0], level), nx)])
+        y = central_point(bar, x[:nx], None, 1.0).x
+    except (CenteringError, np.linalg.LinAlgError):
+        y = x[:nx]
+    return round_matrix(gains(np.r_[y, 0.0]), DIGITS), level
+
+
+def refine(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain, rho: float = 0.995, *,
+           effort_weight: float = 0.0, iterations: int = ITERATIONS, tolerance: float = TOLERANCE,
+           progress: Callable[[str], None] | None = None) -> dict:
+    """Lower the implemented-loop certificate's γ of ``gains`` by P–F alternation (module docstring).
+
+    Parameters
+    ----------
+    A_vertices, E_vertices, B, D : array_like
+        The T-S vertex matrices of design.json (error coordinates).
+    gains : array_like
+        Start gains ``F[i][k]`` (n×2n per vertex pair) or one n×2n matrix: the certificate must hold
+        for them at ``rho``.
+    chain : Chain
+        The implemented loop (:meth:`Chain.of`).
+    rho : float
+        The decay per sample every iterate keeps, in (0, 1].
+    effort_weight : float
+        W ≥ 0 rad/(N m): γ bounds the gain to ``[e_q; W u]`` (as :func:`lmi.loop_certificate.certify`).
+    iterations : int
+        At most this many P–F rounds (≥ 1).
+    tolerance : float
+        Stop when a round lowers the least γ by less than this fraction of it.
+    progress : callable, optional
+        Receives one line per round.
+
+    Returns
+    -------
+    dict
+        ``gains`` (array n_A × n_E × n × 2n, the best round's, rounded to :data:`DIGITS` digits),
+        ``gamma_start`` and ``gamma`` (the certificate's least γ, rad per N m, of the start and of
+        those gains, before the certificate's own rounding), ``history`` (per round: the P step's least
+        γ and the worst pair's F-step level), ``rounds``, ``stopped`` (why) and ``time``.
+
+    Raises
+    ------
+    ValueError
+        For options out of range, or start gains the certificate does not accept.
+
+    Examples
+    --------
+    >>> chain = Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, 1e-3)
+    >>> out = refine(d["A_vertices"], d["E_vertices"], d["B"], d["D"], d["gains"], chain)  # doctest: +SKIP
+    >>> out["gamma"] < out["gamma_start"]                                                  # doctest: +SKIP
+    True
+    """
+    if not 0 < rho <= 1:
+        raise ValueError(f"rho must lie in (0, 1], got {rho}")
+    if not (effort_weight >= 0 and math.isfinite(effort_weight)):
+        raise ValueError(f"effort_weight must be a finite number >= 0, got {effort_weight}")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+    if not 0 <= tolerance < 1:
+        raise ValueError(f"tolerance must lie in [0, 1), got {tolerance}")
+    t0 = time.perf_counter()
+    G0 = np.asarray(gains, float)
+    nA, nE = len(A_vertices), len(E_vertices)
+    start = G0 if G0.ndim == 4 else np.broadcast_to(G0, (nA, nE) + G0.shape)
+    hat, C = _pair_parts(A_vertices, E_vertices, B, D, chain, start)
+    F = {pr: np.array(start[pr[0]][pr[1]], float) for pr in hat}
+    rho_s = rho * (1.0 - lc.SOLVE_SHRINK)
+    say = progress or (lambda line: None)
+    g, P = _p_step(hat, C, F, rho_s, effort_weight)
+    if g is None:
+        raise ValueError(f"the start gains are not certified for this loop at rho = {rho}: nothing to refine from")
+    history = []
+    best = (g, {pr: F[pr].copy() for pr in F})
+    g_start = g
+    stopped = f"{iterations} rounds"
+    for r in range(iterations):
+        t1 = time.perf_counter()
+        L = np.linalg.cholesky(P)
+        levels = []
+        for pr in hat:
+            F[pr], level = _f_step_pair(hat[pr], C, F[pr], L, rho_s, effort_weight)
+            levels.append(np.inf if level is None else level)
+        g_new, P_new = _p_step(hat, C, F, rho_s, effort_weight)
+        history.append({"round": r + 1, "gamma": None if g_new is None else g_new / lc.ANGLE_SCALE,
+                        "f_step_worst_level": float(max(levels)) / lc.ANGLE_SCALE,
+                        "pairs_kept": int(sum(np.isinf(levels))), "time": time.perf_counter() - t1})
+        say(f"  round {r + 1}: least gamma {('%.5g' % (g_new / lc.ANGLE_SCALE)) if g_new else 'none'} "
+            f"rad/(N m) ({time.perf_counter() - t1:.1f} s)")
+        if g_new is None:
+            stopped = f"round {r + 1}: the certificate's solve failed for the new gains (kept the best so far)"
+            break
+        improved = g_new < best[0]
+        if improved:
+            best = (g_new, {pr: F[pr].copy() for pr in F})
+        if g - g_new < tolerance * g:
+            stopped = f"round {r + 1}: least gamma fell by less than {tolerance:g} of it"
+            break
+        g, P = g_new, P_new
+    out = np.array([[best[1][(i, k)] for k in range(nE)] for i in range(nA)])
+    return {"gains": out, "gamma_start": g_start / lc.ANGLE_SCALE, "gamma": best[0] / lc.ANGLE_SCALE,
+            "history": history, "rounds": len(history), "stopped": stopped, "rho": rho,
+            "effort_weight": float(effort_weight), "time": time.perf_counter() - t0}
