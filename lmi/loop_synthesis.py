@@ -209,6 +209,11 @@ def refine(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain
     start = G0 if G0.ndim == 4 else np.broadcast_to(G0, (nA, nE) + G0.shape)
     hat, C = _pair_parts(A_vertices, E_vertices, B, D, chain, start)
     F = {pr: np.array(start[pr[0]][pr[1]], float) for pr in hat}
+    radius, pair = max((float(np.max(np.abs(np.linalg.eigvals(At - Bt @ F[pr] @ Ht)))), pr)
+                       for pr, (At, Bt, Gt, Ht) in hat.items())
+    if radius >= rho:
+        raise ValueError(f"the start gains' frozen loop at vertex pair {list(pair)} has spectral radius "
+                         f"{radius:.4g} >= rho = {rho}: no certificate to refine from")
     rho_s = rho * (1.0 - lc.SOLVE_SHRINK)
     say = progress or (lambda line: None)
     g, P = _p_step(hat, C, F, rho_s, effort_weight)

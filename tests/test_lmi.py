@@ -195,6 +195,8 @@ def test_analysis_mode_certifies_the_pd_baseline(model):
     ("scheduled_gain", {"omega": [1.0, 2.0, 3.0], "damping": 0.5}), ("scheduled_gain", {"omega": 1, "damping": 1, "x": 1}),
     ("implemented_loop", "nope"), ("implemented_loop", {"delay_steps": 2}), ("implemented_loop", {"encoder_counts": 1}),
     ("implemented_loop", {"velocity_filter_hz": 600.0}), ("implemented_loop", 3), ("implemented_rho", 1.5),
+    ("implemented_synthesis", True), ("implemented_synthesis", "yes"), ("implemented_synthesis", {"iterations": 0}),
+    ("implemented_synthesis", {"tolerance": 1.5}), ("implemented_synthesis", {"rounds": 2}),
 ])
 def test_bad_options_name_the_key(key, value):
     from lmi import parse_design
@@ -203,6 +205,20 @@ def test_bad_options_name_the_key(key, value):
         parse_design({key: value}, {"dt": 0.001}, 2)
     assert exc.value.exit_code == 2
     assert f"[design].{key}" in str(exc.value)
+
+
+def test_implemented_synthesis_needs_analysis_gains_and_a_loop():
+    """It refines given gains for a given loop: Theorem 1 synthesis or no implemented_loop is exit 2."""
+    from lmi import parse_design
+
+    loop = {"implemented_loop": {"velocity": "difference", "delay_steps": 1}}
+    start = {"mode": "analysis", "fixed_gain": {"kp": 100.0, "kd": 10.0}}
+    assert parse_design({"implemented_synthesis": True, **loop, **start}, {"dt": 0.001}, 2).implemented_synthesis
+    for raw in ({"implemented_synthesis": True, **loop}, {"implemented_synthesis": True, **start}):
+        with pytest.raises(ModelError) as exc:
+            parse_design(raw, {"dt": 0.001}, 2)
+        assert exc.value.exit_code == 2 and "[design].implemented_synthesis" in str(exc.value)
+    assert parse_design({"implemented_synthesis": False}, {"dt": 0.001}, 2).implemented_synthesis is None
 
 
 @pytest.mark.parametrize("scenario", [{"dt": 0.0}, {"dt": -1e-3}, {"dt": "1ms"}, {"dt": True},

@@ -1,0 +1,94 @@
+"""Gains refined for the implemented loop (lmi.loop_synthesis, [design].implemented_synthesis)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from lmi.implemented import Chain
+from lmi.loop_certificate import ANGLE_SCALE, certified_loops, certify
+from lmi.loop_synthesis import refine
+from lmi.sampled import hinf_sweep
+from tsfuzzy.errors import DesignError
+
+REALISTIC = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def refined(two_link_build):
+    """One P–F round from the shipped (scheduled) gains, for the loop of the preset ``realistic``."""
+    design = two_link_build[0]
+    chain = Chain.of(REALISTIC, DT)
+    args = (design["A_vertices"], design["E_vertices"], design["B"], design["D"])
+    out = refine(*args, design["gains"], chain, 0.995, iterations=1)
+    return design, chain, args, out
+
+
+def test_one_round_lowers_the_certified_gamma(refined):
+    """The refined gains are certified by the independent certificate (a fresh solve and numpy proof),
+    with a γ below the start's, and what the certificate implies holds at every frozen vertex loop:
+    radius below ρ and the ℓ2 gain (frequency sweep) below γ."""
+    design, chain, args, out = refined
+    start = certify(*args, design["gains"], chain, 0.995)
+    cert = certify(*args, out["gains"], chain, 0.995)
+    assert start["holds"] and cert["holds"], cert.get("reason")
+    assert out["gamma"] < out["gamma_start"]
+    assert cert["gamma"] < start["gamma"]
+    assert out["gains"].shape == np.asarray(design["gains"]).shape
+    loops, C, _ = certified_loops(*args, out["gains"], chain)
+    for _, Acl, Gw in loops:
+        assert np.max(np.abs(np.linalg.eigvals(Acl))) < cert["rho"]
+        assert hinf_sweep(Acl, Gw, C / ANGLE_SCALE)[0] <= cert["gamma"]
+    assert out["rounds"] == 1 and len(out["history"]) == 1 and out["history"][0]["pairs_kept"] == 0
+
+
+def test_refine_is_a_function_of_its_inputs(refined):
+    """The same start gives the same gains to the last bit: every step's output is an analytic centre,
+    rounded, not a solver's last iterate."""
+    design, chain, args, out = refined
+    again = refine(*args, design["gains"], chain, 0.995, iterations=1)
+    assert np.array_equal(again["gains"], out["gains"])
+
+
+def test_a_start_that_is_not_certified_is_refused(refined):
+    """Gains whose frozen implemented loop grows cannot start the alternation (there is no P)."""
+    design, chain, args, _ = refined
+    big = np.asarray(design["gains"]) * 3.0
+    with pytest.raises(ValueError, match="spectral radius"):
+        refine(*args, big, chain, 0.995)
+    for bad in ({"rho": 1.5}, {"iterations": 0}, {"tolerance": 1.0}, {"effort_weight": -1.0}):
+        with pytest.raises(ValueError):
+            refine(*args, design["gains"], chain, **({"rho": 0.995} | bad))
+
+
+def test_the_lmi_stage_writes_and_certifies_the_refined_gains(two_link_build, tmp_path):
+    """``[design].implemented_synthesis`` in the lmi stage: design.json's gains are the refined ones,
+    certified by Theorem 1 (ideal loop), the sampled check and the implemented-loop certificate, with
+    γ below the shipped design's, and design.json records the rounds."""
+    from lmi import design as lmi_design
+
+    shipped = two_link_build[0]
+    model = json.loads((two_link_build[1].parent / "model.json").read_text())
+    d = lmi_design(model, {"implemented_synthesis": {"iterations": 1}})
+    syn = d["implemented_synthesis"]
+    assert syn["start"] == "scheduled_gain" and syn["rounds"] == 1 and syn["gamma"] < syn["gamma_start"]
+    assert d["certificate"]["holds"] and d["sampled"]["passes"]
+    assert d["implemented_certificate"]["holds"]
+    assert d["implemented_certificate"]["gamma"] < shipped["implemented_certificate"]["gamma"]
+    assert d["design_options"]["implemented_synthesis"] == {"iterations": 1, "tolerance": 0.01}
+    assert not np.array_equal(np.asarray(d["gains"]), np.asarray(shipped["gains"]))
+
+
+def test_the_lmi_stage_refuses_a_start_it_cannot_certify(two_link_build):
+    """Exit 3 naming the option when the start gains' implemented loop is not certifiable."""
+    from lmi import design as lmi_design
+
+    model = json.loads((two_link_build[1].parent / "model.json").read_text())
+    with pytest.raises(DesignError) as exc:
+        lmi_design(model, {"implemented_synthesis": True,
+                           "scheduled_gain": {"omega": [900.0, 900.0], "damping": [0.55, 0.55]},
+                           "implemented_loop": "realistic", "zeta": "minimize"})
+    assert exc.value.exit_code == 3
+    assert "implemented_synthesis" in str(exc.value) or "implemented_loop" in str(exc.value)
