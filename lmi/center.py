@@ -207,7 +207,7 @@ def center(bar: Barrier, x: np.ndarray, c: np.ndarray | None, t: float,
             return x, it
     if stop is not None:
         return x, max_steps
-    raise CenteringError(f"Newton's method did not converge in {NEWTON_MAX} steps (decrement {last:.3g})")
+    raise CenteringError(f"Newton's method did not converge in {max_steps} steps (decrement {last:.3g})")
 
 
 def strictly_feasible(bar: Barrier, x0: np.ndarray) -> tuple[np.ndarray, int]:
@@ -249,13 +249,15 @@ class CentralPoint:
     centrings: int
 
 
-def central_point(bar: Barrier, x0: np.ndarray, c: np.ndarray | None, gap: float) -> CentralPoint:
+def central_point(bar: Barrier, x0: np.ndarray, c: np.ndarray | None, gap: float, *,
+                  max_steps: int = NEWTON_MAX) -> CentralPoint:
     """The central point on the grid ``t = T_STEP^k`` with ``ν/t ≤ gap·cᵀx`` (relative suboptimality of
     the objective at most ``gap``, which must be positive), or the analytic centre when ``c`` is None.
-    ``x0`` is any start; the result does not depend on it (to round-off)."""
+    ``x0`` is any start; the result does not depend on it (to round-off). ``max_steps``: Newton steps
+    per centring before CenteringError (a start near the boundary can need more than the default)."""
     x, steps = strictly_feasible(bar, np.asarray(x0, float))
     if c is None:
-        x, k = center(bar, x, None, 0.0)
+        x, k = center(bar, x, None, 0.0, max_steps=max_steps)
         return CentralPoint(x, 0.0, 0.0, -math.inf, steps + k, 1)
     c = np.asarray(c, float)
     nu = bar.nu
@@ -271,7 +273,7 @@ def central_point(bar: Barrier, x0: np.ndarray, c: np.ndarray | None, gap: float
     def at(k: int):
         nonlocal x, steps, centrings
         if k not in seen:
-            x, n_it = center(bar, x, c, T_STEP ** k)
+            x, n_it = center(bar, x, c, T_STEP ** k, max_steps=max_steps)
             steps += n_it
             centrings += 1
             if centrings > 80:

@@ -296,7 +296,7 @@ def _pow2(v: float) -> float:
     return float(np.exp2(np.round(np.log2(v)))) if v > 0 else 1.0
 
 
-def _centred(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
+def _centred(P, scale, loops, C, rho: float, gamma: float | None, *, max_steps: int | None = None) -> np.ndarray:
     """The analytic centre of ``{P : both inequalities at every pair}`` (their compact forms,
     :func:`_compact`) at fixed ρ and γ (the decay alone for γ ``None``), by the damped Newton method of
     :mod:`lmi.center` from ``P``: the same matrix on every machine to round-off, whichever solver path
@@ -307,7 +307,9 @@ def _centred(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
     iu = np.triu_indices(N)
     scaled, Cts = _scaled(loops, C, scale)
     nv, blocks = _affine_blocks(scaled, Cts, rho, gamma)
-    cp_ = central_point(Barrier.build(nv, blocks), P[iu], None, 1.0)
+    bar = Barrier.build(nv, blocks)
+    cp_ = central_point(bar, P[iu], None, 1.0) if max_steps is None else \
+        central_point(bar, P[iu], None, 1.0, max_steps=max_steps)
     out = np.zeros((N, N))
     out[iu] = cp_.x
     return out + np.triu(out, 1).T

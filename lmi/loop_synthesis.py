@@ -38,8 +38,11 @@ from .implemented import Chain, loop_matrices
 from .options import SYNTHESIS_DEFAULTS
 from .synthesis import ceil_significant, round_matrix
 
-DIGITS = 9           # significant digits of each step's gains (entry's row and column scale)
+DIGITS = 7           # significant digits of each step's gains (entry's row and column scale): differences
+                     # of round-off size between machines then almost never reach the next round
 F_ROOM = 0.05        # the F step's gains are the centre at its least γ (1 + 5 %), rounded up to 3 digits
+CENTRE_STEPS = 2000  # Newton steps per centring: from the solver's P, near the boundary, the two-link
+                     # P step needs about 200 (196–217 under different BLAS kernels), the default limit
 ITERATIONS = SYNTHESIS_DEFAULTS["iterations"]   # P–F rounds at most
 TOLERANCE = SYNTHESIS_DEFAULTS["tolerance"]     # stop when a round lowers the least γ by less than this fraction
 
@@ -76,21 +79,28 @@ def _performance(C: np.ndarray, F, H, weight: float):
 
 
 def _p_step(hat: dict, C, F: dict, rho: float, weight: float):
-    """``(least γ, centred P)`` of the certificate's LMIs for the gains ``F`` (γ scaled by 10⁴), or
-    ``(None, None)`` when the certificate's solve fails."""
+    """``(least γ, centred P, None)`` of the certificate's LMIs for the gains ``F`` (γ scaled by 10⁴), or
+    ``(γ or None, None, why)`` when the certificate's solve or the centre fails (never the solver's own
+    P: its last digits follow the BLAS kernel)."""
     loops = [(pr, At - Bt @ F[pr] @ Ht, Gt) for pr, (At, Bt, Gt, Ht) in hat.items()]
     Cs = [_performance(C, F[pr], hat[pr][3], weight) for pr in hat]
     one = np.ones(loops[0][1].shape[0])
     P, g, _ = lc._solve(loops, Cs, one, rho)
     if P is None or g is None:
-        return None, None
+        return None, None, "the certificate's solve failed"
     P = (P + P.T) / 2
+    # the centre is found in coordinates where the solver's P is the identity (the same point: the
+    # barrier is invariant under that congruence up to a constant), where Newton's method is well scaled
+    L = np.linalg.cholesky(P)
+    Lt, Lti = L.T, np.linalg.inv(L.T)
+    moved = [(pr, Lt @ At @ Lti, Lt @ Gt) for pr, At, Gt in loops]
     try:
-        Pc = lc._centred(P, one, loops, Cs, rho, ceil_significant(g * lc.CENTRE_ROOM, 2))
-        P = (Pc + Pc.T) / 2
-    except (CenteringError, np.linalg.LinAlgError):
-        pass                       # the solver's P: the F step then has less room
-    return g, P
+        Pc = lc._centred(np.eye(len(one)), one, moved, [Ci @ Lti for Ci in Cs], rho,
+                         ceil_significant(g * lc.CENTRE_ROOM, 2), max_steps=CENTRE_STEPS)
+    except (CenteringError, np.linalg.LinAlgError) as exc:
+        return g, None, f"the P step's centre failed ({exc})"
+    P = L @ ((Pc + Pc.T) / 2) @ L.T
+    return g, (P + P.T) / 2, None
 
 
 def _affine(fn: Callable[[np.ndarray], np.ndarray], nv: int):
@@ -102,8 +112,8 @@ def _affine(fn: Callable[[np.ndarray], np.ndarray], nv: int):
 
 def _f_step_pair(parts, C, F0: np.ndarray, L: np.ndarray, rho: float, weight: float):
     """The pair's gains for the fixed P = L Lᵀ: least γ of its decay and bounded-real LMIs in the
-    coordinates where P is the identity, then the centre at that γ with room. Returns ``(F, γ)`` or
-    ``(F0, None)`` when the small problem fails (the pair keeps its gains)."""
+    coordinates where P is the identity, then the centre at that γ with room. Returns ``(F, level)`` or
+    ``(F0, None)`` when the small problem or its centre fails (the pair keeps its gains)."""
     At, Bt, Gt, Ht = parts
     Lt = L.T
     Lti = np.linalg.inv(Lt)
@@ -144,9 +154,9 @@ def _f_step_pair(parts, C, F0: np.ndarray, L: np.ndarray, rho: float, weight: fl
     try:
         bar = Barrier.build(nx, [_affine(lambda y: decay(np.r_[y, 0.0]), nx),
                                  _affine(lambda y: brl(np.r_[y, 0.0], level), nx)])
-        y = central_point(bar, x[:nx], None, 1.0).x
+        y = central_point(bar, x[:nx], None, 1.0, max_steps=CENTRE_STEPS).x
     except (CenteringError, np.linalg.LinAlgError):
-        y = x[:nx]
+        return F0, None
     return round_matrix(gains(np.r_[y, 0.0]), DIGITS), level
 
 
@@ -216,9 +226,10 @@ def refine(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain
                          f"{radius:.4g} >= rho = {rho}: no certificate to refine from")
     rho_s = rho * (1.0 - lc.SOLVE_SHRINK)
     say = progress or (lambda line: None)
-    g, P = _p_step(hat, C, F, rho_s, effort_weight)
-    if g is None:
-        raise ValueError(f"the start gains are not certified for this loop at rho = {rho}: nothing to refine from")
+    g, P, why = _p_step(hat, C, F, rho_s, effort_weight)
+    if P is None:
+        raise ValueError(f"the start gains are not certified for this loop at rho = {rho} ({why}): nothing to "
+                         f"refine from")
     history = []
     best = (g, {pr: F[pr].copy() for pr in F})
     g_start = g
@@ -230,18 +241,17 @@ def refine(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain
         for pr in hat:
             F[pr], level = _f_step_pair(hat[pr], C, F[pr], L, rho_s, effort_weight)
             levels.append(np.inf if level is None else level)
-        g_new, P_new = _p_step(hat, C, F, rho_s, effort_weight)
+        g_new, P_new, why = _p_step(hat, C, F, rho_s, effort_weight)
         history.append({"round": r + 1, "gamma": None if g_new is None else g_new / lc.ANGLE_SCALE,
                         "f_step_worst_level": float(max(levels)) / lc.ANGLE_SCALE,
                         "pairs_kept": int(sum(np.isinf(levels))), "time": time.perf_counter() - t1})
         say(f"  round {r + 1}: least gamma {('%.5g' % (g_new / lc.ANGLE_SCALE)) if g_new else 'none'} "
             f"rad/(N m) ({time.perf_counter() - t1:.1f} s)")
-        if g_new is None:
-            stopped = f"round {r + 1}: the certificate's solve failed for the new gains (kept the best so far)"
-            break
-        improved = g_new < best[0]
-        if improved:
+        if g_new is not None and g_new < best[0]:
             best = (g_new, {pr: F[pr].copy() for pr in F})
+        if P_new is None:
+            stopped = f"round {r + 1}: {why} (the best round so far is kept)"
+            break
         if g - g_new < tolerance * g:
             stopped = f"round {r + 1}: least gamma fell by less than {tolerance:g} of it"
             break

@@ -2,6 +2,11 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,12 +49,46 @@ def test_one_round_lowers_the_certified_gamma(refined):
     assert out["rounds"] == 1 and len(out["history"]) == 1 and out["history"][0]["pairs_kept"] == 0
 
 
-def test_refine_is_a_function_of_its_inputs(refined):
-    """The same start gives the same gains to the last bit: every step's output is an analytic centre,
-    rounded, not a solver's last iterate."""
-    design, chain, args, out = refined
-    again = refine(*args, design["gains"], chain, 0.995, iterations=1)
-    assert np.array_equal(again["gains"], out["gains"])
+REFINE = """
+import hashlib, json, sys
+import numpy as np
+from lmi.implemented import Chain
+from lmi.loop_synthesis import refine
+d = json.load(open(sys.argv[1]))
+chain = Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, 1e-3)
+out = refine(d["A_vertices"], d["E_vertices"], d["B"], d["D"], d["gains"], chain, 0.995, iterations=2,
+             tolerance=0.0)
+print(hashlib.sha256(np.ascontiguousarray(out["gains"]).tobytes()).hexdigest(), out["rounds"])
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux" or os.uname().machine != "x86_64",
+                    reason="the OpenBLAS x86-64 kernel names")
+def test_refined_gains_are_identical_for_every_blas_kernel(two_link_build):
+    """Two P–F rounds give bit-identical gains under every OpenBLAS kernel this CPU runs (and the default
+    with two threads): each step's output is an analytic centre, found in coordinates where it is well
+    scaled and rounded to 7 digits, never a solver's last iterate. (Before the centres were given enough
+    Newton steps, the Prescott kernel's P-step centre stopped at 200 steps, fell back to the solver's P
+    and ended at γ 0.0014 where the others ended at 0.0034.)"""
+    from tests.test_reproducible import KERNELS, _cpu_flags
+
+    flags = _cpu_flags()
+    kernels = [k for k, need in KERNELS.items() if need is None or need in flags]
+
+    def one(kernel):
+        env = {**os.environ, "PYTHONPATH": str(Path.cwd()), "OPENBLAS_NUM_THREADS": "2" if not kernel else "1"}
+        env.pop("OPENBLAS_CORETYPE", None)
+        if kernel:
+            env["OPENBLAS_CORETYPE"] = kernel
+        r = subprocess.run([sys.executable, "-c", REFINE, str(two_link_build[1])], capture_output=True, text=True,
+                           env=env, timeout=600)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.split()
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(one, kernels))
+    assert all(r == results[0] for r in results), dict(zip(kernels, results))
+    assert results[0][1] == "2"
 
 
 def test_a_start_that_is_not_certified_is_refused(refined):
