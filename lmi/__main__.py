@@ -54,7 +54,8 @@ def summary(d: dict) -> str:
     syn = d.get("implemented_synthesis")
     if syn:
         lines.append(f"  implemented-loop synthesis ([design].implemented_synthesis, from {syn['start']}): least gamma "
-                     f"{syn['gamma_start']:.4g} -> {syn['gamma']:.4g} rad/(N m) in {syn['rounds']} rounds "
+                     f"(before the certificate's rounding) {syn['gamma_start']:.4g} -> {syn['gamma']:.4g} rad/(N m) "
+                     f"in {syn['rounds']} rounds "
                      f"({syn['stopped']}; {syn['time']:.1f} s)")
     if d["variant"] == "as_printed":
         h = c["hinf_true_channel"]

@@ -26,7 +26,7 @@ from tsfuzzy.cli import Parser, run
 from tsfuzzy.errors import DesignError, ModelError
 from tsfuzzy.sensing import filter_hz
 
-from .center import CenteringError
+from .center import NEWTON_MAX, CenteringError
 from .implemented import Chain, loop_matrices
 from .synthesis import ceil_significant, round_matrix
 
@@ -53,6 +53,22 @@ DOES_NOT_PROVE = [
 ]
 
 
+def performance_rows(Cq: np.ndarray, F, H, effort_weight: float) -> np.ndarray:
+    """The bounded-real output rows of one loop: ``10⁴ e_q`` (``Cq`` selects e_q in the loop's
+    coordinates) and, with an effort weight W > 0, ``10⁴ W u_k`` below them, ``u_k = −F H ξ_k`` the
+    command computed at the sample (``H`` in the same coordinates)."""
+    return ANGLE_SCALE * (np.vstack([Cq, -effort_weight * (F @ H)]) if effort_weight else Cq)
+
+
+def acceleration_similarity(E_vertex, N: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, T⁻¹)`` that write the delayed command (the last n of the N loop states) as an acceleration
+    ``M_k⁻¹ u_k`` of the frozen inertia M_k (the lower right block of E_k)."""
+    M = np.asarray(E_vertex, float)[n:, n:]
+    T, Ti = np.eye(N), np.eye(N)
+    T[-n:, -n:], Ti[-n:, -n:] = np.linalg.inv(M), M
+    return T, Ti
+
+
 def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weight: float = 0.0):
     """``[(pair, 𝒜_cl, 𝒢)]`` of every frozen implemented loop and its performance rows: ``C`` (one
     matrix for every loop: 10⁴ e_q) or, with an effort weight W > 0, one per loop (10⁴ [e_q; W u_k],
@@ -68,7 +84,7 @@ def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weig
             if effort_weight:
                 Cq = np.zeros((n, Acal.shape[0]))
                 Cq[:, :n] = np.eye(n)
-                Cs.append(ANGLE_SCALE * np.vstack([Cq, -effort_weight * (F @ H)]))
+                Cs.append(performance_rows(Cq, F, H, effort_weight))
     if effort_weight:
         return loops, Cs
     C = np.zeros((n, loops[0][1].shape[0]))
@@ -296,7 +312,7 @@ def _pow2(v: float) -> float:
     return float(np.exp2(np.round(np.log2(v)))) if v > 0 else 1.0
 
 
-def _centred(P, scale, loops, C, rho: float, gamma: float | None, *, max_steps: int | None = None) -> np.ndarray:
+def _centred(P, scale, loops, C, rho: float, gamma: float | None, *, max_steps: int = NEWTON_MAX) -> np.ndarray:
     """The analytic centre of ``{P : both inequalities at every pair}`` (their compact forms,
     :func:`_compact`) at fixed ρ and γ (the decay alone for γ ``None``), by the damped Newton method of
     :mod:`lmi.center` from ``P``: the same matrix on every machine to round-off, whichever solver path
@@ -307,9 +323,7 @@ def _centred(P, scale, loops, C, rho: float, gamma: float | None, *, max_steps: 
     iu = np.triu_indices(N)
     scaled, Cts = _scaled(loops, C, scale)
     nv, blocks = _affine_blocks(scaled, Cts, rho, gamma)
-    bar = Barrier.build(nv, blocks)
-    cp_ = central_point(bar, P[iu], None, 1.0) if max_steps is None else \
-        central_point(bar, P[iu], None, 1.0, max_steps=max_steps)
+    cp_ = central_point(Barrier.build(nv, blocks), P[iu], None, 1.0, max_steps=max_steps)
     out = np.zeros((N, N))
     out[iu] = cp_.x
     return out + np.triu(out, 1).T
@@ -321,11 +335,7 @@ def _to_acceleration(loops, E_vertices, n: int, C):
     performance rows transform with it (``C T⁻¹``); the shared angle rows do not touch the torque."""
     out, Cs = [], []
     for (pr, Acl, Gw), Ci in zip(loops, _per_loop(C, loops)):
-        M = np.asarray(E_vertices[pr[1]], float)[n:, n:]
-        T = np.eye(Acl.shape[0])
-        T[-n:, -n:] = np.linalg.inv(M)
-        Ti = np.eye(Acl.shape[0])
-        Ti[-n:, -n:] = M
+        T, Ti = acceleration_similarity(E_vertices[pr[1]], Acl.shape[0], n)
         out.append((pr, T @ Acl @ Ti, T @ Gw))
         Cs.append(Ci @ Ti)
     return out, (Cs if isinstance(C, list) else C)

@@ -16,8 +16,11 @@ P for fixed gains (the certificate of :mod:`lmi.loop_certificate`) and an LMI in
    P), then the analytic centre of that pair's gains at the rounded level, rounded to
    :data:`DIGITS` significant digits.
 
-Both steps keep the previous gains feasible, so the certificate's least γ cannot rise by more than the
-P step's room; the best gains seen are returned. It is a local method: it improves the start's
+Both steps keep the previous gains feasible at their levels, so a round cannot raise the least γ by
+more than the two steps' rooms (about 16 %, and the gains' rounding); the best gains seen are returned.
+The coordinates are the certificate's for gains that follow the inertia (the delayed command as an
+acceleration): for start gains that do not change with the E vertex the certificate itself uses
+torque units, so the start's γ here can differ from its certificate's (the result is certified anew). It is a local method: it improves the start's
 certified γ, it does not find the best gains, and it optimises the certified bound (the worst-case ℓ2
 gain, which peaks near the loop's resonance), not the RMSE of a particular disturbance. The gains it
 returns are then certified like any other: by :func:`lmi.loop_certificate.certify` (and, in the lmi
@@ -42,64 +45,61 @@ DIGITS = 7           # significant digits of each step's gains (entry's row and 
                      # of round-off size between machines then almost never reach the next round
 F_ROOM = 0.05        # the F step's gains are the centre at its least γ (1 + 5 %), rounded up to 3 digits
 CENTRE_STEPS = 2000  # Newton steps per centring: from the solver's P, near the boundary, the two-link
-                     # P step needs about 200 (196–217 under different BLAS kernels), the default limit
+                     # P step needs about 200 (196–217 under different BLAS kernels), center.NEWTON_MAX
 ITERATIONS = SYNTHESIS_DEFAULTS["iterations"]   # P–F rounds at most
 TOLERANCE = SYNTHESIS_DEFAULTS["tolerance"]     # stop when a round lowers the least γ by less than this fraction
 
 
-def _pair_parts(A_vertices, E_vertices, B, D, chain: Chain, start) -> tuple[dict, np.ndarray]:
-    """The open-loop parts ``(𝒜, ℬ, 𝒢, H)`` of every pair in the certificate's coordinates: the delayed
-    command as an acceleration ``M_k⁻¹ u`` (with one period of delay), then the diagonal powers of two
-    that balance the start gains' worst loop. Also the angle rows ``C`` (10⁴ e_q) in those coordinates."""
+class StartError(ValueError):
+    """The start gains cannot start the alternation: the implemented-loop certificate has no P for them."""
+
+
+def _pair_parts(A_vertices, E_vertices, B, D, chain: Chain, start) -> tuple[dict, np.ndarray, float, tuple]:
+    """The open-loop parts ``(𝒜, ℬ, 𝒢, H)`` of every pair in the certificate's coordinates for gains that
+    follow the inertia: the delayed command as an acceleration ``M_k⁻¹ u`` (with one period of delay),
+    then the diagonal powers of two that balance the start gains' worst loop. Also the rows selecting
+    e_q in those coordinates, and the start's worst frozen radius and its pair."""
     B, D = np.asarray(B, float), np.asarray(D, float)
     n = B.shape[1]
-    parts, cl = {}, []
+    parts, radii = {}, {}
     for i, Ai in enumerate(A_vertices):
         for k, Ek in enumerate(E_vertices):
             Acal, Bcal, Gw, H = loop_matrices(Ai, Ek, B, D, chain)
             N = Acal.shape[0]
-            T, Ti = np.eye(N), np.eye(N)
-            if chain.delay:
-                M = np.asarray(Ek, float)[n:, n:]
-                T[-n:, -n:], Ti[-n:, -n:] = np.linalg.inv(M), M
-            parts[(i, k)] = (T @ Acal @ Ti, T @ Bcal, T @ Gw, H @ Ti)
-            cl.append(parts[(i, k)][0] - parts[(i, k)][1] @ start[i][k] @ parts[(i, k)][3])
-    radii = [float(np.max(np.abs(np.linalg.eigvals(X)))) for X in cl]
-    s = lc._balancing(cl[int(np.argmax(radii))])
+            T, Ti = lc.acceleration_similarity(Ek, N, n) if chain.delay else (np.eye(N), np.eye(N))
+            At, Bt, Gt, Ht = parts[(i, k)] = (T @ Acal @ Ti, T @ Bcal, T @ Gw, H @ Ti)
+            radii[(i, k)] = float(np.max(np.abs(np.linalg.eigvals(At - Bt @ start[i][k] @ Ht))))
+    worst = max(radii, key=radii.get)
+    At, Bt, _, Ht = parts[worst]
+    s = lc._balancing(At - Bt @ start[worst[0]][worst[1]] @ Ht)
     S, Si = np.diag(s), np.diag(1.0 / s)
     hat = {pr: (Si @ At @ S, Si @ Bt, Si @ Gt, Ht @ S) for pr, (At, Bt, Gt, Ht) in parts.items()}
-    C = np.zeros((n, len(s)))
-    C[:, :n] = lc.ANGLE_SCALE * np.eye(n)
-    return hat, C @ S
+    Cq = np.zeros((n, len(s)))
+    Cq[:, :n] = np.eye(n)
+    return hat, Cq @ S, radii[worst], worst
 
 
-def _performance(C: np.ndarray, F, H, weight: float):
-    """The performance rows: 10⁴ e_q, and 10⁴ W u (u = −F H ξ, the command computed at the sample)."""
-    return np.vstack([C, -lc.ANGLE_SCALE * weight * (F @ H)]) if weight else C
-
-
-def _p_step(hat: dict, C, F: dict, rho: float, weight: float):
+def _p_step(hat: dict, Cq, F: dict, rho: float, weight: float):
     """``(least γ, centred P, None)`` of the certificate's LMIs for the gains ``F`` (γ scaled by 10⁴), or
     ``(γ or None, None, why)`` when the certificate's solve or the centre fails (never the solver's own
     P: its last digits follow the BLAS kernel)."""
     loops = [(pr, At - Bt @ F[pr] @ Ht, Gt) for pr, (At, Bt, Gt, Ht) in hat.items()]
-    Cs = [_performance(C, F[pr], hat[pr][3], weight) for pr in hat]
+    Cs = [lc.performance_rows(Cq, F[pr], hat[pr][3], weight) for pr in hat]
     one = np.ones(loops[0][1].shape[0])
     P, g, _ = lc._solve(loops, Cs, one, rho)
     if P is None or g is None:
         return None, None, "the certificate's solve failed"
-    P = (P + P.T) / 2
     # the centre is found in coordinates where the solver's P is the identity (the same point: the
     # barrier is invariant under that congruence up to a constant), where Newton's method is well scaled
-    L = np.linalg.cholesky(P)
-    Lt, Lti = L.T, np.linalg.inv(L.T)
-    moved = [(pr, Lt @ At @ Lti, Lt @ Gt) for pr, At, Gt in loops]
     try:
+        L = np.linalg.cholesky((P + P.T) / 2)
+        Lt, Lti = L.T, np.linalg.inv(L.T)
+        moved = [(pr, Lt @ At @ Lti, Lt @ Gt) for pr, At, Gt in loops]
         Pc = lc._centred(np.eye(len(one)), one, moved, [Ci @ Lti for Ci in Cs], rho,
                          ceil_significant(g * lc.CENTRE_ROOM, 2), max_steps=CENTRE_STEPS)
     except (CenteringError, np.linalg.LinAlgError) as exc:
         return g, None, f"the P step's centre failed ({exc})"
-    P = L @ ((Pc + Pc.T) / 2) @ L.T
+    P = L @ Pc @ L.T
     return g, (P + P.T) / 2, None
 
 
@@ -110,15 +110,16 @@ def _affine(fn: Callable[[np.ndarray], np.ndarray], nv: int):
     return sparse.csr_matrix(np.array(cols).T), c.reshape(-1), c.shape[0]
 
 
-def _f_step_pair(parts, C, F0: np.ndarray, L: np.ndarray, rho: float, weight: float):
+def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: float):
     """The pair's gains for the fixed P = L Lᵀ: least γ of its decay and bounded-real LMIs in the
     coordinates where P is the identity, then the centre at that γ with room. Returns ``(F, level)`` or
     ``(F0, None)`` when the small problem or its centre fails (the pair keeps its gains)."""
     At, Bt, Gt, Ht = parts
     Lt = L.T
     Lti = np.linalg.inv(Lt)
-    A, Bm, G, H, C0 = Lt @ At @ Lti, Lt @ Bt, Lt @ Gt, Ht @ Lti, C @ Lti
+    A, Bm, G, H, Cq = Lt @ At @ Lti, Lt @ Bt, Lt @ Gt, Ht @ Lti, Cq @ Lti
     n, m = F0.shape
+    nw = G.shape[1]
     N = A.shape[0]
     # F = F0 + Db X Dh: X in units where Bm Db and Dh H have unit columns and rows
     Db = np.diag(1.0 / np.linalg.norm(Bm, axis=0))
@@ -135,14 +136,14 @@ def _f_step_pair(parts, C, F0: np.ndarray, L: np.ndarray, rho: float, weight: fl
     def brl(x, gamma=None):
         F = gains(x)
         Acl = A - Bm @ F @ H
-        Cz = _performance(C0, F, H, weight)
+        Cz = lc.performance_rows(Cq, F, H, weight)
         p = Cz.shape[0]
         g = x[nx] if gamma is None else gamma
         Z = np.zeros
-        return np.block([[np.eye(N), Z((N, n)), Acl.T, Cz.T],
-                         [Z((n, N)), g * np.eye(n), G.T, Z((n, p))],
+        return np.block([[np.eye(N), Z((N, nw)), Acl.T, Cz.T],
+                         [Z((nw, N)), g * np.eye(nw), G.T, Z((nw, p))],
                          [Acl, G, np.eye(N), Z((N, p))],
-                         [Cz, Z((p, n)), Z((p, N)), g * np.eye(p)]])
+                         [Cz, Z((p, nw)), Z((p, N)), g * np.eye(p)]])
 
     nv = nx + 1
     objective = np.zeros(nv)
@@ -188,15 +189,19 @@ def refine(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain
     Returns
     -------
     dict
-        ``gains`` (array n_A × n_E × n × 2n, the best round's, rounded to :data:`DIGITS` digits),
+        ``gains`` (array n_A × n_E × n × 2n, the best round's, rounded to :data:`DIGITS` digits; the
+        start's own numbers when no round lowers γ),
         ``gamma_start`` and ``gamma`` (the certificate's least γ, rad per N m, of the start and of
         those gains, before the certificate's own rounding), ``history`` (per round: the P step's least
         γ and the worst pair's F-step level), ``rounds``, ``stopped`` (why) and ``time``.
 
     Raises
     ------
+    StartError
+        (a ValueError) For start gains the alternation cannot start from: a frozen loop's radius is at
+        least ρ, or the certificate's solve or its centre fails for them.
     ValueError
-        For options out of range, or start gains the certificate does not accept.
+        For options out of range.
 
     Examples
     --------
@@ -217,40 +222,42 @@ def refine(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain
     G0 = np.asarray(gains, float)
     nA, nE = len(A_vertices), len(E_vertices)
     start = G0 if G0.ndim == 4 else np.broadcast_to(G0, (nA, nE) + G0.shape)
-    hat, C = _pair_parts(A_vertices, E_vertices, B, D, chain, start)
-    F = {pr: np.array(start[pr[0]][pr[1]], float) for pr in hat}
-    radius, pair = max((float(np.max(np.abs(np.linalg.eigvals(At - Bt @ F[pr] @ Ht)))), pr)
-                       for pr, (At, Bt, Gt, Ht) in hat.items())
+    hat, Cq, radius, pair = _pair_parts(A_vertices, E_vertices, B, D, chain, start)
     if radius >= rho:
-        raise ValueError(f"the start gains' frozen loop at vertex pair {list(pair)} has spectral radius "
+        raise StartError(f"the start gains' frozen loop at vertex pair {list(pair)} has spectral radius "
                          f"{radius:.4g} >= rho = {rho}: no certificate to refine from")
+    F = {pr: np.array(start[pr[0]][pr[1]], float) for pr in hat}
     rho_s = rho * (1.0 - lc.SOLVE_SHRINK)
     say = progress or (lambda line: None)
-    g, P, why = _p_step(hat, C, F, rho_s, effort_weight)
+    g, P, why = _p_step(hat, Cq, F, rho_s, effort_weight)
     if P is None:
-        raise ValueError(f"the start gains are not certified for this loop at rho = {rho} ({why}): nothing to "
-                         f"refine from")
+        raise StartError(f"no P step for the start gains at rho = {rho} ({why}): nothing to refine from")
     history = []
     best = (g, {pr: F[pr].copy() for pr in F})
     g_start = g
     stopped = f"{iterations} rounds"
     for r in range(iterations):
         t1 = time.perf_counter()
-        L = np.linalg.cholesky(P)
+        L = np.linalg.cholesky(P)      # P is a centre, positive definite with margin
         levels = []
         for pr in hat:
-            F[pr], level = _f_step_pair(hat[pr], C, F[pr], L, rho_s, effort_weight)
-            levels.append(np.inf if level is None else level)
-        g_new, P_new, why = _p_step(hat, C, F, rho_s, effort_weight)
+            F[pr], level = _f_step_pair(hat[pr], Cq, F[pr], L, rho_s, effort_weight)
+            levels.append(level)
+        g_new, P_new, why = _p_step(hat, Cq, F, rho_s, effort_weight)
+        moved = [v for v in levels if v is not None]
         history.append({"round": r + 1, "gamma": None if g_new is None else g_new / lc.ANGLE_SCALE,
-                        "f_step_worst_level": float(max(levels)) / lc.ANGLE_SCALE,
-                        "pairs_kept": int(sum(np.isinf(levels))), "time": time.perf_counter() - t1})
+                        "f_step_worst_level": (ceil_significant(max(moved) / lc.ANGLE_SCALE, 3) if moved
+                                               else None),
+                        "pairs_kept": len(levels) - len(moved), "time": time.perf_counter() - t1})
         say(f"  round {r + 1}: least gamma {('%.5g' % (g_new / lc.ANGLE_SCALE)) if g_new else 'none'} "
             f"rad/(N m) ({time.perf_counter() - t1:.1f} s)")
         if g_new is not None and g_new < best[0]:
             best = (g_new, {pr: F[pr].copy() for pr in F})
         if P_new is None:
             stopped = f"round {r + 1}: {why} (the best round so far is kept)"
+            break
+        if g_new > g:
+            stopped = f"round {r + 1}: least gamma rose (the best round so far is kept)"
             break
         if g - g_new < tolerance * g:
             stopped = f"round {r + 1}: least gamma fell by less than {tolerance:g} of it"

@@ -209,7 +209,8 @@ def preset_chain(name: str, scenario: Mapping[str, Any] | None) -> dict:
     return dict(_implemented(name, scenario, float(dt))[1])
 
 
-# [design].implemented_synthesis = true: at most 6 P–F rounds, stopping when one lowers γ by < 1 %
+# [design].implemented_synthesis = true: these P–F rounds at most, stopping when one lowers γ by less
+# than this fraction (lmi.loop_synthesis)
 SYNTHESIS_DEFAULTS = {"iterations": 6, "tolerance": 0.01}
 
 

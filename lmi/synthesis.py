@@ -566,7 +566,7 @@ def _refined_gains(ar: dict, opts: DesignOptions, start) -> tuple[np.ndarray, di
     :func:`lmi.loop_synthesis.refine`, and design.json's record of it; exit 3 when the start is not
     certified for that loop."""
     from .implemented import Chain
-    from .loop_synthesis import refine
+    from .loop_synthesis import StartError, refine
 
     sensing = opts.implemented_sensing()
     rounds, tol = opts.implemented_synthesis
@@ -576,10 +576,12 @@ def _refined_gains(ar: dict, opts: DesignOptions, start) -> tuple[np.ndarray, di
         out = refine(ar["A"], ar["E_lmi"], ar["B"], ar["D"], start, Chain.of(sensing, sensing["dt"]),
                      opts.implemented_rho, effort_weight=opts.effort_weight, iterations=rounds, tolerance=tol,
                      progress=say)
-    except ValueError as exc:
+    except StartError as exc:
         raise DesignError(f"[design].implemented_synthesis: {exc}. Start from gains the implemented-loop "
                           f"certificate accepts (lower them, or raise [design].implemented_rho, now "
                           f"{opts.implemented_rho}).", where="lmi implemented-loop synthesis") from None
+    except np.linalg.LinAlgError as exc:
+        raise _numerical(opts, f"the implemented-loop synthesis failed numerically ({exc})") from None
     record = {k: v for k, v in out.items() if k != "gains"}
     record["start"] = "scheduled_gain" if opts.scheduled_gain is not None else "fixed_gain"
     record["method"] = ("P-F alternation (lmi.loop_synthesis): the implemented-loop certificate's least gamma and "
