@@ -21,6 +21,7 @@ import subprocess
 import sys
 import sysconfig
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -119,7 +120,9 @@ def test_the_installed_commands_import_the_installed_copy(installed):
     for line in res.stdout.split():
         assert Path(line).is_relative_to(site), f"{line} is not the installed copy in {site}"
     version = installed.run("--version", cwd=installed.root)
-    assert version.returncode == 0 and "0.2" in version.stdout, version.stdout + version.stderr
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert version.returncode == 0 and version.stdout.split() == ["tsfuzzy", declared], \
+        version.stdout + version.stderr
 
 
 def test_the_package_ships_harness_c_and_the_example_models(installed):
