@@ -20,11 +20,13 @@ Both steps keep the previous gains feasible at their levels, so a round cannot r
 more than the two steps' rooms (about 16 %, and the gains' rounding); the best gains seen are returned.
 The coordinates are the certificate's for gains that follow the inertia (the delayed command as an
 acceleration): for start gains that do not change with the E vertex the certificate itself uses
-torque units, so the start's γ here can differ from its certificate's (the result is certified anew). It is a local method: it improves the start's
-certified γ, it does not find the best gains, and it optimises the certified bound (the worst-case ℓ2
-gain, which peaks near the loop's resonance), not the RMSE of a particular disturbance. The gains it
-returns are then certified like any other: by :func:`lmi.loop_certificate.certify` (and, in the lmi
-stage, by Theorem 1 and the sampled-loop check too).
+torque units, so the start's γ here can differ from its certificate's (the result is certified anew).
+
+It is a local method: it improves the start's certified γ, it does not find the best gains, and it
+optimises the certified bound (the worst-case ℓ2 gain, which peaks near the loop's resonance), not the
+RMSE of a particular disturbance. The gains it returns are then certified like any other: by
+:func:`lmi.loop_certificate.certify` (and, in the lmi stage, by Theorem 1 and the sampled-loop check
+too).
 """
 from __future__ import annotations
 
