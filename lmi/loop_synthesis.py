@@ -121,7 +121,6 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
     Lti = np.linalg.inv(Lt)
     A, Bm, G, H, Cq = Lt @ At @ Lti, Lt @ Bt, Lt @ Gt, Ht @ Lti, Cq @ Lti
     n, m = F0.shape
-    nw = G.shape[1]
     N = A.shape[0]
     # F = F0 + Db X Dh: X in units where Bm Db and Dh H have unit columns and rows
     Db = np.diag(1.0 / np.linalg.norm(Bm, axis=0))
@@ -131,21 +130,17 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
     def gains(x):
         return F0 + Db @ x[:nx].reshape(n, m) @ Dh
 
+    def blocks(x, gamma=None):
+        """The certificate's Schur forms (lmi.loop_certificate._inequalities) at P = I."""
+        F = gains(x)
+        return lc._inequalities(np.eye(N), A - Bm @ F @ H, G, lc.performance_rows(Cq, F, H, weight), rho,
+                                x[nx] if gamma is None else gamma)
+
     def decay(x):
-        Acl = A - Bm @ gains(x) @ H
-        return np.block([[rho ** 2 * np.eye(N), Acl.T], [Acl, np.eye(N)]])
+        return blocks(x, 1.0)[0]
 
     def brl(x, gamma=None):
-        F = gains(x)
-        Acl = A - Bm @ F @ H
-        Cz = lc.performance_rows(Cq, F, H, weight)
-        p = Cz.shape[0]
-        g = x[nx] if gamma is None else gamma
-        Z = np.zeros
-        return np.block([[np.eye(N), Z((N, nw)), Acl.T, Cz.T],
-                         [Z((nw, N)), g * np.eye(nw), G.T, Z((nw, p))],
-                         [Acl, G, np.eye(N), Z((N, p))],
-                         [Cz, Z((p, nw)), Z((p, N)), g * np.eye(p)]])
+        return blocks(x, gamma)[1]
 
     nv = nx + 1
     objective = np.zeros(nv)
