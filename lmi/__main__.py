@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from tsfuzzy.cli import Parser, parse_overrides, run
-from tsfuzzy.errors import ModelError
+from tsfuzzy.errors import ModelError, ToolchainError
 from tsfuzzy.fileio import atomic_write_json
 
 
@@ -53,7 +53,7 @@ def summary(d: dict) -> str:
                        f"{impl['time']:.1f} s)")
     syn = d.get("implemented_synthesis")
     if syn:
-        lines.append(f"  implemented-loop synthesis ([design].implemented_synthesis, from {syn['start']}): least gamma "
+        lines.append(f"  implemented-loop synthesis (method = \"refine\", from {syn['start']}): least gamma "
                      f"(before the certificate's rounding) {syn['gamma_start']:.4g} -> {syn['gamma']:.4g} rad/(N m) "
                      f"in {syn['rounds']} rounds "
                      f"({syn['stopped']}; {syn['time']:.1f} s)")
@@ -63,6 +63,15 @@ def summary(d: dict) -> str:
                      f"{'holds' if h['holds_at_zeta'] else 'does NOT hold'} at this zeta; "
                      f"smallest zeta proven for it: {h['smallest_zeta']}")
     return "\n".join(lines)
+
+
+def warn_deprecated(model: dict, overrides: dict, model_file: str) -> None:
+    """One ``warning: <file>: [design].<key>: …`` line on stderr per deprecated key of the design."""
+    from .options import parse_design
+    raw = {**(model.get("design") or {}), **overrides}
+    opts = parse_design(raw, model.get("scenario"), len(model.get("state") or ()) // 2)
+    for note in opts.deprecations:
+        print(f"warning: {model_file}: {note}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,9 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     # errors name the model file like every other stage: `<file>: [design].alpha: …` (model.json's
     # model_file, the path modelgen was given; this model.json when it has none)
     model_file = str(model.get("model_file") or path)
+    overrides = parse_overrides(args.set, "[design]")
     try:
-        d = design(model, parse_overrides(args.set, "[design]"))
-    except ModelError as exc:
+        warn_deprecated(model, overrides, model_file)
+        d = design(model, overrides)
+    except ToolchainError as exc:  # exit 2 or 3: located in the model file when it names a [design] key
         raise in_file(exc, model_file) from None
     dest = atomic_write_json(Path(args.out) / "design.json", d)
     print(summary(d))

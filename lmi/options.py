@@ -1,25 +1,29 @@
-"""The ``[design]`` section of a model file: every key the ``lmi`` stage reads, parsed and validated.
+"""The ``[design]`` section of a model file: the design method and every key it reads, validated.
 
-:func:`parse_design` takes the raw ``[design]`` and ``[scenario]`` tables and the joint count n and
-returns a frozen :class:`DesignOptions`, every default filled in. Of ``[scenario]`` it reads only
-``dt``, which is optional but must be a positive number when given. An unknown key, a wrong type or
-range, or keys that cannot work together raise :class:`~tsfuzzy.errors.ModelError` (exit 2) whose
-``where`` names ``[design].<key>`` (or ``[scenario].dt``), after ``<file>: `` when ``file`` is given
-(:func:`in_file`).
+``[design] method`` names a recipe (:data:`METHODS`): ``"theorem1"`` (the default) synthesizes PDC
+gains by Theorem 1; ``"certify"`` certifies given constant gains (``fixed_gain``); ``"scheduled"``
+certifies the inertia-scheduled gains (``scheduled_gain``); ``"refine"`` refines given gains for the
+implemented loop (``implemented_loop``) by P–F LMI alternation. Each method reads :data:`SHARED_KEYS`
+and its own keys; any other key is an error naming the method. :func:`parse_design` checks every
+key and every rule between keys (:func:`_cross_rules`, the one place they live) and returns a frozen
+:class:`DesignOptions` whose fields are the method's expanded options (what design.json records).
+Errors are :class:`~tsfuzzy.errors.ModelError` (exit 2) naming ``[design].<key>`` (or
+``[scenario].dt``), after ``<file>: `` when ``file`` is given (:func:`in_file`).
 
-Every key with its default and meaning, and why the defaults are what they are: docs/lmi.md,
-"The [design] keys".
+The deprecated spellings of 0.5 (``mode``, ``implemented_synthesis``, ``fallback_scs``, ``solver`` as a
+string) are translated with a warning each (:attr:`DesignOptions.deprecations`) until
+:data:`LEGACY_REMOVED_IN`. Every key with its type, unit and default: docs/model-file.md.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
 
 import numpy as np
 
-from tsfuzzy.errors import ModelError
-from tsfuzzy import sensing
+from tsfuzzy import check, sensing
+from tsfuzzy.errors import ModelError, ToolchainError
 from tsfuzzy.defaults import DEFAULT_DT
 
 VARIANTS = ("corrected", "as_printed")
@@ -37,7 +41,8 @@ class DesignOptions:
 
     dt: float
     dt_source: str = "[scenario].dt"   # or "default" (tsfuzzy.defaults.DEFAULT_DT, no dt in the model)
-    mode: str = "synthesis"
+    method: str = "theorem1"           # the recipe (METHODS); the fields below are its expanded options
+    mode: str = "synthesis"            # the method's LMIs: gains as variables, or given and certified
     variant: str = "corrected"
     alpha: float = 0.5
     zeta: float | None = None          # None = minimize
@@ -57,11 +62,13 @@ class DesignOptions:
     strictness: float = 1e-6
     central_gap: float = 1.0
     gain_digits: int = 7
-    solver: str = "clarabel"
-    fallback_scs: bool = False
+    solvers: tuple = ("clarabel",)     # tried in this order
+    solver: str = "clarabel"           # solvers[0]
+    fallback_scs: bool = False         # "scs" in solvers[1:]
     premise_set: str = "auto"          # E premises over their box, or modelgen's certified polytope
     max_rule_pairs: int = 1024
     max_lmi_rows: int = 40000
+    deprecations: tuple = field(default=(), compare=False)  # warnings for deprecated keys (not recorded)
 
     def cz_matrix(self, n: int) -> np.ndarray:
         """C_z as a p×4n array (the default is ``[I_2n 0]``)."""
@@ -71,7 +78,8 @@ class DesignOptions:
 
     def as_dict(self) -> dict:
         """The resolved options, JSON-ready (ζ ``None`` becomes ``"minimize"``)."""
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "deprecations"}
+        out["solvers"] = list(self.solvers)
         out["zeta"] = "minimize" if self.zeta is None else self.zeta
         for key in ("C_z", "fixed_gain"):
             if out[key] is not None:
@@ -94,65 +102,19 @@ def _where(key: str) -> str:
     return f"[design].{key}"
 
 
-def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelError(f"must be a number, got {type(value).__name__} {value!r}", where=_where(key))
-    value = float(value)
-    if not math.isfinite(value):
-        raise ModelError(f"must be finite, got {value!r}", where=_where(key))
-    return value
-
-
-def _int(key: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ModelError(f"must be an integer, got {type(value).__name__} {value!r}", where=_where(key))
-    if value < 1:
-        raise ModelError(f"must be ≥ 1, got {value}", where=_where(key))
-    return value
-
-
-def _choice(key: str, value: Any, choices: tuple) -> str:
-    if not isinstance(value, str) or value not in choices:
-        raise ModelError(f"must be one of {', '.join(map(repr, choices))}, got {value!r}",
-                         where=_where(key))
-    return value
-
-
-def _matrix(key: str, value: Any, rows: int | None, cols: tuple[int, ...]) -> np.ndarray:
-    bad = ModelError(f"must be a matrix (list of equal-length lists of numbers) with "
-                     f"{'' if rows is None else f'{rows} rows and '}"
-                     f"{' or '.join(map(str, cols))} columns, got {value!r}", where=_where(key))
-    if not isinstance(value, (list, tuple)) or not value:
-        raise bad
-    out = []
-    for row in value:
-        if not isinstance(row, (list, tuple)):
-            raise bad
-        out.append([_number(key, v) for v in row])
-    if len({len(r) for r in out}) != 1 or len(out[0]) not in cols or (rows is not None and len(out) != rows):
-        raise bad
-    return np.array(out, dtype=float)
-
-
-def _diag_entries(key: str, value: Any, n: int) -> list[float]:
-    if isinstance(value, (list, tuple)):
-        if len(value) != n:
-            raise ModelError(f"must be a number or a list of {n} numbers, got {value!r}", where=_where(key))
-        return [_number(key, v) for v in value]
-    return [_number(key, value)] * n
-
-
-def in_file(exc: ModelError, file: str) -> ModelError:
+def in_file(exc: ToolchainError, file: str) -> ToolchainError:
     """``exc`` located in the model file: ``<file>: [design].<key>: …`` like every other stage.
 
-    Only an error whose location is a bare model-file section (``[design]…`` or ``[scenario]…``) gets
-    the prefix; one that already names a file (``model.json: B``) or none is returned unchanged.
+    An error located at a model-file section (``[design]…`` or ``[scenario]…``) gets the prefix; one of
+    the lmi stage's own steps (``lmi solve``, ``lmi certificate``, …: the design as a whole) becomes
+    ``<file>: [design] (lmi solve)``; one that already names a file (``model.json: B``) or none is
+    returned unchanged. The type (exit code) is kept.
     """
     where = exc.where or ""
-    if not file or not where.startswith("["):
+    if not file or not (where.startswith("[") or where.startswith("lmi")):
         return exc
     message = str(exc)[len(where) + 2:]
-    located = ModelError(message, where=f"{file}: {where}")
+    located = type(exc)(message, where=f"{file}: {where if where.startswith('[') else f'[design] ({where})'}")
     located.__cause__ = exc.__cause__
     return located
 
@@ -162,14 +124,13 @@ CHAIN_KEYS = ("delay_steps", "velocity", "velocity_filter_hz")  # of [scenario.s
 
 def _chain(where: str, raw: Any, dt: float) -> dict:
     """The loop-model keys of a ``[scenario.sensing]``-like table, checked (the rest of it is ignored)."""
-    if not isinstance(raw, Mapping):
-        raise ModelError(f"must be a table, got {raw!r}", where=where)
+    check.table(raw, where)
     out = {}
-    for key, check, default, args in (("delay_steps", sensing.delay_periods, 0, ()),
-                                      ("velocity", sensing.velocity_kind, "exact", ()),
-                                      ("velocity_filter_hz", sensing.filter_cutoff, 0.0, (dt,))):
+    for key, fn, default, args in (("delay_steps", sensing.delay_periods, 0, ()),
+                                   ("velocity", sensing.velocity_kind, "exact", ()),
+                                   ("velocity_filter_hz", sensing.filter_cutoff, 0.0, (dt,))):
         try:   # the checks the harness applies to [scenario.sensing] (one definition, tsfuzzy.sensing)
-            out[key] = check(raw.get(key, default), *args)
+            out[key] = fn(raw.get(key, default), *args)
         except sensing.SensingValueError as exc:
             raise ModelError(f"{key}: {exc}", where=where) from None
     out["dt"] = float(dt)
@@ -182,23 +143,23 @@ def _implemented(value: Any, scenario: Mapping[str, Any], dt: float) -> tuple:
     if isinstance(value, str):
         presets = scenario.get("presets") or {}
         if not isinstance(presets, Mapping) or value not in presets or not isinstance(presets[value], Mapping):
-            raise ModelError(f"names no [scenario.presets] table (the model file has: "
-                             f"{', '.join(presets) if isinstance(presets, Mapping) else 'none'}), got {value!r}",
-                             where=where)
+            names = list(presets) if isinstance(presets, Mapping) else []
+            hint = check.closest(value, names)
+            raise ModelError(f"must name a [scenario.presets] table (the model file has: "
+                             f"{', '.join(names) or 'none'}), got {value!r}"
+                             f"{f' (did you mean {hint!r}?)' if hint else ''}", where=where)
         pr = presets[value]
         pdt = pr.get("dt", dt)
         if isinstance(pdt, bool) or not isinstance(pdt, (int, float)) or not pdt > 0:
             raise ModelError(f"the preset's dt must be a positive number, got {pdt!r}", where=where)
-        sensing = pr.get("sensing", scenario.get("sensing", {}))
-        return value, tuple(sorted(_chain(f"{where} = {value!r}: [scenario.presets.{value}.sensing]", sensing,
+        chain = pr.get("sensing", scenario.get("sensing", {}))
+        return value, tuple(sorted(_chain(f"{where} = {value!r}: [scenario.presets.{value}.sensing]", chain,
                                           float(pdt)).items()))
     if isinstance(value, Mapping):
-        extra = set(value) - set(CHAIN_KEYS)
-        if extra:
-            raise ModelError(f"unknown key(s) {sorted(extra)} (known: {', '.join(CHAIN_KEYS)})", where=where)
+        check.no_unknown(value, CHAIN_KEYS, where)
         return "", tuple(sorted(_chain(where, value, dt).items()))
-    raise ModelError(f"must be a [scenario.presets] name or a table of {', '.join(CHAIN_KEYS)}, got {value!r}",
-                     where=where)
+    raise ModelError(f"must be a [scenario.presets] name or a table of {', '.join(CHAIN_KEYS)}, "
+                     f"got {check.got(value)}", where=where)
 
 
 def preset_chain(name: str, scenario: Mapping[str, Any] | None) -> dict:
@@ -209,56 +170,317 @@ def preset_chain(name: str, scenario: Mapping[str, Any] | None) -> dict:
     return dict(_implemented(name, scenario, float(dt))[1])
 
 
-# [design].implemented_synthesis = true: these P–F rounds at most, stopping when one lowers γ by less
-# than this fraction (lmi.loop_synthesis)
+# [design].refine = true: these P–F rounds at most, stopping when one lowers γ by less than this
+# fraction (lmi.loop_synthesis)
 SYNTHESIS_DEFAULTS = {"iterations": 6, "tolerance": 0.01}
 
 
-def _synthesis(value: Any) -> tuple:
-    """``[design].implemented_synthesis``: ``true`` (the defaults of :mod:`lmi.loop_synthesis`) or a
-    table of ``iterations`` (P–F rounds, ≥ 1) and ``tolerance`` (stop when a round lowers γ by less than
-    this fraction, in [0, 1))."""
-    where = _where("implemented_synthesis")
+def _refine(value: Any, key: str) -> tuple:
+    """``[design].refine``: ``true`` (the defaults of :mod:`lmi.loop_synthesis`) or a table of
+    ``iterations`` (P–F rounds, ≥ 1) and ``tolerance`` (stop when a round lowers γ by less than this
+    fraction, in [0, 1))."""
+    where = _where(key)
     if value is True:
         return tuple(SYNTHESIS_DEFAULTS.values())
-    if not isinstance(value, Mapping):
-        raise ModelError(f"must be true, false or a table of {', '.join(SYNTHESIS_DEFAULTS)}, got {value!r}",
-                         where=where)
-    extra = set(value) - set(SYNTHESIS_DEFAULTS)
-    if extra:
-        raise ModelError(f"unknown key(s) {sorted(extra)} (known: {', '.join(SYNTHESIS_DEFAULTS)})", where=where)
-    rounds = value.get("iterations", SYNTHESIS_DEFAULTS["iterations"])
-    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
-        raise ModelError(f"iterations: must be an integer >= 1, got {rounds!r}", where=where)
-    tol = value.get("tolerance", SYNTHESIS_DEFAULTS["tolerance"])
-    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 <= tol < 1:
-        raise ModelError(f"tolerance: must be a number in [0, 1), got {tol!r}", where=where)
-    return (rounds, float(tol))
+    check.table(value, where, f"true or a table of {', '.join(SYNTHESIS_DEFAULTS)}")
+    check.no_unknown(value, SYNTHESIS_DEFAULTS, where)
+    rounds = check.integer(value.get("iterations", SYNTHESIS_DEFAULTS["iterations"]), f"{where}.iterations", 1)
+    tol = check.number(value.get("tolerance", SYNTHESIS_DEFAULTS["tolerance"]), f"{where}.tolerance",
+                       minimum=0, below=1)
+    return rounds, tol
 
 
 def _scheduled(value: Any, n: int) -> tuple:
     """``[design].scheduled_gain = {omega, damping, cancel_matched}``."""
     where = _where("scheduled_gain")
-    if not isinstance(value, Mapping) or not {"omega", "damping"} <= set(value) \
-            or set(value) - {"omega", "damping", "cancel_matched"}:
-        raise ModelError(f"must be a table with omega, damping and optionally cancel_matched, got {value!r}",
+    check.table(value, where, "a table with omega, damping and optionally cancel_matched")
+    check.no_unknown(value, ("omega", "damping", "cancel_matched"), where)
+    check.require(value, ("omega", "damping"), where)
+    om = check.per_joint(value["omega"], n, f"{where}.omega", "1/s per joint", above=0)
+    ze = check.per_joint(value["damping"], n, f"{where}.damping", "per joint", above=0)
+    cancel = check.boolean(value.get("cancel_matched", True), f"{where}.cancel_matched")
+    return om, ze, cancel
+
+
+def _fixed(value: Any, n: int) -> tuple:
+    """``[design].fixed_gain``: an n×2n matrix ``F`` (u = −F e), or ``{kp, kd}`` per joint."""
+    where = _where("fixed_gain")
+    if isinstance(value, Mapping):
+        check.no_unknown(value, ("kp", "kd"), where)
+        check.require(value, ("kp", "kd"), where)
+        F = np.hstack([np.diag(check.per_joint(value["kp"], n, f"{where}.kp", "N m/rad per joint")),
+                       np.diag(check.per_joint(value["kd"], n, f"{where}.kd", "N m s/rad per joint"))])
+    else:
+        F = np.array(check.matrix(value, where, n, (2 * n,)))
+    return tuple(tuple(r) for r in F.tolist())
+
+
+def _zeta(value: Any) -> float | None:
+    if value == "minimize":
+        return None
+    if isinstance(value, str):
+        raise ModelError(f"must be a number > 0 or \"minimize\", got {value!r}", where=_where("zeta"))
+    return check.number(value, _where("zeta"), above=0)
+
+
+def _C_z(value: Any, n: int) -> tuple:
+    cz = np.array(check.matrix(value, _where("C_z"), None, (2 * n, 4 * n)))
+    if cz.shape[1] == 2 * n:
+        cz = np.hstack([cz, np.zeros_like(cz)])
+    return tuple(tuple(r) for r in cz.tolist())
+
+
+def _solvers(value: Any) -> tuple:
+    where = _where("solver")
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ModelError(f"must be a non-empty list of solvers to try in order, each of "
+                         f"{', '.join(map(repr, SOLVERS))}, e.g. [\"clarabel\", \"scs\"]; got {check.got(value)}",
                          where=where)
-    om = _diag_entries("scheduled_gain", value["omega"], n)
-    ze = _diag_entries("scheduled_gain", value["damping"], n)
-    if any(v <= 0 for v in om + ze):
-        raise ModelError(f"omega and damping must be > 0, got {om} and {ze}", where=where)
-    cancel = value.get("cancel_matched", True)
-    if not isinstance(cancel, bool):
-        raise ModelError(f"cancel_matched must be true or false, got {cancel!r}", where=where)
-    return tuple(om), tuple(ze), cancel
+    out = tuple(check.choice(v, f"{where}[{i}]", SOLVERS) for i, v in enumerate(value))
+    if len(set(out)) != len(out):
+        raise ModelError(f"names a solver twice: {list(out)}", where=where)
+    return out
+
+
+def _multiplier_bound(value: Any) -> float:
+    if value is False:
+        raise ModelError("must be a number > 0; false is not accepted (the analytic centring needs a bounded "
+                         "set): omit the key for the default (1e4 in theorem1; in the other methods no bound "
+                         "in the solve and a 1e4 box for the centring only)", where=_where("multiplier_bound"))
+    return check.number(value, _where("multiplier_bound"), above=0)
+
+
+# Each [design] key: its parser (raw value, n, scenario, dt) -> the DesignOptions field value.
+# The field is the key's own name except for `refine` (field implemented_synthesis) and `solver` (solvers).
+_KEY_PARSERS: dict[str, Any] = {
+    "variant": lambda v, n, s, dt: check.choice(v, _where("variant"), VARIANTS),
+    "alpha": lambda v, n, s, dt: check.number(v, _where("alpha"), minimum=0),
+    "zeta": lambda v, n, s, dt: _zeta(v),
+    "C_z": lambda v, n, s, dt: _C_z(v, n),
+    "shaping": lambda v, n, s, dt: check.choice(v, _where("shaping"), SHAPINGS),
+    "zoh_radius": lambda v, n, s, dt: check.number(v, _where("zoh_radius"), above=0, below=1),
+    "zoh_rho_max": lambda v, n, s, dt: check.number(v, _where("zoh_rho_max"), above=0, below=1),
+    "sampled_hinf": lambda v, n, s, dt: check.boolean(v, _where("sampled_hinf")),
+    "gain_structure": lambda v, n, s, dt: check.choice(v, _where("gain_structure"), STRUCTURES),
+    "fixed_gain": lambda v, n, s, dt: _fixed(v, n),
+    "scheduled_gain": lambda v, n, s, dt: _scheduled(v, n),
+    "implemented_loop": lambda v, n, s, dt: _implemented(v, s, dt),
+    "implemented_rho": lambda v, n, s, dt: check.number(v, _where("implemented_rho"), above=0, maximum=1),
+    "effort_weight": lambda v, n, s, dt: check.number(v, _where("effort_weight"), minimum=0),
+    "refine": lambda v, n, s, dt: _refine(v, "refine"),
+    "multiplier_bound": lambda v, n, s, dt: _multiplier_bound(v),
+    "strictness": lambda v, n, s, dt: check.number(v, _where("strictness"), above=0),
+    "central_gap": lambda v, n, s, dt: check.number(v, _where("central_gap"), above=0),
+    "gain_digits": lambda v, n, s, dt: check.integer(v, _where("gain_digits"), 3, 15),
+    "solver": lambda v, n, s, dt: _solvers(v),
+    "premise_set": lambda v, n, s, dt: check.choice(v, _where("premise_set"), PREMISE_SETS),
+    "max_rule_pairs": lambda v, n, s, dt: check.integer(v, _where("max_rule_pairs"), 1),
+    "max_lmi_rows": lambda v, n, s, dt: check.integer(v, _where("max_lmi_rows"), 1),
+}
+_FIELD = {"refine": "implemented_synthesis", "solver": "solvers"}
+
+# The keys every method reads, then each method's own (docs/model-file.md lists them with their meaning).
+SHARED_KEYS = ("variant", "alpha", "zeta", "C_z", "zoh_rho_max", "sampled_hinf", "multiplier_bound",
+               "strictness", "central_gap", "gain_digits", "solver", "premise_set", "max_rule_pairs",
+               "max_lmi_rows", "implemented_loop", "implemented_rho", "effort_weight")
+
+
+@dataclass(frozen=True)
+class Method:
+    """A named design recipe of ``[design] method``: what it does and the keys it reads."""
+
+    name: str
+    summary: str
+    mode: str                  # the LMIs it builds: "synthesis" (gains are variables) or "analysis"
+    own_keys: tuple            # read by this method only (with SHARED_KEYS)
+    required: tuple = ()       # of own_keys: must be given
+
+    @property
+    def keys(self) -> tuple:
+        return ("method",) + SHARED_KEYS + self.own_keys
+
+
+METHODS = {m.name: m for m in (
+    Method("theorem1", "Theorem 1 synthesis of the PDC gains (ideal continuous loop, ZOH-disk shaping)",
+           "synthesis", ("shaping", "zoh_radius", "gain_structure")),
+    Method("certify", "certify the given constant gains fixed_gain", "analysis", ("fixed_gain",), ("fixed_gain",)),
+    Method("scheduled", "certify the inertia-scheduled gains scheduled_gain (the matched premises cancelled)",
+           "analysis", ("scheduled_gain",), ("scheduled_gain",)),
+    Method("refine", "refine scheduled_gain or fixed_gain for the implemented loop by P–F LMI alternation",
+           "analysis", ("scheduled_gain", "fixed_gain", "refine"), ("implemented_loop",)),
+)}
+DEFAULT_METHOD = "theorem1"
+
+# Deprecated keys (accepted with a warning until this version, then refused: tests/test_lmi.py fails
+# once pyproject's version reaches it, so that they are removed on time).
+LEGACY_KEYS = ("mode", "implemented_synthesis", "fallback_scs")
+LEGACY_REMOVED_IN = (0, 7)
+# `false` switches these off, as if absent (so that --set can undo a model file's key)
+UNSETTABLE = ("scheduled_gain", "fixed_gain", "implemented_loop", "implemented_synthesis", "refine",
+              "implemented_rho", "effort_weight")
+
+
+def _deprecated(key: str, fix: str) -> str:
+    return (f"{_where(key)}: deprecated in 0.6 and refused from {'.'.join(map(str, LEGACY_REMOVED_IN))}: {fix}")
+
+
+def _modernize(design: dict) -> tuple[dict, list[str]]:
+    """The deprecated spelling of a ``[design]`` table in the current one, and one warning per key.
+
+    ``mode`` becomes ``method`` (``"synthesis"`` → theorem1; ``"analysis"`` → refine, certify or
+    scheduled by the keys given), ``implemented_synthesis`` becomes ``refine``, ``solver`` as a string
+    with ``fallback_scs`` becomes the ordered list ``solver``.
+    """
+    notes = []
+    legacy = [k for k in LEGACY_KEYS if k in design]
+    if "method" in design and legacy:
+        raise ModelError(f"give method alone: {', '.join(legacy)} {'is' if len(legacy) == 1 else 'are'} its "
+                         f"deprecated spelling", where=_where(legacy[0]))
+    out = dict(design)
+    if "mode" in out or "implemented_synthesis" in out:
+        mode = out.pop("mode", "synthesis" if "implemented_synthesis" not in out else "analysis")
+        check.choice(mode, _where("mode"), MODES)
+        refine = out.pop("implemented_synthesis", None)
+        if mode == "synthesis":
+            if refine is not None:
+                raise ModelError("starts from given gains, which Theorem 1 synthesis does not have: write "
+                                 "method = \"refine\" with scheduled_gain or fixed_gain",
+                                 where=_where("implemented_synthesis"))
+            method = "theorem1"
+        elif refine is not None:
+            method, out["refine"] = "refine", refine
+        else:
+            method = "certify" if "fixed_gain" in out else "scheduled"
+            if "fixed_gain" not in out and "scheduled_gain" not in out:
+                raise ModelError("certifies given gains: write method = \"certify\" with fixed_gain (an n×2n "
+                                 "matrix or {kp = .., kd = ..}) or method = \"scheduled\" with scheduled_gain",
+                                 where=_where("fixed_gain"))
+        out["method"] = method
+        for key in ("mode", "implemented_synthesis"):
+            if key in design:
+                notes.append(_deprecated(key, f"write method = \"{method}\""
+                                         + (" with refine = …" if key == "implemented_synthesis" else "")))
+    if "fallback_scs" in out or isinstance(out.get("solver"), str):
+        first = out.get("solver", "clarabel")
+        first = check.choice(first, _where("solver"), SOLVERS) if isinstance(first, str) else first
+        fallback = check.boolean(out.pop("fallback_scs", False), _where("fallback_scs"))
+        out["solver"] = [first, "scs"] if fallback and first != "scs" else [first]
+        fix = f"write solver = {_toml_list(out['solver'])}"
+        for key in ("solver", "fallback_scs"):
+            if key in design and (key != "solver" or isinstance(design[key], str)):
+                notes.append(_deprecated(key, fix))
+    return out, notes
+
+
+def _toml_list(items) -> str:
+    return "[" + ", ".join(f'"{x}"' for x in items) + "]"
+
+
+def _parse_keys(design: Mapping[str, Any], method: Method, scenario: Mapping[str, Any], dt: float,
+                n: int, notes: list[str], legacy: bool) -> dict:
+    """Each key given, checked against the method's list and parsed: the DesignOptions fields.
+
+    A known key the method does not read is an error, except in a file of the deprecated spelling
+    (``legacy``), where 0.5 ignored it: there it is dropped with a warning appended to ``notes``.
+    """
+    allowed = set(method.keys)
+    every = set(_KEY_PARSERS) | {"method"}
+    kw: dict[str, Any] = {}
+    for key, value in design.items():
+        if key == "method":
+            continue
+        if key not in allowed:
+            if key not in every:
+                raise check.unknown_key(key, every | set(LEGACY_KEYS), "[design]")
+            readers = " or ".join(f'"{m.name}"' for m in METHODS.values() if key in m.keys)
+            text = f"is not read by method = \"{method.name}\" (it is read by method = {readers})"
+            if legacy:  # 0.5 ignored it silently
+                notes.append(f"{_where(key)}: ignored, it {text[3:]}; refused from "
+                             f"{'.'.join(map(str, LEGACY_REMOVED_IN))}: remove it")
+                continue
+            raise ModelError(f"{text}: remove it or change the method", where=_where(key))
+        kw[_FIELD.get(key, key)] = _KEY_PARSERS[key](value, n, scenario, dt)
+    return kw
+
+
+def _cross_rules(opts: DesignOptions, given: set, n: int, notes: list[str], legacy: bool) -> None:
+    """Every rule between ``[design]`` keys, in one place (``tsfuzzy validate`` runs them before any
+    solve; the lmi stage checks nothing of the options after this)."""
+    m = METHODS[opts.method]
+    missing = [k for k in m.required if k not in given]
+    if missing:
+        raise ModelError(f"method = \"{m.name}\" ({m.summary}) needs {', '.join(missing)}", where=_where(missing[0]))
+    if m.name == "refine" and ("scheduled_gain" in given) == ("fixed_gain" in given):
+        raise ModelError("method = \"refine\" starts from the gains of scheduled_gain or of fixed_gain: give "
+                         "exactly one of them", where=_where("scheduled_gain"))
+    for key in ("implemented_rho", "effort_weight"):
+        if key in given and "implemented_loop" not in given:
+            if legacy:  # 0.5 ignored it silently
+                notes.append(f"{_where(key)}: ignored without [design].implemented_loop; refused from "
+                             f"{'.'.join(map(str, LEGACY_REMOVED_IN))}: remove it")
+                continue
+            raise ModelError("belongs to the implemented-loop certificate: set [design].implemented_loop too, "
+                             "or remove it", where=_where(key))
+    if opts.premise_set == "polytope" and m.name in ("theorem1", "refine"):
+        why = ("its PDC gains are not affine in the E premises" if m.name == "theorem1" else
+               "the refined gains are per vertex pair, not affine in the E premises")
+        raise ModelError(f"method = \"{m.name}\" cannot use the E polytope ({why}, so the polytope's vertex "
+                         f"conditions would not cover them): use premise_set = \"box\", or method = "
+                         f"\"scheduled\"", where=f"{_where('premise_set')} with {_where('method')}")
+    if opts.variant == "as_printed" and "C_z" in given:
+        raise ModelError("the printed eq. 29 has its own output rows; C_z applies to variant = \"corrected\" "
+                         "only: remove C_z or use the corrected variant", where=f"{_where('C_z')} with "
+                         f"{_where('variant')}")
+    # The sampled loop's state is e at the sampling instants; ė there is not a state of the ZOH model
+    # (it has a feedthrough from the held u and w), so the sampled bound supports p = C_z1 e only.
+    if opts.sampled_hinf and np.any(opts.cz_matrix(n)[:, 2 * n:] != 0):
+        raise ModelError("the sampled-loop H-infinity LMI bounds p_k = C_z1 e_k only: C_z must have its "
+                         "C_z2 part (the columns acting on de/dt) zero, or set sampled_hinf = false",
+                         where=f"{_where('sampled_hinf')} with {_where('C_z')}")
+    if m.name == "theorem1" and opts.shaping == "none" and "zoh_radius" in given:
+        raise ModelError("is the design disk of shaping = \"zoh_disk\"; with shaping = \"none\" remove it",
+                         where=_where("zoh_radius"))
+    # The design disk must lie inside the acceptance limit of the sampled check.
+    if m.name == "theorem1" and opts.shaping == "zoh_disk" and opts.zoh_radius > opts.zoh_rho_max:
+        named = [key for key in ("zoh_radius", "zoh_rho_max") if key in given] or ["zoh_radius"]
+        raise ModelError(f"the design disk zoh_radius ({opts.zoh_radius}"
+                         f"{'' if 'zoh_radius' in given else ', the default'}) must not be wider than the "
+                         f"acceptance limit zoh_rho_max ({opts.zoh_rho_max}"
+                         f"{'' if 'zoh_rho_max' in given else ', the default'})",
+                         where=" and ".join(_where(key) for key in named))
 
 
 def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
                  n: int, *, file: str = "") -> DesignOptions:
     """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints.
 
-    ``file``, the model file (model.json's ``model_file``), prefixes every error's location:
-    ``<file>: [design].<key>`` (without it: ``[design].<key>``).
+    Parameters
+    ----------
+    design : mapping or None
+        The ``[design]`` table as read from TOML (with any ``--set`` overrides applied).
+    scenario : mapping or None
+        The ``[scenario]`` table: its ``dt`` and, for ``implemented_loop = "<preset>"``, its presets.
+    n : int
+        The number of joints.
+    file : str, optional
+        The model file, prefixed to every error's location: ``<file>: [design].<key>``.
+
+    Returns
+    -------
+    DesignOptions
+        Every field filled in; ``deprecations`` holds one warning per deprecated key used.
+
+    Raises
+    ------
+    ModelError
+        An unknown key (the closest known one named), a key the method does not read, a bad value,
+        or keys that cannot work together (exit 2).
+
+    Examples
+    --------
+    >>> o = parse_design({"method": "certify", "fixed_gain": {"kp": 1000, "kd": 30}}, {"dt": 0.001}, 2)
+    >>> o.method, o.mode, o.fixed_gain[0]
+    ('certify', 'analysis', (1000.0, 0.0, 30.0, 0.0))
     """
     try:
         return _parse_design(design, scenario, n)
@@ -268,158 +490,24 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
 
 def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
                   n: int) -> DesignOptions:
-    design = dict(design or {})
     scenario = dict(scenario or {})
     # [scenario].dt is optional (README, harness): the same default as every other stage.
     dt_given = "dt" in scenario
-    dt = scenario["dt"] if dt_given else DEFAULT_DT
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-        raise ModelError(f"must be a positive number of seconds, got {dt!r}", where="[scenario].dt")
-
-    known = {f.name for f in fields(DesignOptions)} - {"dt", "dt_source"}
-    for key in design:
-        if key not in known:
-            raise ModelError(f"unknown option (known: {', '.join(sorted(known))})", where=_where(str(key)))
-
-    kw: dict[str, Any] = {"dt": float(dt), "dt_source": "[scenario].dt" if dt_given else "default"}
-    if "mode" in design:
-        kw["mode"] = _choice("mode", design["mode"], MODES)
-    if "variant" in design:
-        kw["variant"] = _choice("variant", design["variant"], VARIANTS)
-    if "alpha" in design:
-        kw["alpha"] = _number("alpha", design["alpha"])
-        if kw["alpha"] < 0:
-            raise ModelError(f"the decay rate must be ≥ 0, got {kw['alpha']}", where=_where("alpha"))
-    if "zeta" in design:
-        z = design["zeta"]
-        if z != "minimize":
-            z = _number("zeta", z) if not isinstance(z, str) else None
-            if z is None:
-                raise ModelError(f"must be a number > 0 or \"minimize\", got {design['zeta']!r}",
-                                 where=_where("zeta"))
-            if z <= 0:
-                raise ModelError(f"the attenuation must be > 0, got {z}", where=_where("zeta"))
-            kw["zeta"] = z
-    if "C_z" in design:
-        cz = _matrix("C_z", design["C_z"], None, (2 * n, 4 * n))
-        if cz.shape[1] == 2 * n:
-            cz = np.hstack([cz, np.zeros_like(cz)])
-        kw["C_z"] = tuple(tuple(r) for r in cz.tolist())
-    if "shaping" in design:
-        kw["shaping"] = _choice("shaping", design["shaping"], SHAPINGS)
-    for key in ("zoh_radius", "zoh_rho_max"):
-        if key in design:
-            v = _number(key, design[key])
-            if not 0 < v < 1:
-                raise ModelError(f"must lie in (0, 1), got {v}", where=_where(key))
-            kw[key] = v
-    if "gain_structure" in design:
-        kw["gain_structure"] = _choice("gain_structure", design["gain_structure"], STRUCTURES)
-    if "multiplier_bound" in design:
-        v = design["multiplier_bound"]
-        if v is False:
-            kw["multiplier_bound"] = None
-        else:
-            v = _number("multiplier_bound", v)
-            if v <= 0:
-                raise ModelError(f"must be > 0 (or false), got {v}", where=_where("multiplier_bound"))
-            kw["multiplier_bound"] = v
-    if "strictness" in design:
-        v = _number("strictness", design["strictness"])
-        if v <= 0:
-            raise ModelError(f"must be > 0, got {v}", where=_where("strictness"))
-        kw["strictness"] = v
-    if "central_gap" in design:
-        v = _number("central_gap", design["central_gap"])
-        if v <= 0:
-            raise ModelError(f"must be > 0, got {v}", where=_where("central_gap"))
-        kw["central_gap"] = v
-    if "gain_digits" in design:
-        v = _int("gain_digits", design["gain_digits"])
-        if not 3 <= v <= 15:
-            raise ModelError(f"must lie in 3 … 15, got {v}", where=_where("gain_digits"))
-        kw["gain_digits"] = v
-    if "solver" in design:
-        kw["solver"] = _choice("solver", design["solver"], SOLVERS)
-    if "premise_set" in design:
-        kw["premise_set"] = _choice("premise_set", design["premise_set"], PREMISE_SETS)
-    for key in ("fallback_scs", "sampled_hinf"):
-        if key in design:
-            if not isinstance(design[key], bool):
-                raise ModelError(f"must be true or false, got {design[key]!r}", where=_where(key))
-            kw[key] = design[key]
-    for key in ("max_rule_pairs", "max_lmi_rows"):
-        if key in design:
-            kw[key] = _int(key, design[key])
-    if "fixed_gain" in design:
-        g = design["fixed_gain"]
-        if isinstance(g, Mapping):
-            extra = set(g) - {"kp", "kd"}
-            if extra or not {"kp", "kd"} <= set(g):
-                raise ModelError(f"a table must have exactly the keys kp and kd, got {sorted(g)}",
-                                 where=_where("fixed_gain"))
-            F = np.hstack([np.diag(_diag_entries("fixed_gain", g["kp"], n)),
-                           np.diag(_diag_entries("fixed_gain", g["kd"], n))])
-        else:
-            F = _matrix("fixed_gain", g, n, (2 * n,))
-        kw["fixed_gain"] = tuple(tuple(r) for r in F.tolist())
-
-    if design.get("scheduled_gain") is False:  # false = none (so that --set can switch a model file's off)
-        del design["scheduled_gain"]
-    if design.get("implemented_loop") is False:
-        del design["implemented_loop"]
-    if design.get("implemented_synthesis") is False:
-        del design["implemented_synthesis"]
-    if "scheduled_gain" in design:
-        if "fixed_gain" in design:
-            raise ModelError("give fixed_gain or scheduled_gain, not both", where=_where("scheduled_gain"))
-        kw["scheduled_gain"] = _scheduled(design["scheduled_gain"], n)
-    if "implemented_loop" in design:
-        kw["implemented_loop"] = _implemented(design["implemented_loop"], scenario, float(dt))
-    if "implemented_synthesis" in design:
-        kw["implemented_synthesis"] = _synthesis(design["implemented_synthesis"])
-    if "effort_weight" in design:
-        v = _number("effort_weight", design["effort_weight"])
-        if v < 0:
-            raise ModelError(f"must be >= 0 (rad per N m), got {v}", where=_where("effort_weight"))
-        kw["effort_weight"] = v
-    if "implemented_rho" in design:
-        v = _number("implemented_rho", design["implemented_rho"])
-        if not 0 < v <= 1:
-            raise ModelError(f"must lie in (0, 1], got {v}", where=_where("implemented_rho"))
-        kw["implemented_rho"] = v
-
-    if "multiplier_bound" not in design and kw.get("mode", "synthesis") == "synthesis":
+    dt = check.number(scenario["dt"], "[scenario].dt", above=0) if dt_given else DEFAULT_DT
+    design = {k: v for k, v in dict(design or {}).items() if not (k in UNSETTABLE and v is False)}
+    design, notes = _modernize(design)
+    method = METHODS[check.choice(design.get("method", DEFAULT_METHOD), _where("method"), METHODS)]
+    legacy = bool(notes)
+    kw = _parse_keys(design, method, scenario, float(dt), n, notes, legacy)
+    design = {k: v for k, v in design.items() if k in method.keys}
+    kw.update(dt=float(dt), dt_source="[scenario].dt" if dt_given else "default", method=method.name,
+              mode=method.mode, deprecations=tuple(notes))
+    if "solvers" in kw:
+        kw["solver"], kw["fallback_scs"] = kw["solvers"][0], "scs" in kw["solvers"][1:]
+    if "multiplier_bound" not in kw and method.mode == "synthesis":
         kw["multiplier_bound"] = 1e4
+    if method.name == "refine" and "implemented_synthesis" not in kw:
+        kw["implemented_synthesis"] = tuple(SYNTHESIS_DEFAULTS.values())
     opts = DesignOptions(**kw)
-    if opts.mode == "analysis" and opts.fixed_gain is None and opts.scheduled_gain is None:
-        raise ModelError("analysis mode certifies a given gain: set fixed_gain (an n×2n matrix or "
-                         "{kp = .., kd = ..}) or scheduled_gain", where=_where("fixed_gain"))
-    for key in ("fixed_gain", "scheduled_gain"):
-        if opts.mode == "synthesis" and getattr(opts, key) is not None:
-            raise ModelError("only used with mode = \"analysis\"", where=_where(key))
-    if opts.implemented_synthesis is not None:
-        # it refines given gains for the implemented loop: it needs that loop and gains to start from
-        if opts.implemented_loop is None:
-            raise ModelError("refines the gains for the loop of [design].implemented_loop: set it too",
-                             where=_where("implemented_synthesis"))
-        if opts.mode != "analysis":
-            raise ModelError("starts from the gains of mode = \"analysis\" (scheduled_gain or fixed_gain), "
-                             "which its result then replaces; Theorem 1 synthesis has no implemented-loop "
-                             "certificate to start from", where=_where("implemented_synthesis"))
-    # The sampled loop's state is e at the sampling instants; ė there is not a state of the ZOH model
-    # (it has a feedthrough from the held u and w), so the sampled bound supports p = C_z1 e only.
-    if opts.sampled_hinf and np.any(opts.cz_matrix(n)[:, 2 * n:] != 0):
-        raise ModelError("the sampled-loop H-infinity LMI bounds p_k = C_z1 e_k only: C_z must have its "
-                         "C_z2 part (the columns acting on de/dt) zero, or set sampled_hinf = false",
-                         where=f"{_where('sampled_hinf')} with {_where('C_z')}")
-    # The design disk only exists in synthesis with the ZOH-disk shaping; elsewhere zoh_radius is unused
-    # and zoh_rho_max alone is the acceptance limit, so there is nothing to compare.
-    if opts.mode == "synthesis" and opts.shaping == "zoh_disk" and opts.zoh_radius > opts.zoh_rho_max:
-        given = [key for key in ("zoh_radius", "zoh_rho_max") if key in design] or ["zoh_radius"]
-        raise ModelError(f"the design disk zoh_radius ({opts.zoh_radius}"
-                         f"{'' if 'zoh_radius' in design else ', the default'}) must not be wider than the "
-                         f"acceptance limit zoh_rho_max ({opts.zoh_rho_max}"
-                         f"{'' if 'zoh_rho_max' in design else ', the default'})",
-                         where=" and ".join(_where(key) for key in given))
-    return opts
+    _cross_rules(opts, set(design) - {"method"}, n, notes, legacy)
+    return replace(opts, deprecations=tuple(notes))

@@ -159,7 +159,7 @@ def size_guard(ar: dict, opts: DesignOptions, distinct: list | None = None) -> t
         pa, pe = int(math.log2(n_a)), len(ar["E_premises"])
         shrink = []
         if synth or opts.scheduled_gain is None:
-            shrink.append("mode = \"analysis\" with scheduled_gain (it cancels the matched A premises, so the "
+            shrink.append("method = \"scheduled\" with scheduled_gain (it cancels the matched A premises, so the "
                           f"A box drops out of Theorem 1: {est.rule_pairs} pairs become {n_e})")
         if opts.sampled_hinf:
             shrink.append(f"sampled_hinf = false (removes {est.rule_pairs} sampled LMIs)")
@@ -366,7 +366,7 @@ def _solve(prob: _Problem, solver: str) -> tuple[np.ndarray, dict]:
                               f"{len(prob.ar['A']) * len(prob.ar['E'])} rule pairs: {str(exc).rstrip('.')}. "
                               f"This usually means the LMIs are infeasible or numerically borderline. To relax: "
                               f"{_relax_hint(prob.opts)}"
-                              f"{'' if prob.opts.fallback_scs else '; or set [design].fallback_scs = true'}.",
+                              f"{'' if 'scs' in prob.opts.solvers else SCS_NEXT}.",
                               where="lmi solve") from None
         info = {"name": solver, "status": res.status, "interface": "clarabel native API (lmi.conic)",
                 "build_time": prob.assembly_time + cp_.build_time, "setup_time": res.setup_time,
@@ -433,7 +433,7 @@ def _describe(opts: DesignOptions) -> str:
         g = (f", fixed gain {np.asarray(opts.fixed_gain).tolist()}" if opts.fixed_gain is not None else
              f", inertia-scheduled gain omega {list(opts.scheduled_gain[0])} 1/s, damping {list(opts.scheduled_gain[1])}")
         if opts.implemented_synthesis is not None:
-            g += " refined for the implemented loop ([design].implemented_synthesis)"
+            g += " refined for the implemented loop (method = \"refine\")"
     h = f", sampled H∞ LMI (same ζ) at dt = {opts.dt}" if opts.sampled_hinf else ""
     return f"Theorem 1 ({opts.variant}) with α = {opts.alpha}, {z}, {s}{g}{h}"
 
@@ -465,6 +465,7 @@ def ceil_significant(v: float, digits: int) -> float:
     return float(d.quantize(q, rounding=decimal.ROUND_CEILING))
 
 
+SCS_NEXT = '; or let SCS try next: [design].solver = ["clarabel", "scs"]'
 CENTRING_BOUND = 1e4  # |P3_ij|, |P4_ij| bound of the centring when [design].multiplier_bound is off
 
 
@@ -557,7 +558,7 @@ def _implemented_certificate(ar: dict, opts: DesignOptions, gains) -> dict | Non
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the loop as implemented ([design].implemented_loop) is not "
                           f"certified: {cert['reason']}. Lower the gains, or raise [design].implemented_rho "
-                          f"(now {opts.implemented_rho}).", where="lmi implemented-loop certificate")
+                          f"(now {opts.implemented_rho}).", where="[design].implemented_loop")
     return cert
 
 
@@ -577,9 +578,9 @@ def _refined_gains(ar: dict, opts: DesignOptions, start) -> tuple[np.ndarray, di
                      opts.implemented_rho, effort_weight=opts.effort_weight, iterations=rounds, tolerance=tol,
                      progress=say)
     except StartError as exc:
-        raise DesignError(f"[design].implemented_synthesis: {exc}. Start from gains the implemented-loop "
+        raise DesignError(f"{exc}. Start from gains the implemented-loop "
                           f"certificate accepts (lower them, or raise [design].implemented_rho, now "
-                          f"{opts.implemented_rho}).", where="lmi implemented-loop synthesis") from None
+                          f"{opts.implemented_rho}).", where="[design].method") from None
     except np.linalg.LinAlgError as exc:
         raise _numerical(opts, f"the implemented-loop synthesis failed numerically ({exc})") from None
     record = {k: v for k, v in out.items() if k != "gains"}
@@ -601,9 +602,6 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     raw = dict(model.get("design") or {})
     raw.update(overrides or {})
     opts = parse_design(raw, model.get("scenario"), ar["n"])
-    if opts.variant == "as_printed" and opts.C_z is not None:
-        raise ModelError("the printed eq. 29 has its own output rows; C_z applies to the corrected "
-                         "variant only", where="[design].C_z")
     clock = [time.perf_counter()]
     times: dict[str, float] = {}
 
@@ -613,17 +611,16 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         clock[0] = now
 
     ar, pset = premise_set(model, ar, opts)
-    if pset["used"] == "polytope" and opts.mode == "synthesis":
-        raise ModelError("synthesis over the E polytope needs gains affine in the E premises, which the PDC "
-                         "synthesis does not make: use mode = \"analysis\" with scheduled_gain (or fixed_gain), "
-                         "or premise_set = \"box\"", where="[design].premise_set with [design].mode")
+    # premise_set = "auto" chose the polytope for this model (an explicit "polytope" is refused by the
+    # option rules already): the same rule as lmi.options._cross_rules, decided by the model
+    if pset["used"] == "polytope" and opts.method in ("theorem1", "refine"):
+        raise ModelError(f"method = \"{opts.method}\": premise_set = \"auto\" chose the E polytope (E is "
+                         "indefinite at a corner of the box), and this method's gains are not affine in the E "
+                         "premises, so the polytope's vertex conditions would not cover them: use method = "
+                         "\"scheduled\" (or \"certify\")", where="[design].premise_set with [design].method")
     fixed = None if opts.mode == "synthesis" else fixed_gains(ar, opts)
     refined = None
     if opts.implemented_synthesis is not None:
-        if pset["used"] == "polytope":
-            raise ModelError("the refined gains are per vertex pair, not affine in the E premises: the polytope's "
-                             "vertex conditions would not cover them; use premise_set = \"box\"",
-                             where="[design].implemented_synthesis with [design].premise_set")
         fixed, refined = _refined_gains(ar, opts, fixed)
         lap("implemented_synthesis")
     distinct = distinct_pairs(ar, opts, fixed)
@@ -631,7 +628,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     lap("size_guard")
     prob = _Problem(ar, opts, fixed, distinct)
     lap("lmi_assembly")
-    solvers = [opts.solver] + (["scs"] if opts.fallback_scs and opts.solver != "scs" else [])
+    solvers = list(opts.solvers)
     last: Exception | None = None
     for solver in solvers:
         try:

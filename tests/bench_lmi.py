@@ -70,16 +70,16 @@ def main() -> None:
                 continue
             print(f"{name}: {len(m['A_vertices'])} A rules x {len(m['E_vertices'])} E rules")
             # the Theorem 1 synthesis (the shipped two-link file certifies a scheduled gain instead)
-            synth = {"mode": "synthesis", "scheduled_gain": False, "implemented_loop": False, "sampled_hinf": True,
-                     "zeta": "minimize"}
+            synth = {"method": "theorem1", "scheduled_gain": False, "implemented_loop": False,
+                     "implemented_rho": False, "sampled_hinf": True, "zeta": "minimize"}
             runs = [("the model file's own design", {}),
                     ("clarabel synthesis", synth),
                     ("clarabel, continuous H-inf only", {**synth, "sampled_hinf": False}),
                     ("clarabel as_printed", {**synth, "variant": "as_printed"}),
-                    ("clarabel analysis PD[1000,30]", {**synth, "mode": "analysis",
+                    ("clarabel analysis PD[1000,30]", {**synth, "method": "certify",
                                                        "fixed_gain": {"kp": 1000.0, "kd": 30.0}})]
             if not args.skip_scs:
-                runs.append((f"scs synthesis (<= {args.scs_time_limit:g} s)", {**synth, "solver": "scs"}))
+                runs.append((f"scs synthesis (<= {args.scs_time_limit:g} s)", {**synth, "solver": ["scs"]}))
             if name == "three_link":  # its file's own design; the synthesis variants are refused over
                 runs = [runs[0],          # the polytope, and over the box by its indefinite E corners
                         ("full PDC synthesis on the box", {**synth, "premise_set": "box"})]

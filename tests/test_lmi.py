@@ -43,10 +43,10 @@ def two_link(tmp_path_factory):
 
 # The shipped model certifies an inertia-scheduled gain (analysis mode); these tests are about the
 # Theorem 1 synthesis, which the same model file runs with these keys switched.
-SYNTHESIS = {"mode": "synthesis", "scheduled_gain": False, "implemented_loop": False, "zeta": "minimize",
-             "sampled_hinf": True}
-SYNTHESIS_SET = ["--set", 'mode="synthesis"', "--set", "scheduled_gain=false", "--set", "implemented_loop=false",
-                 "--set", 'zeta="minimize"', "--set", "sampled_hinf=true"]  # later --set of a test override these
+SYNTHESIS = {"method": "theorem1", "scheduled_gain": False, "implemented_loop": False, "implemented_rho": False,
+             "zeta": "minimize", "sampled_hinf": True}
+SYNTHESIS_SET = ["--set", 'method="theorem1"', "--set", "scheduled_gain=false", "--set", "implemented_loop=false",
+                 "--set", "implemented_rho=false", "--set", 'zeta="minimize"', "--set", "sampled_hinf=true"]  # later --set of a test override these
 
 
 @pytest.fixture(scope="module")
@@ -179,7 +179,7 @@ def test_as_printed_variant(model):
 def test_analysis_mode_certifies_the_pd_baseline(model):
     from lmi import design
 
-    d = design(model, {"mode": "analysis", "fixed_gain": PD})
+    d = design(model, {"method": "certify", "fixed_gain": PD})
     assert d["mode"] == "analysis" and d["certificate"]["holds"]
     F = np.array(d["gains"][0][0])
     assert all(np.array_equal(np.array(G), F) for row in d["gains"] for G in row)
@@ -195,30 +195,91 @@ def test_analysis_mode_certifies_the_pd_baseline(model):
     ("scheduled_gain", {"omega": [1.0, 2.0, 3.0], "damping": 0.5}), ("scheduled_gain", {"omega": 1, "damping": 1, "x": 1}),
     ("implemented_loop", "nope"), ("implemented_loop", {"delay_steps": 2}), ("implemented_loop", {"encoder_counts": 1}),
     ("implemented_loop", {"velocity_filter_hz": 600.0}), ("implemented_loop", 3), ("implemented_rho", 1.5),
-    ("implemented_synthesis", True), ("implemented_synthesis", "yes"), ("implemented_synthesis", {"iterations": 0}),
-    ("implemented_synthesis", {"tolerance": 1.5}), ("implemented_synthesis", {"rounds": 2}),
+    ("refine", "yes"), ("refine", {"iterations": 0}), ("refine", {"tolerance": 1.5}), ("refine", {"rounds": 2}),
+    ("method", "synthesis"), ("solver", "clarabel2"), ("solver", []), ("solver", ["clarabel", "clarabel"]),
+    ("multiplier_bound", False), ("implemented_rho", 0.99), ("effort_weight", 1e-3),
 ])
 def test_bad_options_name_the_key(key, value):
+    """Each bad value (refine's under method = "refine", which reads it) is exit 2 naming the key."""
     from lmi import parse_design
 
+    base = {"refine": {"method": "refine", "fixed_gain": PD, "implemented_loop": {"delay_steps": 1}}}
     with pytest.raises(ModelError) as exc:
-        parse_design({key: value}, {"dt": 0.001}, 2)
+        parse_design({**base.get(key, {}), key: value}, {"dt": 0.001}, 2)
     assert exc.value.exit_code == 2
     assert f"[design].{key}" in str(exc.value)
 
 
-def test_implemented_synthesis_needs_analysis_gains_and_a_loop():
-    """It refines given gains for a given loop: Theorem 1 synthesis or no implemented_loop is exit 2."""
+@pytest.mark.parametrize("raw, key", [
+    ({"method": "certify", "fixed_gain": PD, "shaping": "none"}, "shaping"),
+    ({"method": "scheduled", "scheduled_gain": {"omega": 100.0, "damping": 0.7}, "gain_structure": "common"},
+     "gain_structure"),
+    ({"method": "certify", "fixed_gain": PD, "zoh_radius": 0.9}, "zoh_radius"),
+    ({"refine": True}, "refine"),
+    ({"fixed_gain": PD}, "fixed_gain"),
+    ({"method": "certify", "fixed_gain": PD, "scheduled_gain": {"omega": 100.0, "damping": 0.7}}, "scheduled_gain"),
+])
+def test_a_key_the_method_does_not_read_is_refused(raw, key):
+    """0.5 ignored these silently; now the message names the key, the method, and the methods that read it."""
+    from lmi import parse_design
+
+    with pytest.raises(ModelError) as exc:
+        parse_design(raw, {"dt": 0.001}, 2)
+    method = raw.get("method", "theorem1")
+    assert exc.value.exit_code == 2 and f"[design].{key}" in str(exc.value)
+    assert f'method = "{method}"' in str(exc.value) and "read by method" in str(exc.value)
+
+
+def test_deprecated_keys_still_work_with_a_warning_naming_the_new_form():
+    """The 0.5 spelling means what it meant (the same expanded options as the new one), with a
+    warning per key; a key 0.5 ignored is dropped with a warning instead of an error."""
+    from lmi import parse_design
+
+    sched = {"omega": [220.0, 300.0], "damping": [0.55, 0.55]}
+    old = parse_design({"mode": "analysis", "scheduled_gain": sched, "solver": "clarabel", "fallback_scs": True,
+                        "shaping": "zoh_disk"}, {"dt": 0.001}, 2)
+    new = parse_design({"method": "scheduled", "scheduled_gain": sched, "solver": ["clarabel", "scs"]},
+                       {"dt": 0.001}, 2)
+    assert old == new and old.as_dict() == new.as_dict() and not new.deprecations
+    notes = "\n".join(old.deprecations)
+    assert 'write method = "scheduled"' in notes and 'write solver = ["clarabel", "scs"]' in notes
+    assert "[design].shaping: ignored" in notes
+    refine = parse_design({"mode": "analysis", "fixed_gain": PD, "implemented_synthesis": {"iterations": 2},
+                           "implemented_loop": {"delay_steps": 1}}, {"dt": 0.001}, 2)
+    assert refine.method == "refine" and refine.implemented_synthesis == (2, 0.01)
+    assert parse_design({"mode": "synthesis"}, {"dt": 0.001}, 2).method == "theorem1"
+    with pytest.raises(ModelError, match="give method alone"):
+        parse_design({"method": "theorem1", "mode": "synthesis"}, {"dt": 0.001}, 2)
+
+
+def test_the_deprecated_keys_are_removed_on_time():
+    """They were kept for one release: once the package reaches the version that removes them, this
+    fails until lmi.options drops the 0.5 spelling (and this test)."""
+    import tomllib
+
+    from lmi.options import LEGACY_REMOVED_IN
+
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert tuple(int(x) for x in version.split(".")[:2]) < LEGACY_REMOVED_IN, \
+        f"version {version}: remove [design].mode, implemented_synthesis, fallback_scs and solver as a string"
+
+
+def test_refine_needs_one_start_gain_and_a_loop():
+    """method = "refine" refines given gains for a given loop: without the loop, or with no or both
+    start gains, it is exit 2 naming the key; `false` switches a key off as if absent (for --set)."""
     from lmi import parse_design
 
     loop = {"implemented_loop": {"velocity": "difference", "delay_steps": 1}}
-    start = {"mode": "analysis", "fixed_gain": {"kp": 100.0, "kd": 10.0}}
-    assert parse_design({"implemented_synthesis": True, **loop, **start}, {"dt": 0.001}, 2).implemented_synthesis
-    for raw in ({"implemented_synthesis": True, **loop}, {"implemented_synthesis": True, **start}):
+    start = {"fixed_gain": {"kp": 100.0, "kd": 10.0}}
+    sched = {"scheduled_gain": {"omega": 100.0, "damping": 0.7}}
+    opts = parse_design({"method": "refine", **loop, **start}, {"dt": 0.001}, 2)
+    assert opts.implemented_synthesis == (6, 0.01) and opts.mode == "analysis" and not opts.deprecations
+    for raw, key in (({"method": "refine", **start}, "implemented_loop"), ({"method": "refine", **loop}, "scheduled_gain"),
+                     ({"method": "refine", **loop, **start, **sched}, "scheduled_gain")):
         with pytest.raises(ModelError) as exc:
             parse_design(raw, {"dt": 0.001}, 2)
-        assert exc.value.exit_code == 2 and "[design].implemented_synthesis" in str(exc.value)
-    assert parse_design({"implemented_synthesis": False}, {"dt": 0.001}, 2).implemented_synthesis is None
+        assert exc.value.exit_code == 2 and f"[design].{key}" in str(exc.value)
+    assert parse_design({"method": "refine", **loop, **start, "scheduled_gain": False}, {"dt": 0.001}, 2).fixed_gain
 
 
 @pytest.mark.parametrize("scenario", [{"dt": 0.0}, {"dt": -1e-3}, {"dt": "1ms"}, {"dt": True},
@@ -248,7 +309,7 @@ def test_missing_dt_uses_the_toolchain_default(model):
 
 
 @pytest.mark.parametrize("design_keys", [
-    {"mode": "analysis", "fixed_gain": PD, "zoh_rho_max": 0.9},  # no design disk in analysis mode
+    {"method": "certify", "fixed_gain": PD, "zoh_rho_max": 0.9},  # no design disk in analysis mode
     {"shaping": "none", "zoh_rho_max": 0.9},                     # nor without the ZOH-disk shaping
 ])
 def test_disk_wider_than_acceptance_is_fine_without_the_disk(design_keys):
@@ -447,11 +508,11 @@ def test_scs_fallback_only_when_asked(model, monkeypatch, fallback):
     _raising_solvers(monkeypatch, calls, {cp.CLARABEL})
     if not fallback:
         with pytest.raises(DesignError) as exc:
-            design(model, {"fallback_scs": False})
-        assert exc.value.exit_code == 3 and "fallback_scs" in str(exc.value)
+            design(model, {"solver": ["clarabel"]})
+        assert exc.value.exit_code == 3 and "[design].solver" in str(exc.value)
         assert calls == [cp.CLARABEL]
     else:
-        d = design(model, {"fallback_scs": True})
+        d = design(model, {"solver": ["clarabel", "scs"]})
         assert calls == [cp.CLARABEL, cp.SCS]
         assert d["solver"]["name"] == "scs" and d["certificate"]["holds"]
 
@@ -620,7 +681,7 @@ def test_scheduled_gain_is_certified_in_analysis_mode(model):
     Theorem 1 certifies exactly them (the shipped design's route, without its loop certificate)."""
     from lmi import design
 
-    d = design(model, {"mode": "analysis", "scheduled_gain": {"omega": 100.0, "damping": 0.7}, "zeta": 1.0,
+    d = design(model, {"method": "scheduled", "scheduled_gain": {"omega": 100.0, "damping": 0.7}, "zeta": 1.0,
                        "sampled_hinf": False})
     assert d["certificate"]["holds"] and d["mode"] == "analysis" and "implemented_certificate" not in d
     A = np.array(d["A_vertices"])

@@ -90,7 +90,8 @@ def test_equal_closed_loops_share_one_lmi(three):
     assert len(pairs) == len(ar["E_lmi"]) == pset["polytope_vertices"]
     Acl = np.asarray(ar["A"])[:, None] - ar["B"] @ fixed
     assert np.max(np.abs(Acl - Acl[:1])) <= 1e-9 * np.max(np.abs(Acl))  # the A corners really drop out
-    pd = parse_design({**model["design"], "scheduled_gain": False, "fixed_gain": {"kp": 1000.0, "kd": 30.0}},
+    pd = parse_design({**model["design"], "method": "certify", "scheduled_gain": False,
+                       "fixed_gain": {"kp": 1000.0, "kd": 30.0}},
                       model["scenario"], ar["n"])
     assert len(synthesis.distinct_pairs(ar, pd, synthesis.fixed_gains(ar, pd))) == len(ar["A"]) * len(ar["E_lmi"])
 
@@ -133,7 +134,7 @@ def test_synthesis_over_the_polytope_is_refused(three):
 
     model, _ = three
     with pytest.raises(ModelError) as exc:
-        design(model, {"mode": "synthesis", "scheduled_gain": False})
+        design(model, {"method": "theorem1", "scheduled_gain": False})
     assert exc.value.exit_code == 2 and "premise_set" in str(exc.value)
 
 
@@ -146,7 +147,7 @@ def test_size_guard_estimates_the_chosen_formulation(three):
 
     model, _ = three
     ar = synthesis._arrays(model)
-    synth = parse_design({"mode": "synthesis", "premise_set": "box"}, model["scenario"], ar["n"])
+    synth = parse_design({"method": "theorem1", "premise_set": "box"}, model["scenario"], ar["n"])
     with pytest.raises(DesignError) as exc:
         synthesis.size_guard(ar, synth)
     msg = str(exc.value)

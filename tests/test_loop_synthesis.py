@@ -110,7 +110,7 @@ def test_the_lmi_stage_writes_and_certifies_the_refined_gains(two_link_build, tm
 
     shipped = two_link_build[0]
     model = json.loads((two_link_build[1].parent / "model.json").read_text())
-    d = lmi_design(model, {"implemented_synthesis": {"iterations": 1}})
+    d = lmi_design(model, {"method": "refine", "refine": {"iterations": 1}})
     syn = d["implemented_synthesis"]
     assert syn["start"] == "scheduled_gain" and syn["rounds"] == 1 and syn["gamma"] < syn["gamma_start"]
     assert d["certificate"]["holds"] and d["sampled"]["passes"]
@@ -126,8 +126,8 @@ def test_the_lmi_stage_refuses_a_start_it_cannot_certify(two_link_build):
 
     model = json.loads((two_link_build[1].parent / "model.json").read_text())
     with pytest.raises(DesignError) as exc:
-        lmi_design(model, {"implemented_synthesis": True,
+        lmi_design(model, {"method": "refine",
                            "scheduled_gain": {"omega": [900.0, 900.0], "damping": [0.55, 0.55]},
                            "implemented_loop": "realistic", "zeta": "minimize"})
     assert exc.value.exit_code == 3
-    assert "implemented_synthesis" in str(exc.value) or "implemented_loop" in str(exc.value)
+    assert "[design].method" in str(exc.value) or "[design].implemented_loop" in str(exc.value)

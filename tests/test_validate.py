@@ -63,7 +63,16 @@ def _validate(capsys, *argv) -> tuple[int, str]:
                  ["'diff'", "[scenario.presets.realistic]"], id="preset-sensing-value"),
     pytest.param((r"^settle_time = 2\.0 ", "settle_tme = 2.0 "), "", "[scenario].settle_tme",
                  ["unknown key", "[scenario.presets.realistic]"], id="preset-key"),
-    pytest.param((r"^alpha = 0\.5 ", "alphaa = 0.5 "), "", "[design].alphaa", ["unknown option"], id="design-key"),
+    pytest.param((r"^alpha = 0\.5 ", "alphaa = 0.5 "), "", "[design].alphaa", ["unknown key", "did you mean alpha?"],
+                 id="design-key"),
+    pytest.param((r"^zeta = 0\.3 ", 'shaping = "none"\nzeta = 0.3 '), "", "[design].shaping",
+                 ['not read by method = "scheduled"', 'read by method = "theorem1"'], id="design-key-of-another-method"),
+    pytest.param((r"^method = \"scheduled\"", 'method = "theorem1"'), "", "[design].scheduled_gain",
+                 ['not read by method = "theorem1"'], id="design-method-switched"),
+    pytest.param((r'^variant = "corrected"', 'variant = "as_printed"\nC_z = [[1, 0, 0, 0], [0, 1, 0, 0]]'), "",
+                 "[design].C_z with [design].variant", ["corrected"], id="design-cross-rule-once-after-the-solve"),
+    pytest.param((r"^implemented_loop = \"realistic\"", 'implemented_loop = "realstic"'), "",
+                 "[design].implemented_loop", ["did you mean 'realistic'?"], id="design-preset-typo"),
     pytest.param((r"^alpha = 0\.5 ", "alpha = -1 "), "", "[design].alpha", ["must be ≥ 0"], id="design-value"),
     pytest.param((r"^start = \[-0\.25, -0\.6\]", "start = [-0.25, -0.95]"), "", "[scenario.reference]",
                  ["unreachable", "t = 0.000 s"], id="unreachable-path"),
@@ -163,7 +172,7 @@ def test_lmi_errors_name_the_model_file(tmp_path, capsys, two_link_json):
     code = run(main, [str(path), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2
-    assert "error: models/two_link.toml: [design].alpha: the decay rate must be ≥ 0" in err, err
+    assert "error: models/two_link.toml: [design].alpha: must be ≥ 0, got -1" in err, err
     assert not (tmp_path / "out").exists()
     # without model_file (a hand-made model.json): the file given
     del model["model_file"]

@@ -244,9 +244,13 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
     def reference():  # [scenario.reference], the path's reachability included (codegen's reference)
         _reference(design, _codegen_model(design))
 
+    def design_keys():  # [design]: the method, its keys and every rule between them (lmi.options)
+        opts = parse_design({**(design.get("design") or {}), **set_design}, scenario, int(design["n"]), file=file)
+        for note in opts.deprecations:
+            print(f"warning: {file}: {note}", file=sys.stderr, flush=True)
+
     return [
-        ("[design]", lambda: parse_design({**(design.get("design") or {}), **set_design}, scenario,
-                                          int(design["n"]), file=file)),
+        ("[design]", design_keys),
         ("[scenario]", scenario_keys),
         ("[scenario.baselines]", baselines),
         ("[scenario.reference]", reference),
