@@ -194,7 +194,7 @@ def _scheduled(value: Any, n: int) -> tuple:
     """``[design].scheduled_gain = {omega, damping, cancel_matched}``."""
     where = _where("scheduled_gain")
     check.table(value, where, "a table with omega, damping and optionally cancel_matched")
-    check.no_unknown(value, ("omega", "damping", "cancel_matched"), where)
+    check.no_unknown(value, SUBKEYS["scheduled_gain"], where)
     check.require(value, ("omega", "damping"), where)
     om = check.per_joint(value["omega"], n, f"{where}.omega", "1/s per joint", above=0)
     ze = check.per_joint(value["damping"], n, f"{where}.damping", "per joint", above=0)
@@ -206,7 +206,7 @@ def _fixed(value: Any, n: int) -> tuple:
     """``[design].fixed_gain``: an n×2n matrix ``F`` (u = −F e), or ``{kp, kd}`` per joint."""
     where = _where("fixed_gain")
     if isinstance(value, Mapping):
-        check.no_unknown(value, ("kp", "kd"), where)
+        check.no_unknown(value, SUBKEYS["fixed_gain"], where)
         check.require(value, ("kp", "kd"), where)
         F = np.hstack([np.diag(check.per_joint(value["kp"], n, f"{where}.kp", "N m/rad per joint")),
                        np.diag(check.per_joint(value["kd"], n, f"{where}.kd", "N m s/rad per joint"))])
@@ -374,6 +374,19 @@ def _modernize(design: dict) -> tuple[dict, list[str]]:
 
 def _toml_list(items) -> str:
     return "[" + ", ".join(f'"{x}"' for x in items) + "]"
+
+
+# The sub-keys of the [design] keys that are tables.
+SUBKEYS = {"scheduled_gain": ("omega", "damping", "cancel_matched"), "fixed_gain": ("kp", "kd"),
+           "refine": tuple(SYNTHESIS_DEFAULTS), "implemented_synthesis": tuple(SYNTHESIS_DEFAULTS),
+           "implemented_loop": CHAIN_KEYS}
+
+
+def design_keys() -> set[str]:
+    """Every key the ``[design]`` parser accepts (deprecated ones included), sub-keys dotted
+    (``scheduled_gain.omega``): what docs/model-file.md must list (tests/test_model_file.py)."""
+    keys = set(_KEY_PARSERS) | {"method"} | set(LEGACY_KEYS)
+    return keys | {f"{k}.{sub}" for k, subs in SUBKEYS.items() for sub in subs}
 
 
 def _parse_keys(design: Mapping[str, Any], method: Method, scenario: Mapping[str, Any], dt: float,
