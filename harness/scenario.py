@@ -18,6 +18,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from tsfuzzy import check
 from tsfuzzy.errors import ModelError
 from tsfuzzy.defaults import DEFAULT_DT
 from tsfuzzy import sensing
@@ -256,25 +257,6 @@ def _where(file: str, key: str) -> str:
     return f"{file}: [scenario].{key}" if file else f"[scenario].{key}"
 
 
-def _number(value: Any, where: str, *, allow_inf: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelError(f"expected a number, got {value!r}", where=where)
-    v = float(value)
-    if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise ModelError(f"expected a finite number, got {value!r}", where=where)
-    return v
-
-
-def _per_joint(value: Any, count: int, where: str, what: str, *, allow_inf: bool = False) -> tuple[float, ...]:
-    """A number (the same for every entry) or a list of exactly ``count`` numbers."""
-    if isinstance(value, list):
-        if len(value) != count:
-            raise ModelError(f"expected a number or {count} numbers ({what}), got {len(value)}", where=where)
-        return tuple(_number(v, f"{where}[{i}]", allow_inf=allow_inf) for i, v in enumerate(value))
-    v = _number(value, where, allow_inf=allow_inf)
-    return (v,) * count
-
-
 def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[str], file: str = "") -> Scenario:
     """Validate the plain keys of a ``[scenario]`` table.
 
@@ -306,18 +288,14 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
     (2000, (50.0, 50.0), (2.0, 3.0))
     """
     raw = dict(raw or {})
-    for key in raw:
-        if key not in KEYS and key not in FOREIGN_KEYS:
-            known = ", ".join(KEYS)
-            raise ModelError(f"unknown key (known: {known}; sub-tables reference, baselines, presets)",
-                             where=_where(file, key))
+    check.no_unknown(raw, (*KEYS, *FOREIGN_KEYS), _where(file, "")[:-1])
     get = lambda key, default=None: raw.get(key, DEFAULTS.get(key, default))  # noqa: E731
     w = lambda key: _where(file, key)  # noqa: E731
 
-    dt = _number(get("dt"), w("dt"))
+    dt = check.number(get("dt"), w("dt"))
     if dt <= 0:
         raise ModelError(f"must be positive, got {dt}", where=w("dt"))
-    duration = _number(get("duration"), w("duration"))
+    duration = check.number(get("duration"), w("duration"))
     if duration <= 0:
         raise ModelError(f"must be positive, got {duration}", where=w("duration"))
     steps = round(duration / dt)
@@ -329,51 +307,51 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
 
     substeps = get("substeps")
     if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
-        raise ModelError(f"expected an integer from 1 to 1000, got {substeps!r}", where=w("substeps"))
+        raise ModelError(f"must be an integer from 1 to 1000, got {check.got(substeps)}", where=w("substeps"))
 
-    e0 = _per_joint(get("initial_error"), 2 * n, w("initial_error"), "q errors in rad, then dq errors in rad/s")
+    e0 = check.per_joint(get("initial_error"), 2 * n, w("initial_error"), "q errors in rad, then dq errors in rad/s")
 
-    lim = _per_joint(get("torque_limit"), n, w("torque_limit"), "N m per joint", allow_inf=True)
+    lim = check.per_joint(get("torque_limit"), n, w("torque_limit"), "N m per joint", allow_inf=True)
     if any(v <= 0 for v in lim):
         raise ModelError(f"must be positive (inf = no saturation), got {list(lim)}", where=w("torque_limit"))
 
-    amp = _per_joint(get("disturbance_amplitude"), n, w("disturbance_amplitude"), "N m per joint")
+    amp = check.per_joint(get("disturbance_amplitude"), n, w("disturbance_amplitude"), "N m per joint")
     if any(v < 0 for v in amp):
         raise ModelError(f"must be non-negative, got {list(amp)}", where=w("disturbance_amplitude"))
-    freq = _per_joint(raw.get("disturbance_frequency", default_frequency(n)), n,
+    freq = check.per_joint(raw.get("disturbance_frequency", default_frequency(n)), n,
                       w("disturbance_frequency"), "rad/s per joint")
     if any(v < 0 for v in freq):
         raise ModelError(f"must be non-negative, got {list(freq)}", where=w("disturbance_frequency"))
-    phase = _per_joint(raw.get("disturbance_phase", default_phase(n)), n, w("disturbance_phase"), "rad per joint")
+    phase = check.per_joint(raw.get("disturbance_phase", default_phase(n)), n, w("disturbance_phase"), "rad per joint")
 
-    namp = _per_joint(get("noise_amplitude"), n, w("noise_amplitude"), "N m per joint")
+    namp = check.per_joint(get("noise_amplitude"), n, w("noise_amplitude"), "N m per joint")
     if any(v < 0 for v in namp):
         raise ModelError(f"must be non-negative (0 = no noise), got {list(namp)}", where=w("noise_amplitude"))
-    bw = _number(get("noise_bandwidth"), w("noise_bandwidth"))
+    bw = check.number(get("noise_bandwidth"), w("noise_bandwidth"))
     nyquist = 0.5 / dt
     if not 0 < bw <= nyquist:
         raise ModelError(f"must be in (0, {nyquist:g}] Hz (the Nyquist frequency of dt), got {bw}",
                          where=w("noise_bandwidth"))
     seed = get("noise_seed")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
-        raise ModelError(f"expected an integer in [0, 2^63), got {seed!r}", where=w("noise_seed"))
+        raise ModelError(f"must be an integer in [0, 2^63), got {check.got(seed)}", where=w("noise_seed"))
 
     mism = raw.get("mismatch", {})
     if not isinstance(mism, Mapping):
-        raise ModelError(f"expected an inline table of factors such as {{ m2 = 1.5 }}, got {mism!r}",
+        raise ModelError(f"must be an inline table of factors such as {{ m2 = 1.5 }}, got {check.got(mism)}",
                          where=w("mismatch"))
     factors = []
     for name, val in mism.items():
         where = f"{w('mismatch')}.{name}"
         if name not in params:
             raise ModelError(f"unknown plant parameter (known: {', '.join(params)})", where=where)
-        f = _number(val, where)
+        f = check.number(val, where)
         if f <= 0:
             raise ModelError(f"a factor on the model's value, must be positive, got {f}", where=where)
         factors.append((name, f))
     factors.sort(key=lambda nf: list(params).index(nf[0]))
 
-    settle = _number(get("settle_time"), w("settle_time"))
+    settle = check.number(get("settle_time"), w("settle_time"))
     if settle < 0:
         raise ModelError(f"must be non-negative, got {settle}", where=w("settle_time"))
     sensing = parse_sensing(raw["sensing"], n=n, dt=dt, file=file) if "sensing" in raw else None
@@ -389,12 +367,6 @@ def _frozen(table: Mapping) -> tuple:
     if not isinstance(table, Mapping):
         return (("", table),)  # reported by baseline_options, which names the key
     return tuple(sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in table.items()))
-
-
-def _integer(value: Any, where: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ModelError(f"expected an integer from {lo} to {hi}, got {value!r}", where=where)
-    return value
 
 
 def parse_sensing(raw: Mapping[str, Any] | None, *, n: int, dt: float, file: str = "") -> Sensing:
@@ -414,27 +386,25 @@ def parse_sensing(raw: Mapping[str, Any] | None, *, n: int, dt: float, file: str
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
-        raise ModelError(f"expected a table of keys ({', '.join(SENSING_KEYS)}), got {raw!r}",
+        raise ModelError(f"must be a table of keys ({', '.join(SENSING_KEYS)}), got {check.got(raw)}",
                          where=_where(file, "sensing"))
     w = lambda key: f"{file}: [scenario.sensing].{key}" if file else f"[scenario.sensing].{key}"  # noqa: E731
-    for key in raw:
-        if key not in SENSING_KEYS:
-            raise ModelError(f"unknown key (known: {', '.join(SENSING_KEYS)})", where=w(key))
+    check.no_unknown(raw, SENSING_KEYS, w("")[:-1])
     get = lambda key: raw.get(key, SENSING_DEFAULTS[key])  # noqa: E731
-    counts = _integer(get("encoder_counts"), w("encoder_counts"), 0, 2**40)
+    counts = check.integer(get("encoder_counts"), w("encoder_counts"), 0, 2**40)
     velocity = _chain_value(sensing.velocity_kind, w("velocity"), get("velocity"))
     f = _chain_value(sensing.filter_cutoff, w("velocity_filter_hz"),
-                     _number(get("velocity_filter_hz"), w("velocity_filter_hz")), dt)
-    nq = _per_joint(get("noise_q"), n, w("noise_q"), "rad per joint")
-    ndq = _per_joint(get("noise_dq"), n, w("noise_dq"), "rad/s per joint")
+                     check.number(get("velocity_filter_hz"), w("velocity_filter_hz")), dt)
+    nq = check.per_joint(get("noise_q"), n, w("noise_q"), "rad per joint")
+    ndq = check.per_joint(get("noise_dq"), n, w("noise_dq"), "rad/s per joint")
     for key, v in (("noise_q", nq), ("noise_dq", ndq)):
         if any(x < 0 for x in v):
             raise ModelError(f"a standard deviation, must be non-negative, got {list(v)}", where=w(key))
-    seed = _integer(get("noise_seed"), w("noise_seed"), 0, 2**63 - 1)
+    seed = check.integer(get("noise_seed"), w("noise_seed"), 0, 2**63 - 1)
     delay = _chain_value(sensing.delay_periods, w("delay_steps"), get("delay_steps"))
     ref = get("delay_reference")
     if ref not in DELAY_REFERENCE:
-        raise ModelError(f"expected one of {', '.join(map(repr, DELAY_REFERENCE))}, got {ref!r}",
+        raise ModelError(f"must be one of {', '.join(map(repr, DELAY_REFERENCE))}, got {check.got(ref)}",
                          where=w("delay_reference"))
     return Sensing(encoder_counts=counts, velocity=velocity, velocity_filter_hz=f, noise_q=nq, noise_dq=ndq,
                    noise_seed=seed, delay_steps=delay, delay_reference=ref)

@@ -22,6 +22,7 @@ from typing import Any, Mapping
 
 import sympy as sp
 
+from tsfuzzy import check
 from tsfuzzy.errors import ModelError
 
 TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario"}
@@ -94,56 +95,31 @@ class ModelSpec:
 
 def _number(value: Any, where: str, *, allow_pi: bool = False) -> float:
     """A finite real number; with ``allow_pi`` also a string such as ``"-pi"`` or ``"pi/2"``."""
-    if isinstance(value, bool):
-        raise ModelError(f"expected a number, got {value!r}", where=where)
-    if isinstance(value, (int, float)):
-        result = float(value)
-    elif allow_pi and isinstance(value, str):
-        try:
-            expr = sp.sympify(value, locals={"pi": sp.pi}, rational=True)
-        except (sp.SympifyError, SyntaxError, TypeError) as exc:
-            raise ModelError(f"cannot read {value!r} as a number ({exc})", where=where) from None
-        if expr.free_symbols or not expr.is_real:
-            raise ModelError(f"{value!r} is not a real constant (only numbers and pi)", where=where)
-        result = float(expr)
-    else:
-        kind = "a number or a string like \"pi/2\"" if allow_pi else "a number"
-        raise ModelError(f"expected {kind}, got {value!r}", where=where)
+    if not (allow_pi and isinstance(value, str)):
+        if allow_pi and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise ModelError(f"must be a number or a string like \"pi/2\", got {check.got(value)}", where=where)
+        return check.number(value, where)
+    try:
+        expr = sp.sympify(value, locals={"pi": sp.pi}, rational=True)
+    except (sp.SympifyError, SyntaxError, TypeError) as exc:
+        raise ModelError(f"must be a number or a string like \"pi/2\"; cannot read {value!r} ({exc})",
+                         where=where) from None
+    if expr.free_symbols or not expr.is_real:
+        raise ModelError(f"must be a real constant (numbers and pi only), got {value!r}", where=where)
+    result = float(expr)
     if not math.isfinite(result):
         raise ModelError(f"must be finite, got {value!r}", where=where)
     return result
 
 
-def _table(value: Any, where: str) -> dict:
-    if not isinstance(value, dict):
-        raise ModelError(f"expected a table, got {type(value).__name__}", where=where)
-    return value
-
-
-def _no_unknown(table: Mapping, allowed: set[str], where: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ModelError(
-            f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
-            f"(allowed: {', '.join(sorted(allowed))})",
-            where=where,
-        )
-
-
-def _require(table: Mapping, keys: list[str], where: str) -> None:
-    missing = [k for k in keys if k not in table]
-    if missing:
-        raise ModelError(f"missing field{'s' if len(missing) > 1 else ''} {', '.join(missing)}", where=where)
-
-
 def _intervals(value: Any, n: int, where: str) -> list[tuple[float, float]]:
     if not isinstance(value, list) or len(value) != n:
-        raise ModelError(f"expected {n} intervals [lo, hi] (one per joint), got {value!r}", where=where)
+        raise ModelError(f"must be {n} intervals [lo, hi] (one per joint), got {check.got(value)}", where=where)
     out = []
     for j, item in enumerate(value):
         w = f"{where}[{j}]"
         if not isinstance(item, list) or len(item) != 2:
-            raise ModelError(f"expected an interval [lo, hi], got {item!r}", where=w)
+            raise ModelError(f"must be an interval [lo, hi], got {check.got(item)}", where=w)
         lo, hi = (_number(v, w, allow_pi=True) for v in item)
         if not lo < hi:
             raise ModelError(f"empty or inverted interval [{lo}, {hi}]: need lo < hi", where=w)
@@ -153,9 +129,9 @@ def _intervals(value: Any, n: int, where: str) -> list[tuple[float, float]]:
 
 def _parse_domain(raw: Any, n: int, file: str) -> dict[str, tuple[float, float]]:
     where = f"{file}: domain"
-    table = _table(raw, where)
-    _no_unknown(table, DOMAIN_KEYS, where)
-    _require(table, ["q"], where)
+    table = check.table(raw, where)
+    check.no_unknown(table, DOMAIN_KEYS, where)
+    check.require(table, ["q"], where)
     domain = {f"q{j + 1}": iv for j, iv in enumerate(_intervals(table["q"], n, f"{where}.q"))}
     if "dq" in table:
         domain.update({f"dq{j + 1}": iv for j, iv in enumerate(_intervals(table["dq"], n, f"{where}.dq"))})
@@ -163,9 +139,9 @@ def _parse_domain(raw: Any, n: int, file: str) -> dict[str, tuple[float, float]]
 
 
 def _parse_link(raw: Any, where: str) -> Link:
-    table = _table(raw, where)
-    _no_unknown(table, LINK_KEYS, where)
-    _require(table, sorted(LINK_KEYS), where)
+    table = check.table(raw, where)
+    check.no_unknown(table, LINK_KEYS, where)
+    check.require(table, sorted(LINK_KEYS), where)
     values = {k: _number(table[k], f"{where}.{k}") for k in LINK_KEYS}
     for k in ("mass", "length", "inertia"):
         if values[k] <= 0:
@@ -182,15 +158,15 @@ def _parse_link(raw: Any, where: str) -> Link:
 
 def _parse_chain(raw: Any, file: str) -> ChainRobot:
     where = f"{file}: robot"
-    table = _table(raw, where)
-    _no_unknown(table, ROBOT_KEYS, where)
-    _require(table, ["gravity", "links"], where)
+    table = check.table(raw, where)
+    check.no_unknown(table, ROBOT_KEYS, where)
+    check.require(table, ["gravity", "links"], where)
     gravity = _number(table["gravity"], f"{where}.gravity")
     if gravity < 0:
         raise ModelError(f"must be non-negative (it acts along -y), got {gravity}", where=f"{where}.gravity")
     links_raw = table["links"]
     if not isinstance(links_raw, list) or not links_raw:
-        raise ModelError("expected at least one [[robot.links]] table", where=f"{where}.links")
+        raise ModelError("must be at least one [[robot.links]] table", where=f"{where}.links")
     links = tuple(_parse_link(item, f"{where}.links[{j}]") for j, item in enumerate(links_raw))
     return ChainRobot(gravity=gravity, links=links)
 
@@ -210,8 +186,8 @@ def _name(raw: Any, path: Path, where: str) -> str:
 
 
 def _sections(table: Mapping, file: str) -> tuple[dict, dict]:
-    design = _table(table.get("design", {}), f"{file}: design")
-    scenario = _table(table.get("scenario", {}), f"{file}: scenario")
+    design = check.table(table.get("design", {}), f"{file}: design")
+    scenario = check.table(table.get("scenario", {}), f"{file}: scenario")
     return dict(design), dict(scenario)
 
 
@@ -261,8 +237,8 @@ def _load_toml(path: Path, data: bytes, digest: str) -> ModelSpec:
         table = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"not valid TOML: {exc}", where=file) from None
-    _no_unknown(table, TOP_LEVEL_KEYS, f"{file}: top level")
-    _require(table, ["robot", "domain"], f"{file}: top level")
+    check.no_unknown(table, TOP_LEVEL_KEYS, f"{file}:")
+    check.require(table, ["robot", "domain"], f"{file}: top level")
     robot = _parse_chain(table["robot"], file)
     n = len(robot.links)
     design, scenario = _sections(table, file)

@@ -17,32 +17,48 @@ def _edit(text: str, old: str, new: str, count: int = 1) -> str:
     return text.replace(old, new, count)
 
 
+def _line(text: str, key: str, new: str, link: int = 0) -> str:
+    """``text`` with the line ``key = …`` of ``[[robot.links]]`` number ``link`` (its comment included)
+    replaced by ``new``: independent of the template's comments and alignment."""
+    lines = text.splitlines(keepends=True)
+    seen = -1
+    for i, line in enumerate(lines):
+        if line.startswith("[[robot.links]]"):
+            seen += 1
+        elif seen == link and re.match(rf"^{key}\s*=", line):
+            lines[i] = new + "\n"
+            return "".join(lines)
+    raise AssertionError(f"no {key} in link {link}")
+
+
 CASES = {
-    "unknown top-level key": (lambda t: "colour = 'red'\n" + t, r"top level: unknown key 'colour'"),
-    "unknown link key": (lambda t: _edit(t, "friction = 0.1   ", "colour = 1\nfriction = 0.1   "),
-                         r"robot\.links\[0\]: unknown key 'colour'"),
-    "missing inertia": (lambda t: _edit(t, "inertia = 0.020833333333333332   #", "#"),
-                        r"robot\.links\[0\]: missing field inertia"),
-    "zero mass": (lambda t: _edit(t, "mass = 1.0                       # kg", "mass = 0.0"),
+    "unknown top-level key": (lambda t: "colour = 'red'\n" + t, r": colour: unknown key"),
+    "unknown link key": (lambda t: _line(t, "friction", "colour = 1\nfriction = 0.1"),
+                         r"robot\.links\[0\]\.colour: unknown key"),
+    "link key typo": (lambda t: _line(t, "friction", "fricton = 0.1"),
+                      r"robot\.links\[0\]\.fricton: unknown key \(did you mean friction\?"),
+    "missing inertia": (lambda t: _line(t, "inertia", ""),
+                        r"robot\.links\[0\]: missing key inertia"),
+    "zero mass": (lambda t: _line(t, "mass", "mass = 0.0"),
                   r"robot\.links\[0\]\.mass: must be positive"),
-    "negative length": (lambda t: _edit(t, "length = 0.5\n", "length = -0.5\n"),
+    "negative length": (lambda t: _line(t, "length", "length = -0.5", link=1),
                         r"robot\.links\[1\]\.length: must be positive"),
-    "zero inertia": (lambda t: _edit(t, "inertia = 0.020833333333333332\n", "inertia = 0\n"),
+    "zero inertia": (lambda t: _line(t, "inertia", "inertia = 0", link=1),
                      r"robot\.links\[1\]\.inertia: must be positive"),
-    "com outside link": (lambda t: _edit(t, "com = 0.25 ", "com = 0.7 "),
+    "com outside link": (lambda t: _line(t, "com", "com = 0.7"),
                          r"robot\.links\[0\]\.com: centre of mass 0\.7 m lies outside its link"),
     "inverted domain": (lambda t: _edit(t, 'q = [["-pi", "pi"], ["-pi", "pi"]]', 'q = [["pi", "-pi"], ["-pi", "pi"]]'),
                         r"domain\.q\[0\]: empty or inverted interval"),
     "empty domain": (lambda t: _edit(t, "dq = [[-4.0, 4.0], [-4.0, 4.0]]", "dq = [[-4.0, 4.0], [2.0, 2.0]]"),
                      r"domain\.dq\[1\]: empty or inverted interval"),
     "wrong interval count": (lambda t: _edit(t, "dq = [[-4.0, 4.0], [-4.0, 4.0]]", "dq = [[-4.0, 4.0]]"),
-                             r"domain\.dq: expected 2 intervals"),
+                             r"domain\.dq: must be 2 intervals"),
     "no speed bound": (lambda t: _edit(t, "dq = [[-4.0, 4.0], [-4.0, 4.0]]", ""),
                        r"premise z3 = .* depends on dq2, which has no bound"),
     "name differs from file": (lambda t: _edit(t, 'name = "two_link"', 'name = "arm"'),
                                r"name: 'arm' differs from the file name 'two_link.toml'"),
     "not a number": (lambda t: _edit(t, "gravity = 9.81", 'gravity = "lots"'),
-                     r"robot\.gravity: expected a number"),
+                     r"robot\.gravity: must be a number, got 'lots'"),
 }
 
 

@@ -50,7 +50,11 @@ def unknown_key(key: Any, known: Iterable[str], where: str, *, extra: str = "") 
     known = sorted(map(str, known))
     hint = closest(key, known)
     text = f"unknown key ({'did you mean ' + hint + '?; ' if hint else ''}known: {', '.join(known)}{extra})"
-    return ModelError(text, where=f"{where}.{key}" if where else str(key))
+    if not where:
+        field = str(key)
+    else:  # "<file>:" is a file's top level: "<file>: key"
+        field = f"{where} {key}" if where.endswith(":") else f"{where}.{key}"
+    return ModelError(text, where=field)
 
 
 def no_unknown(table: Mapping, known: Iterable[str], where: str, *, extra: str = "") -> None:
