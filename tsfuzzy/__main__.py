@@ -356,9 +356,21 @@ def pipeline_steps(model: str, out: str | Path, *, set_design: Sequence[str] = (
 
 
 def cmd_pipeline(argv: Sequence[str]) -> int:
+    """``tsfuzzy pipeline``: validate, then every stage in a staging copy (:mod:`tsfuzzy.staging`).
+
+    All or nothing: the stages run in ``OUT/build/.<name>.staging/`` (a copy of ``OUT/build/<name>/``
+    and ``OUT/generated/<name>/``, with the same relative paths), and both folders are swapped into
+    place only when every stage run succeeded. A failed stage leaves them as they were and returns its
+    exit code; ``--stop-after`` swaps in what the stages up to it made.
+    """
+    import os
+
+    from .staging import Staging
+
     ap = Parser(prog="tsfuzzy pipeline",
                 description="Run every stage in order: OUT/build/<name>/ (model.json, design.json, "
-                            "report.json, REPORT.md, ...) and OUT/generated/<name>/ (the C).")
+                            "report.json, REPORT.md, ...) and OUT/generated/<name>/ (the C), replaced "
+                            "together only when every stage succeeds (a failed stage leaves them as they were).")
     ap.add_argument("model", help="model file (.toml or .py); `tsfuzzy models copy NAME` gives a shipped example")
     ap.add_argument("--out", default=".", help="output root (default: the current folder, as `make pipeline`)")
     ap.add_argument("--set-design", action="append", default=[], metavar="KEY=VALUE",
@@ -373,7 +385,8 @@ def cmd_pipeline(argv: Sequence[str]) -> int:
     args = ap.parse_args(list(argv))
     model = Path(args.model)
     if not model.is_file():
-        hint = ""
+        hint = ("; give the path of a .toml or .py model file" if model.exists() else
+                "; check the path (it is relative to the current folder)")
         if model.suffix in ("", *MODEL_SUFFIXES) and model.parent == Path("."):
             try:
                 if model.stem in shipped_models():
@@ -381,27 +394,41 @@ def cmd_pipeline(argv: Sequence[str]) -> int:
             except ModelError:
                 pass
         raise ModelError(f"no such model file{hint}", where=str(model))
-    steps = pipeline_steps(args.model, args.out, set_design=args.set_design, set_scenario=args.set_scenario,
-                           runs=args.runs, seed=args.seed, workers=args.workers, stop_after=args.stop_after)
+    name = model.stem
+    out = Path(args.out)
     t0 = time.perf_counter()
     # every error of the model file and the --set options before the first stage writes anything
-    say(f"tsfuzzy pipeline [0/{len(steps)}] tsfuzzy validate {shlex.quote(args.model)}")
+    n_steps = STAGE_ORDER.index(args.stop_after) + 1
+    say(f"tsfuzzy pipeline [0/{n_steps}] tsfuzzy validate {shlex.quote(args.model)}")
     cmd_validate([args.model, *[a for kv in args.set_design for a in ("--set-design", kv)],
                   *[a for kv in args.set_scenario for a in ("--set-scenario", kv)]])
-    for i, (cmd, stage_argv) in enumerate(steps, 1):
-        say(f"tsfuzzy pipeline [{i}/{len(steps)}] {FORWARD[cmd][2]} {shlex.join(stage_argv)}")
+    with Staging(out, name, args.model) as st:
+        # inside the staging root the stages see the layout of OUT: build/<name>/, generated/<name>/
+        steps = pipeline_steps(st.model, ".", set_design=args.set_design, set_scenario=args.set_scenario,
+                               runs=args.runs, seed=args.seed, workers=args.workers, stop_after=args.stop_after)
+        say(f"tsfuzzy pipeline: staging in {st.dir}/ (the paths below are relative to it); "
+            f"{out / 'build' / name}/ and {out / 'generated' / name}/ are replaced only if every stage succeeds")
+        here = os.getcwd()
+        os.chdir(st.dir)
         try:
-            code = _forward(cmd, stage_argv)
-        except ToolchainError:  # run() prints it and returns its exit code
-            print(f"tsfuzzy pipeline: stage {i}/{len(steps)} ({cmd}) failed; later stages not run",
-                  file=sys.stderr, flush=True)
-            raise
-        if code != 0:  # a stage that returns (not raises) a failure: stop there with its code
-            say(f"tsfuzzy pipeline: {cmd} exited with {code}; later stages not run")
-            return code
-    name = model.stem
+            for i, (cmd, stage_argv) in enumerate(steps, 1):
+                say(f"tsfuzzy pipeline [{i}/{len(steps)}] {FORWARD[cmd][2]} {shlex.join(stage_argv)}")
+                try:
+                    code = _forward(cmd, stage_argv)
+                except ToolchainError:  # run() prints it and returns its exit code
+                    print(f"tsfuzzy pipeline: stage {i}/{len(steps)} ({cmd}) failed; later stages not run; "
+                          f"{out / 'build' / name}/ and {out / 'generated' / name}/ left as they were",
+                          file=sys.stderr, flush=True)
+                    raise
+                if code != 0:  # a stage that returns (not raises) a failure: stop there with its code
+                    say(f"tsfuzzy pipeline: {cmd} exited with {code}; later stages not run; "
+                        f"{out / 'build' / name}/ and {out / 'generated' / name}/ left as they were")
+                    return code
+        finally:
+            os.chdir(here)
+        st.commit()
     say(f"tsfuzzy pipeline: {name} done in {time.perf_counter() - t0:.1f} s -> "
-        f"{Path(args.out) / 'build' / name}/, {Path(args.out) / 'generated' / name}/")
+        f"{out / 'build' / name}/, {out / 'generated' / name}/")
     return 0
 
 
