@@ -10,7 +10,7 @@ PY    := .venv/bin/python
 export PYTHONPATH := $(CURDIR)
 export MPLBACKEND := Agg
 
-.PHONY: setup pipeline model design code report experiment check test bench clean
+.PHONY: setup pipeline staged-pipeline model design code report experiment check test bench clean
 .DEFAULT_GOAL := pipeline
 
 # Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op.
@@ -29,35 +29,52 @@ $(BUILD_STAMP): .venv/.installed
 	@touch $@
 
 # the shared plumbing every stage imports (errors, CLI, atomic output), and the model file's defaults
-# (not tsfuzzy/__main__.py: the `tsfuzzy` command, which no stage imports)
-COMMON_SRC   := $(filter-out tsfuzzy/__main__.py,$(wildcard tsfuzzy/*.py)) modelgen/spec.py
+# (not tsfuzzy/__main__.py: the `tsfuzzy` command, which no stage imports; nor tsfuzzy/staging.py, the
+# staging of `make pipeline`)
+COMMON_SRC   := $(filter-out tsfuzzy/__main__.py tsfuzzy/staging.py,$(wildcard tsfuzzy/*.py)) modelgen/spec.py
 MODELGEN_SRC := $(wildcard modelgen/*.py) $(COMMON_SRC)
 LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
 CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) lmi/implemented.py lmi/sampled.py $(COMMON_SRC)
 HARNESS_SRC  := harness/harness.c $(wildcard harness/*.py) codegen/functions.py $(COMMON_SRC)
 EXPERIMENT_SRC := $(wildcard experiment/*.py) codegen/reference_np.py lmi/implemented.py lmi/sampled.py lmi/loop_certificate.py lmi/synthesis.py $(COMMON_SRC)
 GEN          := generated/$(NAME)
+# extra options of the experiment stage, e.g. EXPERIMENT_ARGS="--runs 20"
+EXPERIMENT_ARGS ?=
+
+# All or nothing: `make pipeline` runs the stage rules below through tsfuzzy/staging.py, in a copy of
+# build/<name>/ and generated/<name>/ (build/.<name>.staging/, every file with its time, so the
+# incremental rebuild decides there what it would in place), swapped into place only when every stage
+# succeeded; a failed stage leaves both folders as they were, and `make pipeline` exits with that
+# stage's code (each recipe writes it into the staging root's .exit-code: make alone would say 2).
+# TSFUZZY_STAGE (set by tsfuzzy/staging.py) is that staging root: the recipes run there with the same
+# relative paths; unset (make model, make design, ...), they run in place, each stage atomic on its own.
+ST     := $(if $(TSFUZZY_STAGE),$(TSFUZZY_STAGE)/)
+IN_ST  := $(if $(TSFUZZY_STAGE),cd '$(TSFUZZY_STAGE)' && )
+ST_PY  := $(if $(TSFUZZY_STAGE),$(abspath $(PY)),$(PY))
+ST_MODEL := $(if $(TSFUZZY_STAGE),$(or $(TSFUZZY_STAGE_MODEL),$(abspath $(MODEL))),$(MODEL))
+STAGE_RC = $(if $(TSFUZZY_STAGE),|| { rc=$$?; echo $$rc > .exit-code; exit $$rc; })
 
 # Stage 1, modelgen: model file -> certified T-S descriptor model.
-$(BUILD)/model.json: $(MODEL) $(MODELGEN_SRC) .venv/.installed
-	@$(PY) -m tsfuzzy validate $(MODEL)
-	@$(PY) -m modelgen build $(MODEL) --out $(BUILD)
+$(ST)$(BUILD)/model.json: $(MODEL) $(MODELGEN_SRC) .venv/.installed
+	@$(IN_ST)$(ST_PY) -m tsfuzzy validate $(ST_MODEL) $(STAGE_RC)
+	@$(IN_ST)$(ST_PY) -m modelgen build $(ST_MODEL) --out $(BUILD) $(STAGE_RC)
 
 # Stage 2, lmi: T-S model + [design] -> certified gains (design.json).
-$(BUILD)/design.json: $(BUILD)/model.json $(LMI_SRC)
-	@$(PY) -m lmi $(BUILD)/model.json --out $(BUILD)
+$(ST)$(BUILD)/design.json: $(ST)$(BUILD)/model.json $(LMI_SRC)
+	@$(IN_ST)$(ST_PY) -m lmi $(BUILD)/model.json --out $(BUILD) $(STAGE_RC)
 
 # Stage 3, codegen: design.json -> dependency-free C in generated/<name>/.
-$(GEN)/$(NAME).h: $(BUILD)/design.json $(CODEGEN_SRC)
-	@$(PY) -m codegen $(BUILD)/design.json --out $(GEN)
+$(ST)$(GEN)/$(NAME).h: $(ST)$(BUILD)/design.json $(CODEGEN_SRC)
+	@$(IN_ST)$(ST_PY) -m codegen $(BUILD)/design.json --out $(GEN) $(STAGE_RC)
 
 # Stage 4, the C harness: closed loop for every controller -> report.json.
-$(BUILD)/report.json: $(GEN)/$(NAME).h $(HARNESS_SRC)
-	@$(PY) -m harness $(BUILD)/design.json
+$(ST)$(BUILD)/report.json: $(ST)$(GEN)/$(NAME).h $(HARNESS_SRC)
+	@$(IN_ST)$(ST_PY) -m harness $(BUILD)/design.json --generated $(GEN) $(STAGE_RC)
 
-# Stage 5, the experiment: the seed's Sec. 5 reproduced (Tab. 1, figures, H-infinity, robustness, Monte Carlo).
-$(BUILD)/REPORT.md: $(BUILD)/report.json $(EXPERIMENT_SRC)
-	@$(PY) -m experiment $(BUILD)/design.json
+# Stage 5, the experiment: the certified design against both baselines (Tab. 1, figures, H-infinity,
+# robustness, Monte Carlo; the seed paper's Tab. 1 beside it for the seed's arm).
+$(ST)$(BUILD)/REPORT.md: $(ST)$(BUILD)/report.json $(EXPERIMENT_SRC)
+	@$(IN_ST)$(ST_PY) -m experiment $(BUILD)/design.json --generated $(GEN) $(EXPERIMENT_ARGS) $(STAGE_RC)
 
 model: $(BUILD)/model.json
 design: $(BUILD)/design.json
@@ -65,7 +82,10 @@ code: $(GEN)/$(NAME).h
 report: $(BUILD)/report.json
 experiment: $(BUILD)/REPORT.md
 
-pipeline: $(BUILD)/REPORT.md
+pipeline: .venv/.installed
+	@$(PY) -m tsfuzzy.staging $(NAME) --model $(MODEL) -- $(MAKE) --no-print-directory staged-pipeline
+# what `make pipeline` runs in the staging root (in place when TSFUZZY_STAGE is unset)
+staged-pipeline: $(ST)$(BUILD)/REPORT.md
 
 check: .venv/.installed
 	@$(PY) -m modelgen check $(MODEL)
