@@ -1,11 +1,21 @@
 """REPORT.md from design.json and the experiment dict: one renderer per section.
 
 Each ``_<section>_section(design, exp)`` returns its Markdown lines; :func:`render_report` joins the
-sections of :data:`SECTIONS` in order. Pure functions of their inputs: no file is read or written.
+sections of :data:`SECTIONS` in order. No file is written; two are read, each once per process: the
+model file's ``description`` for the title when design.json has none (:func:`model_description`), and
+the shipped seed model, whose robot parameters :func:`seed_arm` compares with the design's.
+
+Any arm: the title is the model's name and description. The seed paper's Tab. 1 is shown, and is part
+of the target, only for the seed's arm (:func:`seed_arm`: the robot parameters of the shipped seed model
+``models/two_link.toml``, the one place they are written, and the seed's Cartesian path,
+``codegen.functions.PATH_DEFAULTS``); every other arm's report says why it is not. A missed target
+says what to try next (:func:`tab1_advice`, :func:`preset_advice`): which ``[design]`` key or command.
 """
 from __future__ import annotations
 
+import functools
 import math
+from pathlib import Path
 from typing import Mapping
 
 import numpy as np
@@ -59,6 +69,219 @@ def _loop_cert(c) -> str:
     if c.get("why") == "size":
         return "not attempted (too many vertex pairs for the experiment)"
     return {"radius": "no (radius ≥ ρ)", "infeasible": "no (LMIs infeasible)"}.get(c.get("why"), "no (proof failed)")
+
+
+# --------------------------------------------------------------------------------------------------
+# which arm this is, and what to try when a target is missed
+
+#: The shipped model whose robot is the seed paper's (its Sec. 5): its file is the one place the seed
+#: arm's robot parameters are written (`tsfuzzy models path two_link`).
+SEED_MODEL = "two_link"
+
+
+def model_description(design: Mapping) -> str:
+    """The model's one-line ``description``: design.json's, else the model file's (``model_file``, read
+    if it is there; a Python model's first comment line), else empty."""
+    if design.get("description"):
+        return str(design["description"])
+    file = design.get("model_file")
+    if not file or not Path(str(file)).is_file():
+        return ""
+    from tsfuzzy.__main__ import _description
+
+    try:
+        return _description(Path(str(file)))
+    except (OSError, UnicodeDecodeError):
+        return ""
+
+
+@functools.lru_cache(maxsize=None)
+def _seed_model() -> tuple[str, dict[str, float]] | None:
+    """(path, robot parameters by name) of the shipped seed model, as model.json's ``params`` holds
+    them (:func:`tsfuzzy.__main__._file_part`: the energies only, no Lagrange); None when the
+    installation has no such model or it does not load."""
+    from tsfuzzy.__main__ import _file_part, shipped_models
+    from tsfuzzy.errors import ToolchainError
+
+    from modelgen.spec import load_model
+
+    try:
+        path = shipped_models().get(SEED_MODEL)
+        if path is None:
+            return None
+        return str(path), dict(_file_part(load_model(path))["params"])
+    except (ToolchainError, OSError):
+        return None
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=1e-15)
+    return a == b
+
+
+def seed_arm(design: Mapping, reference_kind: str | None = None) -> tuple[bool, str]:
+    """Whether the design is the seed paper's arm, and why (a clause for the report).
+
+    The seed's arm: two links, the robot parameters of the shipped seed model (:data:`SEED_MODEL`,
+    compared with design.json's ``params``) and the seed's Cartesian path (``[scenario.reference]``
+    with every key at ``codegen.functions.PATH_DEFAULTS``, the link lengths the model's). Nothing of
+    the seed is typed here: the parameters are the model file's, the path codegen's defaults. The
+    scenario's other keys (disturbance, torque limit, sensing) do not enter: the seed prints neither
+    its disturbance nor its torque limit, which Tab. 1's footnote says. ``reference_kind``: the kind
+    codegen resolved (experiment.json ``tab1.reference_kind``), else read from the table as codegen does.
+    """
+    from codegen.functions import PATH_DEFAULTS
+
+    n = int(design.get("n", 0))
+    if n != 2:
+        return False, f"n = {n}, the seed's arm has two links"
+    params = design.get("params") or {}
+    ref = dict((design.get("scenario") or {}).get("reference") or {})
+    kind = reference_kind or ref.get("kind", "path" if "L1" in params and "L2" in params or "link_lengths" in ref
+                                     else "sines")
+    if kind != "path":
+        return False, f"the reference is joint-space (`[scenario.reference]` kind `{kind}`), not the seed's Cartesian path"
+    for key, value in PATH_DEFAULTS.items():
+        if key in ref and not _same(ref[key], value):
+            return False, (f"the reference is not the seed's path: `[scenario.reference].{key}` = {ref[key]!r} "
+                           f"(the seed's {value!r})")
+    if "link_lengths" in ref and not _same(ref["link_lengths"], [params.get("L1"), params.get("L2")]):
+        return False, "the reference is not the seed's path: `[scenario.reference].link_lengths` differs from the arm's"
+    seed = _seed_model()
+    if seed is None:
+        return False, f"the shipped seed model {SEED_MODEL!r} was not found to compare the robot with"
+    file, sp = seed
+    shown = f"`models/{Path(file).name}`"
+    if set(sp) != set(params):
+        return False, f"the robot is not the seed's (parameters {', '.join(params)}; the seed model {shown} has {', '.join(sp)})"
+    diff = [k for k in sp if not _same(params[k], sp[k])]
+    if diff:
+        return False, ("the robot parameters differ from the seed model's " + shown + ": "
+                       + ", ".join(f"{k} = {params[k]:g} (seed {sp[k]:g})" for k in diff))
+    return True, f"the robot parameters of the seed model {shown} and the seed's Cartesian path"
+
+
+def _joints(text: str) -> list[int]:
+    """The joint numbers of a verdict's reason, ``joint(s) 1 (…), 2 (…)`` → [1, 2]."""
+    import re
+
+    m = re.search(r"joint\(s\) (.*)", text)
+    return [int(j) for j in re.findall(r"(?:^|, )(\d+) \(", m.group(1))] if m else []
+
+
+def _gain_knobs(design: Mapping, joints: list[int], raise_: bool, preset: str | None,
+                relative: list[float] | None = None, max_rate: list[float] | None = None) -> list[str]:
+    """What changes the certified design's gains at ``joints`` (1-based), by the design's mode;
+    ``relative`` / ``max_rate``: the search's per-joint targets, when known."""
+    name = design.get("name", "<name>")
+    opts = design.get("design_options") or {}
+    sg = opts.get("scheduled_gain") or (design.get("design") or {}).get("scheduled_gain")
+    which = f"joint(s) {', '.join(map(str, joints))}" if joints else "the joints concerned"
+    presets = list(((design.get("scenario") or {}).get("presets") or {}))
+    p = preset or (opts.get("implemented_loop") or {}).get("preset") or (presets[0] if presets else None)
+    out = []
+    if sg:
+        omega, damping = list(sg.get("omega") or []), list(sg.get("damping") or [])
+        now = f" (now omega = {omega}, damping = {damping})" if omega else ""
+        out.append(f"{'raise' if raise_ else 'lower'} `[design].scheduled_gain` omega at {which}{now}: "
+                   + ("a stiffer loop tracks closer; " if raise_ else "a softer loop saturates less and moves its "
+                      "torque less; ")
+                   + "the lmi stage re-checks every change and exits 3 when the sampled loop exceeds "
+                     "`[design].zoh_rho_max`"
+                   + (" or the implemented loop cannot be certified at `[design].implemented_rho`"
+                      if opts.get("implemented_loop") else ""))
+        start = ",".join(f"{v:g}" for v in omega + damping) if omega and damping else "W1,..,Z1,.."
+        cmd = (f"python -m experiment.schedule_search build/{name}/design.json --preset {p or '<preset>'} "
+               f"--start {start}"
+               + (f" --relative-to {','.join(f'{v:.4g}' for v in relative)}" if relative else "")
+               + (f" --max-torque-rate {','.join(f'{v:.4g}' for v in max_rate)}" if max_rate else ""))
+        out.append(f"search omega and damping on the harness instead: `{cmd}` (several minutes; it prints the "
+                   "values to put in the model file"
+                   + (f"; it scores the loop of the preset `{p}`, not this table's scenario" if p and not preset else "")
+                   + ("" if p else "; it searches on a `[scenario.presets.<name>]` table, which this model has none of")
+                   + ")")
+    else:
+        out.append(("lower `[design].zeta` (or `zeta = \"minimize\"`) and raise `[design].alpha`, or narrow "
+                    "`[design].zoh_radius` (faster sampled vertex loops)" if raise_ else
+                    "raise `[design].zoh_radius` (slower, gentler sampled vertex loops) or `[design].zeta`")
+                   + " in synthesis mode; or use the inertia-scheduled gain (`mode = \"analysis\"`, "
+                   "`scheduled_gain = { omega = [...], damping = [...] }`) and tune it with "
+                   "`python -m experiment.schedule_search`")
+    return out
+
+
+def tab1_advice(design: Mapping, exp: Mapping, reasons: list[str], seed: bool) -> list[str]:
+    """What to try next when Tab. 1's target is missed: one item per reason (empty when met)."""
+    sc = exp.get("scenario") or {}
+    out: list[str] = []
+    for r in reasons:
+        if r.startswith("the certified design's loop diverged"):
+            out.append("the loop diverged: check `[scenario].dt` against the dt the lmi stage checked the sampled loop "
+                       f"at (design.json `sampled.dt` = {(design.get('sampled') or {}).get('dt')}), and lower the gains:")
+            out.extend(_gain_knobs(design, [], False, None))
+        elif r.startswith("RMSE q above the better baseline"):
+            # the search runs on a preset's loop, not on this scenario: no per-joint targets from this table
+            out.extend(_gain_knobs(design, _joints(r), True, None))
+        elif r.startswith("RMSE q above the seed's") and seed:
+            out.append("the seed's values are for its own robot parameters and an unknown disturbance and torque limit "
+                       "(†); closing the gap is the same knob: a stiffer certified loop at "
+                       f"joint(s) {', '.join(map(str, _joints(r)))}, as above")
+            if not any(x.startswith("RMSE q above the better baseline") for x in reasons):
+                out.extend(_gain_knobs(design, _joints(r), True, None))
+        elif r.startswith("the torque limit was hit"):
+            out.append(f"{r}: lower the gains (the items above, the other way), lower `[scenario].initial_error`, or "
+                       f"raise `[scenario].torque_limit` (now {sc.get('torque_limit')} N m) if the actuator allows it")
+        elif "outside the certified domain" in r:
+            out.append(f"{r}: the guarantee holds inside `[domain]` only: widen its `q` / `dq` bounds in the model file "
+                       "(wider premise bounds, a harder design) or lower `[scenario].initial_error`")
+    return list(dict.fromkeys(out))
+
+
+def preset_advice(design: Mapping, name: str, pr: Mapping) -> list[str]:
+    """What to try next when a preset's target is missed (empty when met)."""
+    v = pr.get("verdict") or {}
+    if v.get("target_met"):
+        return []
+    ent = pr.get("entries") or {}
+    late = {c: (ent.get(c) or {}).get("after_settle") or {} for c in ("pd_tuned", "computed_torque_tuned")}
+    tuned_q = [late[c]["rmse_q"] for c in late if late[c].get("rmse_q") and None not in late[c]["rmse_q"]]
+    rel = [min(v) for v in zip(*tuned_q)] if tuned_q else None  # the better tuned baseline's, per joint
+    pd_rate = late["pd_tuned"].get("rms_torque_rate")
+    rate = [2 * v for v in pd_rate] if pd_rate and None not in pd_rate else None
+    out: list[str] = []
+    for r in [x for x in str(v.get("reason") or "").split("; ") if x]:
+        if "diverged or the run ends before settling" in r:
+            out.append(f"the loop diverged or `[scenario.presets.{name}].settle_time` is not below `duration`: "
+                       "check that, then lower the gains:")
+            out.extend(_gain_knobs(design, [], False, name))
+        elif r.startswith("RMSE q after settling above"):
+            out.extend(_gain_knobs(design, _joints(r), True, name, relative=rel, max_rate=rate))
+        elif r.startswith("the torque limit was hit"):
+            out.append(f"{r}: lower the gains at the saturating joint, or raise `[scenario].torque_limit` if the actuator "
+                       "allows it")
+            out.extend(_gain_knobs(design, [], False, name))
+        elif r.startswith("RMS torque rate"):
+            out.append(f"{r}: lower `[design].scheduled_gain` damping (the derivative gain amplifies the measured "
+                       "velocity's noise), or cap it in the search:")
+            out.extend(_gain_knobs(design, [], False, name, relative=rel, max_rate=rate)[1:])
+    cert = ((pr.get("frozen_vertex_radius") or {}).get("ts_pdc") or {}).get("certificate") or {}
+    impl = (design.get("design_options") or {}).get("implemented_loop") or {}
+    if cert and not cert.get("holds") and cert.get("why") in ("radius", "infeasible"):
+        out.append(("a frozen vertex loop's spectral radius reaches ρ = 0.995: lower the gains until it is below"
+                    if cert.get("why") == "radius" else "the loop's LMIs are infeasible at ρ = 0.995")
+                   + (f"; `[design].implemented_loop = \"{name}\"` makes the lmi stage certify this loop (exit 3 when it "
+                      "cannot), and `[design].implemented_rho` (closer to 1) asks for less decay per sample"
+                      if impl.get("preset") != name else ""))
+    return list(dict.fromkeys(out))
+
+
+def _advice_lines(items: list[str]) -> list[str]:
+    if not items:
+        return []
+    return ["", "What to try next:", "", *(f"- {a[0].upper() + a[1:]}" for a in items)]
 
 
 def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
@@ -115,6 +338,7 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
                  + " (no saturation after settling; RMSE q after settling at most both tuned baselines' on every "
                    "joint; RMS torque rate at most twice the tuned PD's)"
                  + (f": {v['reason']}." if v.get("reason") else "."))
+        L.extend(_advice_lines(preset_advice(design, name, pr)))
         sens = pr.get("sensitivity") or {}
         if sens:
             L.append("")
@@ -156,12 +380,17 @@ def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
 
 
 def _header_section(design: Mapping, exp: Mapping) -> list[str]:
-    """The title, the command that made the report and the scenario."""
+    """The title (the model's name and description), what the report compares, the command that made
+    it and the scenario."""
     n = int(design["n"])
     name = exp["name"]
-    # the seed's experiment only when the reference is its Cartesian path (experiment.run._tab1 decides)
-    L = [f"# {name}: the seed's experiment, reproduced and extended" if "seed" in exp["tab1"] else
-         f"# {name}: the certified design against both baselines on a joint-space reference", ""]
+    desc = model_description(design)
+    seed, why = seed_arm(design, (exp.get("tab1") or {}).get("reference_kind"))
+    L = [f"# {name}: {desc}" if desc else f"# {name}", ""]
+    L.append("The certified T-S PDC design against both baselines (feedforward + PD, computed torque) in the C "
+             "closed loop" + ("; this is the seed paper's arm (" + why + "), so its Tab. 1 is quoted beside them."
+                              if seed else "; the seed paper's Tab. 1 is not quoted, as this is not its arm (" + why + ")."))
+    L.append("")
     L.append(f"Generated by `python -m experiment {exp['design_file']}`"
              + (f" {' '.join('--set ' + s for s in exp['set'])}" if exp["set"] else "")
              + f" (model sha256 `{str(exp.get('model_sha256'))[:12]}…`). Every run is the generated C "
@@ -173,59 +402,79 @@ def _header_section(design: Mapping, exp: Mapping) -> list[str]:
 
 
 def _tab1_section(design: Mapping, exp: Mapping) -> list[str]:
-    """Tab. 1: RMSE of the certified design beside both baselines and, on the seed's path, the seed's
-    published values."""
+    """Tab. 1: RMSE of the certified design beside both baselines and, for the seed's arm only
+    (:func:`seed_arm`), the seed paper's published values; the verdict, and what to try when missed."""
     n = int(design["n"])
     sc = exp["scenario"]
     t1 = exp["tab1"]
     cs = list(exp["tab1"]["controllers"])
+    is_seed, why = seed_arm(design, t1.get("reference_kind"))
+    published = t1.get("seed")
+    if is_seed and published is None:
+        from .run import SEED_TAB1  # an experiment.json from before the seed's arm was recognised here
+        published = SEED_TAB1
+    show = is_seed and published is not None
+    ts = t1["controllers"].get("ts_pdc") or {}
+    reasons = [r for r in str(t1.get("reason") or "").split("; ") if r]
+    if not show:  # run.py compared with the seed on any Cartesian path: not this arm's target
+        reasons = [r for r in reasons if not r.startswith("RMSE q above the seed's")]
+    ok = bool(t1["target_met"]) if show or "seed" not in t1 else \
+        not (ts.get("diverged") or ts.get("rmse_q") is None) and not any(r.startswith("RMSE") for r in reasons)
+    if show and "vs_seed" not in t1 and ts.get("rmse_q") is not None:
+        t1 = {**t1, "vs_seed": [q / s for q, s in zip(ts["rmse_q"], published["rmse_q"])]}
     L: list[str] = []
-    L.append("## Tab. 1: tracking RMSE, certified design vs the seed and both baselines" if "seed" in t1 else
+    L.append("## Tab. 1: tracking RMSE, certified design vs the seed and both baselines" if show else
              "## Tab. 1: tracking RMSE, certified design vs both baselines")
     L.append("")
     head = ["", *(_label(c) for c in cs)]
-    if "seed" in t1:
+    if show:
         head.insert(1, "seed paper Tab. 1 †")
     L.append(_row(head))
     L.append(_row(["---"] * len(head)))
     for kind, unit, sym in (("rmse_q", "rad", "q"), ("rmse_dq", "rad/s", "dq")):
         for j in range(n):
             row = [f"RMSE {sym}{j + 1} [{unit}]"]
-            if "seed" in t1:
-                row.append(_e(t1["seed"][kind][j], 4))
+            if show:
+                row.append(_e(published[kind][j], 4))
             for c in cs:
                 v = t1["controllers"][c][kind]
                 row.append("diverged" if v is None else _e(v[j]))
             L.append(_row(row))
     for j in range(n):
-        row = [f"max abs u{j + 1} [N m]"] + (["not printed"] if "seed" in t1 else []) + \
+        row = [f"max abs u{j + 1} [N m]"] + (["not printed"] if show else []) + \
               [f"{t1['controllers'][c]['max_abs_u'][j]:.3f}" for c in cs]
         L.append(_row(row))
-    row = ["saturated steps / domain exits"] + (["—"] if "seed" in t1 else []) + \
+    row = ["saturated steps / domain exits"] + (["—"] if show else []) + \
           [f"{t1['controllers'][c]['saturated_steps']} / {t1['controllers'][c]['domain_exits']}" for c in cs]
     L.append(_row(row))
     L.append("")
-    if "seed" in t1:
+    if show:
+        L.append(f"This is the seed paper's arm ({why}), so the seed's Tab. 1 is shown beside the other columns "
+                 "and is part of the target.")
+        L.append("")
         L.append("† Literature values quoted from the seed paper (its Sec. 5, Tab. 1). The seed cites its robot "
                  "parameters from a reference it does not reproduce and prints neither its disturbance nor its "
                  "torque limit, so that column is a different plant under unknown conditions; the other columns "
                  "are the same plant, disturbance, torque limit, sample period and initial state.")
         L.append("")
-    ok = t1["target_met"]
+    else:
+        L.append(f"Not the seed paper's arm ({why}), so the seed's published Tab. 1, measured on its own robot, is "
+                 "not comparable: it is not shown and not part of the target.")
+        L.append("")
     verdict = ("**Target met**" if ok else "**Target missed**")
     parts = []
-    if "vs_seed" in t1:
+    if show and "vs_seed" in t1:
         parts.append("RMSE q / seed = " + ", ".join(f"{r:.3g}" for r in t1["vs_seed"]))
     if "better_baseline" in t1:
         parts.append(f"RMSE q / better baseline ({_label(t1['better_baseline'])}) = "
                      + ", ".join(f"{r:.3g}" for r in t1["vs_better_baseline"]))
-    if "seed" not in t1:
-        L.append(f"The reference is joint-space (`[scenario.reference]` kind "
-                 f"`{t1.get('reference_kind', 'sines')}`), not the seed's Cartesian path, so the seed's "
-                 "published Tab. 1 is not comparable and is not shown.")
-    target = "at most the seed's and at most the better baseline's" if "seed" in t1 else "at most the better baseline's"
+    target = "at most the seed's and at most the better baseline's" if show else "at most the better baseline's"
     L.append(f"{verdict} (RMSE q of every joint {target}): "
-             + "; ".join(parts) + "." + (f" Reason: {t1['reason']}." if t1.get("reason") else ""))
+             + ("; ".join(parts) or "no baseline to compare with") + "."
+             + (f" Reason: {'; '.join(reasons)}." if reasons else ""))
+    if not ok:
+        L.extend(_advice_lines(tab1_advice(design, exp, reasons, show)))
+        L.append("")
     tuned = (exp.get("tuning") or {}).get("scenario")
     if tuned:
         L.append(f"Tuned on this scenario: {_gains(tuned)}.")
