@@ -1,12 +1,14 @@
-"""``python -m experiment build/<name>/design.json``: the seed's experiment, reproduced and extended.
+"""``python -m experiment build/<name>/design.json``: the certified design against both baselines, any arm.
 
 Runs the C closed-loop harness (:mod:`harness`) on the model's ``[scenario]`` and around it,
 and writes, together and only when everything succeeded (``tsfuzzy.fileio.staged_files``; earlier
 outputs stay intact otherwise), into ``build/<name>/``:
 
-* ``REPORT.md``: the design summary, the seed's Tab. 1 (RMSE of q, dq) for the certified design beside
-  the seed's published numbers and both baselines, the figures, the H∞ check, the robustness table
-  and the Monte Carlo summary;
+* ``REPORT.md``, titled by the model's name and description: Tab. 1 (RMSE of q, dq) of the certified
+  design beside both baselines, and beside the seed paper's published numbers only for the seed's arm
+  (:func:`experiment.report.seed_arm`: the shipped seed model's robot parameters and the seed's path;
+  any other arm's report says why not), what to try next when a target is missed, the figures, the H∞
+  check, the robustness table, the Monte Carlo summary and the design summary;
 * the figures of :mod:`experiment.figures` (``path.png``, ``joint_angles.png``, ``angle_errors.png``,
   ``joint_velocities.png``, ``velocity_errors.png``, ``torques.png``, ``memberships.png``,
   ``eigenvalues.png``);
@@ -46,6 +48,7 @@ from typing import Sequence
 
 from harness import parse_overrides
 from tsfuzzy.cli import Parser, run
+from tsfuzzy.errors import ModelError
 
 from .run import run_experiment
 
@@ -64,6 +67,16 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--no-tune", action="store_true", help="skip the baseline tuning and the presets' tables")
     ap.add_argument("--docs", help="also copy REPORT.md and the path figure to DIR/<name>_REPORT.md, <name>_path.png")
     args = ap.parse_args(argv)
+    # the options' own errors before any work, each with its fix
+    if args.runs < 0:
+        raise ModelError(f"must be >= 0, got {args.runs}; give 0 to skip the Monte Carlo runs, or the number of "
+                         "runs (default 200)", where="command line: --runs")
+    if args.workers < 1:
+        raise ModelError(f"must be >= 1, got {args.workers}; give the number of harness processes (default 2, "
+                         "at most the cores you can use)", where="command line: --workers")
+    if args.seed < 0:
+        raise ModelError(f"must be >= 0, got {args.seed}; give any non-negative integer (default 0)",
+                         where="command line: --seed")
     run_experiment(args.design, out_dir=args.out, gen_dir=args.generated, overrides=parse_overrides(args.set),
                    runs=args.runs, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                    set_args=args.set, docs_dir=args.docs, tune=not args.no_tune)

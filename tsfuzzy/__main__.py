@@ -402,6 +402,12 @@ def cmd_pipeline(argv: Sequence[str]) -> int:
     say(f"tsfuzzy pipeline [0/{n_steps}] tsfuzzy validate {shlex.quote(args.model)}")
     cmd_validate([args.model, *[a for kv in args.set_design for a in ("--set-design", kv)],
                   *[a for kv in args.set_scenario for a in ("--set-scenario", kv)]])
+    import signal
+    import threading
+
+    from .staging import _terminate
+    if threading.current_thread() is threading.main_thread():  # SIGTERM unwinds like Ctrl-C: staging removed
+        signal.signal(signal.SIGTERM, _terminate)
     with Staging(out, name, args.model) as st:
         # inside the staging root the stages see the layout of OUT: build/<name>/, generated/<name>/
         steps = pipeline_steps(st.model, ".", set_design=args.set_design, set_scenario=args.set_scenario,

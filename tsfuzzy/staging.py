@@ -36,7 +36,6 @@ of make's 2. Imports only the standard library (``make pipeline`` starts it befo
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import ctypes
 import errno
@@ -49,6 +48,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from .cli import Parser
 from .errors import ModelError, ToolchainError
 
 ENV_STAGE = "TSFUZZY_STAGE"
@@ -254,7 +254,8 @@ def run_staged(name: str, cmd: Sequence[str], *, root: str | os.PathLike = ".",
     """Run ``cmd`` in a :class:`Staging` of ``name`` (module docstring); its exit code, or the one a
     recipe wrote into ``.exit-code``."""
     if not cmd:
-        raise ModelError("no command to run after --", where="python -m tsfuzzy.staging")
+        raise ModelError("no command to run: give it after --, as in `python -m tsfuzzy.staging NAME -- make "
+                         "staged-pipeline`", where="command line")
     with Staging(root, name, model) as st:
         env = {**os.environ, ENV_STAGE: str(st.dir.resolve())}
         if st.model is not None:
@@ -262,7 +263,8 @@ def run_staged(name: str, cmd: Sequence[str], *, root: str | os.PathLike = ".",
         try:
             code = subprocess.call(list(cmd), env=env)
         except OSError as exc:
-            raise ModelError(f"cannot run {cmd[0]!r}: {exc.strerror}", where="python -m tsfuzzy.staging") from None
+            raise ModelError(f"cannot run {cmd[0]!r}: {exc.strerror}; check that it is installed and on PATH",
+                         where="command line") from None
         if code == 0:
             st.commit()
             print(f"pipeline: {st.targets['build']}/ and {st.targets['generated']}/ replaced by this run's "
@@ -281,22 +283,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, cmd = argv[:i], argv[i + 1:]
-    ap = argparse.ArgumentParser(prog="python -m tsfuzzy.staging",
-                                 description="Run CMD with OUT/build/NAME and OUT/generated/NAME staged: "
-                                             "replaced only when CMD succeeds.")
-    ap.add_argument("name", help="the model's name (its file's stem)")
-    ap.add_argument("--root", default=".", help="the output root OUT (default: the current folder)")
-    ap.add_argument("--model", help="the model file, as the stages are given it")
-    args = ap.parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
     try:
+        ap = Parser(prog="python -m tsfuzzy.staging",
+                    description="Run CMD with OUT/build/NAME and OUT/generated/NAME staged: replaced only when "
+                                "CMD succeeds.")
+        ap.add_argument("name", help="the model's name (its file's stem)")
+        ap.add_argument("--root", default=".", help="the output root OUT (default: the current folder)")
+        ap.add_argument("--model", help="the model file, as the stages are given it")
+        args = ap.parse_args(argv)
         return run_staged(args.name, cmd, root=args.root, model=args.model)
     except ToolchainError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print(f"pipeline: interrupted; {Path(args.root) / 'build' / args.name}/ and "
-              f"{Path(args.root) / 'generated' / args.name}/ are as they were before this run", file=sys.stderr)
+        print("pipeline: interrupted; the build and generated folders are as they were before this run",
+              file=sys.stderr)
         return 130
 
 
