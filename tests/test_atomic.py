@@ -11,7 +11,8 @@ folders is hashed before and after. How each stage fails, honestly and cheaply:
 * lmi (exit 3): ``[design] implemented_rho = 0.95`` in the model file, which validate accepts and the
   implemented-loop certificate refuses (the frozen loop's spectral radius is 0.978);
 * codegen (exit 4): a ``gcc`` first on ``PATH`` that fails (codegen compiles the C with ``gcc``);
-* harness (exit 4): ``CC=false`` (the harness compiles with ``$CC``; codegen's gcc check passes);
+* harness (exit 4): ``CC`` = gcc whose link step fails (the harness compiles and links with ``$CC``;
+  codegen's compile-only check passes, with gcc or with that ``$CC``);
 * experiment (exit 2): ``--runs -1``, an option only the experiment stage reads. After validation and
   the harness stage (which compiled the binary the experiment reuses) nothing in the data makes the
   experiment fail: a diverging loop is a result, not an error;
@@ -148,8 +149,15 @@ def test_codegen_failure(good):
 
 def test_harness_failure(good):
     out, before, work = good
-    res = _pipeline(out, _variant(work, "harness"), CC="false")
+    cc = work / "link-fails-cc"  # gcc, except that linking (the harness binary: -lm) fails
+    cc.write_text("#!/bin/sh\n"
+                  "case \"$1\" in --version) echo 'link-fails-cc 1 (tests/test_atomic.py)'; exit 0;; esac\n"
+                  "case \" $* \" in *' -lm '*) echo 'cc: failing the link on purpose' >&2; exit 1;; esac\n"
+                  "exec gcc \"$@\"\n")
+    cc.chmod(0o755)
+    res = _pipeline(out, _variant(work, "harness"), CC=str(cc))
     _unchanged(out, before, res, 4, "stage 4/5 (harness) failed")
+    assert "failing the link on purpose" in res.stderr
 
 
 def test_experiment_failure(good):
