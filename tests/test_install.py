@@ -248,8 +248,8 @@ def test_design_and_codegen_failures_keep_their_exit_codes(installed, pipeline_r
     res = installed.run("pipeline", work / "two_link.toml", "--out", tmp_path / "p", "--set-design",
                         "max_rule_pairs=1", cwd=tmp_path)
     _failed(res, 3, "stage 2/5 (design) failed")
-    assert (tmp_path / "p" / "build" / "two_link" / "model.json").is_file()
-    assert not (tmp_path / "p" / "generated").exists()
+    assert not (tmp_path / "p" / "build").exists() or not any((tmp_path / "p" / "build").iterdir())  # all or nothing
+    assert not (tmp_path / "p" / "generated").exists() or not any((tmp_path / "p" / "generated").iterdir())
     # 4: the harness finds no generated C
     (tmp_path / "empty").mkdir()
     _failed(installed.run("harness", build / "design.json", "--generated", tmp_path / "empty", "--out",

@@ -215,12 +215,13 @@ def test_a_joint_space_reference_has_no_seed_comparison(no_work):
 
 
 def test_the_seeds_path_still_compares_with_the_seed():
-    from experiment.report import _header_section, _tab1_section
+    from experiment.report import _header_section, _seed_model, _tab1_section
 
     design, exp = _exp("path")
+    design = {**design, "params": _seed_model()[1]}  # the seed model's robot on the seed's path
     assert exp["tab1"]["seed"]["rmse_q"] and len(exp["tab1"]["vs_seed"]) == 2
     text = "\n".join(_header_section(design, exp) + _tab1_section(design, exp))
-    assert "the seed's experiment, reproduced and extended" in text and "seed paper Tab. 1" in text
+    assert "this is the seed paper's arm" in text and "seed paper Tab. 1" in text
 
 
 def test_the_python_example_without_link_lengths_gets_the_joint_space_reference():
