@@ -6,6 +6,4 @@
 * :mod:`codegen.export` — C export into ``generated/<name>/`` (CasADi C + plain-double wrapper).
 * :mod:`codegen.reference_np` — an independent numpy controller (DESIGN items 5–6) for the tests.
 * ``python -m codegen DESIGN.json --out generated/<name>`` — the command line.
-* ``codegen.harness`` / ``codegen.experiment`` — deprecated aliases of ``python -m harness`` /
-  ``python -m experiment`` (0.2 only).
 """

@@ -3,9 +3,8 @@
 The order is modelgen → lmi → codegen → harness → experiment; ``tsfuzzy`` (errors, CLI, atomic
 output) imports no stage, and every stage may import it. Imports are read from the source with
 ``ast`` (lazy imports inside functions included), so a violation is caught without running anything.
-The two deprecated aliases ``codegen/harness.py`` and ``codegen/experiment.py`` are one exception,
-and only as a thin ``main`` re-export; ``tsfuzzy/__main__.py`` (the ``tsfuzzy`` command) the other,
-importing stages only inside functions.
+``tsfuzzy/__main__.py`` (the ``tsfuzzy`` command) is the one exception, importing stages only inside
+functions.
 """
 from __future__ import annotations
 
@@ -14,13 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import run_cli
-
 ROOT = Path(__file__).resolve().parent.parent
 
 STAGES = ("modelgen", "lmi", "codegen", "harness", "experiment")
 PLUMBING = "tsfuzzy"
-ALIASES = {"codegen/harness.py": "harness", "codegen/experiment.py": "experiment"}
 UMBRELLA = "__main__.py"  # tsfuzzy/__main__.py, the `tsfuzzy` command: stage imports inside functions only
 
 
@@ -46,10 +42,9 @@ def test_a_stage_imports_only_earlier_stages_and_the_plumbing(stage):
     allowed = {*STAGES[:STAGES.index(stage) + 1], PLUMBING}
     bad = {}
     for path in _modules(stage):
-        rel = path.relative_to(ROOT).as_posix()
-        extra = _first_party_imports(path) - allowed - ({ALIASES[rel]} if rel in ALIASES else set())
+        extra = _first_party_imports(path) - allowed
         if extra:
-            bad[rel] = sorted(extra)
+            bad[path.relative_to(ROOT).as_posix()] = sorted(extra)
     assert not bad, f"later stages imported: {bad}"
 
 
@@ -73,29 +68,3 @@ def test_the_umbrella_command_imports_stages_only_inside_functions():
     assert stage_imports, f"{PLUMBING}/{UMBRELLA} imports no stage: the test no longer checks anything"
     outside = [f"line {n.lineno}" for n in stage_imports if id(n) not in inside]
     assert not outside, f"{PLUMBING}/{UMBRELLA} imports a stage at module level: {outside}"
-
-
-def test_the_deprecated_aliases_only_forward_to_the_new_commands():
-    for rel, target in ALIASES.items():
-        tree = ast.parse((ROOT / rel).read_text(encoding="utf-8"))
-        defs = [n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
-        assert not defs, f"{rel} defines {[d.name for d in defs]}: an alias must not grow code of its own"
-        froms = {n.module for n in tree.body if isinstance(n, ast.ImportFrom)}
-        assert f"{target}.__main__" in froms
-
-
-@pytest.mark.parametrize("old,new", [("codegen.harness", "harness"), ("codegen.experiment", "experiment")])
-def test_the_old_commands_still_run_and_say_what_replaced_them(old, new):
-    """``python -m codegen.harness --help`` works for one release and names ``python -m harness``."""
-    r = run_cli("-m", old, "--help")
-    assert r.returncode == 0, r.stderr
-    assert f"python -m {new}" in r.stderr
-    direct = run_cli("-m", new, "--help")
-    assert direct.returncode == 0 and r.stdout == direct.stdout
-
-
-@pytest.mark.parametrize("old", ["codegen.harness", "codegen.experiment"])
-def test_the_old_commands_keep_the_exit_codes(old, tmp_path):
-    r = run_cli("-m", old, str(tmp_path / "missing" / "design.json"))
-    assert r.returncode == 2, r.stderr
-    assert "error:" in r.stderr and "Traceback" not in r.stderr
