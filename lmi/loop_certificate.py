@@ -28,7 +28,7 @@ from tsfuzzy.sensing import filter_hz
 
 from .center import NEWTON_MAX, CenteringError
 from .implemented import Chain, loop_matrices
-from .synthesis import ceil_significant, round_matrix
+from .rounding import ceil_significant, round_matrix
 
 REL_TOL = 1e-9       # least eigenvalue the diagonally normalised inequalities must show
 SOLVE_SHRINK = 1e-3  # the solve asks for ρ (1 − this): the proof at ρ then has room for rounding

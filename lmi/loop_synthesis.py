@@ -41,7 +41,7 @@ from . import loop_certificate as lc
 from .center import Barrier, CenteringError, central_point
 from .implemented import Chain, loop_matrices
 from .options import SYNTHESIS_DEFAULTS
-from .synthesis import ceil_significant, round_matrix
+from .rounding import ceil_significant, round_matrix
 
 DIGITS = 7           # significant digits of each step's gains (entry's row and column scale): differences
                      # of round-off size between machines then almost never reach the next round

@@ -12,7 +12,6 @@ it is, with the measurements: ``docs/lmi.md``. :mod:`lmi.__main__` reads and wri
 """
 from __future__ import annotations
 
-import decimal
 import math
 import time
 import warnings
@@ -27,6 +26,7 @@ from tsfuzzy.errors import DesignError, ModelError
 from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff
 from .options import DesignOptions, parse_design
+from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
 
 
@@ -436,33 +436,6 @@ def _describe(opts: DesignOptions) -> str:
             g += " refined for the implemented loop ([design].implemented_synthesis)"
     h = f", sampled H∞ LMI (same ζ) at dt = {opts.dt}" if opts.sampled_hinf else ""
     return f"Theorem 1 ({opts.variant}) with α = {opts.alpha}, {z}, {s}{g}{h}"
-
-
-# ---------------------------------------------------------------------------------------------------
-def round_matrix(a, digits: int) -> np.ndarray:
-    """Entry (i, j) rounded to the decimal place of the ``digits``-th significant digit of
-    √(max|row i|·max|column j|) (correctly rounded, so the same double on every machine). The scale is
-    the entry's row and column, not the entry itself: a small entry beside large ones carries their
-    round-off, and a whole row or column of small numbers (P1's angle block) keeps its own precision."""
-    a = np.asarray(a, float)
-    if a.ndim != 2 or not a.size:
-        return a.copy()
-    rmax, cmax = np.max(np.abs(a), axis=1), np.max(np.abs(a), axis=0)
-    out = np.zeros_like(a)
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            scale = math.sqrt(float(rmax[i]) * float(cmax[j]))
-            if scale > 0:
-                places = digits - 1 - math.floor(math.log10(scale))
-                out[i, j] = round(float(a[i, j]), places) + 0.0
-    return out
-
-
-def ceil_significant(v: float, digits: int) -> float:
-    """``v`` rounded up to ``digits`` significant decimal digits."""
-    d = decimal.Decimal(repr(float(v)))
-    q = decimal.Decimal(1).scaleb(d.adjusted() - digits + 1)
-    return float(d.quantize(q, rounding=decimal.ROUND_CEILING))
 
 
 CENTRING_BOUND = 1e4  # |P3_ij|, |P4_ij| bound of the centring when [design].multiplier_bound is off

@@ -77,7 +77,7 @@ def test_design_and_c_identical_for_every_blas_kernel(tmp_path):
                     f"implemented_certificate.{key} differs under {kernel or 'default'}"
     # the certificate was proved on exactly the written numbers: they are the rounded ones (synthesis) or
     # the model file's own gains (analysis: computed from the vertices elementwise, so already the same)
-    from lmi.synthesis import round_matrix
+    from lmi.rounding import round_matrix
     digits = ref_d["design_options"]["gain_digits"]
     rounded = [ref_d[k] for k in ("P1", "P3", "P4")]
     if ref_d["mode"] == "synthesis":
