@@ -118,8 +118,20 @@ def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_we
     return loops, C, "[e; e_q,k-1; v_k-1; u_k]"
 
 
-def _balancing(Acl: np.ndarray) -> np.ndarray:
-    """Diagonal powers of two that normalise the Lyapunov matrix of one stable loop (exact scaling)."""
+def balancing(Acl: np.ndarray) -> np.ndarray:
+    """Diagonal powers of two that normalise the Lyapunov matrix of one stable loop (exact scaling).
+
+    Parameters
+    ----------
+    Acl : numpy.ndarray
+        One frozen closed loop ``ξ⁺ = Acl ξ`` (N × N).
+
+    Returns
+    -------
+    numpy.ndarray
+        The N scale factors ``s`` (``ξ = diag(s) ξ̃``): powers of two that bring the diagonal of the
+        loop's Lyapunov matrix to about one; ones when the loop is not stable.
+    """
     import scipy.linalg as sla
 
     if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1.0:
@@ -128,12 +140,29 @@ def _balancing(Acl: np.ndarray) -> np.ndarray:
     return np.exp2(np.round(-0.5 * np.log2(np.abs(np.diag(X)))))
 
 
-def _inequalities(P, Acl, Gw, C, rho, gamma) -> tuple:
+def schur_inequalities(P, Acl, Gw, C, rho, gamma) -> tuple:
     """The two matrices that must be positive definite at one vertex, for ``V = ξᵀPξ``: decay
     ``ρ²P − 𝒜ᵀP𝒜 ≻ 0`` and the bounded-real inequality ``V⁺ − V + |Cξ|²/γ − γ|w|² < 0`` (Schur form).
 
     These Schur forms are what :func:`prove` checks; the solver and the centring use the equivalent
     compact forms of :func:`_compact`.
+
+    Parameters
+    ----------
+    P : numpy.ndarray
+        The Lyapunov matrix (N × N).
+    Acl, Gw, C : numpy.ndarray
+        One loop ``ξ⁺ = Acl ξ + Gw w`` (N × N, N × n) and its performance rows ``z = C ξ`` (p × N).
+    rho : float
+        The decay rate.
+    gamma : float
+        The bound of the bounded-real inequality.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(decay, brl)``: the 2N × 2N decay matrix and the (2N + n + p)-square bounded-real matrix,
+        both of which must be positive definite.
     """
     N, n, p = Acl.shape[0], Gw.shape[1], C.shape[0]
     PA, PG = P @ Acl, P @ Gw
@@ -172,7 +201,7 @@ def prove(P, scale, loops, C, rho: float, gamma: float | None) -> dict:
         return {"holds": False, "worst_margin": _least_normalised(P), "worst_pair": None, "reason": "P is not positive definite"}
     scaled, Cts = _scaled(loops, C, scale)
     for (pr, At, Gt), Ct in zip(scaled, Cts):
-        for M in _inequalities(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:1 if gamma is None else 2]:
+        for M in schur_inequalities(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:1 if gamma is None else 2]:
             m = _least_normalised(M)
             if m < worst:
                 worst, pair = m, pr
@@ -180,7 +209,7 @@ def prove(P, scale, loops, C, rho: float, gamma: float | None) -> dict:
 
 
 def _compact(P, Acl, Gw, C, rho, gamma, *, lifted: bool = False) -> tuple:
-    """The inequalities of :func:`_inequalities` with the copy of ``P`` that carries ``𝒜`` and the
+    """The inequalities of :func:`schur_inequalities` with the copy of ``P`` that carries ``𝒜`` and the
     output block removed by Schur complements (exact, ``P ≻ 0``, ``γ > 0``): decay
     ``ρ²P − 𝒜ᵀP𝒜 ⪰ 0`` (N × N) and the bounded-real matrix
     ``[[P − 𝒜ᵀP𝒜 − CᵀC/γ, −𝒜ᵀP𝒢], [−𝒢ᵀP𝒜, γI − 𝒢ᵀP𝒢]]`` (N + n). The same feasible set in (P, γ) as
@@ -241,9 +270,26 @@ def _affine_blocks(loops, Cts, rho: float, gamma: float | None, *, gamma_free: b
     return nv, blocks
 
 
-def _clarabel(nv: int, blocks, objective, Aeq=None, beq=None):
+def solve_blocks(nv: int, blocks, objective, Aeq=None, beq=None):
     """Solve with :mod:`lmi.conic` (Clarabel's native API): ``x`` or ``None``, and the status. A
-    Clarabel build without faer refuses :data:`CLARABEL_SETTINGS`; then its default LDLᵀ solves."""
+    Clarabel build without faer refuses :data:`CLARABEL_SETTINGS`; then its default LDLᵀ solves.
+
+    Parameters
+    ----------
+    nv : int
+        Number of variables.
+    blocks : list
+        The affine LMI blocks ``(G, c, side)`` of :func:`lmi.conic.build` (each ``G x + c ⪰ 0``).
+    objective : numpy.ndarray
+        The linear cost, minimised.
+    Aeq, beq : numpy.ndarray, optional
+        Equality constraints ``Aeq x = beq``.
+
+    Returns
+    -------
+    tuple
+        ``(x, status)``: the solution (``None`` when there is none) and Clarabel's status string.
+    """
     from . import conic
 
     prob = conic.build(nv, blocks, objective, Aeq=Aeq, beq=beq)
@@ -270,7 +316,7 @@ def _least_gamma(scaled, Cts, rho: float, L: np.ndarray):
     nv, blocks = _affine_blocks(moved, [Ct @ Lti / sz for Ct in Cts], rho, None, gamma_free=True)
     objective = np.zeros(nv)
     objective[-1] = 1.0                                    # minimise g = γ'²
-    x, status = _clarabel(nv, blocks, objective)
+    x, status = solve_blocks(nv, blocks, objective)
     if x is None or not x[-1] > 0:
         return None, None, status
     g = math.sqrt(float(x[-1]))
@@ -281,14 +327,31 @@ def _least_gamma(scaled, Cts, rho: float, L: np.ndarray):
     return L @ Q @ L.T * (sz / sw), g * sw * sz, status
 
 
-def _solve(loops, C, scale, rho: float):
+def solve_common_lyapunov(loops, C, scale, rho: float):
     """Clarabel (:mod:`lmi.conic`, no modelling layer) on the compact inequalities
     (:func:`_compact`), in the coordinates of ``scale``, in two steps: the common P with the largest
     margin in the decay inequalities (trace P = N), then, in coordinates where that P is the identity,
     the least γ of the bounded-real inequality with the same decay (:func:`_least_gamma`; in one step
     from the balanced coordinates the solve takes more iterations and ends less accurate). Returns
     ``(P, γ, status)``; γ is ``None`` when only the first step succeeds, P is ``None`` when it fails
-    too."""
+    too.
+
+    Parameters
+    ----------
+    loops : list
+        The frozen loops ``(pair, Acl, Gw)``.
+    C : numpy.ndarray or list
+        Their performance rows: one matrix, or one per loop.
+    scale : numpy.ndarray
+        The coordinates ``ξ = diag(scale) ξ̃`` of the solve (:func:`balancing`).
+    rho : float
+        The decay rate.
+
+    Returns
+    -------
+    tuple
+        ``(P, gamma, status)``, P in the scaled coordinates (see above for the ``None`` cases).
+    """
     scaled, Cts = _scaled(loops, C, scale)
     N = scaled[0][1].shape[0]
     iu = np.triu_indices(N)
@@ -296,7 +359,7 @@ def _solve(loops, C, scale, rho: float):
     objective = np.zeros(nv)
     objective[-1] = -1.0                                   # maximise the margin t
     trace = np.where(iu[0] == iu[1], 1.0, 0.0)[None, :]
-    x, status1 = _clarabel(nv, blocks, objective, np.hstack([trace, [[0.0]]]), np.array([float(N)]))
+    x, status1 = solve_blocks(nv, blocks, objective, np.hstack([trace, [[0.0]]]), np.array([float(N)]))
     if x is None or x[-1] <= 0:
         return None, None, f"decay: {status1}"
     P0 = np.zeros((N, N))
@@ -312,11 +375,37 @@ def _pow2(v: float) -> float:
     return float(np.exp2(np.round(np.log2(v)))) if v > 0 else 1.0
 
 
-def _centred(P, scale, loops, C, rho: float, gamma: float | None, *, max_steps: int = NEWTON_MAX) -> np.ndarray:
+def centred_lyapunov(P, scale, loops, C, rho: float, gamma: float | None, *, max_steps: int = NEWTON_MAX) -> np.ndarray:
     """The analytic centre of ``{P : both inequalities at every pair}`` (their compact forms,
     :func:`_compact`) at fixed ρ and γ (the decay alone for γ ``None``), by the damped Newton method of
     :mod:`lmi.center` from ``P``: the same matrix on every machine to round-off, whichever solver path
-    found ``P``."""
+    found ``P``.
+
+    Parameters
+    ----------
+    P : numpy.ndarray
+        A strictly feasible start (N × N, in the coordinates of ``scale``).
+    scale : numpy.ndarray
+        The coordinates ``ξ = diag(scale) ξ̃``.
+    loops, C
+        The frozen loops and their performance rows, as for :func:`solve_common_lyapunov`.
+    rho : float
+        The decay rate.
+    gamma : float or None
+        The bound of the bounded-real inequality; ``None``: the decay alone.
+    max_steps : int, optional
+        Newton steps allowed.
+
+    Returns
+    -------
+    numpy.ndarray
+        The centre P (N × N, symmetric).
+
+    Raises
+    ------
+    lmi.center.CenteringError
+        When Newton's method does not converge.
+    """
     from .center import Barrier, central_point
 
     N = P.shape[0]
@@ -407,8 +496,8 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
         out["time"] = time.perf_counter() - t0
         return out
     out["coordinates"] = coords
-    scale = _balancing(loops[worst][1])
-    P, g, status = _solve(loops, C, scale, rho * (1.0 - SOLVE_SHRINK))
+    scale = balancing(loops[worst][1])
+    P, g, status = solve_common_lyapunov(loops, C, scale, rho * (1.0 - SOLVE_SHRINK))
     out["solver_status"] = status
     if P is None:
         out["why"] = "infeasible"
@@ -427,7 +516,7 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
     if proof["holds"]:  # the analytic centre at a γ and a ρ with room: the same on every machine
         gamma_c = None if gamma is None else ceil_significant(gamma * CENTRE_ROOM, 2)
         try:
-            Pc = round_matrix(_centred(Pr, scale, loops, C, rho * (1.0 - SOLVE_SHRINK), gamma_c), DIGITS)
+            Pc = round_matrix(centred_lyapunov(Pr, scale, loops, C, rho * (1.0 - SOLVE_SHRINK), gamma_c), DIGITS)
             Pc = (Pc + Pc.T) / 2
             centred = prove(Pc, scale, loops, C, rho, gamma_c)
         except (CenteringError, np.linalg.LinAlgError) as exc:

@@ -73,7 +73,7 @@ def _pair_parts(A_vertices, E_vertices, B, D, chain: Chain, start) -> tuple[dict
             radii[(i, k)] = float(np.max(np.abs(np.linalg.eigvals(At - Bt @ start[i][k] @ Ht))))
     worst = max(radii, key=radii.get)
     At, Bt, _, Ht = parts[worst]
-    s = lc._balancing(At - Bt @ start[worst[0]][worst[1]] @ Ht)
+    s = lc.balancing(At - Bt @ start[worst[0]][worst[1]] @ Ht)
     S, Si = np.diag(s), np.diag(1.0 / s)
     hat = {pr: (Si @ At @ S, Si @ Bt, Si @ Gt, Ht @ S) for pr, (At, Bt, Gt, Ht) in parts.items()}
     Cq = np.zeros((n, len(s)))
@@ -88,7 +88,7 @@ def _p_step(hat: dict, Cq, F: dict, rho: float, weight: float):
     loops = [(pr, At - Bt @ F[pr] @ Ht, Gt) for pr, (At, Bt, Gt, Ht) in hat.items()]
     Cs = [lc.performance_rows(Cq, F[pr], hat[pr][3], weight) for pr in hat]
     one = np.ones(loops[0][1].shape[0])
-    P, g, _ = lc._solve(loops, Cs, one, rho)
+    P, g, _ = lc.solve_common_lyapunov(loops, Cs, one, rho)
     if P is None or g is None:
         return None, None, "the certificate's solve failed"
     # the centre is found in coordinates where the solver's P is the identity (the same point: the
@@ -97,8 +97,8 @@ def _p_step(hat: dict, Cq, F: dict, rho: float, weight: float):
         L = np.linalg.cholesky((P + P.T) / 2)
         Lt, Lti = L.T, np.linalg.inv(L.T)
         moved = [(pr, Lt @ At @ Lti, Lt @ Gt) for pr, At, Gt in loops]
-        Pc = lc._centred(np.eye(len(one)), one, moved, [Ci @ Lti for Ci in Cs], rho,
-                         ceil_significant(g * lc.CENTRE_ROOM, 2), max_steps=CENTRE_STEPS)
+        Pc = lc.centred_lyapunov(np.eye(len(one)), one, moved, [Ci @ Lti for Ci in Cs], rho,
+                                 ceil_significant(g * lc.CENTRE_ROOM, 2), max_steps=CENTRE_STEPS)
     except (CenteringError, np.linalg.LinAlgError) as exc:
         return g, None, f"the P step's centre failed ({exc})"
     P = L @ Pc @ L.T
@@ -131,10 +131,10 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
         return F0 + Db @ x[:nx].reshape(n, m) @ Dh
 
     def blocks(x, gamma=None):
-        """The certificate's Schur forms (lmi.loop_certificate._inequalities) at P = I."""
+        """The certificate's Schur forms (lmi.loop_certificate.schur_inequalities) at P = I."""
         F = gains(x)
-        return lc._inequalities(np.eye(N), A - Bm @ F @ H, G, lc.performance_rows(Cq, F, H, weight), rho,
-                                x[nx] if gamma is None else gamma)
+        return lc.schur_inequalities(np.eye(N), A - Bm @ F @ H, G, lc.performance_rows(Cq, F, H, weight),
+                                     rho, x[nx] if gamma is None else gamma)
 
     def decay(x):
         return blocks(x, 1.0)[0]
@@ -145,7 +145,7 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
     nv = nx + 1
     objective = np.zeros(nv)
     objective[nx] = 1.0
-    x, _ = lc._clarabel(nv, [_affine(decay, nv), _affine(brl, nv)], objective)
+    x, _ = lc.solve_blocks(nv, [_affine(decay, nv), _affine(brl, nv)], objective)
     if x is None or not x[nx] > 0:
         return F0, None
     level = ceil_significant(float(x[nx]) * (1.0 + F_ROOM), 3)

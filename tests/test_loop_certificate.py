@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lmi.implemented import Chain
-from lmi.loop_certificate import ANGLE_SCALE, _solve, certified_loops, certify, inertia_scheduled, prove
+from lmi.loop_certificate import ANGLE_SCALE, certified_loops, certify, inertia_scheduled, prove, solve_common_lyapunov
 from lmi.sampled import hinf_sweep
 
 from tests.conftest import run_cli
@@ -21,7 +21,7 @@ def test_bounded_real_inequality_gives_the_l2_gain():
     A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
     Gw = rng.normal(size=(4, 2))
     C = rng.normal(size=(2, 4))
-    P, g, status = _solve([([0, 0], A, Gw)], C, np.ones(4), 0.999)
+    P, g, status = solve_common_lyapunov([([0, 0], A, Gw)], C, np.ones(4), 0.999)
     assert P is not None, status
     peak = hinf_sweep(A, Gw, C)[0]
     assert peak <= g * (1 + 1e-6)
