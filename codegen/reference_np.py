@@ -33,8 +33,9 @@ class NumpyController:
         self.A_prem = [p for p in prem if p["matrix"] == "A"]
         self.E_prem = [p for p in prem if p["matrix"] == "E"]
         mods = [{"sinc": _np_sinc}, "numpy"]
-        self._zA = [sp.lambdify(syms, sp.sympify(p["expr"], locals=local), modules=mods) for p in self.A_prem]
-        self._zE = [sp.lambdify(syms, sp.sympify(p["expr"], locals=local), modules=mods) for p in self.E_prem]
+        #: The premise functions ``z(*x)`` of :attr:`A_prem` and :attr:`E_prem`, in the same order.
+        self.zA = [sp.lambdify(syms, sp.sympify(p["expr"], locals=local), modules=mods) for p in self.A_prem]
+        self.zE = [sp.lambdify(syms, sp.sympify(p["expr"], locals=local), modules=mods) for p in self.E_prem]
         self.Av = np.array(design["A_vertices"], dtype=float)
         self.Ev = np.array(design["E_vertices"], dtype=float)
         self.F = np.array(design["gains"], dtype=float)
@@ -52,14 +53,29 @@ class NumpyController:
             h = np.kron(h, np.array([w0, 1.0 - w0]))
         return h
 
+    def memberships(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The rule weights at one state, clamped to the premise ranges.
+
+        Parameters
+        ----------
+        x : array_like
+            The state (2n values in design["state"] order).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            ``(h, v)``: the weights of the A rules and of the E rules (premise 1 the most significant
+            factor, digit 0 weighing ``(z_max − z)/(z_max − z_min)``).
+        """
+        return self._weights(self.zA, self.A_prem, x), self._weights(self.zE, self.E_prem, x)
+
     def __call__(self, x, xr, dxr):
         x, xr, dxr = (np.asarray(a, dtype=float).ravel() for a in (x, xr, dxr))
         big = np.finfo(np.float32).max  # same non-finite test as the generated code
         if not all(np.all(np.abs(a) <= big) for a in (x, xr, dxr)):
             return np.zeros(self.n), 2
         status = 0 if np.all((x >= self.lo) & (x <= self.hi)) else 1
-        h = self._weights(self._zA, self.A_prem, x)
-        v = self._weights(self._zE, self.E_prem, x)
+        h, v = self.memberships(x)
         A = np.tensordot(h, self.Av, axes=1)
         E = np.tensordot(v, self.Ev, axes=1)
         Fb = np.einsum("i,k,ikrc->rc", h, v, self.F)

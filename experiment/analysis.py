@@ -66,7 +66,22 @@ def performance_output(design: Mapping) -> np.ndarray:
     return cz
 
 
-def _is_default_cz(cz: np.ndarray, nx: int) -> bool:
+def is_default_cz(cz: np.ndarray, nx: int) -> bool:
+    """Whether ``cz`` is the default performance output ``C_z = [I 0]`` of :func:`default_cz`.
+
+    Parameters
+    ----------
+    cz : numpy.ndarray
+        A performance output matrix (as :func:`performance_output` returns it).
+    nx : int
+        The state dimension 2n.
+
+    Returns
+    -------
+    bool
+        True when ``cz`` has the shape and the entries of ``default_cz(nx)``; then ‖p‖₂ follows from
+        the RMSEs and no trajectory CSV is needed.
+    """
     return cz.shape == (nx, 2 * nx) and np.array_equal(cz, default_cz(nx))
 
 
@@ -244,7 +259,7 @@ def vertex_analysis(design: Mapping, dt: float, *, points: int = 400) -> dict:
            "continuous": cont_a, "sampled": disc_a,
            "slowest_real_part": float(np.max(cont_a.real)), "fastest_real_part": float(np.min(cont_a.real)),
            "largest_sampled_modulus": float(np.max(np.abs(disc_a))),
-           "performance_output_default": _is_default_cz(cz, nx)}
+           "performance_output_default": is_default_cz(cz, nx)}
     for sampled, tag in ((False, "continuous"), (True, "sampled")):
         g, om, v = fr.peaks(grid, sampled)
         w = int(np.argmax(g))  # the first pair of the largest gain
@@ -265,8 +280,9 @@ def memberships_at(design: Mapping, X: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
     X = np.atleast_2d(np.asarray(X, float))
     ref = NumpyController(dict(design))
-    h = np.array([ref._weights(ref._zA, ref.A_prem, x) for x in X])
-    v = np.array([ref._weights(ref._zE, ref.E_prem, x) for x in X])
+    hv = [ref.memberships(x) for x in X]
+    h = np.array([h for h, _ in hv])
+    v = np.array([v for _, v in hv])
     return h.reshape(len(X), -1), v.reshape(len(X), -1)
 
 

@@ -23,8 +23,8 @@ import numpy as np
 from harness import compile_harness, read_trajectory, run_harness, scenario_with
 from tsfuzzy.cli import merge, say
 
-from .analysis import _is_default_cz, performance_output
-from .executor import _set_context, current_context, run_batch
+from .analysis import is_default_cz as _is_default_cz, performance_output
+from .executor import current_context, run_batch, set_context as _set_context
 
 ROBUST_FACTORS = (0.7, 0.8, 0.9, 1.1, 1.2, 1.3)
 MC_SPREAD = 0.3          # parameter factors uniform in [1 - s, 1 + s]

@@ -37,16 +37,24 @@ from tsfuzzy.errors import ModelError
 SCHEDULER_TIMEOUT = 10.0  #: seconds to reach a scheduler address before giving up
 LOCAL = "local"           #: the ``scheduler`` value that starts a LocalCluster for the call
 
-_CONTEXT: list = []       # this process's context, set by _set_context (the pool's initializer)
+_CONTEXT: list = []       # this process's context, set by set_context (the pool's initializer)
 
 
-def _set_context(context: Any) -> None:
-    """Make ``context`` this process's context for :func:`_with_context` and :func:`current_context`."""
+def set_context(context: Any) -> None:
+    """Make ``context`` this process's context for :func:`_with_context` and :func:`current_context`.
+
+    The initializer of :func:`run_batch`'s process pool; call it directly to run one task by hand.
+
+    Parameters
+    ----------
+    context : Any
+        The value :func:`current_context` returns from now on in this process.
+    """
     _CONTEXT[:] = [context]
 
 
 def current_context() -> Any:
-    """The context last set in this process (by a pool's initializer or :func:`_set_context`)."""
+    """The context last set in this process (by a pool's initializer or :func:`set_context`)."""
     if not _CONTEXT:
         raise RuntimeError("no batch context set in this process")
     return _CONTEXT[0]
@@ -156,7 +164,7 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
         return out
     if scheduler is None:
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                    initializer=_set_context, initargs=(context,)) as ex:
+                                    initializer=set_context, initargs=(context,)) as ex:
             futs = {ex.submit(_with_context, fn, item): i for i, item in enumerate(items)}
             return _collect(futs, cf.as_completed, report)
     from distributed import as_completed

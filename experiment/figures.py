@@ -102,7 +102,7 @@ def premise_functions(design: Mapping):
     from codegen.reference_np import NumpyController
 
     ref = NumpyController(dict(design))
-    lam = {id(p): f for prem, fz in ((ref.A_prem, ref._zA), (ref.E_prem, ref._zE)) for p, f in zip(prem, fz)}
+    lam = {id(p): f for prem, fz in ((ref.A_prem, ref.zA), (ref.E_prem, ref.zE)) for p, f in zip(prem, fz)}
     out = []
     for p in design["premises"]:
         if id(p) not in lam:

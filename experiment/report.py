@@ -11,7 +11,7 @@ from typing import Mapping
 import numpy as np
 
 from . import sweeps
-from .cases import _wdesc
+from harness import disturbance_text as _wdesc
 
 
 def _e(v, d=3) -> str:
@@ -63,7 +63,7 @@ def _loop_cert(c) -> str:
 
 def _presets_section(design: Mapping, exp: Mapping) -> list[str]:
     """The loop a robot runs (each [scenario.presets] table): the headline comparison, after settling."""
-    from harness.__main__ import _chain_text
+    from harness import sensing_text as _chain_text
 
     n = int(design["n"])
     L: list[str] = []

@@ -20,14 +20,14 @@ import numpy as np
 
 from codegen.functions import baseline_options, load_design, reference_options
 from harness import CONTROLLERS, compile_harness, preset, read_trajectory, run_harness, scenario_with
-from tsfuzzy.cli import say
+from tsfuzzy.cli import merged, say
 from tsfuzzy.errors import ModelError
 from tsfuzzy.fileio import dumps_json, staged_files
 
 from . import sweeps
 from .analysis import path_analysis, vertex_analysis
-from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, _merged, hinf_cases,
-                    mc_params, monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
+from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, hinf_cases, mc_params,
+                    monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
 from .executor import shared_executor
 from .report import render_report
 from .tuning import tune
@@ -132,7 +132,7 @@ def _sensitivity(design, overrides, tuned, gen_dir, binary, workers, name, sched
     cases = sweeps.sensitivity_cases(overrides, gains)
     res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
                     label=f"sensitivity ({name})", scheduler=scheduler)
-    scns = [scenario_with(design, _merged(overrides, c.overrides)).to_json() for c in cases]
+    scns = [scenario_with(design, merged(overrides, c.overrides)).to_json() for c in cases]
     return sweeps.summarize(cases, res, scns, design.get("certified_loop") or {})
 
 
@@ -287,7 +287,7 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
     gen_dir = Path(gen_dir or f"generated/{name}")
     overrides = dict(overrides or {})
     scn = scenario_with(design, overrides)  # validates the overrides before anything runs
-    presets = {p: _merged(preset(design, p), overrides) for p in sorted(((design.get("scenario") or {})
+    presets = {p: merged(preset(design, p), overrides) for p in sorted(((design.get("scenario") or {})
                                                                         .get("presets") or {}))} if tune else {}
     for p, over in presets.items():
         scenario_with(design, over)
@@ -345,9 +345,9 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
         pa = path_analysis(design, trajs["ts_pdc"]["x"], scn.dt)
         timings["frozen_loop_analysis"] = time.perf_counter() - t0
         hbase = {"initial_error": 0.0, "mismatch": {}}
-        hcases = hinf_cases(design, scenario_with(design, _merged(overrides, hbase)), va, pa)
+        hcases = hinf_cases(design, scenario_with(design, merged(overrides, hbase)), va, pa)
         t0 = time.perf_counter()
-        hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=_merged(overrides, hbase),
+        hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=merged(overrides, hbase),
                          workers=workers, performance=True, label="H-infinity", scheduler=scheduler)
         timings["hinf"] = time.perf_counter() - t0
         zeta = float(design["zeta"])

@@ -46,6 +46,7 @@ from tsfuzzy.cli import merge, run, say
 from tsfuzzy.errors import ModelError
 
 from .build import DEFAULT_CFLAGS
+from .describe import sensing_text
 from .run import CONTROLLERS, parse_overrides, preset, run_harness, scenario_with
 
 
@@ -59,7 +60,7 @@ def print_report(report: Mapping) -> None:
     say(f"harness: {report['name']}, {sc['duration']:g} s at dt = {sc['dt'] * 1e3:g} ms "
         f"({sc['steps']} steps, {sc['substeps']} RK4 substep(s)), torque limit {['inf' if v is None else v for v in sc['torque_limit']]} N m, "
         f"|w| <= {sc['disturbance_bound']} N m" + (f", mismatch {sc['mismatch']}" if sc["mismatch"] else ""))
-    say(f"  measurement: {_chain_text(chain)}")
+    say(f"  measurement: {sensing_text(chain)}")
     n = len(report["controllers"][0]["rmse_q"]) if report["controllers"] else 0
     w = 9 * n
     settle = f"after {sc.get('settle_time', 0):g} s"
@@ -72,22 +73,6 @@ def print_report(report: Mapping) -> None:
             f"{_fmt_vec(e['max_abs_u']):<{w}} {e['domain_exits']:>6} {e.get('saturated_steps', 0):>6} "
             f"{e['wall_s'] * 1e3:9.2f}   {_fmt_vec(late.get('rmse_q') or [None] * n):<{w}} "
             f"{late.get('saturated_steps', 0):>6}{flag}")
-
-
-def _chain_text(chain: Mapping) -> str:
-    """One line on the measurement chain of report.json's scenario."""
-    if not chain:
-        return "exact state, no delay"
-    parts = [f"encoder {chain['encoder_counts']} counts/rev" if chain.get("encoder_counts") else "exact angles"]
-    v = "velocity by difference" if chain.get("velocity") == "difference" else "exact velocity"
-    if chain.get("velocity_filter_hz"):
-        v += f" through a {chain['velocity_filter_hz']:g} Hz low-pass"
-    parts.append(v)
-    if any(chain.get("noise_q") or []) or any(chain.get("noise_dq") or []):
-        parts.append(f"noise sigma q {chain['noise_q']} rad, dq {chain['noise_dq']} rad/s")
-    parts.append(f"{chain.get('delay_steps', 0)} period(s) of delay"
-                 + (f" (reference at the {chain['delay_reference']} time)" if chain.get("delay_steps") else ""))
-    return ", ".join(parts)
 
 
 def main(argv: Sequence[str]) -> int:

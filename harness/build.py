@@ -80,9 +80,15 @@ def generated_sources(gen_dir: Path, name: str) -> list[Path]:
     return srcs
 
 
-def _compiler_id() -> str:
+def compiler_id() -> str:
     """The first line of ``$CC --version`` (:data:`CC`): the compiler's identity in the build key and
-    in report.json."""
+    in report.json.
+
+    Returns
+    -------
+    str
+        That line (cached per compiler command).
+    """
     return _version_line(CC)
 
 
@@ -117,7 +123,7 @@ def compile_harness(name: str, gen_dir: Path, dest: Path, cflags: str = DEFAULT_
         raise CodegenError(f"the harness source {HARNESS_C} is missing: reinstall the package", where="harness")
     digest = hashlib.sha256()
     inputs = sorted(set(srcs) | set(gen_dir.glob("*.h")))
-    for part in [_compiler_id(), " ".join(flags + defs), HARNESS_C.read_bytes()] + \
+    for part in [compiler_id(), " ".join(flags + defs), HARNESS_C.read_bytes()] + \
             [p.name.encode() + b"\0" + p.read_bytes() for p in inputs]:
         digest.update(part if isinstance(part, bytes) else part.encode())
         digest.update(b"\0")

@@ -26,7 +26,7 @@ from tsfuzzy import cli
 from tsfuzzy.errors import CodegenError, ModelError
 from tsfuzzy.fileio import dumps_json, staged_files
 
-from .build import DEFAULT_CFLAGS, _compiler_id, compile_harness
+from .build import DEFAULT_CFLAGS, compile_harness, compiler_id
 from .scenario import Scenario, scenario_of
 
 #: Report name -> (Functions field, C function suffix, description).
@@ -218,7 +218,7 @@ def run_harness(design: Mapping, scn: Scenario, *, out_dir: str | os.PathLike,
             "scenario": scn.to_json(),
             "plant_params": dict(zip(names, p_plant)),
             "baselines": gains,
-            "harness": {"binary": str(exe), "cc": _compiler_id(), "cflags": cflags,
+            "harness": {"binary": str(exe), "cc": compiler_id(), "cflags": cflags,
                         "process_wall_s": round(time.perf_counter() - t0, 6)},
             "controllers": entries,
         }

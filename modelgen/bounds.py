@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 
 from tsfuzzy.errors import ModelError
-from modelgen.intervals import IntervalFunction, _number_enclosure, compile_interval, iadd, imul
+from modelgen.intervals import IntervalFunction, compile_interval, iadd, imul, number_enclosure
 
 __all__ = ["PremiseBound", "certify_range", "sample_range", "numpy_function"]
 
@@ -437,7 +437,7 @@ def _reduce(expr: sp.Expr, syms: list, lo: np.ndarray, hi: np.ndarray) -> _Reduc
     for key, d in new_of.items():
         slo, shi = np.float64(0.0), np.float64(0.0)
         for v, c in key:
-            clo, chi = _number_enclosure(sp.sympify(c))
+            clo, chi = number_enclosure(sp.sympify(c))
             plo, phi = imul(clo, chi, lo[order[v]], hi[order[v]])
             slo, shi = iadd(slo, shi, plo, phi)
         new_syms.append(d)

@@ -400,8 +400,25 @@ _SUPPORTED = ("numbers, the listed symbols, +, *, integer powers, sin, cos and s
               "(sinc(x) = sin(x)/x)")
 
 
-def _number_enclosure(expr: sp.Expr) -> tuple[float, float]:
-    """Doubles ``lo <= value <= hi`` around a real sympy number (exact when representable)."""
+def number_enclosure(expr: sp.Expr) -> tuple[float, float]:
+    """Doubles ``lo <= value <= hi`` around a real sympy number (exact when representable).
+
+    Parameters
+    ----------
+    expr : sympy.Expr
+        A real number (rational, float or a closed form such as ``pi``).
+
+    Returns
+    -------
+    tuple of float
+        ``(lo, hi)`` with ``lo <= expr <= hi``: equal for a rational that is a double, one ulp either
+        side for another rational, two ulps either side of the rounded value otherwise.
+
+    Raises
+    ------
+    ModelError
+        The number is not finite and real, or too large for double precision.
+    """
     if expr.is_Rational:
         exact = Fraction(int(expr.p), int(expr.q))
         f = float(exact)
@@ -625,7 +642,7 @@ def compile_interval(expr, symbols: Sequence[sp.Symbol]) -> IntervalFunction:
                                  f"{[str(s) for s in symbols]}")
             op = _Op("var", (), index[e])
         elif e.is_number:
-            op = _Op("const", (), _number_enclosure(e))
+            op = _Op("const", (), number_enclosure(e))
         elif e.is_Add:
             op = _Op("add", tuple(visit(a) for a in e.args))
         elif e.is_Mul:

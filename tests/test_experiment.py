@@ -17,6 +17,7 @@ import experiment as X
 from experiment.figures import FIGURES, planar_fk
 from harness import compile_harness, scenario_with
 from tests.conftest import run_cli
+from tsfuzzy.cli import merged
 
 MODEL = "models/two_link.toml"
 DURATION = 2.0
@@ -334,7 +335,7 @@ def test_sensitivity_points_are_valid_scenarios_and_coverage_is_honest(built):
     real = preset(design, "realistic")
     cases = sweeps.sensitivity_cases(real, {"pd_kp": 7000.0, "pd_kd": 30.0})
     assert {c.group for c in cases} == {"delay", "rate", "encoder"}
-    scns = [scenario_with(design, X.cases._merged(real, c.overrides)).to_json() for c in cases]
+    scns = [scenario_with(design, merged(real, c.overrides)).to_json() for c in cases]
     for c, s in zip(cases, scns):
         assert s["sensing"]["velocity_filter_hz"] < 0.5 / s["dt"], c.key
         assert c.controllers == sweeps.CONTROLLERS

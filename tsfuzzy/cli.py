@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 import tomllib
@@ -35,6 +36,25 @@ def merge(dst: dict, src: Mapping) -> dict:
         else:
             dst[key] = dict(value) if isinstance(value, Mapping) else value
     return dst
+
+
+def merged(*tables: Mapping) -> dict:
+    """A new dict: ``tables`` merged left to right with :func:`merge`; none is modified.
+
+    Parameters
+    ----------
+    *tables : Mapping
+        Nested tables; a later one's values replace an earlier one's, sub-tables merge.
+
+    Returns
+    -------
+    dict
+        The merged table, a deep copy: changing it changes none of ``tables``.
+    """
+    out: dict = {}
+    for t in tables:
+        merge(out, copy.deepcopy(dict(t)))
+    return out
 
 
 def parse_overrides(items: Sequence[str], section: str) -> dict:
