@@ -26,6 +26,8 @@ import numpy as np
 
 from tsfuzzy.errors import CodegenError, ModelError
 
+# reference_options is re-exported: codegen.functions is the stable API (docs/codegen.md)
+from .reference import reference_function, reference_options, scenario_where  # noqa: F401
 from .translate import translate, translate_matrix
 
 STATUS_OUTSIDE = 1
@@ -42,19 +44,6 @@ BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60
 #: did not compile in 4 minutes and 6 GB. Above this budget the blend is a table (:func:`_pdc_table`).
 BLEND_MAX_TERMS = 10_000
 
-# Defaults of [scenario.reference] for a planar two-link arm (see reference_options()).
-PATH_DEFAULTS = {
-    "kind": "path",
-    "start": [-0.25, -0.6],      # m, end-effector start (base at the origin, y up, arm hanging down)
-    "sideways": 0.5,             # m, segment 1: move along +x by this much
-    "perpendicular": 0.25,       # m, segment 2: then along +y
-    "radius": 0.15,              # m, segment 3: one counter-clockwise circle, centre `radius` to -x
-    "t_start": 1.0,              # s, hold at the start before moving
-    "durations": [5.0, 3.0, 10.0],  # s, of the three segments (quintic time scaling each), then hold
-    "elbow": "up",               # "up" or "down": which inverse-kinematics branch
-    "singularity_margin": 0.02,  # m, minimum distance from the workspace boundaries |L1-L2|, L1+L2
-}
-SINES_DEFAULTS = {"kind": "sines", "offset": 0.0, "amplitude": 0.3, "frequency": 0.2, "phase": 0.0}
 
 
 @dataclass(frozen=True)
@@ -103,11 +92,6 @@ def load_design(path: str | os.PathLike) -> dict:
         if key not in design:
             raise ModelError(f"not a design file: missing key {key!r}", where=str(path))
     return design
-
-
-def _where(design: dict, table: str, key: str | None = None) -> str:
-    f = design.get("model_file", "model file")
-    return f"{f}: [scenario.{table}]" + (f".{key}" if key else "")
 
 
 def _mat(value, shape, what) -> np.ndarray:
@@ -355,10 +339,10 @@ def _gain_option(design, m: _Model | _Sizes, opts: dict, key: str) -> np.ndarray
         arr = arr.astype(float)
     except (TypeError, ValueError):
         raise ModelError(f"must be a number or a list of {m.n} numbers, got {val!r}",
-                         where=_where(design, "baselines", key)) from None
+                         where=scenario_where(design, "baselines", key)) from None
     if arr.ndim != 1 or arr.size not in (1, m.n) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ModelError(f"must be a non-negative number or a list of {m.n}, got {val!r}",
-                         where=_where(design, "baselines", key))
+                         where=scenario_where(design, "baselines", key))
     return np.broadcast_to(arr, (m.n,)).astype(float)
 
 
@@ -379,11 +363,11 @@ def baseline_options(design: dict, m: _Model | None = None) -> dict:
         m = _Sizes(n, scen)
     opts = m.scenario.get("baselines", {})
     if not isinstance(opts, dict):
-        raise ModelError("must be a table", where=_where(design, "baselines"))
+        raise ModelError("must be a table", where=scenario_where(design, "baselines"))
     for key in opts:
         if key not in BASELINE_DEFAULTS:
             raise ModelError(f"unknown key (known: {', '.join(BASELINE_DEFAULTS)})",
-                             where=_where(design, "baselines", key))
+                             where=scenario_where(design, "baselines", key))
     return {k: _gain_option(design, m, opts, k).tolist() for k in BASELINE_DEFAULTS}
 
 
@@ -444,164 +428,6 @@ def _plant(m: _Model, substeps: int):
 
 
 # ----------------------------------------------------------------------------------------------
-# reference
-
-
-def _quintic(t, t0: float, T: float):
-    """Smooth 0→1 time scaling ``10τ³ − 15τ⁴ + 6τ⁵``, τ = clamp((t − t0)/T): C² (zero speed and
-    acceleration at both ends), so q̈_r exists and is continuous everywhere."""
-    tau = ca.fmin(ca.fmax((t - t0) / T, 0.0), 1.0)
-    return tau ** 3 * (10.0 + tau * (-15.0 + 6.0 * tau))
-
-
-def _num(design, val, key, *, positive=False, nonneg=False) -> float:
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise ModelError(f"must be a finite number, got {val!r}", where=_where(design, "reference", key))
-    if positive and val <= 0 or nonneg and val < 0:
-        raise ModelError(f"must be {'positive' if positive else 'non-negative'}, got {val!r}",
-                         where=_where(design, "reference", key))
-    return float(val)
-
-
-def _nums(design, val, key, length, **kw) -> list[float]:
-    if not isinstance(val, (list, tuple)):
-        val = [val] * length if length and not isinstance(val, (list, tuple)) else val
-    if len(val) != length:
-        raise ModelError(f"must have {length} entries, got {len(val)}", where=_where(design, "reference", key))
-    return [_num(design, v, key, **kw) for v in val]
-
-
-def reference_options(design: dict, m: _Model | None = None) -> dict:
-    """The resolved ``[scenario.reference]`` table (defaults filled in, validated).
-
-    ``kind = "path"`` (default for n = 2): the seed's Cartesian path through analytic inverse
-    kinematics — keys ``start`` [x, y] m, ``sideways`` m (+x), ``perpendicular`` m (+y), ``radius`` m
-    (one counter-clockwise circle whose centre lies ``radius`` to −x of its start), ``t_start`` s,
-    ``durations`` [3] s, ``elbow`` ("up": the elbow above the shoulder–hand line, "down"),
-    ``singularity_margin`` m, and ``link_lengths`` [L1, L2] m (default: the model's ``L1``, ``L2``).
-
-    ``kind = "sines"`` (default otherwise): ``q_r,j(t) = offset_j + amplitude_j sin(2π frequency_j t +
-    phase_j)`` (rad, rad, Hz, rad; scalars or lists of n).
-    """
-    m = m or _Model(design)
-    raw = m.scenario.get("reference", {})
-    if not isinstance(raw, dict):
-        raise ModelError("must be a table", where=_where(design, "reference"))
-    have_lengths = "L1" in design.get("params", {}) and "L2" in design.get("params", {})
-    kind = raw.get("kind", "path" if m.n == 2 and (have_lengths or "link_lengths" in raw) else "sines")
-    if kind not in ("path", "sines"):
-        raise ModelError(f"must be 'path' or 'sines', got {kind!r}", where=_where(design, "reference", "kind"))
-    if kind == "path":
-        if m.n != 2:
-            raise ModelError(f"'path' needs a two-link arm, this model has n = {m.n}",
-                             where=_where(design, "reference", "kind"))
-        known = set(PATH_DEFAULTS) | {"link_lengths"}
-    else:
-        known = set(SINES_DEFAULTS)
-    for key in raw:
-        if key not in known:
-            raise ModelError(f"unknown key for kind = {kind!r} (known: {', '.join(sorted(known))})",
-                             where=_where(design, "reference", key))
-    if kind == "sines":
-        o = {**SINES_DEFAULTS, **raw}
-        return {"kind": "sines",
-                "offset": _nums(design, o["offset"], "offset", m.n),
-                "amplitude": _nums(design, o["amplitude"], "amplitude", m.n),
-                "frequency": _nums(design, o["frequency"], "frequency", m.n, nonneg=True),
-                "phase": _nums(design, o["phase"], "phase", m.n)}
-    o = {**PATH_DEFAULTS, **raw}
-    if "link_lengths" in raw:
-        lengths = _nums(design, raw["link_lengths"], "link_lengths", 2, positive=True)
-    elif have_lengths:
-        lengths = [float(design["params"]["L1"]), float(design["params"]["L2"])]
-    else:
-        raise ModelError("the model has no parameters L1, L2; give link_lengths = [L1, L2]",
-                         where=_where(design, "reference", "link_lengths"))
-    if o["elbow"] not in ("up", "down"):
-        raise ModelError(f"must be 'up' or 'down', got {o['elbow']!r}", where=_where(design, "reference", "elbow"))
-    return {"kind": "path",
-            "start": _nums(design, o["start"], "start", 2),
-            "sideways": _num(design, o["sideways"], "sideways"),
-            "perpendicular": _num(design, o["perpendicular"], "perpendicular"),
-            "radius": _num(design, o["radius"], "radius", nonneg=True),
-            "t_start": _num(design, o["t_start"], "t_start", nonneg=True),
-            "durations": _nums(design, o["durations"], "durations", 3, positive=True),
-            "elbow": o["elbow"],
-            "singularity_margin": _num(design, o["singularity_margin"], "singularity_margin", nonneg=True),
-            "link_lengths": lengths}
-
-
-def _path_point(o: dict, t):
-    """End-effector point P(t) = start + s1·sideways·e_x + s2·perpendicular·e_y + circle(s3)."""
-    t1 = o["t_start"]
-    d1, d2, d3 = o["durations"]
-    s1, s2, s3 = _quintic(t, t1, d1), _quintic(t, t1 + d1, d2), _quintic(t, t1 + d1 + d2, d3)
-    R, th = o["radius"], 2 * math.pi * s3
-    px = o["start"][0] + o["sideways"] * s1 + R * (ca.cos(th) - 1.0)
-    py = o["start"][1] + o["perpendicular"] * s2 + R * ca.sin(th)
-    return px, py
-
-
-def _ik(o: dict, px, py):
-    """Analytic inverse kinematics, angles from the downward vertical (a = x, b = −y frame)."""
-    L1, L2 = o["link_lengths"]
-    a, b = px, -py
-    c2 = (a * a + b * b - L1 * L1 - L2 * L2) / (2 * L1 * L2)
-    sgn = -1.0 if o["elbow"] == "up" else 1.0
-    s2 = sgn * ca.sqrt(ca.fmax(1.0 - c2 * c2, 0.0))
-    q2 = ca.atan2(s2, c2)
-    q1 = ca.atan2(a, b) - ca.atan2(L2 * s2, L1 + L2 * c2)
-    return ca.vertcat(q1, q2)
-
-
-def _check_path(design: dict, m: _Model, o: dict, t_end: float) -> None:
-    """Dense check: every point reachable and away from singularities, joint path continuous."""
-    L1, L2 = o["link_lengths"]
-    margin = o["singularity_margin"]
-    rmin, rmax = abs(L1 - L2) + margin, L1 + L2 - margin
-    t = ca.SX.sym("t")
-    px, py = _path_point(o, t)
-    f = ca.Function("path", [t], [ca.vertcat(px, py, _ik(o, px, py))])
-    ts = np.arange(0.0, t_end + 5e-4, 1e-3)
-    vals = np.array(f.map(len(ts))(ts.reshape(1, -1)))
-    r = np.hypot(vals[0], vals[1])
-    bad = np.nonzero((r < rmin) | (r > rmax))[0]
-    if bad.size:
-        k = bad[0]
-        why = (f"unreachable: distance {r[k]:.4g} m from the shoulder exceeds L1 + L2 - margin = {rmax:.4g} m"
-               if r[k] > rmax else
-               f"at or near the singularity: distance {r[k]:.4g} m from the shoulder is below "
-               f"|L1 - L2| + margin = {rmin:.4g} m")
-        raise ModelError(f"the path at t = {ts[k]:.3f} s, point ({vals[0, k]:.4g}, {vals[1, k]:.4g}) m, is {why}",
-                         where=_where(design, "reference"))
-    jump = np.nonzero(np.abs(np.diff(vals[2:4], axis=1)).max(axis=0) > 0.5)[0]
-    if jump.size:
-        k = jump[0] + 1
-        raise ModelError(f"the joint path jumps at t = {ts[k]:.3f} s, point ({vals[0, k]:.4g}, "
-                         f"{vals[1, k]:.4g}) m (it crosses the branch cut straight above the shoulder)",
-                         where=_where(design, "reference"))
-
-
-def _reference(design: dict, m: _Model) -> tuple[ca.Function, dict]:
-    o = reference_options(design, m)
-    n = m.n
-    t = ca.SX.sym("t")
-    if o["kind"] == "path":
-        t_end = o["t_start"] + sum(o["durations"])
-        _check_path(design, m, o, t_end)
-        q = _ik(o, *_path_point(o, t))
-        o = {**o, "t_end": t_end}
-    else:
-        q = ca.vertcat(*[o["offset"][j] + o["amplitude"][j] *
-                         ca.sin(2 * math.pi * o["frequency"][j] * t + o["phase"][j]) for j in range(n)])
-    dq = ca.jacobian(q, t)
-    ddq = ca.jacobian(dq, t)
-    f = ca.Function(f"{m.name}_reference", [t], [ca.vertcat(q, dq), ca.vertcat(dq, ddq)],
-                    ["t"], ["xr", "dxr"])
-    return f, o
-
-
-# ----------------------------------------------------------------------------------------------
 
 
 def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
@@ -626,7 +452,7 @@ def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
     pd = _pdc(m, f"{m.name}_pd_controller", np.broadcast_to(pd_gain, (nA, nE, n, 2 * n)).copy())
     ct = _computed_torque(m, f"{m.name}_ct_controller", base["ct_kp"], base["ct_kd"])
     rhs, step = _plant(m, substeps)
-    ref, info = _reference(design, m)
+    ref, info = reference_function(design, m)
     return Functions(controller=controller, pd=pd, computed_torque=ct, plant_rhs=rhs, plant_step=step,
                      reference=ref, p_nominal=list(m.p_nominal), name=m.name, n=n,
                      param_names=list(m.params), substeps=substeps, reference_info=info, baselines=base,

@@ -18,7 +18,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from codegen.functions import baseline_options, load_design, reference_options
+from codegen.functions import baseline_options, load_design
+from codegen.reference import reference_options
 from harness import CONTROLLERS, compile_harness, preset, read_trajectory, run_harness, scenario_with
 from tsfuzzy.cli import merged, say
 from tsfuzzy.errors import ModelError

@@ -497,10 +497,10 @@ def test_reference_consistency_and_kinematics(fns, design):
     assert np.allclose(_vm(fns.reference, 0.0)[1], 0.0)  # starts at rest (zero initial error possible)
     if info["kind"] == "path":
         L1, L2 = info["link_lengths"]
-        from codegen.functions import _path_point
+        from codegen.reference import path_point
 
         t = ca.SX.sym("t")
-        P = ca.Function("P", [t], [ca.vertcat(*_path_point(info, t))])
+        P = ca.Function("P", [t], [ca.vertcat(*path_point(info, t))])
         for tk in ts[::10]:
             q = _vm(fns.reference, tk)[0][:2]
             fk = np.array([L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1]),
@@ -551,11 +551,11 @@ def test_feedforward_drops_only_the_vanishing_upper_rows(design, fns):
 
 def test_sines_reference_for_three_links():
     """n ≠ 2: the joint-space sines reference; consistent and differentiated by CasADi."""
-    from codegen.functions import _Model, _reference
+    from codegen.reference import reference_function
 
     m3 = copy.deepcopy(model_json("models/three_link.toml"))
     m3["scenario"]["reference"] = {"amplitude": [0.3, 0.2, 0.1], "frequency": 0.25, "phase": [0, 1, 2]}
-    f, info = _reference(m3, _Model(m3))
+    f, info = reference_function(m3)
     assert info["kind"] == "sines"
     for t in np.linspace(0, 5, 30):
         xr, dxr = _vm(f, t)
@@ -920,3 +920,25 @@ def test_gain_table_above_the_blend_budget(design, fns, tmp_path, monkeypatch):
         assert np.all(np.abs(u - u0) <= 1e-10 * (1 + np.abs(u0))), (x, u, u0)
     u, s = lib.controller(np.full(2 * tab.n, np.nan), XR[0], DXR[0])
     assert s == 2 and not np.any(u)
+
+
+@pytest.mark.parametrize("start,relation", [([0.0, -0.2199999], "below"), ([0.0, -0.7800001], "exceeds")])
+def test_the_reach_message_prints_a_comparison_that_reads_true(start, relation):
+    """A path point a hair inside the singular annulus (|L1 - L2| + margin = 0.22 m) or outside the reach
+    (L1 + L2 - margin = 0.78 m): the distance and its bound are printed with enough digits that the
+    printed numbers compare as the words say (at 4 digits both read 0.22, or 0.78)."""
+    import re
+
+    from codegen.reference import check_path
+    from tsfuzzy.errors import ModelError
+
+    o = {"kind": "path", "start": start, "sideways": 0.0, "perpendicular": 0.0, "radius": 0.0,
+         "t_start": 0.0, "durations": [1.0, 1.0, 1.0], "elbow": "up", "singularity_margin": 0.22,
+         "link_lengths": [0.5, 0.5]}
+    with pytest.raises(ModelError) as info:
+        check_path({"model_file": "m.toml"}, o, 3.0)
+    text = str(info.value)
+    found = re.search(rf"distance (\S+) m from the shoulder (?:is )?{relation} .* = (\S+) m", text)
+    assert found, text
+    dist, bound = float(found[1]), float(found[2])
+    assert (dist < bound) if relation == "below" else (dist > bound), text

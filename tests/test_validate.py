@@ -216,11 +216,11 @@ def test_the_seeds_path_still_compares_with_the_seed():
 
 def test_the_python_example_without_link_lengths_gets_the_joint_space_reference():
     """What experiment.run keys the decision on: codegen's resolved reference kind."""
-    from codegen.functions import reference_options
+    from codegen.reference import reference_options
     from modelgen.spec import load_model
-    from tsfuzzy.__main__ import _codegen_model, _file_part
+    from tsfuzzy.__main__ import _file_part
 
     part = _file_part(load_model(ENERGY))
-    assert reference_options(part, _codegen_model(part))["kind"] == "sines"
+    assert reference_options(part)["kind"] == "sines"
     part = _file_part(load_model(TWO_LINK))
-    assert reference_options(part, _codegen_model(part))["kind"] == "path"
+    assert reference_options(part)["kind"] == "path"

@@ -198,18 +198,12 @@ def _built(spec) -> dict:
     return to_json(build(spec))
 
 
-def _codegen_model(design: dict):
-    """What codegen's option parsers read of its parsed design (``codegen.functions._Model``): the
-    name, n and the ``[scenario]`` table. The vertices and gains they do not read are not made."""
-    from types import SimpleNamespace
-    return SimpleNamespace(name=str(design["name"]), n=int(design["n"]), scenario=design.get("scenario") or {})
-
-
 def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tuple[str, Callable[[], object]]]:
     """Every stage's parser of the model file's tables, as (what, check) in stage order."""
     import json
 
-    from codegen.functions import _reference, baseline_options
+    from codegen.functions import baseline_options
+    from codegen.reference import reference_function
     from harness.run import preset, scenario_with
     from lmi.options import parse_design
     from tsfuzzy.cli import merge
@@ -230,7 +224,7 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
             try:
                 over = merge(preset(design, name), set_scenario)
                 scenario_with(design, over)
-                baseline_options(d := with_scenario(over), _codegen_model(d))
+                baseline_options(with_scenario(over))
             except ModelError as exc:
                 if name is None or f"[scenario.presets.{name}]" in str(exc.where):
                     raise
@@ -239,10 +233,10 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
                                  f"applied over [scenario])", where=exc.where) from None
 
     def baselines():  # [scenario.baselines] (the gains codegen compiles and the harness runs)
-        baseline_options(d := with_scenario(set_scenario), _codegen_model(d))
+        baseline_options(with_scenario(set_scenario))
 
     def reference():  # [scenario.reference], the path's reachability included (codegen's reference)
-        _reference(design, _codegen_model(design))
+        reference_function(design)  # reads name, n, params and [scenario] only (reference_inputs)
 
     return [
         ("[design]", lambda: parse_design({**(design.get("design") or {}), **set_design}, scenario,
