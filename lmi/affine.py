@@ -7,10 +7,19 @@ milliseconds instead of seconds (cvxpy's canonicalisation of many small ``bmat``
 otherwise).
 
 An :class:`Aff` holds ``const`` (r×c) and ``coef`` (r×c×m) over a *local* variable list of length m.
+
+:func:`lmi_block` is the one builder of the block format ``(G, c, s)`` that :func:`lmi.conic.build`
+and :meth:`lmi.center.Barrier.build` read, whichever way the coefficients were found: from an
+:class:`Aff` (:mod:`lmi.synthesis`), from the inequalities evaluated at unit matrices
+(:mod:`lmi.loop_certificate`) or from an affine function evaluated at unit vectors
+(:func:`probed_lmi_block`, :mod:`lmi.loop_synthesis`).
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
+import scipy.sparse as sp
 
 
 class Aff:
@@ -63,6 +72,50 @@ class Aff:
     def sym(self) -> "Aff":
         """``(X + Xᵀ)/2``."""
         return Aff((self.const + self.const.T) / 2, (self.coef + self.coef.transpose(1, 0, 2)) / 2)
+
+
+def lmi_block(const: np.ndarray, columns) -> tuple[sp.csr_matrix, np.ndarray, int]:
+    """The affine matrix inequality ``F(x) = F₀ + Σ_j x_j F_j ⪰ 0`` as a block ``(G, c, s)``.
+
+    Parameters
+    ----------
+    const : numpy.ndarray
+        ``F₀``, the s × s value at ``x = 0``.
+    columns : array_like
+        ``F_j`` for every variable ``j`` of the block: shape (nv, s, s) or (nv, s·s), row-major
+        vectorised.
+
+    Returns
+    -------
+    tuple
+        ``(G, c, s)``: ``G`` the sparse s² × nv matrix whose column j is ``F_j`` vectorised, ``c`` the
+        vectorised ``F₀`` and ``s`` the side, so that ``G x + c`` is ``F(x)`` row-major.
+    """
+    const = np.asarray(const, dtype=float)
+    s = const.shape[0]
+    G = np.asarray(columns, dtype=float).reshape(-1, s * s).T
+    return sp.csr_matrix(G), const.reshape(-1), s
+
+
+def probed_lmi_block(fn: Callable[[np.ndarray], np.ndarray], nv: int) -> tuple[sp.csr_matrix, np.ndarray, int]:
+    """:func:`lmi_block` of ``fn``, an affine function of ``x`` (nv values) with symmetric matrix values,
+    from its value at zero and at each unit vector (exact for an affine ``fn`` up to the rounding of
+    those differences).
+
+    Parameters
+    ----------
+    fn : callable
+        ``x ↦ F(x)``, affine in ``x``, returning an s × s array.
+    nv : int
+        The number of variables.
+
+    Returns
+    -------
+    tuple
+        ``(G, c, s)`` as :func:`lmi_block` returns it.
+    """
+    c = fn(np.zeros(nv))
+    return lmi_block(c, [fn(np.eye(nv)[j]) - c for j in range(nv)])
 
 
 def const(K, m: int) -> Aff:

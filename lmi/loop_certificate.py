@@ -26,6 +26,7 @@ from tsfuzzy.cli import Parser, run
 from tsfuzzy.errors import DesignError, ModelError
 from tsfuzzy.sensing import filter_hz
 
+from .affine import lmi_block
 from .center import NEWTON_MAX, CenteringError
 from .implemented import Chain, loop_matrices
 from .rounding import ceil_significant, round_matrix
@@ -237,9 +238,7 @@ def _affine_blocks(loops, Cts, rho: float, gamma: float | None, *, gamma_free: b
     :mod:`lmi.center`, plus ``P ⪰ 0``. ``gamma_free``: the lifted bounded-real inequality, ``x`` the
     triangle of ``P' = γP`` and ``g = γ²``; ``margin``: the extra variable is a margin ``t``
     subtracted from every block (decay only); neither: no extra variable, γ fixed (or the decay alone
-    for γ ``None``). Returns ``(number of variables, blocks)``."""
-    from scipy import sparse
-
+    for γ ``None``). Returns ``(number of variables, blocks)`` (:func:`lmi.affine.lmi_block`)."""
     N = loops[0][1].shape[0]
     iu = np.triu_indices(N)
     nP = len(iu[0])
@@ -263,10 +262,10 @@ def _affine_blocks(loops, Cts, rho: float, gamma: float | None, *, gamma_free: b
                 extra = -np.eye(s).reshape(1, -1)
             else:
                 extra = np.zeros((0, s * s))
-            blocks.append((sparse.csr_matrix(np.vstack([cols, extra]).T), zero[j].reshape(-1), s))
+            blocks.append(lmi_block(zero[j], np.vstack([cols, extra])))
     cols = units.reshape(nP, -1)
     extra = (-np.eye(N).reshape(1, -1) if margin else np.zeros((nv - nP, N * N)))
-    blocks.append((sparse.csr_matrix(np.vstack([cols, extra]).T), np.zeros(N * N), N))
+    blocks.append(lmi_block(np.zeros((N, N)), np.vstack([cols, extra])))
     return nv, blocks
 
 

@@ -35,9 +35,9 @@ import time
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy import sparse
 
 from . import loop_certificate as lc
+from .affine import probed_lmi_block
 from .center import Barrier, CenteringError, central_point
 from .implemented import Chain, loop_matrices
 from .options import SYNTHESIS_DEFAULTS
@@ -105,13 +105,6 @@ def _p_step(hat: dict, Cq, F: dict, rho: float, weight: float):
     return g, (P + P.T) / 2, None
 
 
-def _affine(fn: Callable[[np.ndarray], np.ndarray], nv: int):
-    """``fn`` (affine in x, symmetric matrix values) as a block ``(G, c, s)`` of :mod:`lmi.conic`."""
-    c = fn(np.zeros(nv))
-    cols = [(fn(np.eye(nv)[j]) - c).reshape(-1) for j in range(nv)]
-    return sparse.csr_matrix(np.array(cols).T), c.reshape(-1), c.shape[0]
-
-
 def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: float):
     """The pair's gains for the fixed P = L Lᵀ: least γ of its decay and bounded-real LMIs in the
     coordinates where P is the identity, then the centre at that γ with room. Returns ``(F, level)`` or
@@ -145,13 +138,13 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
     nv = nx + 1
     objective = np.zeros(nv)
     objective[nx] = 1.0
-    x, _ = lc.solve_blocks(nv, [_affine(decay, nv), _affine(brl, nv)], objective)
+    x, _ = lc.solve_blocks(nv, [probed_lmi_block(decay, nv), probed_lmi_block(brl, nv)], objective)
     if x is None or not x[nx] > 0:
         return F0, None
     level = ceil_significant(float(x[nx]) * (1.0 + F_ROOM), 3)
     try:
-        bar = Barrier.build(nx, [_affine(lambda y: decay(np.r_[y, 0.0]), nx),
-                                 _affine(lambda y: brl(np.r_[y, 0.0], level), nx)])
+        bar = Barrier.build(nx, [probed_lmi_block(lambda y: decay(np.r_[y, 0.0]), nx),
+                                 probed_lmi_block(lambda y: brl(np.r_[y, 0.0], level), nx)])
         y = central_point(bar, x[:nx], None, 1.0, max_steps=CENTRE_STEPS).x
     except (CenteringError, np.linalg.LinAlgError):
         return F0, None

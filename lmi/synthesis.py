@@ -24,7 +24,7 @@ from tsfuzzy.cli import say
 from tsfuzzy.errors import DesignError, ModelError
 
 from . import center, certificate, conic, sampled, theorem1
-from .affine import Aff
+from .affine import Aff, lmi_block
 from .options import DesignOptions, parse_design
 from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
@@ -241,15 +241,13 @@ class _Problem:
     def _add(self, L: Aff, key: int | None, eps: float, label: str) -> None:
         """Store ``−L − eps·I ⪰ 0`` with local columns mapped to global ones."""
         s = L.shape[0]
-        C = -L.const - eps * np.eye(s)
-        G = -L.coef.reshape(s * s, -1)
-        nloc = G.shape[1]
+        Gs, c, s = lmi_block(-L.const - eps * np.eye(s), -L.coef.transpose(2, 0, 1))
+        nloc = Gs.shape[1]
         cols = np.arange(nloc)
         if key is not None:  # the local M block is gain number `key` in the global vector
             cols = np.where(cols < self.shared, cols, self.shared + key * (nloc - self.shared) + (cols - self.shared))
-        Gs = sp.csr_matrix(G)
         Gs = sp.csr_matrix((Gs.data, cols[Gs.indices], Gs.indptr), shape=(s * s, self.nv))
-        self.blocks.append((Gs, C.reshape(-1), s, label))
+        self.blocks.append((Gs, c, s, label))
 
     def values(self, x: np.ndarray) -> dict:
         """P1, P3, P4, γ and the gains F[i][k] from a global solution vector."""
