@@ -561,6 +561,19 @@ def _refined_gains(ar: dict, opts: DesignOptions, start) -> tuple[np.ndarray, di
     return out["gains"], record
 
 
+class _Laps:
+    """Wall time of each step since the previous one, for design.json's ``times`` (not a result)."""
+
+    def __init__(self):
+        self.times: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.times[name] = round(now - self._last, 4)
+        self._last = now
+
+
 def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict:
     """Solve, certify and check a design for ``model`` (a model.json value). Pure: returns a new dict.
 
@@ -568,6 +581,31 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     bad input and DesignError (exit 3) when the LMIs are infeasible, the solver fails, the certificate
     does not hold or the sampled loop is not stable with margin.
     """
+    ar, opts = _design_options(model, overrides)
+    laps = _Laps()
+    ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)
+    distinct = distinct_pairs(ar, opts, fixed)
+    est = size_guard(ar, opts, distinct)
+    laps.lap("size_guard")
+    prob = _Problem(ar, opts, fixed, distinct)
+    laps.lap("lmi_assembly")
+    x, info = _solved(prob, opts, est)
+    laps.lap("solve")
+    vals, centring = _central_values(prob, opts, x, laps)
+    Cz = opts.cz_matrix(ar["n"])
+    cert = _certified(ar, opts, prob, vals, Cz, info["status"], pset["used"])
+    laps.lap("certificate")
+    samp = _sampled_checked(ar, opts, vals, Cz)
+    laps.lap("sampled_check")
+    impl = _implemented_certificate(ar, opts, vals["F"])
+    laps.lap("implemented_certificate")
+    gains = _design_gains(ar, opts, vals, pset)
+    return _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined,
+                        Cz)
+
+
+def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> tuple[dict, DesignOptions]:
+    """The model's arrays and its ``[design]`` (with ``overrides``) parsed; ModelError for a bad option."""
     ar = _arrays(model)
     raw = dict(model.get("design") or {})
     raw.update(overrides or {})
@@ -575,14 +613,14 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if opts.variant == "as_printed" and opts.C_z is not None:
         raise ModelError("the printed eq. 29 has its own output rows; C_z applies to the corrected "
                          "variant only", where="[design].C_z")
-    clock = [time.perf_counter()]
-    times: dict[str, float] = {}
+    return ar, opts
 
-    def lap(name: str) -> None:  # wall time of each step, for design.json's "times" (not a result)
-        now = time.perf_counter()
-        times[name] = round(now - clock[0], 4)
-        clock[0] = now
 
+def _premises_and_start(model: Mapping[str, Any], ar: dict, opts: DesignOptions, laps: _Laps) -> tuple:
+    """The premise set (box or E polytope) and, in analysis mode, the gains the LMIs are built for (refined
+    for the implemented loop with ``[design].implemented_synthesis``). Returns ``(ar, premise set,
+    fixed gains or None, the refinement's record or None)``; ModelError for an option the premise set
+    refuses."""
     ar, pset = premise_set(model, ar, opts)
     if pset["used"] == "polytope" and opts.mode == "synthesis":
         raise ModelError("synthesis over the E polytope needs gains affine in the E premises, which the PDC "
@@ -596,12 +634,13 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                              "vertex conditions would not cover them; use premise_set = \"box\"",
                              where="[design].implemented_synthesis with [design].premise_set")
         fixed, refined = _refined_gains(ar, opts, fixed)
-        lap("implemented_synthesis")
-    distinct = distinct_pairs(ar, opts, fixed)
-    est = size_guard(ar, opts, distinct)
-    lap("size_guard")
-    prob = _Problem(ar, opts, fixed, distinct)
-    lap("lmi_assembly")
+        laps.lap("implemented_synthesis")
+    return ar, pset, fixed, refined
+
+
+def _solved(prob: _Problem, opts: DesignOptions, est: theorem1.SizeEstimate) -> tuple[np.ndarray, dict]:
+    """The solver's solution ``(x, info)`` (``[design].solver``, then SCS with ``fallback_scs``), with the
+    solver's ζ in ``info["zeta"]``; DesignError when no solver ends optimal with finite numbers."""
     solvers = [opts.solver] + (["scs"] if opts.fallback_scs and opts.solver != "scs" else [])
     last: Exception | None = None
     for solver in solvers:
@@ -618,28 +657,38 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"'{status}'. To relax: {_relax_hint(opts)}.", where="lmi")
     if not np.all(np.isfinite(x)):
         raise _numerical(opts, f"the solver ('{status}') returned non-finite values")
-    solver_zeta = math.sqrt(max(prob.values(x)["gamma"], 0.0)) if prob.minimize else opts.zeta
-    # The solver's optimum is flat and its last digits follow the BLAS kernel: the design is instead
-    # the unique central point, rounded, and the certificate below is of exactly the rounded numbers.
-    lap("solve")
+    info["zeta"] = math.sqrt(max(prob.values(x)["gamma"], 0.0)) if prob.minimize else opts.zeta
+    return x, info
+
+
+def _central_values(prob: _Problem, opts: DesignOptions, x: np.ndarray, laps: _Laps) -> tuple[dict, dict]:
+    """The design's numbers: the central point of the LMIs from the solver's ``x``, rounded
+    (``[design].gain_digits``), and the centring's record. The solver's optimum is flat and its last
+    digits follow the BLAS kernel: the design is instead the unique central point, rounded, and the
+    certificate is of exactly the rounded numbers. Analysis mode without a central point keeps the
+    solver's numbers, unrounded."""
     xc, centring = _central(prob, x)
-    lap("centring")
+    laps.lap("centring")
     vals = prob.values(xc)
     if "error" in centring:  # analysis mode without a central point: the solver's numbers, unrounded
         vals = {**vals, "zeta": math.sqrt(max(vals["gamma"], 0.0))}
     else:
         vals = _rounded(vals, opts)
-    zeta = vals["zeta"]
-    info["zeta"] = solver_zeta
-    Cz = opts.cz_matrix(ar["n"])
+    return vals, centring
+
+
+def _certified(ar: dict, opts: DesignOptions, prob: _Problem, vals: dict, Cz: np.ndarray, status: str,
+               premise_set_used: str) -> dict:
+    """The independent certificate (:func:`lmi.certificate.check`) of exactly the rounded numbers, with
+    the solver's status, the premise set and the number of distinct closed loops; DesignError when it
+    does not hold."""
     try:
         cert = certificate.check(ar["A"], ar["E_lmi"], ar["B"], ar["D"], vals["F"], vals["P1"], vals["P3"],
-                                 vals["P4"], opts.alpha, zeta, Cz, opts.variant)
+                                 vals["P4"], opts.alpha, vals["zeta"], Cz, opts.variant)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise _numerical(opts, f"the certificate check could not evaluate it ({exc})") from None
-    lap("certificate")
     cert["solver_status"] = status
-    cert["premise_set"] = pset["used"]
+    cert["premise_set"] = premise_set_used
     cert["distinct_closed_loops"] = len(prob.distinct)
     if not cert["holds"]:
         raise DesignError(f"{_describe(opts)}: the solver says '{status}' but the independent certificate "
@@ -648,6 +697,14 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"[design].gain_digits = {opts.gain_digits}. Raise gain_digits or [design].strictness "
                           f"(now {opts.strictness}), or relax: {_relax_hint(opts)}.",
                           where="lmi certificate")
+    return cert
+
+
+def _sampled_checked(ar: dict, opts: DesignOptions, vals: dict, Cz: np.ndarray) -> dict:
+    """The sampled-loop checks (:func:`lmi.sampled.sampled_check`: every frozen vertex loop under a ZOH
+    at dt, and with ``sampled_hinf`` its l2 gain against ζ) and their record; DesignError when the
+    sampled loop is not stable with margin or its gain exceeds ζ."""
+    zeta = vals["zeta"]
     try:
         samp = sampled.sampled_check(ar["A"], ar["E_lmi"], ar["B"], vals["F"], opts.dt, opts.zoh_rho_max,
                                      D=ar["D"], C1=Cz[:, :ar["N"]],
@@ -679,12 +736,13 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
                           f"sampled vertex loops finds an l2 gain {samp['hinf_worst']:.6g} at rule pair "
                           f"{samp['hinf_worst_pair']} above ζ = {zeta:.6g}. Raise [design].strictness (now "
                           f"{opts.strictness}); the excess is numerical.", where="lmi sampled check")
+    return samp
 
-    lap("sampled_check")
-    impl = _implemented_certificate(ar, opts, vals["F"])
-    lap("implemented_certificate")
-    # design.json's gains are at the box corners (the controller's product memberships interpolate them);
-    # over a polytope they are the same affine gains the certificate checked at its vertices.
+
+def _design_gains(ar: dict, opts: DesignOptions, vals: dict, pset: dict) -> list:
+    """design.json's ``gains``: at the box corners (the controller's product memberships interpolate
+    them); over a polytope the same affine gains the certificate checked at its vertices, whose affinity
+    is checked (``pset["gain_affinity_defect"]``; DesignError above 1e-9)."""
     box_gains = vals["F"] if pset["used"] == "box" else fixed_gains(ar, opts, "E")
     if pset["used"] == "polytope":
         defect = max(affinity_defect(np.array([row[k] for row in box_gains for k in range(len(ar["E"]))])
@@ -693,14 +751,18 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         if defect > 1e-9:
             raise DesignError(f"the gains are not affine in the premises (relative second difference {defect:.3g}): "
                               "the polytope's vertex conditions would not cover them", where="lmi premise set")
-    gains = [[np.asarray(F).tolist() for F in row] for row in box_gains]
+    return [[np.asarray(F).tolist() for F in row] for row in box_gains]
+
+
+def _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, times, impl, refined, Cz) -> dict:
+    """design.json's value: the model plus every step's result (the keys the README lists)."""
     fmax = max(float(np.linalg.norm(np.asarray(F), 2)) for row in vals["F"] for F in row)
     out = dict(model)
     out.update({
         "gains": gains,
         "P1": vals["P1"].tolist(), "P3": vals["P3"].tolist(), "P4": vals["P4"].tolist(),
         "alpha": opts.alpha,
-        "zeta": zeta,
+        "zeta": vals["zeta"],
         "variant": opts.variant,
         "mode": opts.mode,
         "certificate": cert,
