@@ -13,6 +13,7 @@ import re
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -272,11 +273,56 @@ def run_experiment(design_path: str | Path, *, out_dir: str | Path | None = None
                            workers=workers, set_args=set_args, docs_dir=docs_dir, tune=tune, scheduler=sched)
 
 
+@dataclass
+class _Run:
+    """What every step of one experiment reads: the design, where its C and harness are, how batches run,
+    and the wall times measured so far (experiment.json ``timings``, in the order the steps ran)."""
+
+    design: dict
+    design_path: Path
+    name: str
+    out_dir: Path
+    gen_dir: Path
+    overrides: dict
+    scn: Any
+    workers: int
+    scheduler: Any
+    binary: Path | None = None
+    timings: dict = field(default_factory=dict)
+
+
 def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers, set_args, docs_dir, tune,
                 scheduler) -> dict:
-    from . import figures  # matplotlib: only once the work starts
+    """:func:`run_experiment`'s work once the executor is up: the steps below, in order."""
+    from . import figures  # noqa: F401 (matplotlib: only once the work starts, but before any of it)
 
     t_all = time.perf_counter()
+    run, presets = _prepared(design_path, out_dir, gen_dir, overrides, runs, seed, workers, tune, scheduler)
+    _compiled(run)
+    with tempfile.TemporaryDirectory(prefix="tsfuzzy-exp-nominal-") as tmp:
+        nom, trajs, tuning, tab1 = _nominal_scenario(run, Path(tmp), tune)
+        realistic = _preset_runs(run, presets, tuning)
+        hinf, va = _hinf_check(run, trajs)
+        rres = _robustness(run)
+        mres, msum = _monte_carlo(run, runs, seed)
+        with staged_files(run.out_dir, last="REPORT.md") as stage:  # the make target moves last
+            figs = _figures(run, stage, trajs, va, nom.report["scenario"], realistic)
+            run.timings["total"] = time.perf_counter() - t_all
+            exp = _experiment_json(run, set_args, nom.report, tab1, tuning, realistic, hinf, va, rres,
+                                   (runs, seed, msum, mres), figs)
+            (stage / "experiment.json").write_text(dumps_json(_jsonable(exp)), encoding="utf-8")
+            (stage / "REPORT.md").write_text(render_report(run.design, exp), encoding="utf-8")
+    say(f"  wrote {run.out_dir}/REPORT.md, experiment.json, {len(figs)} figures  "
+        f"({run.timings['total']:.1f} s in all)")
+    if docs_dir is not None:
+        written = export_docs(run.out_dir, docs_dir, run.name)
+        say(f"  wrote {', '.join(str(p) for p in written)}")
+    return exp
+
+
+def _prepared(design_path, out_dir, gen_dir, overrides, runs, seed, workers, tune, scheduler) -> tuple[_Run, dict]:
+    """Step 0: read design.json and check every argument before anything runs; the :class:`_Run` and
+    the presets' merged overrides (none without tuning). ModelError (exit 2) for a bad one."""
     design_path = Path(design_path)
     design = load_design(design_path)
     for key in ("premises", "E_vertices", "A_vertices", "B", "D", "gains", "alpha", "zeta"):
@@ -284,12 +330,10 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
             raise ModelError(f"missing key {key!r} (a design.json from the lmi stage is needed)", where=str(design_path))
     name = str(design["name"])
     n = int(design["n"])
-    out_dir = Path(out_dir) if out_dir else design_path.parent
-    gen_dir = Path(gen_dir or f"generated/{name}")
     overrides = dict(overrides or {})
     scn = scenario_with(design, overrides)  # validates the overrides before anything runs
     presets = {p: merged(preset(design, p), overrides) for p in sorted(((design.get("scenario") or {})
-                                                                        .get("presets") or {}))} if tune else {}
+                                                                       .get("presets") or {}))} if tune else {}
     for p, over in presets.items():
         scenario_with(design, over)
     if runs < 0:
@@ -298,138 +342,174 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
         raise ModelError(f"must be >= 1, got {workers}", where="command line: --workers")
     if seed < 0:
         raise ModelError(f"must be >= 0, got {seed}", where="command line: --seed")
-    timings: dict[str, float] = {}
+    run = _Run(design=design, design_path=design_path, name=name,
+               out_dir=Path(out_dir) if out_dir else design_path.parent, gen_dir=Path(gen_dir or f"generated/{name}"),
+               overrides=overrides, scn=scn, workers=workers, scheduler=scheduler)
     say(f"experiment: {name} (n = {n}), {scn.duration:g} s at dt = {scn.dt * 1e3:g} ms, {workers} worker(s)")
+    return run, presets
 
+
+def _compiled(run: _Run) -> None:
+    """Step 0b: the harness binary of the generated C, once for every batch (``run.binary``)."""
     t0 = time.perf_counter()
-    binary = compile_harness(name, gen_dir, out_dir / "harness")
-    timings["compile"] = time.perf_counter() - t0
+    run.binary = compile_harness(run.name, run.gen_dir, run.out_dir / "harness")
+    run.timings["compile"] = time.perf_counter() - t0
 
-    with tempfile.TemporaryDirectory(prefix="tsfuzzy-exp-nominal-") as tmp:
-        # 1. the scenario, with trajectories
+
+def _nominal_scenario(run: _Run, tmp: Path, tune: bool) -> tuple:
+    """Step 1: the scenario itself, with trajectories, and (``tune``) the baselines tuned on it; the
+    headline table against them and the seed. Returns ``(harness run, trajectories, tuning, tab1)``."""
+    design = run.design
+    t0 = time.perf_counter()
+    nom = run_harness(design, run.scn, out_dir=tmp / "nominal", gen_dir=run.gen_dir, binary=run.binary, csv=True,
+                      compile=False)
+    trajs = {c: read_trajectory(tmp / "nominal" / f"trajectory_{c}.csv") for c in CONTROLLERS}
+    run.timings["scenario"] = time.perf_counter() - t0
+    entries = _entries(nom.report)
+    tuning: dict[str, Any] = {}
+    if tune:  # 1b. the baselines tuned on this scenario
         t0 = time.perf_counter()
-        nom = run_harness(design, scn, out_dir=Path(tmp) / "nominal", gen_dir=gen_dir, binary=binary, csv=True,
-                          compile=False)
-        trajs = {c: read_trajectory(Path(tmp) / "nominal" / f"trajectory_{c}.csv") for c in CONTROLLERS}
-        timings["scenario"] = time.perf_counter() - t0
-        entries = _entries(nom.report)
-        tuning: dict[str, Any] = {}
-        if tune:  # 1b. the baselines tuned on this scenario
-            t0 = time.perf_counter()
-            tuning["scenario"] = _tuned(design, overrides, gen_dir, binary, workers, " (scenario)", scheduler)
-            for c, r in tuning["scenario"].items():
-                entries[f"{c}_tuned"] = r.pop("entry")
-            timings["tuning"] = time.perf_counter() - t0
-        tab1 = _tab1(entries, reference_options(design)["kind"])
-        tab1["matches_report_json"] = _compare_report(design_path.parent / "report.json", nom.report)
-        say(f"  scenario         {timings['scenario']:6.2f} s  ts_pdc rmse q = "
-            + " ".join(f"{v:.3e}" for v in entries["ts_pdc"]["rmse_q"] or [])
-            + f" rad; target {'met' if tab1['target_met'] else 'MISSED'}")
+        tuning["scenario"] = _tuned(design, run.overrides, run.gen_dir, run.binary, run.workers, " (scenario)",
+                                    run.scheduler)
+        for c, r in tuning["scenario"].items():
+            entries[f"{c}_tuned"] = r.pop("entry")
+        run.timings["tuning"] = time.perf_counter() - t0
+    tab1 = _tab1(entries, reference_options(design)["kind"])
+    tab1["matches_report_json"] = _compare_report(run.design_path.parent / "report.json", nom.report)
+    say(f"  scenario         {run.timings['scenario']:6.2f} s  ts_pdc rmse q = "
+        + " ".join(f"{v:.3e}" for v in entries["ts_pdc"]["rmse_q"] or [])
+        + f" rad; target {'met' if tab1['target_met'] else 'MISSED'}")
+    return nom, trajs, tuning, tab1
 
-        # 1c. every preset of the model file (the loop a robot runs): the same comparison, tuned again
-        realistic: dict[str, Any] = {}
-        for p, pover in presets.items():
-            t0 = time.perf_counter()
-            tuning[p] = _tuned(design, pover, gen_dir, binary, workers, f" ({p})", scheduler)
-            realistic[p] = _preset_table(design, p, pover, tuning[p], gen_dir, binary, workers, scheduler)
-            realistic[p]["sensitivity"] = _sensitivity(design, pover, tuning[p], gen_dir, binary, workers, p, scheduler)
-            timings[f"preset {p}"] = time.perf_counter() - t0
-            v = realistic[p]["verdict"]
-            say(f"  preset {p:<9} {timings[f'preset {p}']:6.2f} s  ts_pdc rmse q after settling = "
-                + " ".join(f"{x:.3e}" if x is not None else "null"
-                           for x in realistic[p]["entries"]["ts_pdc"]["after_settle"]["rmse_q"])
-                + f" rad; target {'met' if v['target_met'] else 'MISSED'}")
 
-        # 2. H-infinity check
+def _preset_runs(run: _Run, presets: Mapping[str, dict], tuning: dict) -> dict:
+    """Step 1c: every preset of the model file (the loop a robot runs): the baselines tuned again for it,
+    the comparison after settling and the one-factor sensitivity. Adds each preset's tuning to
+    ``tuning``; returns the presets' tables."""
+    design, gen_dir, binary, workers, scheduler = run.design, run.gen_dir, run.binary, run.workers, run.scheduler
+    realistic: dict[str, Any] = {}
+    for p, pover in presets.items():
         t0 = time.perf_counter()
-        va = vertex_analysis(design, scn.dt)
-        pa = path_analysis(design, trajs["ts_pdc"]["x"], scn.dt)
-        timings["frozen_loop_analysis"] = time.perf_counter() - t0
-        hbase = {"initial_error": 0.0, "mismatch": {}}
-        hcases = hinf_cases(design, scenario_with(design, merged(overrides, hbase)), va, pa)
+        tuning[p] = _tuned(design, pover, gen_dir, binary, workers, f" ({p})", scheduler)
+        realistic[p] = _preset_table(design, p, pover, tuning[p], gen_dir, binary, workers, scheduler)
+        realistic[p]["sensitivity"] = _sensitivity(design, pover, tuning[p], gen_dir, binary, workers, p, scheduler)
+        run.timings[f"preset {p}"] = time.perf_counter() - t0
+        v = realistic[p]["verdict"]
+        say(f"  preset {p:<9} {run.timings[f'preset {p}']:6.2f} s  ts_pdc rmse q after settling = "
+            + " ".join(f"{x:.3e}" if x is not None else "null"
+                       for x in realistic[p]["entries"]["ts_pdc"]["after_settle"]["rmse_q"])
+            + f" rad; target {'met' if v['target_met'] else 'MISSED'}")
+    return realistic
+
+
+def _hinf_check(run: _Run, trajs: Mapping) -> tuple[dict, dict]:
+    """Step 2: the frozen loops' gains (at the vertices and along the design's run) and the measured
+    ratio ‖p‖₂/‖w‖₂ for every disturbance case against ζ. Returns experiment.json's ``hinf`` and the
+    vertex analysis (the eigenvalue figure and ``eigenvalues`` read it)."""
+    design, scn, overrides = run.design, run.scn, run.overrides
+    t0 = time.perf_counter()
+    va = vertex_analysis(design, scn.dt)
+    pa = path_analysis(design, trajs["ts_pdc"]["x"], scn.dt)
+    run.timings["frozen_loop_analysis"] = time.perf_counter() - t0
+    hbase = {"initial_error": 0.0, "mismatch": {}}
+    hcases = hinf_cases(design, scenario_with(design, merged(overrides, hbase)), va, pa)
+    t0 = time.perf_counter()
+    hres = run_cases(design, hcases, gen_dir=run.gen_dir, binary=run.binary, base=merged(overrides, hbase),
+                     workers=run.workers, performance=True, label="H-infinity", scheduler=run.scheduler)
+    run.timings["hinf"] = time.perf_counter() - t0
+    zeta = float(design["zeta"])
+    worst = max((r["controllers"]["ts_pdc"]["ratio"] or 0.0) for r in hres)
+    say(f"  H-infinity       {run.timings['hinf']:6.2f} s  {len(hcases)} disturbances, largest ratio "
+        f"{worst:.4g} vs zeta = {zeta:.4g} ({'ok' if worst <= zeta else 'EXCEEDED'})")
+    hinf = {"zeta": zeta, "alpha": float(design["alpha"]),
+            "performance_output": "p = e = x - x_r (C_z = [I 0])" if va["performance_output_default"]
+            else "p = C_z [e; de/dt] (design.json C_z; de/dt by finite differences)",
+            "norms": "||v||_2 = sqrt(dt * sum_k |v_k|^2) over the recorded rows k = 0..steps-1",
+            "base": hbase, "largest_ratio": worst, "holds": bool(worst <= zeta),
+            "frozen_vertex": {k: va[k] for k in ("peak_gain_continuous", "peak_frequency_continuous",
+                                                 "peak_pair_continuous", "peak_gain_sampled",
+                                                 "peak_frequency_sampled", "peak_pair_sampled")},
+            "frozen_path": pa,
+            "cases": hres}
+    return hinf, va
+
+
+def _robustness(run: _Run) -> list:
+    """Step 3: every controller on the plants with the parameters scaled (experiment.cases.robustness_cases)."""
+    t0 = time.perf_counter()
+    rcases = robustness_cases(run.design)
+    rres = run_cases(run.design, rcases, gen_dir=run.gen_dir, binary=run.binary, base=run.overrides,
+                     workers=run.workers, label="robustness", scheduler=run.scheduler)
+    run.timings["robustness"] = time.perf_counter() - t0
+    say(f"  robustness       {run.timings['robustness']:6.2f} s  {len(rcases)} plants")
+    return rres
+
+
+def _monte_carlo(run: _Run, runs: int, seed: int) -> tuple[list, dict]:
+    """Step 4: ``runs`` random plants and disturbances from ``seed`` (none for ``runs = 0``); the results
+    and their summary."""
+    mres, msum = [], {}
+    if runs:
         t0 = time.perf_counter()
-        hres = run_cases(design, hcases, gen_dir=gen_dir, binary=binary, base=merged(overrides, hbase),
-                         workers=workers, performance=True, label="H-infinity", scheduler=scheduler)
-        timings["hinf"] = time.perf_counter() - t0
-        zeta = float(design["zeta"])
-        worst = max((r["controllers"]["ts_pdc"]["ratio"] or 0.0) for r in hres)
-        say(f"  H-infinity       {timings['hinf']:6.2f} s  {len(hcases)} disturbances, largest ratio "
-            f"{worst:.4g} vs zeta = {zeta:.4g} ({'ok' if worst <= zeta else 'EXCEEDED'})")
+        mcases = monte_carlo_cases(run.design, runs, seed)
+        mres = run_cases(run.design, mcases, gen_dir=run.gen_dir, binary=run.binary, base=run.overrides,
+                         workers=run.workers, label="Monte Carlo", scheduler=run.scheduler)
+        run.timings["monte_carlo"] = time.perf_counter() - t0
+        msum = summarize_mc(mres, list(CONTROLLERS))
+        say(f"  Monte Carlo      {run.timings['monte_carlo']:6.2f} s  {runs} runs "
+            f"({run.timings['monte_carlo'] / runs * 1e3:.0f} ms/run with {run.workers} worker(s))")
+    return mres, msum
 
-        # 3. robustness
-        t0 = time.perf_counter()
-        rcases = robustness_cases(design)
-        rres = run_cases(design, rcases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
-                         label="robustness", scheduler=scheduler)
-        timings["robustness"] = time.perf_counter() - t0
-        say(f"  robustness       {timings['robustness']:6.2f} s  {len(rcases)} plants")
 
-        # 4. Monte Carlo
-        mres, msum = [], {}
-        if runs:
-            t0 = time.perf_counter()
-            mcases = monte_carlo_cases(design, runs, seed)
-            mres = run_cases(design, mcases, gen_dir=gen_dir, binary=binary, base=overrides, workers=workers,
-                             label="Monte Carlo", scheduler=scheduler)
-            timings["monte_carlo"] = time.perf_counter() - t0
-            msum = summarize_mc(mres, list(CONTROLLERS))
-            say(f"  Monte Carlo      {timings['monte_carlo']:6.2f} s  {runs} runs "
-                f"({timings['monte_carlo'] / runs * 1e3:.0f} ms/run with {workers} worker(s))")
+def _figures(run: _Run, stage: Path, trajs: Mapping, va: Mapping, scenario: Mapping, realistic: dict) -> list:
+    """Step 5: every figure into ``stage`` (:mod:`experiment.figures`; ``scenario`` is report.json's), a
+    sensitivity figure per preset (its file name added to the preset's table). Returns the figures' list."""
+    from . import figures
 
-        # 5. figures and the report
-        with staged_files(out_dir, last="REPORT.md") as stage:  # the make target moves last
-            t0 = time.perf_counter()
-            eig = {"continuous": va["continuous"], "sampled": va["sampled"], "dt": scn.dt, "pairs": va["pairs"],
-                   "premise_set": va["premise_set"],
-                   "radius": (design.get("design_options") or {}).get("zoh_radius"),
-                   "rho_max": (design.get("sampled") or {}).get("rho_max")}
-            figs = figures.make_all(design, trajs, stage, eig=eig, scenario=nom.report["scenario"])
-            for p, pr in realistic.items():
-                fname = f"sensitivity_{p}.png"
-                figures.fig_sensitivity(pr["sensitivity"], stage / fname, title=f"{name}: preset {p}, one factor "
-                                        "varied at a time")
-                pr["sensitivity_figure"] = fname
-            timings["figures"] = time.perf_counter() - t0
-            say(f"  figures          {timings['figures']:6.2f} s  {len(figs)} PNG")
-            timings["total"] = time.perf_counter() - t_all
-            exp = {
-                "schema": SCHEMA, "name": name, "model_sha256": design.get("model_sha256"),
-                "design_file": str(design_path), "overrides": overrides, "set": list(set_args),
-                "scenario": nom.report["scenario"], "plant_params": nom.report["plant_params"],
-                "tab1": tab1,
-                "tuning": tuning,
-                "presets": realistic,
-                "hinf": {"zeta": zeta, "alpha": float(design["alpha"]),
-                         "performance_output": "p = e = x - x_r (C_z = [I 0])" if va["performance_output_default"]
-                         else "p = C_z [e; de/dt] (design.json C_z; de/dt by finite differences)",
-                         "norms": "||v||_2 = sqrt(dt * sum_k |v_k|^2) over the recorded rows k = 0..steps-1",
-                         "base": hbase, "largest_ratio": worst, "holds": bool(worst <= zeta),
-                         "frozen_vertex": {k: va[k] for k in ("peak_gain_continuous", "peak_frequency_continuous",
-                                                              "peak_pair_continuous", "peak_gain_sampled",
-                                                              "peak_frequency_sampled", "peak_pair_sampled")},
-                         "frozen_path": pa,
-                         "cases": hres},
-                "eigenvalues": {k: va[k] for k in ("dt", "pairs", "premise_set", "E_count", "slowest_real_part",
-                                                   "fastest_real_part", "largest_sampled_modulus")},
-                "robustness": {"factors": list(ROBUST_FACTORS),
-                               "groups": [{"label": g, "params": p} for g, p in robustness_groups(design)],
-                               "cases": rres},
-                "monte_carlo": {"runs": runs, "seed": seed, "params": mc_params(design),
-                                "draws": {"factor": [1 - MC_SPREAD, 1 + MC_SPREAD],
-                                          "disturbance_amplitude": [0.0, MC_AMPLITUDE],
-                                          "disturbance_phase": [0.0, 2 * math.pi],
-                                          "noise_amplitude": [0.0, MC_NOISE], "noise_seed": "integers in [0, 2^62)"},
-                                "summary": msum, "cases": mres},
-                "figures": figs,
-                "timings": timings, "workers": workers,
-            }
-            (stage / "experiment.json").write_text(dumps_json(_jsonable(exp)), encoding="utf-8")
-            (stage / "REPORT.md").write_text(render_report(design, exp), encoding="utf-8")
-    say(f"  wrote {out_dir}/REPORT.md, experiment.json, {len(figs)} figures  ({timings['total']:.1f} s in all)")
-    if docs_dir is not None:
-        written = export_docs(out_dir, docs_dir, name)
-        say(f"  wrote {', '.join(str(p) for p in written)}")
-    return exp
+    design, scn = run.design, run.scn
+    t0 = time.perf_counter()
+    eig = {"continuous": va["continuous"], "sampled": va["sampled"], "dt": scn.dt, "pairs": va["pairs"],
+           "premise_set": va["premise_set"],
+           "radius": (design.get("design_options") or {}).get("zoh_radius"),
+           "rho_max": (design.get("sampled") or {}).get("rho_max")}
+    figs = figures.make_all(design, trajs, stage, eig=eig, scenario=scenario)
+    for p, pr in realistic.items():
+        fname = f"sensitivity_{p}.png"
+        figures.fig_sensitivity(pr["sensitivity"], stage / fname, title=f"{run.name}: preset {p}, one factor "
+                                "varied at a time")
+        pr["sensitivity_figure"] = fname
+    run.timings["figures"] = time.perf_counter() - t0
+    say(f"  figures          {run.timings['figures']:6.2f} s  {len(figs)} PNG")
+    return figs
+
+
+def _experiment_json(run: _Run, set_args, report: Mapping, tab1, tuning, realistic, hinf, va, rres, mc,
+                     figs) -> dict:
+    """Step 6: experiment.json's value from every step's results (``mc``: runs, seed, summary, results)."""
+    design = run.design
+    runs, seed, msum, mres = mc
+    return {
+        "schema": SCHEMA, "name": run.name, "model_sha256": design.get("model_sha256"),
+        "design_file": str(run.design_path), "overrides": run.overrides, "set": list(set_args),
+        "scenario": report["scenario"], "plant_params": report["plant_params"],
+        "tab1": tab1,
+        "tuning": tuning,
+        "presets": realistic,
+        "hinf": hinf,
+        "eigenvalues": {k: va[k] for k in ("dt", "pairs", "premise_set", "E_count", "slowest_real_part",
+                                           "fastest_real_part", "largest_sampled_modulus")},
+        "robustness": {"factors": list(ROBUST_FACTORS),
+                       "groups": [{"label": g, "params": p} for g, p in robustness_groups(design)],
+                       "cases": rres},
+        "monte_carlo": {"runs": runs, "seed": seed, "params": mc_params(design),
+                        "draws": {"factor": [1 - MC_SPREAD, 1 + MC_SPREAD],
+                                  "disturbance_amplitude": [0.0, MC_AMPLITUDE],
+                                  "disturbance_phase": [0.0, 2 * math.pi],
+                                  "noise_amplitude": [0.0, MC_NOISE], "noise_seed": "integers in [0, 2^62)"},
+                        "summary": msum, "cases": mres},
+        "figures": figs,
+        "timings": run.timings, "workers": run.workers,
+    }
 
 
 def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Path]:
