@@ -35,13 +35,13 @@ import time
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy import sparse
 
 from . import loop_certificate as lc
+from .affine import probed_lmi_block
 from .center import Barrier, CenteringError, central_point
 from .implemented import Chain, loop_matrices
 from .options import SYNTHESIS_DEFAULTS
-from .synthesis import ceil_significant, round_matrix
+from .rounding import ceil_significant, round_matrix
 
 DIGITS = 7           # significant digits of each step's gains (entry's row and column scale): differences
                      # of round-off size between machines then almost never reach the next round
@@ -73,7 +73,7 @@ def _pair_parts(A_vertices, E_vertices, B, D, chain: Chain, start) -> tuple[dict
             radii[(i, k)] = float(np.max(np.abs(np.linalg.eigvals(At - Bt @ start[i][k] @ Ht))))
     worst = max(radii, key=radii.get)
     At, Bt, _, Ht = parts[worst]
-    s = lc._balancing(At - Bt @ start[worst[0]][worst[1]] @ Ht)
+    s = lc.balancing(At - Bt @ start[worst[0]][worst[1]] @ Ht)
     S, Si = np.diag(s), np.diag(1.0 / s)
     hat = {pr: (Si @ At @ S, Si @ Bt, Si @ Gt, Ht @ S) for pr, (At, Bt, Gt, Ht) in parts.items()}
     Cq = np.zeros((n, len(s)))
@@ -88,7 +88,7 @@ def _p_step(hat: dict, Cq, F: dict, rho: float, weight: float):
     loops = [(pr, At - Bt @ F[pr] @ Ht, Gt) for pr, (At, Bt, Gt, Ht) in hat.items()]
     Cs = [lc.performance_rows(Cq, F[pr], hat[pr][3], weight) for pr in hat]
     one = np.ones(loops[0][1].shape[0])
-    P, g, _ = lc._solve(loops, Cs, one, rho)
+    P, g, _ = lc.solve_common_lyapunov(loops, Cs, one, rho)
     if P is None or g is None:
         return None, None, "the certificate's solve failed"
     # the centre is found in coordinates where the solver's P is the identity (the same point: the
@@ -97,19 +97,12 @@ def _p_step(hat: dict, Cq, F: dict, rho: float, weight: float):
         L = np.linalg.cholesky((P + P.T) / 2)
         Lt, Lti = L.T, np.linalg.inv(L.T)
         moved = [(pr, Lt @ At @ Lti, Lt @ Gt) for pr, At, Gt in loops]
-        Pc = lc._centred(np.eye(len(one)), one, moved, [Ci @ Lti for Ci in Cs], rho,
-                         ceil_significant(g * lc.CENTRE_ROOM, 2), max_steps=CENTRE_STEPS)
+        Pc = lc.centred_lyapunov(np.eye(len(one)), one, moved, [Ci @ Lti for Ci in Cs], rho,
+                                 ceil_significant(g * lc.CENTRE_ROOM, 2), max_steps=CENTRE_STEPS)
     except (CenteringError, np.linalg.LinAlgError) as exc:
         return g, None, f"the P step's centre failed ({exc})"
     P = L @ Pc @ L.T
     return g, (P + P.T) / 2, None
-
-
-def _affine(fn: Callable[[np.ndarray], np.ndarray], nv: int):
-    """``fn`` (affine in x, symmetric matrix values) as a block ``(G, c, s)`` of :mod:`lmi.conic`."""
-    c = fn(np.zeros(nv))
-    cols = [(fn(np.eye(nv)[j]) - c).reshape(-1) for j in range(nv)]
-    return sparse.csr_matrix(np.array(cols).T), c.reshape(-1), c.shape[0]
 
 
 def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: float):
@@ -131,10 +124,10 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
         return F0 + Db @ x[:nx].reshape(n, m) @ Dh
 
     def blocks(x, gamma=None):
-        """The certificate's Schur forms (lmi.loop_certificate._inequalities) at P = I."""
+        """The certificate's Schur forms (lmi.loop_certificate.schur_inequalities) at P = I."""
         F = gains(x)
-        return lc._inequalities(np.eye(N), A - Bm @ F @ H, G, lc.performance_rows(Cq, F, H, weight), rho,
-                                x[nx] if gamma is None else gamma)
+        return lc.schur_inequalities(np.eye(N), A - Bm @ F @ H, G, lc.performance_rows(Cq, F, H, weight),
+                                     rho, x[nx] if gamma is None else gamma)
 
     def decay(x):
         return blocks(x, 1.0)[0]
@@ -145,13 +138,13 @@ def _f_step_pair(parts, Cq, F0: np.ndarray, L: np.ndarray, rho: float, weight: f
     nv = nx + 1
     objective = np.zeros(nv)
     objective[nx] = 1.0
-    x, _ = lc._clarabel(nv, [_affine(decay, nv), _affine(brl, nv)], objective)
+    x, _ = lc.solve_blocks(nv, [probed_lmi_block(decay, nv), probed_lmi_block(brl, nv)], objective)
     if x is None or not x[nx] > 0:
         return F0, None
     level = ceil_significant(float(x[nx]) * (1.0 + F_ROOM), 3)
     try:
-        bar = Barrier.build(nx, [_affine(lambda y: decay(np.r_[y, 0.0]), nx),
-                                 _affine(lambda y: brl(np.r_[y, 0.0], level), nx)])
+        bar = Barrier.build(nx, [probed_lmi_block(lambda y: decay(np.r_[y, 0.0]), nx),
+                                 probed_lmi_block(lambda y: brl(np.r_[y, 0.0], level), nx)])
         y = central_point(bar, x[:nx], None, 1.0, max_steps=CENTRE_STEPS).x
     except (CenteringError, np.linalg.LinAlgError):
         return F0, None
