@@ -8,7 +8,7 @@ the shipped seed model, whose robot parameters :func:`seed_arm` compares with th
 Any arm: the title is the model's name and description. The seed paper's Tab. 1 is shown, and is part
 of the target, only for the seed's arm (:func:`seed_arm`: the robot parameters of the shipped seed model
 ``models/two_link.toml``, the one place they are written, and the seed's Cartesian path,
-``codegen.functions.PATH_DEFAULTS``); every other arm's report says why it is not. A missed target
+``codegen.reference.PATH_DEFAULTS``); every other arm's report says why it is not. A missed target
 says what to try next (:func:`tab1_advice`, :func:`preset_advice`): which ``[design]`` key or command.
 """
 from __future__ import annotations
@@ -87,10 +87,10 @@ def model_description(design: Mapping) -> str:
     file = design.get("model_file")
     if not file or not Path(str(file)).is_file():
         return ""
-    from tsfuzzy.__main__ import _description
+    from tsfuzzy.examples import description_of
 
     try:
-        return _description(Path(str(file)))
+        return description_of(Path(str(file)))
     except (OSError, UnicodeDecodeError):
         return ""
 
@@ -98,18 +98,18 @@ def model_description(design: Mapping) -> str:
 @functools.lru_cache(maxsize=None)
 def _seed_model() -> tuple[str, dict[str, float]] | None:
     """(path, robot parameters by name) of the shipped seed model, as model.json's ``params`` holds
-    them (:func:`tsfuzzy.__main__._file_part`: the energies only, no Lagrange); None when the
+    them (:func:`modelgen.model.file_part`: the energies only, no Lagrange); None when the
     installation has no such model or it does not load."""
-    from tsfuzzy.__main__ import _file_part, shipped_models
-    from tsfuzzy.errors import ToolchainError
-
+    from modelgen.model import file_part
     from modelgen.spec import load_model
+    from tsfuzzy.errors import ToolchainError
+    from tsfuzzy.examples import shipped_models
 
     try:
         path = shipped_models().get(SEED_MODEL)
         if path is None:
             return None
-        return str(path), dict(_file_part(load_model(path))["params"])
+        return str(path), dict(file_part(load_model(path))["params"])
     except (ToolchainError, OSError):
         return None
 
@@ -127,13 +127,13 @@ def seed_arm(design: Mapping, reference_kind: str | None = None) -> tuple[bool, 
 
     The seed's arm: two links, the robot parameters of the shipped seed model (:data:`SEED_MODEL`,
     compared with design.json's ``params``) and the seed's Cartesian path (``[scenario.reference]``
-    with every key at ``codegen.functions.PATH_DEFAULTS``, the link lengths the model's). Nothing of
+    with every key at ``codegen.reference.PATH_DEFAULTS``, the link lengths the model's). Nothing of
     the seed is typed here: the parameters are the model file's, the path codegen's defaults. The
     scenario's other keys (disturbance, torque limit, sensing) do not enter: the seed prints neither
     its disturbance nor its torque limit, which Tab. 1's footnote says. ``reference_kind``: the kind
     codegen resolved (experiment.json ``tab1.reference_kind``), else read from the table as codegen does.
     """
-    from codegen.functions import PATH_DEFAULTS
+    from codegen.reference import PATH_DEFAULTS
 
     n = int(design.get("n", 0))
     if n != 2:
@@ -411,7 +411,7 @@ def _tab1_section(design: Mapping, exp: Mapping) -> list[str]:
     is_seed, why = seed_arm(design, t1.get("reference_kind"))
     published = t1.get("seed")
     if is_seed and published is None:
-        from .run import SEED_TAB1  # an experiment.json from before the seed's arm was recognised here
+        from .seed import SEED_TAB1  # an experiment.json from before the seed's arm was recognised here
         published = SEED_TAB1
     show = is_seed and published is not None
     ts = t1["controllers"].get("ts_pdc") or {}

@@ -31,13 +31,11 @@ from .analysis import path_analysis, vertex_analysis
 from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, hinf_cases, mc_params,
                     monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
 from .executor import shared_executor
+from .seed import SEED_TAB1
 from .report import render_report
 from .tuning import tune
 
 SCHEMA = "tsfuzzy.experiment/1"
-#: The seed paper's Tab. 1 (its own robot, parameters not printed): literature values, quoted.
-SEED_TAB1 = {"rmse_q": [4.6657e-4, 4.8859e-4], "rmse_dq": [0.0176, 0.0361],
-             "source": "seed paper, Sec. 5, Tab. 1 (Root Mean Square Errors)"}
 
 
 def _tab1(entries: Mapping[str, Mapping], reference_kind: str) -> dict:

@@ -761,6 +761,7 @@ def _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset
         "alpha": opts.alpha,
         "zeta": vals["zeta"],
         "variant": opts.variant,
+        "method": opts.method,
         "mode": opts.mode,
         "certificate": cert,
         "solver": info,

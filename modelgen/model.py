@@ -234,6 +234,7 @@ def to_json(model: TSModel) -> dict:
     return {
         "schema": SCHEMA,
         "name": spec.name,
+        "description": spec.description,
         "model_file": spec.path,
         "model_sha256": spec.sha256,
         "n": n,
@@ -263,3 +264,23 @@ def to_json(model: TSModel) -> dict:
         "scenario": dict(spec.scenario),
         "timings": {k: round(v, 4) for k, v in model.timings.items()},
     }
+
+
+def file_part(spec) -> dict:
+    """The part of model.json that comes from the model file alone, without deriving anything.
+
+    ``name``, ``model_file``, ``n``, ``params`` (name → value), ``dynamics.params`` (their order) and the
+    raw ``design`` / ``scenario`` tables, as :func:`modelgen.model.to_json` writes them: the parameters
+    are those :func:`modelgen.dynamics.derive` takes, a chain's from
+    :func:`modelgen.dynamics.chain_energies` (the energies only, no Lagrange), a sympy model's as
+    written. That is every key the stages' parsers of ``[design]`` and ``[scenario]`` read.
+    """
+    from .dynamics import chain_energies, exact
+    from .spec import ChainRobot
+
+    params = (chain_energies(spec.robot)[4] if isinstance(spec.robot, ChainRobot)
+              else tuple((s, exact(v)) for s, v in spec.robot.params))
+    return {"name": spec.name, "model_file": spec.path, "n": spec.n,
+            "params": {s.name: float(v) for s, v in params},
+            "dynamics": {"params": [s.name for s, _ in params]},
+            "design": dict(spec.design), "scenario": dict(spec.scenario)}

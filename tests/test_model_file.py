@@ -37,7 +37,7 @@ def documented() -> dict[str, set[str]]:
 
 def accepted() -> dict[str, set[str]]:
     """``{section: {key, ...}}`` as the parsers accept them."""
-    from codegen import functions
+    from codegen import functions, reference
     from harness import scenario
     from lmi.options import design_keys
     from modelgen import spec
@@ -51,7 +51,7 @@ def accepted() -> dict[str, set[str]]:
         "[design]": design_keys(),
         "[scenario]": scenario_keys,
         "[scenario.sensing]": set(scenario.SENSING_KEYS),
-        "[scenario.reference]": set(functions.PATH_DEFAULTS) | set(functions.SINES_DEFAULTS) | {"link_lengths"},
+        "[scenario.reference]": set(reference.PATH_DEFAULTS) | set(reference.SINES_DEFAULTS) | {"link_lengths"},
         "[scenario.baselines]": set(functions.BASELINE_DEFAULTS),
         "[scenario.presets.<name>]": scenario_keys - {"presets"},
     }

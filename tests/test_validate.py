@@ -152,9 +152,9 @@ def two_link_json():
 
 def test_the_file_part_is_what_model_json_says(two_link_json):
     from modelgen.spec import load_model
-    from tsfuzzy.__main__ import _file_part
+    from modelgen.model import file_part
 
-    part = _file_part(load_model("models/two_link.toml"))
+    part = file_part(load_model("models/two_link.toml"))
     for key in ("name", "model_file", "n", "params", "design", "scenario"):
         assert part[key] == two_link_json[key], key
     assert part["dynamics"]["params"] == two_link_json["dynamics"]["params"]
@@ -228,9 +228,9 @@ def test_the_python_example_without_link_lengths_gets_the_joint_space_reference(
     """What experiment.run keys the decision on: codegen's resolved reference kind."""
     from codegen.reference import reference_options
     from modelgen.spec import load_model
-    from tsfuzzy.__main__ import _file_part
+    from modelgen.model import file_part
 
-    part = _file_part(load_model(ENERGY))
+    part = file_part(load_model(ENERGY))
     assert reference_options(part)["kind"] == "sines"
-    part = _file_part(load_model(TWO_LINK))
+    part = file_part(load_model(TWO_LINK))
     assert reference_options(part)["kind"] == "path"

@@ -30,17 +30,16 @@ from __future__ import annotations
 import shlex
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 from typing import Callable, Sequence
 
 from .cli import Parser, run, say
 from .errors import ModelError, ToolchainError
+from .examples import MODEL_SUFFIXES, description_of, models_dir, shipped_models
 from .fileio import atomic_write_text
 
 DISTRIBUTION = "tsfuzzy-codegen"
 STAGE_ORDER = ("model", "design", "code", "harness", "experiment")
-MODEL_SUFFIXES = (".toml", ".py")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -89,53 +88,12 @@ def _forward(cmd: str, argv: Sequence[str]) -> int:
 
 # --------------------------------------------------------------------------------------------------
 # the example models shipped with the package
-def models_dir() -> Path:
-    """The folder of the shipped example models.
-
-    Installed: ``tsfuzzy/models/`` inside the package (package data, see pyproject.toml). In a
-    checkout (``PYTHONPATH=.``) the package has no such folder; the examples are the repository's
-    ``models/`` beside it, recognised by the ``pyproject.toml`` next to it.
-    """
-    shipped = Path(str(resources.files("tsfuzzy"))) / "models"
-    if shipped.is_dir():
-        return shipped
-    root = Path(__file__).resolve().parent.parent
-    if (root / "pyproject.toml").is_file() and (root / "models").is_dir():
-        return root / "models"
-    raise ModelError("no example models found: this installation of tsfuzzy lacks tsfuzzy/models/",
-                     where="tsfuzzy models")
-
-
-def shipped_models() -> dict[str, Path]:
-    """Model name (the file's stem) → path of each shipped example, sorted by name."""
-    folder = models_dir()
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix in MODEL_SUFFIXES)
-    return {p.stem: p for p in files}
-
-
 def _find_model(name: str) -> Path:
     models = shipped_models()
     key = Path(name).stem if Path(name).suffix in MODEL_SUFFIXES else name
     if key not in models:
         raise ModelError(f"no shipped example {name!r} (shipped: {', '.join(models)})", where="tsfuzzy models")
     return models[key]
-
-
-def _description(path: Path) -> str:
-    """The model's one-line description: TOML's ``description`` key; a Python model's first comment
-    or docstring line (the file is not run)."""
-    text = path.read_text(encoding="utf-8")
-    if path.suffix == ".toml":
-        import tomllib
-        try:
-            return str(tomllib.loads(text).get("description", ""))
-        except tomllib.TOMLDecodeError:
-            return ""
-    for line in text.splitlines():
-        line = line.strip().strip('"').strip("'").lstrip("#").strip()
-        if line:
-            return line
-    return ""
 
 
 def cmd_models(argv: Sequence[str]) -> int:
@@ -153,7 +111,7 @@ def cmd_models(argv: Sequence[str]) -> int:
         models = shipped_models()
         width = max((len(p.name) for p in models.values()), default=0)
         for p in models.values():
-            say(f"{p.name:<{width}}  {_description(p)}")
+            say(f"{p.name:<{width}}  {description_of(p)}")
         say(f"({len(models)} example(s) in {models_dir()}; `tsfuzzy models copy NAME` copies one here)")
         return 0
     if args.action == "path":
@@ -172,26 +130,6 @@ def cmd_models(argv: Sequence[str]) -> int:
 
 # --------------------------------------------------------------------------------------------------
 # every error of the model file before any work
-def _file_part(spec) -> dict:
-    """The part of model.json that comes from the model file alone, without deriving anything.
-
-    ``name``, ``model_file``, ``n``, ``params`` (name → value), ``dynamics.params`` (their order) and the
-    raw ``design`` / ``scenario`` tables, as :func:`modelgen.model.to_json` writes them: the parameters
-    are those :func:`modelgen.dynamics.derive` takes, a chain's from
-    :func:`modelgen.dynamics.chain_energies` (the energies only, no Lagrange), a sympy model's as
-    written. That is every key the stages' parsers of ``[design]`` and ``[scenario]`` read.
-    """
-    from modelgen.dynamics import chain_energies, exact
-    from modelgen.spec import ChainRobot
-
-    params = (chain_energies(spec.robot)[4] if isinstance(spec.robot, ChainRobot)
-              else tuple((s, exact(v)) for s, v in spec.robot.params))
-    return {"name": spec.name, "model_file": spec.path, "n": spec.n,
-            "params": {s.name: float(v) for s, v in params},
-            "dynamics": {"params": [s.name for s, _ in params]},
-            "design": dict(spec.design), "scenario": dict(spec.scenario)}
-
-
 def _built(spec) -> dict:
     """The whole model.json, derived in memory (modelgen's build: ~2.5 s for two links)."""
     from modelgen.model import build, to_json
@@ -263,7 +201,7 @@ def validate(model: str | Path, *, set_design: Sequence[str] = (), set_scenario:
     codegen's ``[scenario.baselines]`` and ``[scenario.reference]`` with the path's reachability
     (:func:`codegen.functions.baseline_options` and the reference builder). ``--set`` overrides are
     checked as the stages will apply them. Nothing is solved, derived or written: the parsers see the
-    part of model.json the file alone gives (:func:`_file_part`); with ``build=True``, or should a
+    part of model.json the file alone gives (:func:`modelgen.model.file_part`); with ``build=True``, or should a
     parser need more, the whole model.json is derived in memory (~2.5 s).
 
     Returns the errors (:class:`ModelError`, exit 2, each naming ``<file>: [section].key``), one per
@@ -276,7 +214,9 @@ def validate(model: str | Path, *, set_design: Sequence[str] = (), set_scenario:
     spec = load_model(model)  # a bad modelgen field stops here: the rest needs a readable file
     design_over = parse_overrides(set_design, "[design]")
     scenario_over = parse_overrides(set_scenario, "[scenario]")
-    design = _built(spec) if build else _file_part(spec)
+    from modelgen.model import file_part
+
+    design = _built(spec) if build else file_part(spec)
     errors: list[ModelError] = []
     failed: set[str] = set()
     for what, check in _stage_checks(design, design_over, scenario_over):
@@ -403,9 +343,9 @@ def cmd_pipeline(argv: Sequence[str]) -> int:
     import signal
     import threading
 
-    from .staging import _terminate
+    from .staging import terminate
     if threading.current_thread() is threading.main_thread():  # SIGTERM unwinds like Ctrl-C: staging removed
-        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGTERM, terminate)
     with Staging(out, name, args.model) as st:
         # inside the staging root the stages see the layout of OUT: build/<name>/, generated/<name>/
         steps = pipeline_steps(st.model, ".", set_design=args.set_design, set_scenario=args.set_scenario,

@@ -245,7 +245,7 @@ class Staging:
 
 
 # --------------------------------------------------------------------------------------------------
-def _terminate(signum, frame):  # SIGTERM: unwind like Ctrl-C, so the staging root is removed
+def terminate(signum, frame):  # SIGTERM: unwind like Ctrl-C, so the staging root is removed
     raise KeyboardInterrupt
 
 
@@ -283,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, cmd = argv[:i], argv[i + 1:]
-    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGTERM, terminate)
     try:
         ap = Parser(prog="python -m tsfuzzy.staging",
                     description="Run CMD with OUT/build/NAME and OUT/generated/NAME staged: replaced only when "
