@@ -239,7 +239,7 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
     lines.append(f"#define {N}_WORK_BYTES {max(s['bytes'] for s in sizes.values())}")
     lines.append("")
     lines += [
-        "/* Certified T-S descriptor PDC + feedforward (DESIGN.md items 5-6):",
+        "/* Certified T-S descriptor PDC + feedforward (docs/design.md, sections 7-8):",
         " *   u = B2^-1 [E_v(x) dxr - A_h(x) xr]_{n+1..2n} - sum_i sum_k h_i(x) v_k(x) F_ik (x - xr)",
         " * x   [in]  measured state [q; dq] (rad, rad/s), NX entries",
         " * xr  [in]  reference state [q_r; dq_r] (rad, rad/s), NX entries",

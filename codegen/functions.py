@@ -24,6 +24,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from tsfuzzy import check
 from tsfuzzy.errors import CodegenError, ModelError
 
 # reference_options is re-exported: codegen.functions is the stable API (docs/codegen.md)
@@ -334,16 +335,9 @@ class _Sizes:
 
 def _gain_option(design, m: _Model | _Sizes, opts: dict, key: str) -> np.ndarray:
     val = opts.get(key, BASELINE_DEFAULTS[key])
-    arr = np.atleast_1d(np.array(val, dtype=object))
-    try:
-        arr = arr.astype(float)
-    except (TypeError, ValueError):
-        raise ModelError(f"must be a number or a list of {m.n} numbers, got {val!r}",
-                         where=scenario_where(design, "baselines", key)) from None
-    if arr.ndim != 1 or arr.size not in (1, m.n) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ModelError(f"must be a non-negative number or a list of {m.n}, got {val!r}",
-                         where=scenario_where(design, "baselines", key))
-    return np.broadcast_to(arr, (m.n,)).astype(float)
+    if isinstance(val, (list, tuple)) and len(val) == 1:
+        val = val[0]  # one entry: every joint's
+    return np.array(check.per_joint(val, m.n, scenario_where(design, "baselines", key), minimum=0), dtype=float)
 
 
 def baseline_options(design: dict, m: _Model | None = None) -> dict:
@@ -362,12 +356,8 @@ def baseline_options(design: dict, m: _Model | None = None) -> dict:
             raise CodegenError(f"design.json: missing or malformed key {exc}") from None
         m = _Sizes(n, scen)
     opts = m.scenario.get("baselines", {})
-    if not isinstance(opts, dict):
-        raise ModelError("must be a table", where=scenario_where(design, "baselines"))
-    for key in opts:
-        if key not in BASELINE_DEFAULTS:
-            raise ModelError(f"unknown key (known: {', '.join(BASELINE_DEFAULTS)})",
-                             where=scenario_where(design, "baselines", key))
+    check.table(opts, scenario_where(design, "baselines"))
+    check.no_unknown(opts, BASELINE_DEFAULTS, scenario_where(design, "baselines"))
     return {k: _gain_option(design, m, opts, k).tolist() for k in BASELINE_DEFAULTS}
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from tsfuzzy import check
 from tsfuzzy.errors import CodegenError, ModelError
 
 # Defaults of [scenario.reference] for a planar two-link arm (see reference_options()).
@@ -125,19 +126,15 @@ def quintic(t, t0: float, T: float):
 
 
 def _num(design, val, key, *, positive=False, nonneg=False) -> float:
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise ModelError(f"must be a finite number, got {val!r}", where=scenario_where(design, "reference", key))
-    if positive and val <= 0 or nonneg and val < 0:
-        raise ModelError(f"must be {'positive' if positive else 'non-negative'}, got {val!r}",
-                         where=scenario_where(design, "reference", key))
-    return float(val)
+    return check.number(val, scenario_where(design, "reference", key), above=0 if positive else None,
+                        minimum=0 if nonneg else None)
 
 
 def _nums(design, val, key, length, **kw) -> list[float]:
     if not isinstance(val, (list, tuple)):
-        val = [val] * length if length and not isinstance(val, (list, tuple)) else val
+        val = [val] * length
     if len(val) != length:
-        raise ModelError(f"must have {length} entries, got {len(val)}", where=scenario_where(design, "reference", key))
+        raise ModelError(f"must be {length} numbers, got {check.got(val)}", where=scenario_where(design, "reference", key))
     return [_num(design, v, key, **kw) for v in val]
 
 
@@ -174,12 +171,10 @@ def reference_options(design: dict, m: ReferenceInputs | None = None) -> dict:
     """
     m = m or reference_inputs(design)
     raw = m.scenario.get("reference", {})
-    if not isinstance(raw, dict):
-        raise ModelError("must be a table", where=scenario_where(design, "reference"))
+    check.table(raw, scenario_where(design, "reference"))
     have_lengths = "L1" in design.get("params", {}) and "L2" in design.get("params", {})
     kind = raw.get("kind", "path" if m.n == 2 and (have_lengths or "link_lengths" in raw) else "sines")
-    if kind not in ("path", "sines"):
-        raise ModelError(f"must be 'path' or 'sines', got {kind!r}", where=scenario_where(design, "reference", "kind"))
+    check.choice(kind, scenario_where(design, "reference", "kind"), ("path", "sines"))
     if kind == "path":
         if m.n != 2:
             raise ModelError(f"'path' needs a two-link arm, this model has n = {m.n}",
@@ -187,10 +182,7 @@ def reference_options(design: dict, m: ReferenceInputs | None = None) -> dict:
         known = set(PATH_DEFAULTS) | {"link_lengths"}
     else:
         known = set(SINES_DEFAULTS)
-    for key in raw:
-        if key not in known:
-            raise ModelError(f"unknown key for kind = {kind!r} (known: {', '.join(sorted(known))})",
-                             where=scenario_where(design, "reference", key))
+    check.no_unknown(raw, known, scenario_where(design, "reference"), extra=f"; for kind = {kind!r}")
     if kind == "sines":
         o = {**SINES_DEFAULTS, **raw}
         return {"kind": "sines",
@@ -206,8 +198,7 @@ def reference_options(design: dict, m: ReferenceInputs | None = None) -> dict:
     else:
         raise ModelError("the model has no parameters L1, L2; give link_lengths = [L1, L2]",
                          where=scenario_where(design, "reference", "link_lengths"))
-    if o["elbow"] not in ("up", "down"):
-        raise ModelError(f"must be 'up' or 'down', got {o['elbow']!r}", where=scenario_where(design, "reference", "elbow"))
+    check.choice(o["elbow"], scenario_where(design, "reference", "elbow"), ("up", "down"))
     return {"kind": "path",
             "start": _nums(design, o["start"], "start", 2),
             "sideways": _num(design, o["sideways"], "sideways"),

@@ -1,4 +1,4 @@
-"""An independent numpy implementation of the controller (DESIGN.md items 5–6), from design.json alone.
+"""An independent numpy implementation of the controller (docs/design.md §7–§8), from design.json alone.
 
 It shares no code with :mod:`codegen.translate` / :mod:`codegen.functions`: premises go through
 ``sympy.lambdify`` with ``sinc(x) = numpy.sinc(x/π)``, the rule weights are a Kronecker product of

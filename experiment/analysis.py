@@ -271,7 +271,7 @@ def vertex_analysis(design: Mapping, dt: float, *, points: int = 400) -> dict:
 def memberships_at(design: Mapping, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rule weights ``h`` (rows, A rules) and ``v`` (rows, E rules) at states X, clamped to the domain.
 
-    The rule order of DESIGN.md: premise 1 of each matrix is the most significant binary digit, digit 0
+    The rule order of docs/design.md §4: premise 1 of each matrix is the most significant binary digit, digit 0
     the premise at its minimum, ``w⁰ = (z_max − z)/(z_max − z_min)``. Computed by the independent
     numpy controller (:class:`codegen.reference_np.NumpyController`), the one the tests hold the
     generated C to.

@@ -7,7 +7,7 @@ and only when everything succeeded (earlier outputs stay intact otherwise):
 
 * ``build/<name>/report.json``: ``{"schema", "name", "model_sha256", "scenario", "plant_params",
   "harness", "controllers": [entry, ...]}`` with one entry per controller (``ts_pdc`` the certified
-  T-S design, ``pd`` feedforward + PD, ``computed_torque``), each with the keys of DESIGN.md
+  T-S design, ``pd`` feedforward + PD, ``computed_torque``), each with the keys of docs/design.md §14
   (``controller``, ``dt``, ``duration``, ``steps``, ``rmse_q``, ``rmse_dq``, ``max_abs_u``,
   ``domain_exits``, ``wall_s``; ``rmse_*`` and ``max_abs_u`` per joint) plus ``saturated_steps``,
   ``nonfinite_steps``, ``diverged``, ``diverged_at``, ``repeats``, ``wall_s_min``;

@@ -72,7 +72,7 @@
  *                               ct(y, x_c, dx_c + [0; DKD (dq_c - v_m) + DKP (q_c - q_m)])
  *
  * OUTDIR/report.json: {"name": ..., "controllers": [entry, ...]} with, per entry, the keys of
- * DESIGN.md (controller, dt, duration, steps, rmse_q, rmse_dq, max_abs_u, domain_exits, wall_s) and
+ * docs/design.md section 14 (controller, dt, duration, steps, rmse_q, rmse_dq, max_abs_u, domain_exits, wall_s) and
  * saturated_steps, nonfinite_steps, diverged, diverged_at, repeats, wall_s_min, rms_torque_rate and
  * after_settle {settle_time, rows, rmse_q, rmse_dq, max_abs_u, saturated_steps, rms_torque_rate}.
  * OUTDIR/trajectory_<controller>.csv: header t,q1..,dq1..,q1_r..,dq1_r..,u1..,status; one row per

@@ -2,7 +2,7 @@
 
 :func:`run_harness` takes a design.json dict and a :class:`~harness.scenario.Scenario`, runs the
 binary of :mod:`harness.build`, and writes into ``out_dir``, together and only on success:
-``report.json`` (schema ``tsfuzzy.report/1``, the entry keys of DESIGN.md plus ``saturated_steps``,
+``report.json`` (schema ``tsfuzzy.report/1``, the entry keys of docs/design.md §14 plus ``saturated_steps``,
 ``nonfinite_steps``, ``diverged``, ``diverged_at``, ``repeats``, ``wall_s_min``), the trajectory CSVs
 ``t, q.., dq.., q_r.., dq_r.., u.., status`` and ``tracking.png``. The loop itself is specified at the
 top of ``harness/harness.c``.

@@ -1,4 +1,4 @@
-"""Certified sector bounds of premise variables over the operating domain (DESIGN.md item 3).
+"""Certified sector bounds of premise variables over the operating domain (docs/design.md §5).
 
 :func:`certify_range` takes one premise ``z(x)`` and a box domain and returns a :class:`PremiseBound`
 with a **certified** range ``[lo, hi]`` (``lo <= z(x) <= hi`` on the whole box, proved with

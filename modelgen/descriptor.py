@@ -1,4 +1,4 @@
-"""Descriptor form ``E(x) ẋ = A(x) x + B u + D w`` of the dynamics (DESIGN.md item 1).
+"""Descriptor form ``E(x) ẋ = A(x) x + B u + D w`` of the dynamics (docs/design.md §2).
 
 ``E = diag(I, M(q))``, ``A = [[0, I], [A21(x), A22(x)]]``, ``B = D = [[0], [I]]`` with
 
@@ -210,7 +210,7 @@ def _rank(vectors) -> int:
 
 
 def descriptor_form(dyn: Dynamics, where: str = "model") -> Descriptor:
-    """The descriptor form of ``dyn`` (DESIGN.md item 1).
+    """The descriptor form of ``dyn`` (docs/design.md §2).
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """The model stage: model file → dynamics → descriptor form → premises → bounds → T-S model.
 
 :func:`build` is a pure function from a :class:`~modelgen.spec.ModelSpec` to a :class:`TSModel`;
-:func:`to_json` gives the model part of ``design.json`` (the keys of DESIGN.md, plus what the later
+:func:`to_json` gives the model part of ``design.json`` (the keys of docs/design.md §14, plus what the later
 stages need to regenerate every expression without typing it again).
 """
 from __future__ import annotations
@@ -219,7 +219,7 @@ def _smat(M: sp.Matrix) -> list:
 
 
 def to_json(model: TSModel) -> dict:
-    """The model part of ``design.json`` (keys of DESIGN.md first, then the stage's extras)."""
+    """The model part of ``design.json`` (keys of docs/design.md first, then the stage's extras)."""
     spec, dyn, desc = model.spec, model.dynamics, model.descriptor
     n = dyn.n
     prem = []

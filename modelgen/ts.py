@@ -1,4 +1,4 @@
-"""Takagi–Sugeno vertices and memberships (DESIGN.md items 2–3 and the index convention).
+"""Takagi–Sugeno vertices and memberships (docs/design.md §3–§5).
 
 With ``A(x) = A0 + Σ_j z_j(x) A_j`` and certified bounds ``z_j ∈ [z_j^min, z_j^max]`` on the domain:
 

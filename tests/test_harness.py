@@ -294,7 +294,7 @@ def test_defaults_are_design_md_default_scenario():
     names = ["m1", "L1", "r1", "I1", "fv1", "m2", "L2", "r2", "I2", "fv2", "g"]
     from_file = parse_scenario(spec.scenario, n=2, params=names)
     import dataclasses
-    # [scenario.baselines] is codegen's (DESIGN.md's defaults, spelled out): kept as given, not defaulted here
+    # [scenario.baselines] is codegen's (the defaults of docs/design.md §1, spelled out): kept as given, not defaulted here
     assert dict(from_file.baselines) == {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0}
     assert dataclasses.replace(from_file, baselines=()) == parse_scenario({}, n=2, params=names)
     s = from_file

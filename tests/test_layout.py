@@ -1,4 +1,4 @@
-"""The package layout of DESIGN.md: five stage packages, each importing only the stages before it.
+"""The package layout (README, "Development"): five stage packages, each importing only the stages before it.
 
 The order is modelgen → lmi → codegen → harness → experiment; ``tsfuzzy`` (errors, CLI, atomic
 output) imports no stage, and every stage may import it. Imports are read from the source with

@@ -2,7 +2,7 @@
 
 Properties, not recorded outputs: the certificate holds, every vertex loop decays at rate ≥ α, its ZOH
 discretisation at dt is stable with margin, and the design is at least as stiff against a torque
-disturbance as the PD baseline of DESIGN.md.
+disturbance as the PD baseline of docs/design.md.
 """
 from __future__ import annotations
 

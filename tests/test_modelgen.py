@@ -48,7 +48,7 @@ def test_two_link_matches_seed_closed_form(two):
     assert sp.simplify(dyn.M - M) == sp.zeros(2, 2)
     assert sp.simplify(dyn.Cdq - Cdq) == sp.zeros(2, 1)
     assert sp.simplify(dyn.G - G) == sp.zeros(2, 1)
-    E = sp.diag(1, 1, M)  # DESIGN.md item 1: E = diag(I, M), E(3,3) = α + 2 m2 L1 r2 cos q2
+    E = sp.diag(1, 1, M)  # docs/design.md §2: E = diag(I, M), E(3,3) = α + 2 m2 L1 r2 cos q2
     assert sp.simplify(two.descriptor.E - E) == sp.zeros(4, 4)
 
 
@@ -184,7 +184,7 @@ def test_matrix_form_python_model_with_integral_fallback():
 
 
 def test_vertex_index_convention_literally(two):
-    """DESIGN.md's rule order, read off the vertices: rule 0 has every premise at its minimum, rule 1
+    """the rule order of docs/design.md §4, read off the vertices: rule 0 has every premise at its minimum, rule 1
     the last premise at its maximum, rule 2^(p-1) the first premise at its maximum."""
     for part in (two.A_ts, two.E_ts):
         prem = part.premises
@@ -207,7 +207,7 @@ def test_vertex_index_convention_literally(two):
 
 
 def test_model_json_keeps_the_design_contract(two, tmp_path):
-    """The keys DESIGN.md lists for the model part of design.json, and premise expressions that parse
+    """The keys docs/design.md §14 lists for the model part of design.json, and premise expressions that parse
     with sympy.sympify over the state names and sinc back to the derived premises."""
     from modelgen.model import to_json
 

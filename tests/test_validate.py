@@ -76,7 +76,7 @@ def _validate(capsys, *argv) -> tuple[int, str]:
     pytest.param((r"^alpha = 0\.5 ", "alpha = -1 "), "", "[design].alpha", ["must be ≥ 0"], id="design-value"),
     pytest.param((r"^start = \[-0\.25, -0\.6\]", "start = [-0.25, -0.95]"), "", "[scenario.reference]",
                  ["unreachable", "t = 0.000 s"], id="unreachable-path"),
-    pytest.param((r"^pd_kp = 1000\.0", "pd_kp = -1"), "", "[scenario.baselines].pd_kp", ["non-negative"],
+    pytest.param((r"^pd_kp = 1000\.0", "pd_kp = -1"), "", "[scenario.baselines].pd_kp", ["must be ≥ 0, got -1"],
                  id="baseline-value"),
 ])
 def test_every_bad_key_is_exit_2_naming_file_and_key_before_any_work(tmp_path, capsys, no_work, edit, append,

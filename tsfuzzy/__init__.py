@@ -1,6 +1,6 @@
 """Plumbing every stage shares: errors and exit codes, the command-line wrapper, atomic output.
 
-* :mod:`tsfuzzy.errors` — :class:`ToolchainError` and the exit code of each kind (DESIGN.md).
+* :mod:`tsfuzzy.errors` — :class:`ToolchainError` and the exit code of each kind (docs/design.md).
 * :mod:`tsfuzzy.cli` — the argument parser, ``run(main)`` (error → message + exit code), ``--set``.
 * :mod:`tsfuzzy.fileio` — JSON formatting and writes that leave earlier outputs intact.
 * :mod:`tsfuzzy.defaults` — defaults more than one stage applies to a model file (the sample period).

@@ -1,4 +1,4 @@
-"""Shared command-line plumbing: errors become a message on stderr and the exit code of DESIGN.md."""
+"""Shared command-line plumbing: errors become a message on stderr and the exit code of docs/design.md."""
 from __future__ import annotations
 
 import argparse

@@ -1,7 +1,7 @@
 """Errors of the toolchain and the command-line exit code each one maps to.
 
 Every stage raises one of these at its public boundary; the command-line entry points turn them into
-a one-paragraph message on stderr and the exit code of DESIGN.md:
+a one-paragraph message on stderr and the exit code of docs/design.md:
 
 ====  ==========================================================
 code  meaning

@@ -1,7 +1,7 @@
 """Values at a premise point from values at the premise box's corners (numpy only, no sympy).
 
 A T-S matrix family ``V(z) = Σ_i h_i(z) V_i`` over the box of p premises, with the product memberships
-of DESIGN.md (premise 1 the most significant binary digit of the vertex index; digit 0 weighs
+of docs/design.md §4 (premise 1 the most significant binary digit of the vertex index; digit 0 weighs
 ``1 − t_j``, digit 1 weighs ``t_j``, ``t_j = (z_j − min_j)/(max_j − min_j)``), is the multilinear
 interpolation of its corners. For a family affine in z (E and A of modelgen, the inertia-scheduled
 gains) that interpolation is the affine map itself, also at points outside the box: this is how the lmi
