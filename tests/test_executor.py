@@ -11,14 +11,20 @@ import logging
 import multiprocessing as mp
 import time
 
-import distributed  # noqa: F401  (its logging set up before the test records the level)
 import pytest
+
+try:
+    import distributed  # noqa: F401  (its logging set up before the test records the level)
+except ImportError:  # the optional [cluster] extra: the pool tests still run
+    distributed = None
 
 import experiment as X
 from experiment import executor
 from tsfuzzy.errors import ModelError
 
 BASE = {"duration": 0.5}
+needs_cluster = pytest.mark.skipif(distributed is None,
+                                   reason="distributed not installed: pip install 'tsfuzzy-codegen[cluster]'")
 
 
 def _timeless(results: list[dict]) -> list[dict]:
@@ -34,6 +40,7 @@ def batch(two_link_build, tmp_path_factory):
     return design, gen, binary, X.monte_carlo_cases(design, 4, seed=0)
 
 
+@needs_cluster
 def test_local_cluster_gives_the_pools_results(batch, capsys, caplog):
     design, gen, binary, cases = batch
     caplog.set_level(logging.INFO)
@@ -52,6 +59,7 @@ def test_local_cluster_gives_the_pools_results(batch, capsys, caplog):
     assert logging.getLogger("distributed").level == level, "quiet only within the call"
 
 
+@needs_cluster
 def test_unreachable_scheduler_is_an_option_error(batch, monkeypatch):
     design, gen, binary, cases = batch
     monkeypatch.setattr(executor, "SCHEDULER_TIMEOUT", 1.0)
@@ -63,6 +71,7 @@ def test_unreachable_scheduler_is_an_option_error(batch, monkeypatch):
     assert "--scheduler" in str(err.value)
 
 
+@needs_cluster
 def test_a_client_is_reused_and_left_open(batch):
     """One client (what a caller opens once for many batches) runs several batches and stays open."""
     design, gen, binary, cases = batch
