@@ -13,13 +13,18 @@ export MPLBACKEND := Agg
 .PHONY: setup pipeline model design code report experiment check test bench clean
 .DEFAULT_GOAL := pipeline
 
-# Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op.
+# Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op
+# (silent); the first run says what it installs before pip's minute of quiet (`make pipeline` too).
+LOCKED := $(shell grep -c '^[A-Za-z0-9]' requirements.lock)
 setup: .venv/.installed
+	@:
 .venv/.installed: requirements.lock
+	@if test -x $(PY); then echo "setup: installing $(LOCKED) pinned packages from requirements.lock into .venv"; \
+	else echo "setup: creating .venv and installing $(LOCKED) pinned packages from requirements.lock (about 1 min, first run only)"; fi
 	@test -x $(PY) || python3 -m venv .venv
 	@$(PY) -m pip install --disable-pip-version-check -q -r requirements.lock
 	@touch $@
-	@echo "setup: .venv ready (pinned in requirements.lock)"
+	@echo "setup: .venv ready"
 # The build backend, pinned, so that `pip install --no-build-isolation .` works offline (tests/test_install.py).
 BUILD_PINS := setuptools==80.9.0
 BUILD_STAMP := .venv/.build-$(subst =,,$(BUILD_PINS))
