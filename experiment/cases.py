@@ -21,7 +21,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from harness import compile_harness, read_trajectory, run_harness, scenario_with
-from tsfuzzy.cli import merge, say
+from tsfuzzy.cli import merge
+from tsfuzzy.progress import batch
 
 from .analysis import _is_default_cz, performance_output
 from .executor import _set_context, current_context, run_batch
@@ -145,7 +146,7 @@ def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: 
     performance
         Also measure ``‖w‖₂``, ``‖p‖₂`` and their ratio (the H∞ check).
     label
-        The progress lines' prefix.
+        What the batch is called in its progress bar or summary line (:mod:`tsfuzzy.progress`).
     scheduler
         ``None`` (the local pool), ``"local"`` (a Dask LocalCluster for this call), a Dask scheduler
         address (``tcp://HOST:PORT``, ``--scheduler``) or a ``distributed.Client``; see
@@ -166,18 +167,8 @@ def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: 
     perf_default = _is_default_cz(performance_output(design), 2 * int(design["n"])) if performance else True
     ctx = CaseContext(dict(design), str(Path(gen_dir).resolve()), str(Path(binary).resolve()), dict(base or {}),
                       performance, perf_default)
-    t0 = time.perf_counter()
-    last = [t0]
-
-    def progress(done):
-        now = time.perf_counter()
-        if now - last[0] >= 5.0 or done == len(cases):
-            last[0] = now
-            el = now - t0
-            eta = el / done * (len(cases) - done)
-            say(f"    {label}: {done}/{len(cases)} runs, {el:6.1f} s elapsed, ~{eta:5.1f} s to go")
-
-    return run_batch(_run_case_with, ctx, list(cases), workers=workers, scheduler=scheduler, progress=progress)
+    with batch(label, len(cases), indent="    ") as progress:  # a bar on a terminal, else one summary line
+        return run_batch(_run_case_with, ctx, list(cases), workers=workers, scheduler=scheduler, progress=progress)
 
 
 # ----------------------------------------------------------------------------------------------
