@@ -161,8 +161,9 @@ def random_points(design: dict, count: int, seed: int, *, inside: bool = True):
 
 
 @pytest.fixture(scope="module")
-def design():
-    return design_json()
+def design(two_link_build):
+    """The shipped two-link design, built once per session (tests/conftest.py; TSFUZZY_DESIGN honoured)."""
+    return two_link_build[0]
 
 
 @pytest.fixture(scope="module")
@@ -709,14 +710,14 @@ def test_generation_is_deterministic(design, gen, tmp_path):
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", text)  # no timestamps
 
 
-def test_committed_generated_folder_is_fresh(tmp_path):
+def test_committed_generated_folder_is_fresh(design, tmp_path):
     """generated/two_link/ (committed) equals a fresh generation from models/two_link.toml."""
     kind, info = design_source()
     if kind != "lmi":
         pytest.skip(info if kind is None else "TSFUZZY_DESIGN set: the committed folder is of the real design")
     committed = ROOT / "generated" / "two_link"
     assert committed.is_dir(), "generated/two_link/ is not committed; run make pipeline"
-    files = write_generated(design_json(), tmp_path / "fresh")
+    files = write_generated(design, tmp_path / "fresh")
     have = {p.name: p.read_text() for p in committed.iterdir() if p.is_file()}
     assert sorted(have) == sorted(files)
     for name in files:

@@ -16,7 +16,7 @@ import pytest
 import experiment as X
 from experiment.figures import FIGURES, planar_fk
 from harness import compile_harness, scenario_with
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 MODEL = "models/two_link.toml"
 DURATION = 2.0

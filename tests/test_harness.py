@@ -18,7 +18,7 @@ from harness import CONTROLLERS, ENTRY_KEYS, read_trajectory, run_harness, scena
 from harness.__main__ import main
 from harness.scenario import DEFAULTS, noise_samples, parse_scenario, splitmix64
 from tsfuzzy.cli import run
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 MODEL = "models/two_link.toml"
 SHORT = {"duration": 2.0}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -35,9 +36,11 @@ def build_model(toml: str, out: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def two_link(tmp_path_factory):
+def two_link(two_link_model, tmp_path_factory):
+    """A folder of this module's own with the session's two-link model.json (tests/conftest.py): the
+    tests write their designs next to it."""
     out = tmp_path_factory.mktemp("two_link")
-    build_model("models/two_link.toml", out)
+    shutil.copy(two_link_model / "model.json", out / "model.json")
     return out
 
 

@@ -16,21 +16,18 @@ import scipy.sparse as sp
 
 from tsfuzzy.errors import DesignError, ModelError
 
-from tests.test_lmi import build_model, run
 
 
 @pytest.fixture(scope="module")
-def three(tmp_path_factory):
-    out = tmp_path_factory.mktemp("three_link")
-    return build_model("models/three_link.toml", out), out
+def three(three_link_model):
+    """(model.json as a dict, its folder): the session's three-link model (tests/conftest.py)."""
+    return json.loads((three_link_model / "model.json").read_text()), three_link_model
 
 
 @pytest.fixture(scope="module")
-def three_design(three):
-    model, out = three
-    r = run("-m", "lmi", str(out / "model.json"), "--out", str(out), timeout=900)
-    assert r.returncode == 0, r.stderr
-    return json.loads((out / "design.json").read_text()), r.stdout
+def three_design(three_link_build):
+    """(design.json as a dict, the lmi stage's stdout): the session's three-link design."""
+    return three_link_build[0], three_link_build[3]
 
 
 def _random_lmi_problem(rng, nv=5, s=4, blocks=3):

@@ -8,7 +8,7 @@ from lmi.implemented import Chain
 from lmi.loop_certificate import ANGLE_SCALE, _solve, certified_loops, certify, inertia_scheduled, prove
 from lmi.sampled import hinf_sweep
 
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 REALISTIC = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}
 DT = 1e-3

@@ -18,13 +18,13 @@ FIXTURES = "tests/fixtures"
 
 
 @pytest.fixture(scope="module")
-def two():
-    return build(load_model("models/two_link.toml"))
+def two(two_link_modelgen):
+    return two_link_modelgen  # build(load_model("models/two_link.toml")), once per session (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")
-def three():
-    return build(load_model("models/three_link.toml"))
+def three(three_link_modelgen):
+    return three_link_modelgen  # build(load_model("models/three_link.toml")), once per session
 
 
 def _sym(model, name):

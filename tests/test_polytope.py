@@ -10,21 +10,20 @@ import pytest
 import sympy as sp
 
 from modelgen.bounds import numpy_function
-from modelgen.model import build, to_json
+from modelgen.model import to_json
 from modelgen.polytope import E_at, enumerate_vertices, multilinear
-from modelgen.spec import load_model
 from tsfuzzy.errors import ModelError
 
 
 @pytest.fixture(scope="module")
-def two():
-    model = build(load_model("models/two_link.toml"))
+def two(two_link_modelgen):
+    model = two_link_modelgen  # build(load_model("models/two_link.toml")), once per session (tests/conftest.py)
     return model, json.loads(json.dumps(to_json(model)))  # through JSON, as the later stages read it
 
 
 @pytest.fixture(scope="module")
-def three():
-    model = build(load_model("models/three_link.toml"))
+def three(three_link_modelgen):
+    model = three_link_modelgen  # build(load_model("models/three_link.toml")), once per session
     return model, json.loads(json.dumps(to_json(model)))
 
 

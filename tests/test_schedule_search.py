@@ -7,7 +7,7 @@ import numpy as np
 
 from experiment.schedule_search import _evaluate
 from experiment.tuning import score
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 
 def test_an_evaluation_is_the_harness_run_of_the_shipped_gains(two_link_build, tmp_path):

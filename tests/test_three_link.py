@@ -9,29 +9,18 @@ domain exits along the joint-space reference.
 """
 from __future__ import annotations
 
-import json
-import subprocess
-
 import numpy as np
 import pytest
 
-from tests.test_codegen import HAVE_GCC, PY, ROOT, CLib, compile_shared, model_json, numpy_gap, write_generated
+from tests.test_codegen import HAVE_GCC, CLib, compile_shared, numpy_gap
 
 TOL = 1e-9
 
 
 @pytest.fixture(scope="module")
-def three(tmp_path_factory):
-    out = tmp_path_factory.mktemp("three_link")
-    (out / "model.json").write_text(json.dumps(model_json("models/three_link.toml")))
-    r = subprocess.run([PY, "-m", "lmi", str(out / "model.json"), "--out", str(out)], cwd=ROOT,
-                       env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, capture_output=True, text=True,
-                       timeout=900)
-    assert r.returncode == 0, r.stdout + r.stderr
-    design = json.loads((out / "design.json").read_text())
-    gen = out / "generated"
-    write_generated(design, gen)
-    return design, out / "design.json", gen
+def three(three_link_build):
+    """(design, design.json path, generated C folder): the session's three-link build (tests/conftest.py)."""
+    return three_link_build[:3]
 
 
 def test_design_is_certified_over_the_polytope(three):

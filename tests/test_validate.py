@@ -133,12 +133,11 @@ def test_make_model_validates_before_modelgen_build(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def two_link_json():
-    """The shipped two-link model.json, derived in memory once (~2.5 s)."""
-    from modelgen.model import build, to_json
-    from modelgen.spec import load_model
+def two_link_json(two_link_modelgen):
+    """The shipped two-link model.json, from the session's in-memory derivation (tests/conftest.py)."""
+    from modelgen.model import to_json
 
-    return to_json(build(load_model("models/two_link.toml")))
+    return to_json(two_link_modelgen)
 
 
 def test_the_file_part_is_what_model_json_says(two_link_json):
