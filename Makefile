@@ -1,6 +1,7 @@
 # The visible pipeline: one target per stage, file to file, rebuilt only when its inputs change.
 #   make pipeline [MODEL=models/<name>.toml]   model file -> generated C + build/<name>/ report
-#   make test                                   the whole test suite
+#   make test                                   the whole test suite (what CI runs; about 3-4 min)
+#   make test-fast                              the edit-test loop: the suite without the tests marked slow
 #   make check [MODEL=...]                      symbolic derivation checks for a model
 #   make bench                                  speed figures (not asserted anywhere)
 MODEL ?= models/two_link.toml
@@ -10,7 +11,7 @@ PY    := .venv/bin/python
 export PYTHONPATH := $(CURDIR)
 export MPLBACKEND := Agg
 
-.PHONY: setup pipeline model design code report experiment check test bench clean
+.PHONY: setup pipeline model design code report experiment check test test-fast bench clean
 .DEFAULT_GOAL := pipeline
 
 # Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op
@@ -77,6 +78,11 @@ check: .venv/.installed
 
 test: .venv/.installed $(BUILD_STAMP)
 	@$(PY) -m pytest
+
+# Not the slow tests (pyproject.toml's `slow` marker: the install, the three-link arm, the BLAS-kernel
+# reruns, the Dask cluster, the two-link syntheses): about a minute. `make test` before pushing.
+test-fast: .venv/.installed
+	@$(PY) -m pytest -m "not slow"
 
 bench: .venv/.installed
 	@$(PY) -m tests.bench

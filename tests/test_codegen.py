@@ -550,6 +550,7 @@ def test_feedforward_drops_only_the_vanishing_upper_rows(design, fns):
         build_functions(bad)
 
 
+@pytest.mark.slow
 def test_sines_reference_for_three_links():
     """n ≠ 2: the joint-space sines reference; consistent and differentiated by CasADi."""
     from codegen.functions import _Model, _reference

@@ -41,6 +41,7 @@ def batch(two_link_build, tmp_path_factory):
 
 
 @needs_cluster
+@pytest.mark.slow
 def test_local_cluster_gives_the_pools_results(batch, capsys, caplog):
     design, gen, binary, cases = batch
     caplog.set_level(logging.INFO)
@@ -72,6 +73,7 @@ def test_unreachable_scheduler_is_an_option_error(batch, monkeypatch):
 
 
 @needs_cluster
+@pytest.mark.slow
 def test_a_client_is_reused_and_left_open(batch):
     """One client (what a caller opens once for many batches) runs several batches and stays open."""
     design, gen, binary, cases = batch

@@ -28,6 +28,8 @@ import pytest
 
 from tsfuzzy import fileio
 
+pytestmark = pytest.mark.slow  # pip install into a fresh venv and the whole pipeline: `make test`, not `make test-fast`
+
 ROOT = Path(__file__).resolve().parent.parent
 MODEL_FILES = ("*.toml", "*.py")
 SCENARIO = ["--set-scenario", "duration=0.5", "--runs", "0"]

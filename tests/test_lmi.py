@@ -82,6 +82,7 @@ def _static_gain(A, B, F):
     return np.linalg.norm(np.linalg.solve(A - B @ F, B)[:n], 2)
 
 
+@pytest.mark.slow
 def test_two_link_design_feasible_certified_and_sampled_stable(designed, model):
     d = designed
     for key in model:  # every key of model.json is kept
@@ -120,6 +121,7 @@ def test_two_link_design_feasible_certified_and_sampled_stable(designed, model):
     assert worst_static <= pd_static
 
 
+@pytest.mark.slow
 def test_certificate_is_independent_of_the_solver(designed):
     """Tampering with the solution must break the numpy certificate."""
     from lmi import certificate
@@ -136,6 +138,7 @@ def test_certificate_is_independent_of_the_solver(designed):
     assert not tight["holds"]  # half the certified attenuation is not proven by this P
 
 
+@pytest.mark.slow
 def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -150,6 +153,7 @@ def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed,
     assert sorted(p.name for p in out.iterdir()) == ["design.json"]  # no temporary files left
 
 
+@pytest.mark.slow
 def test_unshaped_design_is_refused_by_the_sampled_check(model):
     """The paper's LMIs alone (shaping = "none") give huge gains that diverge at 1 kHz."""
     from lmi import design
@@ -160,6 +164,7 @@ def test_unshaped_design_is_refused_by_the_sampled_check(model):
     assert "zoh_disk" in str(exc.value) and "sampled" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_as_printed_variant(model):
     from lmi import design
 
@@ -235,6 +240,7 @@ def test_bad_dt_names_the_scenario_key(scenario):
     assert "[scenario].dt" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_missing_dt_uses_the_toolchain_default(model):
     """[scenario].dt is optional (README, harness): lmi uses tsfuzzy.defaults.DEFAULT_DT and says so."""
     from lmi import design, parse_design
@@ -292,6 +298,7 @@ def test_cli_errors_use_the_shared_format(two_link, tmp_path):
     assert r.stderr.startswith("error: ") and "lmi: error" not in r.stderr
 
 
+@pytest.mark.slow
 def test_certificate_checks_the_direct_inverse(designed):
     """E* inv(P) is judged on numpy's plain inverse of P: a P1 that is not symmetric (so that E* P⁻¹ is
     not) fails the Lyapunov part, even though the structured inverse would symmetrise it away."""
@@ -364,6 +371,7 @@ def test_optimal_inaccurate_fails_when_the_certificate_does_not(model, accurate_
     assert "optimal_inaccurate" in str(exc.value) and "certificate does not hold" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_the_design_does_not_depend_on_the_solver_path(model, accurate_solution, monkeypatch):
     """A start the solver could have returned on another machine (γ off by 5 %, every other variable
     perturbed by 1e-4 relative) gives byte-identical written gains: the design is the central point."""
@@ -441,7 +449,7 @@ def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path,
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("fallback", [False, True])
+@pytest.mark.parametrize("fallback", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_scs_fallback_only_when_asked(model, monkeypatch, fallback):
     import cvxpy as cp
     from lmi import design
@@ -514,6 +522,7 @@ def test_worst_hinf_refines_only_what_can_hold_the_maximum():
         worst_hinf([])
 
 
+@pytest.mark.slow
 def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
     """With P1 free and F fixed, minimising γ under the sampled LMI alone gives the swept ℓ2 gain: the
     LMI (with its √dt scaling of Bw and C_z1) bounds exactly Σ|p_k|²/Σ|w_k|², no dt factor."""
@@ -549,6 +558,7 @@ def continuous_only_design(two_link):
     return json.loads((out / "design.json").read_text())
 
 
+@pytest.mark.slow
 def test_default_design_does_not_bound_the_sampled_loop(continuous_only_design):
     """Without the option the sweep is recorded but not enforced: on the shipped model one frozen vertex
     loop, sampled at 1 ms, has a gain above ζ near the Nyquist frequency (README, 'What the certificate
@@ -576,6 +586,7 @@ def sampled_hinf_design(two_link):
     return json.loads((out / "design.json").read_text())
 
 
+@pytest.mark.slow
 def test_sampled_hinf_design_bounds_every_sampled_vertex_loop(sampled_hinf_design):
     d = sampled_hinf_design
     s, zeta = d["sampled"], d["zeta"]

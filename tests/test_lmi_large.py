@@ -72,6 +72,7 @@ def test_triangle_order_is_clarabels():
     assert res.status == "optimal" and abs(res.x[0] - 0.25) < 1e-7
 
 
+@pytest.mark.slow
 def test_equal_closed_loops_share_one_lmi(three):
     """Scheduled gains cancel the matched premises: every A corner gives the same closed loop, so the
     LMIs built are one per E vertex; a fixed PD does not cancel, and every pair keeps its own LMI."""
@@ -92,6 +93,7 @@ def test_equal_closed_loops_share_one_lmi(three):
     assert len(synthesis.distinct_pairs(ar, pd, synthesis.fixed_gains(ar, pd))) == len(ar["A"]) * len(ar["E_lmi"])
 
 
+@pytest.mark.slow
 def test_polytope_vertices_make_E_definite_and_gains_affine(three):
     from lmi import synthesis
     from lmi.options import parse_design
@@ -116,6 +118,7 @@ def test_polytope_vertices_make_E_definite_and_gains_affine(three):
     np.testing.assert_allclose(F_poly, F_int, rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_box_with_indefinite_corners_is_refused_with_the_fix(three):
     from lmi import design
 
@@ -125,6 +128,7 @@ def test_box_with_indefinite_corners_is_refused_with_the_fix(three):
     assert exc.value.exit_code == 3 and "premise_set" in str(exc.value) and "polytope" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_synthesis_over_the_polytope_is_refused(three):
     from lmi import design
 
@@ -134,6 +138,7 @@ def test_synthesis_over_the_polytope_is_refused(three):
     assert exc.value.exit_code == 2 and "premise_set" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_size_guard_estimates_the_chosen_formulation(three):
     """The full PDC synthesis over the three-link box (4,096 pairs, the first release's problem) is
     refused before anything is built, with its estimated time and memory and the options that shrink
@@ -163,6 +168,7 @@ def synth_estimate_is_larger(ar, synth, est) -> bool:
     return full.seconds() > 100 * est.seconds() and full.memory_bytes() > 100 * est.memory_bytes()
 
 
+@pytest.mark.slow
 def test_three_link_design_is_certified_at_every_pair(three_design):
     d, out = three_design
     cert = d["certificate"]

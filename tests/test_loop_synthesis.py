@@ -64,6 +64,7 @@ print(hashlib.sha256(np.ascontiguousarray(out["gains"]).tobytes()).hexdigest(), 
 
 @pytest.mark.skipif(sys.platform != "linux" or os.uname().machine != "x86_64",
                     reason="the OpenBLAS x86-64 kernel names")
+@pytest.mark.slow
 def test_refined_gains_are_identical_for_every_blas_kernel(two_link_build):
     """Two P–F rounds give bit-identical gains under every OpenBLAS kernel this CPU runs (and the default
     with two threads): each step's output is an analytic centre, found in coordinates where it is well

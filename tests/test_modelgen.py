@@ -52,7 +52,7 @@ def test_two_link_matches_seed_closed_form(two):
     assert sp.simplify(two.descriptor.E - E) == sp.zeros(4, 4)
 
 
-@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("n", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_lagrange_agrees_with_sympy_mechanics(n):
     """The chain's M, C·dq, G equal LagrangesMethod on the same chain built from points and frames."""
     spec = load_model(f"models/{ {2: 'two', 3: 'three'}[n] }_link.toml")
@@ -94,14 +94,14 @@ def test_two_link_premise_counts(two):
     assert two.standard.premises > 5 and two.standard.rules == 2 ** two.standard.premises
 
 
-@pytest.mark.parametrize("which", ["two", "three"])
+@pytest.mark.parametrize("which", ["two", pytest.param("three", marks=pytest.mark.slow)])
 def test_symbolic_checks_hold(which, request):
     model = request.getfixturevalue(which)
     failed = [c for c in run_checks(model) if not c.ok]
     assert not failed, failed
 
 
-@pytest.mark.parametrize("which", ["two", "three"])
+@pytest.mark.parametrize("which", ["two", pytest.param("three", marks=pytest.mark.slow)])
 def test_vertex_sums_at_random_points(which, request):
     """Σ h_i A_i = A(x) and Σ v_k E_k = E(x) to 1e-12 relative at 1,000 in-domain points."""
     model = request.getfixturevalue(which)

@@ -59,6 +59,7 @@ def test_two_link_box_vertices_pd_and_no_polytope(two):
     assert d["E_polytope"] is None
 
 
+@pytest.mark.slow
 def test_three_link_box_vertices_flagged(three):
     _, d = three
     check = d["E_vertex_check"]
@@ -69,6 +70,7 @@ def test_three_link_box_vertices_flagged(three):
     assert len(check["indefinite_vertices"]) == 7
 
 
+@pytest.mark.slow
 def test_three_link_polytope_vertices_pd(three):
     _, d = three
     poly = d["E_polytope"]
@@ -92,6 +94,7 @@ def test_three_link_polytope_vertices_pd(three):
         assert np.all(V[near, j] == bound["min"])
 
 
+@pytest.mark.slow
 def test_three_link_polytope_contains_the_domain(three):
     _, d = three
     A, b = _halfspaces(d)
@@ -106,6 +109,7 @@ def test_three_link_polytope_contains_the_domain(three):
     assert min(np.linalg.eigvalsh(E_at(d, z)).min() for z in Z[:500]) > 0
 
 
+@pytest.mark.slow
 def test_E_at_box_corners_and_physical_states(three, two):
     for _, d in (three, two):
         prem = [p for p in d["premises"] if p["matrix"] == "E"]
@@ -126,6 +130,7 @@ def test_E_at_box_corners_and_physical_states(three, two):
             np.testing.assert_allclose(E, E0 + sum(zj * Cj for zj, Cj in zip(z, coeff)), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_multilinear_interpolates_A_vertices(three):
     _, d = three
     prem = [p for p in d["premises"] if p["matrix"] == "A"]
@@ -137,6 +142,7 @@ def test_multilinear_interpolates_A_vertices(three):
         np.testing.assert_allclose(got, A0 + sum(zj * Cj for zj, Cj in zip(z, coeff)), rtol=0, atol=1e-11)
 
 
+@pytest.mark.slow
 def test_every_cut_removes_its_vertex(three):
     _, d = three
     hs = d["E_polytope"]["halfspaces"]
@@ -159,6 +165,7 @@ def test_every_cut_removes_its_vertex(three):
         assert np.linalg.norm(h["normal"]) == pytest.approx(1.0, abs=1e-11)
 
 
+@pytest.mark.slow
 def test_vertex_enumeration_is_order_independent(three):
     _, d = three
     A, b = _halfspaces(d)
@@ -168,6 +175,7 @@ def test_vertex_enumeration_is_order_independent(three):
                                np.array(d["E_polytope"]["vertices"]), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_cut_budget_exhausted_is_a_clear_model_error(three):
     from modelgen import polytope
     from modelgen.model import _box
@@ -188,6 +196,7 @@ def test_E_at_needs_numpy_only():
     assert r.stdout.split() == ["False", "False"]
 
 
+@pytest.mark.slow
 def test_model_md_reports_the_polytope(three):
     from modelgen.render import markdown
 

@@ -51,6 +51,7 @@ def _design_and_c(kernel: str, model_json: Path, out: Path) -> tuple[dict, dict]
 
 @pytest.mark.skipif(sys.platform != "linux" or os.uname().machine != "x86_64",
                     reason="the OpenBLAS x86-64 kernel names")
+@pytest.mark.slow
 def test_design_and_c_identical_for_every_blas_kernel(tmp_path):
     flags = _cpu_flags()
     kernels = [k for k, need in KERNELS.items() if need is None or need in flags]

@@ -4,12 +4,14 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from experiment.schedule_search import _evaluate
 from experiment.tuning import score
 from tests.helpers import run_cli
 
 
+@pytest.mark.slow
 def test_an_evaluation_is_the_harness_run_of_the_shipped_gains(two_link_build, tmp_path):
     """At the model file's (omega, damping) the search's evaluation equals the shipped design's own run on
     the preset: the search scores the controller that ships."""

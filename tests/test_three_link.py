@@ -14,6 +14,8 @@ import pytest
 
 from tests.test_codegen import HAVE_GCC, CLib, compile_shared, numpy_gap
 
+pytestmark = pytest.mark.slow  # the three-link arm: `make test`, not `make test-fast`
+
 TOL = 1e-9
 
 
