@@ -53,3 +53,17 @@ def test_a_bar_is_drawn_on_stderr_and_erased_without_a_summary(monkeypatch):
     assert out.getvalue() == ""
     drawn = err.getvalue()
     assert "Monte Carlo: 0/4 runs" in drawn and drawn.endswith("\r"), repr(drawn)  # drawn, then erased
+
+
+def test_a_group_of_batches_gives_one_summary_line(capsys, monkeypatch):
+    monkeypatch.setenv(progress.ENV, "lines")
+    with progress.group("tuning pd (scenario)", indent="    "):
+        for total in (54, 8, 6):
+            with progress.batch("tuning pd (scenario) (step 2)", total) as p:
+                p(total)
+    with progress.batch("robustness", 13, indent="    ") as p:
+        p(13)
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2, out
+    assert re.fullmatch(r"    tuning pd \(scenario\): 68 runs in 3 batches, \d+\.\d s", out[0]), out
+    assert re.fullmatch(r"    robustness: 13/13 runs, \d+\.\d s", out[1]), out

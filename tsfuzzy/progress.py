@@ -14,6 +14,13 @@ A batch is a known number of items (harness runs) done one after another or by a
   one line when it ends: ``    tuning pd (grid): 54/54 runs, 12.3 s``; a batch that raised
   ends with ``    tuning pd (grid): 17/54 runs, stopped after 4.1 s``.
 
+A search of many small batches (the baselines' tuning: dozens of batches of 6-8 runs) is one
+:func:`group`: its batches still show their bar on a terminal, but a non-terminal gets one line for
+the whole group, ``    tuning pd (scenario): 163 runs in 18 batches, 3.1 s``, not one per batch::
+
+    with group("tuning pd (scenario)", indent="    "):
+        ...   # every batch() opened in here
+
 ``TSFUZZY_PROGRESS=bar`` or ``=lines`` forces either form (``auto``, the default, decides as above).
 This is the one place that decides; the stages call :func:`batch` (or :func:`interactive`).
 """
@@ -27,6 +34,8 @@ from typing import Any
 from .cli import say
 
 ENV = "TSFUZZY_PROGRESS"  #: ``auto`` (default), ``bar`` or ``lines``
+
+_GROUPS: list["Group"] = []  # the open groups, innermost last
 
 
 def _isatty(stream: Any) -> bool:
@@ -87,9 +96,11 @@ class Batch:
         if self._closed:
             return
         self._closed = True
+        if _GROUPS:
+            _GROUPS[-1].add(self.done)
         if self._bar is not None:
             self._bar.close()
-        elif self.total:
+        elif self.total and not _GROUPS:
             say(self.summary())
 
     def __enter__(self) -> "Batch":
@@ -102,3 +113,44 @@ class Batch:
 def batch(what: str, total: int, *, unit: str = "runs", indent: str = "", bar: bool | None = None) -> Batch:
     """A :class:`Batch` of ``total`` items named ``what`` (``bar``: force the form; None decides)."""
     return Batch(what, total, unit=unit, indent=indent, bar=bar)
+
+
+class Group:
+    """Batches summed into one summary line (see the module docstring); a context manager."""
+
+    def __init__(self, what: str, *, unit: str = "runs", indent: str = ""):
+        self.what, self.unit, self.indent = what, unit, indent
+        self.done = self.batches = 0
+        self.t0 = time.perf_counter()
+        self._failed = False
+
+    def add(self, done: int) -> None:
+        """A batch of the group ended with ``done`` items finished."""
+        self.done += int(done)
+        self.batches += 1
+
+    def summary(self) -> str:
+        """The line a non-terminal gets when the group ends."""
+        seconds = time.perf_counter() - self.t0
+        head = f"{self.indent}{self.what}: {self.done} {self.unit} in {self.batches} batch{'es' * (self.batches != 1)}, "
+        return head + (f"stopped after {seconds:.1f} s" if self._failed else f"{seconds:.1f} s")
+
+    def __enter__(self) -> "Group":
+        _GROUPS.append(self)
+        return self
+
+    def __exit__(self, kind, *exc) -> None:
+        _GROUPS.remove(self)
+        self._failed = kind is not None
+        if self.batches and not interactive():
+            line = self.summary()
+            if _GROUPS:  # nested: the outer group sums it
+                _GROUPS[-1].done += self.done
+                _GROUPS[-1].batches += self.batches
+            else:
+                say(line)
+
+
+def group(what: str, *, unit: str = "runs", indent: str = "") -> Group:
+    """A :class:`Group` named ``what``: the batches opened inside it give one summary line together."""
+    return Group(what, unit=unit, indent=indent)
