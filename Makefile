@@ -80,7 +80,8 @@ test: .venv/.installed $(BUILD_STAMP)
 	@$(PY) -m pytest
 
 # Not the slow tests (pyproject.toml's `slow` marker: the install, the three-link arm, the BLAS-kernel
-# reruns, the Dask cluster, the two-link syntheses): about a minute. `make test` before pushing.
+# reruns, the Dask cluster, the two-link syntheses, the sanitizer builds): about a minute, for the
+# edit-test loop. `make test` (CI) before pushing.
 test-fast: .venv/.installed
 	@$(PY) -m pytest -m "not slow"
 

@@ -785,6 +785,7 @@ def test_stack_and_work_sizes_under_4k(gen, fns, tmp_path):
 
 
 @needs_gcc
+@pytest.mark.slow
 def test_asan_ubsan_fuzz(gen, fns, design, tmp_path):
     """The C API under -fsanitize=address,undefined with 3000 random inputs (in and far outside the
     domain, huge, tiny, NaN, Inf): no sanitizer report, status and finiteness as documented."""

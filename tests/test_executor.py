@@ -61,6 +61,7 @@ def test_local_cluster_gives_the_pools_results(batch, capsys, caplog):
 
 
 @needs_cluster
+@pytest.mark.slow
 def test_unreachable_scheduler_is_an_option_error(batch, monkeypatch):
     design, gen, binary, cases = batch
     monkeypatch.setattr(executor, "SCHEDULER_TIMEOUT", 1.0)

@@ -138,6 +138,7 @@ def test_memberships_sum_to_one_and_fk(built):
 # outputs
 
 
+@pytest.mark.slow
 def test_figures_are_real_images(result):
     import matplotlib.image as mpimg
 

@@ -470,6 +470,7 @@ def test_cli_prints_table_and_writes(built, tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.slow
 def test_harness_under_sanitizers(built, tmp_path):
     """The harness and the generated C under AddressSanitizer + UBSan: a clean short run."""
     design, _, gen, _ = built

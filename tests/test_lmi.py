@@ -339,6 +339,7 @@ def _fake_solve(x, info, status, calls=None):
     return fake
 
 
+@pytest.mark.slow
 def test_optimal_inaccurate_passes_when_the_certificate_holds(model, accurate_solution, monkeypatch):
     from lmi import design, synthesis
 
@@ -349,6 +350,7 @@ def test_optimal_inaccurate_passes_when_the_certificate_holds(model, accurate_so
     assert d["certificate"]["holds"] and d["certificate"]["solver_status"] == "optimal_inaccurate"
 
 
+@pytest.mark.slow
 def test_optimal_inaccurate_fails_when_the_certificate_does_not(model, accurate_solution, monkeypatch):
     """The certificate judges the numbers that are written: a central point claiming a quarter of the
     attenuation its P and F prove is refused, whatever the solver's status said."""
@@ -618,6 +620,7 @@ def test_sampled_hinf_needs_cz2_zero():
     assert parse_design({"C_z": cz}, {"dt": 0.001}, 2).C_z is not None  # fine without the option
 
 
+@pytest.mark.slow
 def test_an_implemented_loop_it_cannot_certify_is_exit_3(model):
     """The Theorem 1 synthesis's gains with [design].implemented_loop = "realistic": a frozen loop of that
     chain grows (radius 1.22), so the stage refuses the design instead of writing a certificate it lacks."""

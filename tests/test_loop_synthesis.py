@@ -31,6 +31,7 @@ def refined(two_link_build):
     return design, chain, args, out
 
 
+@pytest.mark.slow
 def test_one_round_lowers_the_certified_gamma(refined):
     """The refined gains are certified by the independent certificate (a fresh solve and numpy proof),
     with a γ below the start's, and what the certificate implies holds at every frozen vertex loop:
@@ -92,6 +93,7 @@ def test_refined_gains_are_identical_for_every_blas_kernel(two_link_build):
     assert results[0][1] == "2"
 
 
+@pytest.mark.slow
 def test_a_start_that_is_not_certified_is_refused(refined):
     """Gains whose frozen implemented loop grows cannot start the alternation (there is no P)."""
     design, chain, args, _ = refined
@@ -103,6 +105,7 @@ def test_a_start_that_is_not_certified_is_refused(refined):
             refine(*args, design["gains"], chain, **({"rho": 0.995} | bad))
 
 
+@pytest.mark.slow
 def test_the_lmi_stage_writes_and_certifies_the_refined_gains(two_link_build, tmp_path):
     """``[design].implemented_synthesis`` in the lmi stage: design.json's gains are the refined ones,
     certified by Theorem 1 (ideal loop), the sampled check and the implemented-loop certificate, with
