@@ -1,6 +1,7 @@
 # The visible pipeline: one target per stage, file to file, rebuilt only when its inputs change.
 #   make pipeline [MODEL=models/<name>.toml]   model file -> generated C + build/<name>/ report
-#   make test                                   the whole test suite
+#   make test                                   the whole test suite (what CI runs; about 3-4 min)
+#   make test-fast                              the edit-test loop: the suite without the tests marked slow
 #   make check [MODEL=...]                      symbolic derivation checks for a model
 #   make bench                                  speed figures (not asserted anywhere)
 MODEL ?= models/two_link.toml
@@ -10,16 +11,21 @@ PY    := .venv/bin/python
 export PYTHONPATH := $(CURDIR)
 export MPLBACKEND := Agg
 
-.PHONY: setup pipeline staged-pipeline model design code report experiment check test bench clean
+.PHONY: setup pipeline staged-pipeline model design code report experiment check test test-fast bench clean
 .DEFAULT_GOAL := pipeline
 
-# Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op.
+# Set-up: a virtual environment with the pinned dependencies. The stamp makes a second run a no-op
+# (silent); the first run says what it installs before pip's minute of quiet (`make pipeline` too).
+LOCKED := $(shell grep -c '^[A-Za-z0-9]' requirements.lock)
 setup: .venv/.installed
+	@:
 .venv/.installed: requirements.lock
+	@if test -x $(PY); then echo "setup: installing $(LOCKED) pinned packages from requirements.lock into .venv"; \
+	else echo "setup: creating .venv and installing $(LOCKED) pinned packages from requirements.lock (about 1 min, first run only)"; fi
 	@test -x $(PY) || python3 -m venv .venv
 	@$(PY) -m pip install --disable-pip-version-check -q -r requirements.lock
 	@touch $@
-	@echo "setup: .venv ready (pinned in requirements.lock)"
+	@echo "setup: .venv ready"
 # The build backend, pinned, so that `pip install --no-build-isolation .` works offline (tests/test_install.py).
 BUILD_PINS := setuptools==80.9.0
 BUILD_STAMP := .venv/.build-$(subst =,,$(BUILD_PINS))
@@ -92,6 +98,12 @@ check: .venv/.installed
 
 test: .venv/.installed $(BUILD_STAMP)
 	@$(PY) -m pytest
+
+# Not the slow tests (pyproject.toml's `slow` marker: the install, the three-link arm, the BLAS-kernel
+# reruns, the Dask cluster, the two-link syntheses, the sanitizer builds): about a minute, for the
+# edit-test loop. `make test` (CI) before pushing.
+test-fast: .venv/.installed
+	@$(PY) -m pytest -m "not slow"
 
 bench: .venv/.installed
 	@$(PY) -m tests.bench

@@ -16,7 +16,7 @@ import pytest
 import experiment as X
 from experiment.figures import FIGURES, planar_fk
 from harness import compile_harness, scenario_with
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 from tsfuzzy.cli import merged
 
 MODEL = "models/two_link.toml"
@@ -139,6 +139,7 @@ def test_memberships_sum_to_one_and_fk(built):
 # outputs
 
 
+@pytest.mark.slow
 def test_figures_are_real_images(result):
     import matplotlib.image as mpimg
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -35,9 +36,11 @@ def build_model(toml: str, out: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def two_link(tmp_path_factory):
+def two_link(two_link_model, tmp_path_factory):
+    """A folder of this module's own with the session's two-link model.json (tests/conftest.py): the
+    tests write their designs next to it."""
     out = tmp_path_factory.mktemp("two_link")
-    build_model("models/two_link.toml", out)
+    shutil.copy(two_link_model / "model.json", out / "model.json")
     return out
 
 
@@ -79,6 +82,7 @@ def _static_gain(A, B, F):
     return np.linalg.norm(np.linalg.solve(A - B @ F, B)[:n], 2)
 
 
+@pytest.mark.slow
 def test_two_link_design_feasible_certified_and_sampled_stable(designed, model):
     d = designed
     for key in model:  # every key of model.json is kept
@@ -117,6 +121,7 @@ def test_two_link_design_feasible_certified_and_sampled_stable(designed, model):
     assert worst_static <= pd_static
 
 
+@pytest.mark.slow
 def test_certificate_is_independent_of_the_solver(designed):
     """Tampering with the solution must break the numpy certificate."""
     from lmi import certificate
@@ -133,6 +138,7 @@ def test_certificate_is_independent_of_the_solver(designed):
     assert not tight["holds"]  # half the certified attenuation is not proven by this P
 
 
+@pytest.mark.slow
 def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -147,6 +153,7 @@ def test_infeasible_request_exits_3_and_keeps_earlier_design(two_link, designed,
     assert sorted(p.name for p in out.iterdir()) == ["design.json"]  # no temporary files left
 
 
+@pytest.mark.slow
 def test_unshaped_design_is_refused_by_the_sampled_check(model):
     """The paper's LMIs alone (shaping = "none") give huge gains that diverge at 1 kHz."""
     from lmi import design
@@ -157,6 +164,7 @@ def test_unshaped_design_is_refused_by_the_sampled_check(model):
     assert "zoh_disk" in str(exc.value) and "sampled" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_as_printed_variant(model):
     from lmi import design
 
@@ -293,6 +301,7 @@ def test_bad_dt_names_the_scenario_key(scenario):
     assert "[scenario].dt" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_missing_dt_uses_the_toolchain_default(model):
     """[scenario].dt is optional (README, harness): lmi uses tsfuzzy.defaults.DEFAULT_DT and says so."""
     from lmi import design, parse_design
@@ -350,6 +359,7 @@ def test_cli_errors_use_the_shared_format(two_link, tmp_path):
     assert r.stderr.startswith("error: ") and "lmi: error" not in r.stderr
 
 
+@pytest.mark.slow
 def test_certificate_checks_the_direct_inverse(designed):
     """E* inv(P) is judged on numpy's plain inverse of P: a P1 that is not symmetric (so that E* P⁻¹ is
     not) fails the Lyapunov part, even though the structured inverse would symmetrise it away."""
@@ -390,6 +400,7 @@ def _fake_solve(x, info, status, calls=None):
     return fake
 
 
+@pytest.mark.slow
 def test_optimal_inaccurate_passes_when_the_certificate_holds(model, accurate_solution, monkeypatch):
     from lmi import design, synthesis
 
@@ -400,6 +411,7 @@ def test_optimal_inaccurate_passes_when_the_certificate_holds(model, accurate_so
     assert d["certificate"]["holds"] and d["certificate"]["solver_status"] == "optimal_inaccurate"
 
 
+@pytest.mark.slow
 def test_optimal_inaccurate_fails_when_the_certificate_does_not(model, accurate_solution, monkeypatch):
     """The certificate judges the numbers that are written: a central point claiming a quarter of the
     attenuation its P and F prove is refused, whatever the solver's status said."""
@@ -422,6 +434,7 @@ def test_optimal_inaccurate_fails_when_the_certificate_does_not(model, accurate_
     assert "optimal_inaccurate" in str(exc.value) and "certificate does not hold" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_the_design_does_not_depend_on_the_solver_path(model, accurate_solution, monkeypatch):
     """A start the solver could have returned on another machine (γ off by 5 %, every other variable
     perturbed by 1e-4 relative) gives byte-identical written gains: the design is the central point."""
@@ -499,7 +512,7 @@ def test_solver_exception_is_exit_3_with_the_solvers_message(two_link, tmp_path,
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("fallback", [False, True])
+@pytest.mark.parametrize("fallback", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_scs_fallback_only_when_asked(model, monkeypatch, fallback):
     import cvxpy as cp
     from lmi import design
@@ -572,6 +585,7 @@ def test_worst_hinf_refines_only_what_can_hold_the_maximum():
         worst_hinf([])
 
 
+@pytest.mark.slow
 def test_sampled_hinf_lmi_is_tight_for_one_loop(designed):
     """With P1 free and F fixed, minimising γ under the sampled LMI alone gives the swept ℓ2 gain: the
     LMI (with its √dt scaling of Bw and C_z1) bounds exactly Σ|p_k|²/Σ|w_k|², no dt factor."""
@@ -607,6 +621,7 @@ def continuous_only_design(two_link):
     return json.loads((out / "design.json").read_text())
 
 
+@pytest.mark.slow
 def test_default_design_does_not_bound_the_sampled_loop(continuous_only_design):
     """Without the option the sweep is recorded but not enforced: on the shipped model one frozen vertex
     loop, sampled at 1 ms, has a gain above ζ near the Nyquist frequency (README, 'What the certificate
@@ -634,6 +649,7 @@ def sampled_hinf_design(two_link):
     return json.loads((out / "design.json").read_text())
 
 
+@pytest.mark.slow
 def test_sampled_hinf_design_bounds_every_sampled_vertex_loop(sampled_hinf_design):
     d = sampled_hinf_design
     s, zeta = d["sampled"], d["zeta"]
@@ -665,6 +681,7 @@ def test_sampled_hinf_needs_cz2_zero():
     assert parse_design({"C_z": cz}, {"dt": 0.001}, 2).C_z is not None  # fine without the option
 
 
+@pytest.mark.slow
 def test_an_implemented_loop_it_cannot_certify_is_exit_3(model):
     """The Theorem 1 synthesis's gains with [design].implemented_loop = "realistic": a frozen loop of that
     chain grows (radius 1.22), so the stage refuses the design instead of writing a certificate it lacks."""

@@ -10,21 +10,20 @@ import pytest
 import sympy as sp
 
 from modelgen.bounds import numpy_function
-from modelgen.model import build, to_json
+from modelgen.model import to_json
 from modelgen.polytope import E_at, enumerate_vertices, multilinear
-from modelgen.spec import load_model
 from tsfuzzy.errors import ModelError
 
 
 @pytest.fixture(scope="module")
-def two():
-    model = build(load_model("models/two_link.toml"))
+def two(two_link_modelgen):
+    model = two_link_modelgen  # build(load_model("models/two_link.toml")), once per session (tests/conftest.py)
     return model, json.loads(json.dumps(to_json(model)))  # through JSON, as the later stages read it
 
 
 @pytest.fixture(scope="module")
-def three():
-    model = build(load_model("models/three_link.toml"))
+def three(three_link_modelgen):
+    model = three_link_modelgen  # build(load_model("models/three_link.toml")), once per session
     return model, json.loads(json.dumps(to_json(model)))
 
 
@@ -60,6 +59,7 @@ def test_two_link_box_vertices_pd_and_no_polytope(two):
     assert d["E_polytope"] is None
 
 
+@pytest.mark.slow
 def test_three_link_box_vertices_flagged(three):
     _, d = three
     check = d["E_vertex_check"]
@@ -70,6 +70,7 @@ def test_three_link_box_vertices_flagged(three):
     assert len(check["indefinite_vertices"]) == 7
 
 
+@pytest.mark.slow
 def test_three_link_polytope_vertices_pd(three):
     _, d = three
     poly = d["E_polytope"]
@@ -93,6 +94,7 @@ def test_three_link_polytope_vertices_pd(three):
         assert np.all(V[near, j] == bound["min"])
 
 
+@pytest.mark.slow
 def test_three_link_polytope_contains_the_domain(three):
     _, d = three
     A, b = _halfspaces(d)
@@ -107,6 +109,7 @@ def test_three_link_polytope_contains_the_domain(three):
     assert min(np.linalg.eigvalsh(E_at(d, z)).min() for z in Z[:500]) > 0
 
 
+@pytest.mark.slow
 def test_E_at_box_corners_and_physical_states(three, two):
     for _, d in (three, two):
         prem = [p for p in d["premises"] if p["matrix"] == "E"]
@@ -127,6 +130,7 @@ def test_E_at_box_corners_and_physical_states(three, two):
             np.testing.assert_allclose(E, E0 + sum(zj * Cj for zj, Cj in zip(z, coeff)), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_multilinear_interpolates_A_vertices(three):
     _, d = three
     prem = [p for p in d["premises"] if p["matrix"] == "A"]
@@ -138,6 +142,7 @@ def test_multilinear_interpolates_A_vertices(three):
         np.testing.assert_allclose(got, A0 + sum(zj * Cj for zj, Cj in zip(z, coeff)), rtol=0, atol=1e-11)
 
 
+@pytest.mark.slow
 def test_every_cut_removes_its_vertex(three):
     _, d = three
     hs = d["E_polytope"]["halfspaces"]
@@ -160,6 +165,7 @@ def test_every_cut_removes_its_vertex(three):
         assert np.linalg.norm(h["normal"]) == pytest.approx(1.0, abs=1e-11)
 
 
+@pytest.mark.slow
 def test_vertex_enumeration_is_order_independent(three):
     _, d = three
     A, b = _halfspaces(d)
@@ -169,6 +175,7 @@ def test_vertex_enumeration_is_order_independent(three):
                                np.array(d["E_polytope"]["vertices"]), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_cut_budget_exhausted_is_a_clear_model_error(three):
     from modelgen import polytope
     from modelgen.model import _box
@@ -189,6 +196,7 @@ def test_E_at_needs_numpy_only():
     assert r.stdout.split() == ["False", "False"]
 
 
+@pytest.mark.slow
 def test_model_md_reports_the_polytope(three):
     from modelgen.render import markdown
 
