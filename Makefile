@@ -40,9 +40,11 @@ $(BUILD_STAMP): .venv/.installed
 COMMON_SRC   := $(filter-out tsfuzzy/__main__.py tsfuzzy/staging.py,$(wildcard tsfuzzy/*.py)) modelgen/spec.py
 MODELGEN_SRC := $(wildcard modelgen/*.py) $(COMMON_SRC)
 LMI_SRC      := $(wildcard lmi/*.py) $(COMMON_SRC)
-CODEGEN_SRC  := $(filter-out codegen/harness.py codegen/experiment.py codegen/reference_np.py,$(wildcard codegen/*.py)) lmi/implemented.py lmi/sampled.py $(COMMON_SRC)
-HARNESS_SRC  := harness/harness.c $(wildcard harness/*.py) codegen/functions.py $(COMMON_SRC)
-EXPERIMENT_SRC := $(wildcard experiment/*.py) codegen/reference_np.py lmi/implemented.py lmi/sampled.py lmi/loop_certificate.py lmi/synthesis.py $(COMMON_SRC)
+CODEGEN_SRC  := $(filter-out codegen/reference_np.py,$(wildcard codegen/*.py)) lmi/implemented.py lmi/sampled.py $(COMMON_SRC)
+HARNESS_SRC  := harness/harness.c $(wildcard harness/*.py) codegen/functions.py codegen/reference.py $(COMMON_SRC)
+# the experiment reads the seed's arm off modelgen, certifies the baselines with lmi, and runs the
+# numpy twin of codegen: every stage's sources
+EXPERIMENT_SRC := $(wildcard experiment/*.py modelgen/*.py lmi/*.py codegen/*.py) $(COMMON_SRC)
 GEN          := generated/$(NAME)
 # extra options of the experiment stage, e.g. EXPERIMENT_ARGS="--runs 20"
 EXPERIMENT_ARGS ?=

@@ -167,7 +167,7 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
                                     initializer=set_context, initargs=(context,)) as ex:
             futs = {ex.submit(_with_context, fn, item): i for i, item in enumerate(items)}
             return _collect(futs, cf.as_completed, report)
-    from distributed import as_completed
+    as_completed = _distributed().as_completed
 
     with dask_client(scheduler, workers) as client:
         ctx = client.scatter(context, broadcast=True, hash=False)
@@ -248,6 +248,18 @@ def shared_executor(scheduler: Any, workers: int = 2) -> Iterator[Any]:
             yield sched
 
 
+def _distributed() -> Any:
+    """The ``distributed`` module; a :class:`~tsfuzzy.errors.ModelError` naming ``--scheduler`` and the
+    extra that installs it when it is not installed (it is optional: only this path imports it)."""
+    try:
+        import distributed
+    except ImportError:
+        raise ModelError("a Dask cluster needs the `distributed` package, which is not installed: "
+                         "pip install 'tsfuzzy-codegen[cluster]' (or leave out --scheduler: the runs then "
+                         "use the local process pool)", where="command line: --scheduler") from None
+    return distributed
+
+
 @contextlib.contextmanager
 def dask_client(scheduler: Any, workers: int = 2) -> Iterator[Any]:
     """A ``distributed.Client`` for ``scheduler``, closed on exit if opened here.
@@ -267,7 +279,8 @@ def dask_client(scheduler: Any, workers: int = 2) -> Iterator[Any]:
         The address is malformed or the scheduler is not reached within :data:`SCHEDULER_TIMEOUT`
         seconds (``where`` is ``command line: --scheduler``).
     """
-    from distributed import Client, LocalCluster
+    distributed = _distributed()
+    Client, LocalCluster = distributed.Client, distributed.LocalCluster
 
     if isinstance(scheduler, Client):
         yield scheduler

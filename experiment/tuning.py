@@ -15,6 +15,7 @@ import math
 from typing import Any, Mapping, Sequence
 
 from tsfuzzy.cli import say
+from tsfuzzy.progress import group
 
 from .cases import Case, run_cases
 from .executor import shared_executor
@@ -69,7 +70,8 @@ def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, wo
     """
     if controller not in GRIDS:
         raise ValueError(f"no tuning grid for {controller!r} (known: {', '.join(GRIDS)})")
-    with shared_executor(scheduler, workers) as sched:  # one pool or client for every batch of the search
+    # one pool or client for every batch of the search, and one progress summary for all of them
+    with shared_executor(scheduler, workers) as sched, group(f"tuning {controller}{label}", indent="    "):
         return _search(design, controller, gen_dir=gen_dir, binary=binary, base=base, workers=workers, label=label,
                        scheduler=sched)
 

@@ -60,6 +60,19 @@ def test_local_cluster_gives_the_pools_results(batch, capsys, caplog):
     assert logging.getLogger("distributed").level == level, "quiet only within the call"
 
 
+def test_a_cluster_without_distributed_is_an_option_error_naming_the_extra(batch, monkeypatch):
+    """`distributed` is the [cluster] extra: without it --scheduler is exit 2 with the fix, not a traceback."""
+    import sys
+
+    design, gen, binary, cases = batch
+    monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` raises ImportError
+    for scheduler in ("local", "tcp://127.0.0.1:9"):
+        with pytest.raises(ModelError) as err:
+            X.run_cases(design, cases[:1], gen_dir=gen, binary=binary, base=BASE, workers=1, scheduler=scheduler)
+        assert err.value.exit_code == 2 and err.value.where == "command line: --scheduler"
+        assert "tsfuzzy-codegen[cluster]" in str(err.value)
+
+
 @needs_cluster
 @pytest.mark.slow
 def test_unreachable_scheduler_is_an_option_error(batch, monkeypatch):
