@@ -8,7 +8,6 @@ on the executor.
 """
 from __future__ import annotations
 
-import copy
 import math
 import re
 import shutil
@@ -20,8 +19,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from harness import compile_harness, read_trajectory, run_harness, scenario_with
-from tsfuzzy.cli import merge
+from harness import compile_harness, disturbance_text, read_trajectory, run_harness, scenario_with
+from tsfuzzy.cli import merged
 from tsfuzzy.progress import batch
 
 from .analysis import is_default_cz as _is_default_cz, performance_output
@@ -67,14 +66,6 @@ def _init(design: Mapping, gen_dir: str, binary: str, base: Mapping, performance
     _set_context(CaseContext(dict(design), str(gen_dir), str(binary), dict(base), performance, default_cz))
 
 
-def _merged(*tables: Mapping) -> dict:
-    """A new dict: ``tables`` merged left to right with :func:`tsfuzzy.cli.merge`; none is modified."""
-    out: dict = {}
-    for t in tables:
-        merge(out, copy.deepcopy(dict(t)))
-    return out
-
-
 def _run_case(case: Case) -> dict:
     """:func:`_run_case_with` in this process's context (set by :func:`_init`)."""
     return _run_case_with(current_context(), case)
@@ -83,7 +74,7 @@ def _run_case(case: Case) -> dict:
 def _run_case_with(ctx: CaseContext, case: Case) -> dict:
     """Run one case in context ``ctx``; the compact result (no trajectories). A pure task."""
     design = ctx.design
-    over = _merged(ctx.base, case.overrides)
+    over = merged(ctx.base, case.overrides)
     scn = scenario_with(design, over)
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="tsfuzzy-exp-"))
@@ -198,7 +189,7 @@ def hinf_cases(design: Mapping, scn, va: Mapping, pa: Mapping | None = None) -> 
     nyq = math.pi / scn.dt
     quad = [0.0 if j % 2 == 0 else math.pi / 2 for j in range(n)]
     off = {"noise_amplitude": 0.0}
-    cases = [Case("scenario", "the scenario's own disturbance " + _wdesc(scn), {}, "scenario")]
+    cases = [Case("scenario", "the scenario's own disturbance " + disturbance_text(scn), {}, "scenario")]
     for om in (1.0, 10.0, 30.0, 100.0, 300.0, 1000.0):
         if om < 0.5 * nyq:
             cases.append(Case(f"sin{om:g}", f"0.5 sin/cos({om:g} t), every joint",
@@ -239,21 +230,6 @@ def hinf_cases(design: Mapping, scn, va: Mapping, pa: Mapping | None = None) -> 
     cases.append(Case("scenario+noise", "the scenario's disturbance + noise 0.25 N m up to 5 Hz, seed 3",
                       {"noise_amplitude": 0.25, "noise_bandwidth": min(5.0, 0.5 / scn.dt), "noise_seed": 3}, "noise"))
     return cases
-
-
-def _wdesc(scn) -> str:
-    """``w = [0.5 sin(2 t), 0.5 cos(3 t)] N m`` for a Scenario or its ``to_json()`` dict."""
-    get = (lambda k: scn[k]) if isinstance(scn, Mapping) else (lambda k: getattr(scn, k))  # noqa: E731
-    parts = []
-    for a, om, ph in zip(get("disturbance_amplitude"), get("disturbance_frequency"), get("disturbance_phase")):
-        fn = "cos" if abs(ph - math.pi / 2) < 1e-12 else "sin"
-        sh = "" if fn == "cos" or ph == 0 else f" + {ph:.4g}"
-        parts.append(f"{a:g} {fn}({om:g} t{sh})")
-    s = "w = [" + ", ".join(parts) + "] N m"
-    if any(get("noise_amplitude")):
-        s += (f" + band-limited noise |w_j| <= {list(get('noise_amplitude'))} N m up to "
-              f"{get('noise_bandwidth'):g} Hz (seed {get('noise_seed')})")
-    return s
 
 
 def robustness_groups(design: Mapping) -> list[tuple[str, list[str]]]:
