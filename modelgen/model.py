@@ -6,6 +6,7 @@ stages need to regenerate every expression without typing it again).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -16,10 +17,12 @@ import sympy as sp
 from .bounds import PremiseBound, certify_range
 from .descriptor import Descriptor, descriptor_form
 from .dynamics import Dynamics, derive
+from tsfuzzy.defaults import DEFAULT_DT
 from tsfuzzy.errors import ModelError
 from .polytope import EPolytope, VertexCheck, e_polytope, vertex_check
 from .premises import AffineSplit, affine_split, functional_rank
 from .spec import ModelSpec
+from .uncertainty import parse_uncertainty, plant_vertices
 from .ts import RULE_ORDER, TSPart, ts_part
 
 SCHEMA = "tsfuzzy-model/1"
@@ -49,6 +52,7 @@ class TSModel:
     timings: dict = field(default_factory=dict)
     E_check: VertexCheck | None = None  # λ_min(E) at the E box vertices
     E_polytope: EPolytope | None = None  # certified E premise polytope, when a box vertex is not PD
+    uncertainty: dict | None = None  # [uncertainty] resolved, with the plant vertices of its parameter box
 
     @property
     def states(self) -> tuple[sp.Symbol, ...]:
@@ -169,7 +173,15 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
         E_poly = certified_e_polytope(E_split, E_ts, box, where=f"{spec.path}: E premises")
         step("E polytope", f"{E_poly.cuts} cuts -> {len(E_poly.vertices)} vertices, all E positive definite "
                            f"(min lambda_min {E_poly.min_lambda_min:.4g} >= margin {E_poly.margin:.4g})")
-    return TSModel(spec, dyn, desc, E_split, A_split, E_ts, A_ts, std, minimal, timings, E_check, E_poly)
+    model = TSModel(spec, dyn, desc, E_split, A_split, E_ts, A_ts, std, minimal, timings, E_check, E_poly)
+    unc = parse_uncertainty(spec.uncertainty, [s.name for s, _ in dyn.params],
+                            dt=float(spec.scenario.get("dt", DEFAULT_DT)), file=spec.path)
+    if unc is None:
+        return model
+    record = {**unc.to_json(), "vertices": plant_vertices(model, unc)}
+    step("uncertainty", f"{len(record['vertices'])} parameter vertices of the set, the plant's T-S vertices in the "
+                        "nominal premises")
+    return dataclasses.replace(model, uncertainty=record, timings=timings)
 
 
 def e_vertex_line(check: VertexCheck) -> str:
@@ -263,6 +275,7 @@ def to_json(model: TSModel) -> dict:
         "design": dict(spec.design),
         "scenario": dict(spec.scenario),
         "timings": {k: round(v, 4) for k, v in model.timings.items()},
+        **({} if model.uncertainty is None else {"uncertainty": model.uncertainty}),
     }
 
 
@@ -283,4 +296,5 @@ def file_part(spec) -> dict:
     return {"name": spec.name, "model_file": spec.path, "n": spec.n,
             "params": {s.name: float(v) for s, v in params},
             "dynamics": {"params": [s.name for s, _ in params]},
-            "design": dict(spec.design), "scenario": dict(spec.scenario)}
+            "design": dict(spec.design), "scenario": dict(spec.scenario),
+            "uncertainty": dict(spec.uncertainty)}

@@ -25,7 +25,7 @@ import sympy as sp
 from tsfuzzy import check
 from tsfuzzy.errors import ModelError
 
-TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario"}
+TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario", "uncertainty"}
 ROBOT_KEYS = {"gravity", "links"}
 LINK_KEYS = {"mass", "length", "com", "inertia", "friction"}
 DOMAIN_KEYS = {"q", "dq"}
@@ -87,6 +87,7 @@ class ModelSpec:
     design: Mapping[str, Any] = field(default_factory=dict)
     scenario: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
+    uncertainty: Mapping[str, Any] = field(default_factory=dict)  # raw [uncertainty] (modelgen.uncertainty)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -252,6 +253,7 @@ def _load_toml(path: Path, data: bytes, digest: str) -> ModelSpec:
         design=design,
         scenario=scenario,
         description=str(table.get("description", "")),
+        uncertainty=dict(check.table(table.get("uncertainty", {}), f"{file}: uncertainty")),
     )
 
 
@@ -339,7 +341,8 @@ def load_python_model(path: Path, digest: str = "") -> ModelSpec:
         )
     design = ns.get("design", {})
     scenario = ns.get("scenario", {})
-    for key, val in (("design", design), ("scenario", scenario)):
+    uncertainty = ns.get("uncertainty", {})
+    for key, val in (("design", design), ("scenario", scenario), ("uncertainty", uncertainty)):
         if not isinstance(val, dict):
             raise ModelError("must be a dict", where=f"{file}: {key}")
     return ModelSpec(
@@ -352,6 +355,7 @@ def load_python_model(path: Path, digest: str = "") -> ModelSpec:
         design=dict(design),
         scenario=dict(scenario),
         description=str(ns.get("description", "")),
+        uncertainty=dict(uncertainty),
     )
 
 

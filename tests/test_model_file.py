@@ -40,7 +40,7 @@ def accepted() -> dict[str, set[str]]:
     from codegen import functions, reference
     from harness import scenario
     from lmi.options import design_keys
-    from modelgen import spec
+    from modelgen import spec, uncertainty
 
     scenario_keys = set(scenario.KEYS) | set(scenario.FOREIGN_KEYS)
     return {
@@ -49,6 +49,8 @@ def accepted() -> dict[str, set[str]]:
         "[[robot.links]]": set(spec.LINK_KEYS),
         "[domain]": set(spec.DOMAIN_KEYS),
         "[design]": design_keys(),
+        "[uncertainty]": set(uncertainty.KEYS),
+        "[uncertainty.sensing]": set(uncertainty.SENSING_KEYS),
         "[scenario]": scenario_keys,
         "[scenario.sensing]": set(scenario.SENSING_KEYS),
         "[scenario.reference]": set(reference.PATH_DEFAULTS) | set(reference.SINES_DEFAULTS) | {"link_lengths"},

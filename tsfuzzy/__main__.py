@@ -181,8 +181,21 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
         for note in opts.deprecations:
             print(f"warning: {file}: {note}", file=sys.stderr, flush=True)
 
+    def uncertainty():  # [uncertainty]: the set of plants and chains (modelgen.uncertainty)
+        from modelgen.uncertainty import parse_uncertainty
+        from tsfuzzy.defaults import DEFAULT_DT
+
+        raw = design.get("uncertainty") or {}
+        if "vertices" in raw:
+            return  # the whole model.json (build=True): modelgen resolved and checked the table already
+        dt = scenario.get("dt", DEFAULT_DT) if isinstance(scenario, dict) else DEFAULT_DT
+        parse_uncertainty(raw, design["dynamics"]["params"],
+                          dt=float(dt) if isinstance(dt, (int, float)) and not isinstance(dt, bool) and dt > 0 else DEFAULT_DT,
+                          file=file)
+
     return [
         ("[design]", design_keys),
+        ("[uncertainty]", uncertainty),
         ("[scenario]", scenario_keys),
         ("[scenario.baselines]", baselines),
         ("[scenario.reference]", reference),
@@ -259,7 +272,7 @@ def cmd_validate(argv: Sequence[str]) -> int:
             print(f"error: {exc}", file=sys.stderr, flush=True)
         raise errors[-1]
     if not args.quiet:
-        say(f"tsfuzzy validate: {args.model}: every key valid ([design], [scenario], sensing, presets, "
+        say(f"tsfuzzy validate: {args.model}: every key valid ([design], [uncertainty], [scenario], sensing, presets, "
             f"baselines, reference) in {time.perf_counter() - t0:.2f} s")
     return 0
 

@@ -1,0 +1,268 @@
+"""``[uncertainty]``: the set of plants and sensing chains a design is certified and measured over.
+
+A model file may declare, besides its nominal robot, the set a real robot meets::
+
+    [uncertainty]
+    parameters = { m2 = [0.8, 1.3], I2 = [0.8, 1.3] }   # factors on the model's values
+    tied = [["m2", "I2"]]                               # move together (a payload)
+
+    [uncertainty.sensing]
+    velocity_filter_hz = [150.0, 300.0]                  # Hz, the filter's cutoff range
+    delay_steps = [0, 1]                                 # every delay in the set
+    encoder_counts = [65536, 1048576]                    # counts/rev range (measured, not certified)
+
+:func:`parse_uncertainty` validates the table (the parameter names are the plant parameters, the
+names of ``[scenario].mismatch``). :func:`plant_vertices` gives, for every vertex of the parameter box
+(a tied group is one coordinate), the plant's T-S vertices **in the nominal model's premises**: the
+plant ``E(x; θ) ẋ = A(x; θ) x + B u`` at parameters θ has the same nonlinear terms as the model with
+other coefficients, so each entry is written exactly (rational coefficients, by matching the terms
+of :func:`modelgen.premises.atoms_of`) as an affine function of the nominal premises z(x). The
+controller's memberships h(x) are then the plant's too, and the plant at state x is
+``Σ_i h_i(x) A_i(θ)`` with the vertices below: a certificate over these vertices (and, since E and A
+are affine in masses, inertias and frictions, over the box between them) covers every plant of the set
+at every state of the domain, in the frozen-loop sense of the certificate that uses it. A factor that
+changes a term no nominal premise spans is refused with its name.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import sympy as sp
+
+from tsfuzzy import check, sensing
+from tsfuzzy.errors import ModelError
+
+from .premises import atoms_of
+from .ts import digits
+
+KEYS = ("parameters", "tied", "sensing")
+SENSING_KEYS = ("velocity_filter_hz", "delay_steps", "encoder_counts")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """A validated ``[uncertainty]`` table.
+
+    ``parameters`` are ``(name, lo, hi)`` factor ranges in the plant parameter order; ``tied`` the
+    groups that move together (every other parameter is its own group); the sensing ranges are
+    ``None`` when the table does not give them (the certified chain's own value is then the set's).
+    """
+
+    parameters: tuple[tuple[str, float, float], ...] = ()
+    tied: tuple[tuple[str, ...], ...] = ()
+    velocity_filter_hz: tuple[float, float] | None = None   # Hz
+    delay_steps: tuple[int, ...] | None = None               # periods
+    encoder_counts: tuple[int, int] | None = None            # counts/rev
+
+    @property
+    def groups(self) -> tuple[tuple[str, ...], ...]:
+        """The parameter box's coordinates: each tied group, then every untied parameter alone."""
+        tied = {p for g in self.tied for p in g}
+        return tuple(self.tied) + tuple((p,) for p, _, _ in self.parameters if p not in tied)
+
+    def parameter_vertices(self) -> list[dict[str, float]]:
+        """Every vertex of the parameter box as ``{name: factor}`` (a group at its low or high end
+        together), the first group most significant, low before high."""
+        rng = {p: (lo, hi) for p, lo, hi in self.parameters}
+        out = []
+        for ends in itertools.product((0, 1), repeat=len(self.groups)):
+            out.append({p: rng[p][e] for g, e in zip(self.groups, ends) for p in g})
+        return out or [{}]
+
+    def to_json(self) -> dict:
+        return {"parameters": {p: [lo, hi] for p, lo, hi in self.parameters},
+                "tied": [list(g) for g in self.tied],
+                "sensing": {"velocity_filter_hz": None if self.velocity_filter_hz is None else list(self.velocity_filter_hz),
+                            "delay_steps": None if self.delay_steps is None else list(self.delay_steps),
+                            "encoder_counts": None if self.encoder_counts is None else list(self.encoder_counts)}}
+
+
+def _range(value: Any, where: str, *, integer: bool = False, minimum: float | None = None,
+           above: float | None = None, below: float | None = None) -> tuple:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ModelError(f"must be a range [lo, hi], got {check.got(value)}", where=where)
+    if integer:
+        lo, hi = (check.integer(v, f"{where}[{i}]", None if minimum is None else int(minimum)) for i, v in enumerate(value))
+    else:
+        lo, hi = (check.number(v, f"{where}[{i}]", minimum=minimum, above=above, below=below)
+                  for i, v in enumerate(value))
+    if lo > hi:
+        raise ModelError(f"must have lo <= hi, got [{lo}, {hi}]: swap them", where=where)
+    return lo, hi
+
+
+def parse_uncertainty(raw: Mapping[str, Any] | None, params: Sequence[str], *, dt: float,
+                      file: str = "") -> Uncertainty | None:
+    """Validate ``[uncertainty]``; ``None`` when the model file has none.
+
+    Parameters
+    ----------
+    raw : mapping or None
+        The table as read from the model file.
+    params : sequence of str
+        The plant parameter names (model.json ``dynamics.params``), which ``parameters`` may use.
+    dt : float
+        The sample period ([scenario].dt): a filter cutoff must stay below its Nyquist frequency.
+    file : str
+        The model file, for messages.
+
+    Returns
+    -------
+    Uncertainty or None
+
+    Raises
+    ------
+    ModelError
+        A bad key or value, naming ``<file>: [uncertainty].<key>`` (exit 2).
+
+    Examples
+    --------
+    >>> u = parse_uncertainty({"parameters": {"m2": [0.8, 1.3], "I2": [0.8, 1.3]}, "tied": [["m2", "I2"]]},
+    ...                       ["m1", "m2", "I2"], dt=1e-3)
+    >>> u.parameter_vertices()
+    [{'m2': 0.8, 'I2': 0.8}, {'m2': 1.3, 'I2': 1.3}]
+    """
+    if not raw:
+        return None
+    top = f"{file}: [uncertainty]" if file else "[uncertainty]"
+    check.table(raw, top)
+    check.no_unknown(raw, KEYS, top)
+    ranges = check.table(raw.get("parameters", {}), f"{top}.parameters", "a table of factor ranges such as "
+                         "{ m2 = [0.8, 1.3] }")
+    order = [p for p in params if p in ranges]
+    for name in ranges:
+        if name not in params:
+            raise check.unknown_key(name, params, f"{top}.parameters", extra="; the plant parameters")
+    parameters = tuple((p, *_range(ranges[p], f"{top}.parameters.{p}", above=0)) for p in order)
+    tied_raw = raw.get("tied", [])
+    if not isinstance(tied_raw, list) or not all(isinstance(g, list) and g for g in tied_raw):
+        raise ModelError(f"must be a list of groups of parameter names such as [[\"m2\", \"I2\"]], got "
+                         f"{check.got(tied_raw)}", where=f"{top}.tied")
+    seen: set[str] = set()
+    rng = {p: (lo, hi) for p, lo, hi in parameters}
+    tied = []
+    for i, group in enumerate(tied_raw):
+        for p in group:
+            if p not in rng:
+                raise ModelError(f"{p!r} has no range in [uncertainty].parameters: give it one or remove it",
+                                 where=f"{top}.tied[{i}]")
+            if p in seen:
+                raise ModelError(f"{p!r} is in two groups: a parameter moves with one group only", where=f"{top}.tied[{i}]")
+            seen.add(p)
+        if len({rng[p] for p in group}) != 1:
+            raise ModelError(f"the tied parameters move together, so they need one range: got "
+                             f"{ {p: list(rng[p]) for p in group} }", where=f"{top}.tied[{i}]")
+        tied.append(tuple(group))
+    sens = check.table(raw.get("sensing", {}), f"{top}.sensing")
+    where = f"{file}: [uncertainty.sensing]" if file else "[uncertainty.sensing]"
+    check.no_unknown(sens, SENSING_KEYS, where)
+    f_rng = d_set = c_rng = None
+    if "velocity_filter_hz" in sens:
+        f_rng = _range(sens["velocity_filter_hz"], f"{where}.velocity_filter_hz", above=0)
+        for f in f_rng:
+            try:
+                sensing.filter_cutoff(f, dt)
+            except sensing.SensingValueError as exc:
+                raise ModelError(str(exc), where=f"{where}.velocity_filter_hz") from None
+    if "delay_steps" in sens:
+        d = sens["delay_steps"]
+        if not isinstance(d, list) or not d:
+            raise ModelError(f"must be a list of the delays in the set, such as [0, 1], got {check.got(d)}",
+                             where=f"{where}.delay_steps")
+        vals = []
+        for i, v in enumerate(d):
+            try:
+                vals.append(sensing.delay_periods(v))
+            except sensing.SensingValueError as exc:
+                raise ModelError(str(exc), where=f"{where}.delay_steps[{i}]") from None
+        d_set = tuple(sorted(set(vals)))
+    if "encoder_counts" in sens:
+        c_rng = _range(sens["encoder_counts"], f"{where}.encoder_counts", integer=True, minimum=1)
+    return Uncertainty(parameters, tuple(tied), f_rng, d_set, c_rng)
+
+
+# ---------------------------------------------------------------------------------------------------
+def _in_premises(entry: sp.Expr, premises: Sequence[sp.Expr], states: set, where: str) -> tuple:
+    """``(c0, c)`` with ``entry == c0 + Σ_j c_j premises_j`` exactly (rationals), or ModelError."""
+    target = atoms_of(entry, states)
+    rows = [atoms_of(z, states) for z in premises]
+    atoms = sorted({a for d in rows + [target] for a in d if a != 1}, key=sp.default_sort_key)
+    Z = sp.Matrix([[d.get(a, 0) for d in rows] for a in atoms]) if atoms else sp.zeros(0, len(rows))
+    t = sp.Matrix([target.get(a, 0) for a in atoms])
+    c0 = target.get(sp.Integer(1), sp.Integer(0))
+    if not atoms:
+        return c0, [sp.Integer(0)] * len(rows)
+    try:
+        sol, params = Z.gauss_jordan_solve(t)
+    except ValueError:
+        raise ModelError(f"the plant's entry {sp.sstr(entry)} has a nonlinear term that no premise of the nominal "
+                         "model spans: this parameter cannot be varied in [uncertainty] (the controller's "
+                         "memberships would not describe the plant)", where=where) from None
+    sol = sol.subs({p: 0 for p in params})
+    return c0, list(sol)
+
+
+def plant_forms(split, premises: Sequence[sp.Expr], X: sp.Matrix, states: Sequence[sp.Symbol],
+                where: str) -> tuple[np.ndarray, list[np.ndarray]]:
+    """``(X0, [X_j])`` with ``X(x) = X0 + Σ_j z_j(x) X_j`` exactly for the nominal ``premises`` z_j."""
+    st = set(states)
+    rows, cols = X.shape
+    X0 = np.zeros((rows, cols))
+    Xj = [np.zeros((rows, cols)) for _ in premises]
+    for r in range(rows):
+        for c in range(cols):
+            c0, cs = _in_premises(X[r, c], premises, st, where)
+            X0[r, c] = float(c0)
+            for j, v in enumerate(cs):
+                Xj[j][r, c] = float(v)
+    return X0, Xj
+
+
+def _vertices(X0: np.ndarray, Xj: Sequence[np.ndarray], points: Sequence[Sequence[float]]) -> list[list]:
+    return [(X0 + sum(z * T for z, T in zip(pt, Xj))).tolist() if Xj else X0.tolist() for pt in points]
+
+
+def box_points(bounds: Sequence[tuple[float, float]]) -> list[tuple[float, ...]]:
+    """The premise values at every box vertex, in rule order (premise 1 the most significant digit)."""
+    p = len(bounds)
+    return [tuple(hi if d else lo for d, (lo, hi) in zip(digits(i, p), bounds)) for i in range(2 ** p)]
+
+
+def plant_vertices(model, unc: Uncertainty) -> list[dict]:
+    """For every parameter vertex of ``unc``: the plant's T-S vertices in the nominal premises.
+
+    Parameters
+    ----------
+    model : modelgen.model.TSModel
+        The nominal model.
+    unc : Uncertainty
+
+    Returns
+    -------
+    list of dict
+        ``{"factors", "A_vertices", "E_vertices"[, "E_polytope_vertices"]}`` per parameter vertex, the
+        vertices in the nominal model's rule order (and at its E polytope's vertices when it has one).
+    """
+    dyn, desc = model.dynamics, model.descriptor
+    states = dyn.q + dyn.dq
+    names = {s.name: s for s, _ in dyn.params}
+    A_prem = [p.expr for p in model.A_ts.premises]
+    E_prem = [p.expr for p in model.E_ts.premises]
+    A_pts = box_points([(p.zmin, p.zmax) for p in model.A_ts.premises])
+    E_pts = box_points([(p.zmin, p.zmax) for p in model.E_ts.premises])
+    out = []
+    for factors in unc.parameter_vertices():
+        values = dict(dyn.values)
+        for name, f in factors.items():
+            values[names[name]] = values[names[name]] * sp.Rational(repr(float(f)))
+        where = f"{model.spec.path}: [uncertainty].parameters ({', '.join(f'{k} x {v:g}' for k, v in factors.items())})"
+        A0, Aj = plant_forms(None, A_prem, desc.A.subs(values), states, where)
+        E0, Ej = plant_forms(None, E_prem, desc.E.subs(values), states, where)
+        rec = {"factors": dict(factors), "A_vertices": _vertices(A0, Aj, A_pts), "E_vertices": _vertices(E0, Ej, E_pts)}
+        if model.E_polytope is not None:
+            rec["E_polytope_vertices"] = _vertices(E0, Ej, [tuple(v) for v in model.E_polytope.vertices])
+        out.append(rec)
+    return out
