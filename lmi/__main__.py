@@ -51,6 +51,9 @@ def summary(d: dict) -> str:
                         f"{impl['gamma']:.4g} from w [N m] to {impl.get('performance_output', 'e_q')}")
                      + f" (worst frozen radius {impl['worst_radius']:.4f}, proof margin {impl['worst_margin']:.3g}, "
                        f"{impl['time']:.1f} s)")
+    st = d.get("set_certificate")
+    if st:
+        lines.append(set_line(st))
     syn = d.get("implemented_synthesis")
     if syn:
         lines.append(f"  implemented-loop synthesis (method = \"refine\", from {syn['start']}): least gamma "
@@ -63,6 +66,22 @@ def summary(d: dict) -> str:
                      f"{'holds' if h['holds_at_zeta'] else 'does NOT hold'} at this zeta; "
                      f"smallest zeta proven for it: {h['smallest_zeta']}")
     return "\n".join(lines)
+
+
+def set_line(st: dict) -> str:
+    """One line on the certificate over the set of [uncertainty]."""
+    head = f"  over the set ([uncertainty]: {len(st['plants'])} plants"
+    if "per_delay" not in st:
+        return f"{head}): NOT certified: {st['reason']}"
+    parts = []
+    for delay, c in st["per_delay"].items():
+        f = c["loop"]["velocity_filter_hz"]
+        parts.append(f"delay {delay}, filter {min(f):g}-{max(f):g} Hz: "
+                     + (f"certified, l2 gain <= {c['gamma']:.4g}" if c["holds"] and c["gamma"] is not None else
+                        "decay certified" if c["holds"] else f"NOT certified (worst frozen radius {c['worst_radius']:.4f})")
+                     + f" ({c['pairs']} loops, {c['time']:.1f} s)")
+    verdict = "" if st["holds"] else f"; {st['reason']}"
+    return f"{head}) " + "; ".join(parts) + verdict
 
 
 def warn_deprecated(model: dict, overrides: dict, model_file: str) -> None:

@@ -469,15 +469,25 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
     if not (effort_weight >= 0 and math.isfinite(effort_weight)):
         raise ValueError(f"effort_weight must be a finite number >= 0, got {effort_weight}")
     loops, C, coords = certified_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
+    return _certificate(loops, C, coords, {**_loop_record(chain), "effort_weight": float(effort_weight)}, rho,
+                        label, effort_weight, t0)
+
+
+def _loop_record(chain: Chain) -> dict:
+    return {"dt": chain.dt, "hold": "zero-order", "delay_steps": chain.delay,
+            "velocity": "difference" if chain.difference else "exact", "velocity_filter_pole": chain.pole,
+            "velocity_filter_hz": filter_hz(chain.pole, chain.dt)}
+
+
+def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effort_weight: float, t0: float) -> dict:
+    """The certificate of a list of frozen loops (one common P): the radius check, the solve, the
+    numpy proof at the rounded numbers, the analytic centre. See :func:`certify`."""
     radii = [float(np.max(np.abs(np.linalg.eigvals(Acl)))) for _, Acl, _ in loops]
     worst = int(np.argmax(radii))
     out = {
         "label": label, "holds": False, "rho": rho, "gamma": None,
         "worst_radius": radii[worst], "worst_radius_pair": loops[worst][0], "pairs": len(loops),
-        "loop": {"dt": chain.dt, "hold": "zero-order", "delay_steps": chain.delay,
-                 "velocity": "difference" if chain.difference else "exact", "velocity_filter_pole": chain.pole,
-                 "velocity_filter_hz": filter_hz(chain.pole, chain.dt),
-                 "effort_weight": float(effort_weight)},
+        "loop": loop,
         "performance_output": ("e_q (the angle error)" if not effort_weight else
                                f"[e_q; W u] with W = {effort_weight:g} rad/(N m), u the command computed at the sample"),
         "method": ("common P over every frozen vertex loop: decay LMI [[rho^2 P, A'P], [P A, P]] > 0 and the "
@@ -546,6 +556,60 @@ def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=No
     return certify(design["A_vertices"], design["E_vertices"], design["B"], design["D"],
                    design["gains"] if gains is None else gains, Chain.of(sensing, dt), rho, label=label,
                    effort_weight=effort_weight)
+
+
+def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequence[Chain], rho: float = 0.995,
+                *, E_schedule: Sequence, label: str = "") -> dict:
+    """One Lyapunov matrix for the frozen implemented loops of every plant of a set and every chain.
+
+    The controller (``gains``, scheduled on the nominal model's memberships) is the same for every
+    member; the plant's vertices change with the parameters (``A_sets[v]``, ``E_sets[v]``: modelgen's
+    plant vertices of parameter vertex v, in the nominal premises, so the loop at vertex pair (i, k) of
+    plant v is the plant's vertex with the controller's gain F_ik), and the chain with its filter pole
+    (``chains``: the ends of the set's filter range, one delay; the pole enters the loop affinely).
+    Every loop is written in the coordinates of :func:`certified_loops`, the delayed command scaled by
+    the *nominal* inertia ``E_schedule[k]`` that the gains follow.
+
+    Parameters
+    ----------
+    A_sets, E_sets : sequence of array_like
+        Per parameter vertex: the A vertices and the E vertices (box corners or polytope vertices,
+        the ones ``gains`` is indexed by).
+    B, D : array_like
+    gains : array_like
+        ``F[i][k]`` or one n×2n matrix.
+    chains : sequence of Chain
+        The same delay and velocity estimate, different filter poles.
+    rho : float
+    E_schedule : sequence of array_like
+        The nominal E vertices (the similarity of the delayed command).
+    label : str
+
+    Returns
+    -------
+    dict
+        As :func:`certify`; ``worst_radius_pair`` and ``worst_pair`` are ``[i, k, v, c]`` (plant vertex
+        v, chain c), and ``loop`` lists the chains.
+    """
+    if len({c.delay for c in chains}) != 1 or len({c.difference for c in chains}) != 1:
+        raise ValueError("one delay and one velocity estimate per set certificate")
+    t0 = time.perf_counter()
+    B, D = np.asarray(B, float), np.asarray(D, float)
+    G = np.asarray(gains, float)
+    scheduled = bool(chains[0].delay) and G.ndim == 4 and len(E_schedule) > 1 and any(
+        not np.array_equal(G[i][k], G[i][0]) for i in range(G.shape[0]) for k in range(len(E_schedule)))
+    loops, C = [], None
+    for v, (A_v, E_v) in enumerate(zip(A_sets, E_sets)):
+        for c, chain in enumerate(chains):
+            part, C = _vertex_loops(A_v, E_v, B, D, gains, chain)
+            if scheduled:
+                part, C = _to_acceleration(part, E_schedule, B.shape[1], C)
+            loops += [(pr + [v, c], Acl, Gw) for pr, Acl, Gw in part]
+    coords = ("[e; e_q,k-1; v_k-1; M_k^-1 u_k] (the delayed torque in acceleration units of the nominal inertia)"
+              if scheduled else "[e; e_q,k-1; v_k-1; u_k]")
+    loop = {**_loop_record(chains[0]), "velocity_filter_hz": [filter_hz(c.pole, c.dt) for c in chains],
+            "velocity_filter_pole": [c.pole for c in chains], "plants": len(A_sets), "effort_weight": 0.0}
+    return _certificate(loops, C, coords, loop, rho, label, 0.0, t0)
 
 
 def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping,

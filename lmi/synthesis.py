@@ -26,6 +26,7 @@ from tsfuzzy.errors import DesignError, ModelError
 from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff, lmi_block
 from .options import DesignOptions, parse_design
+from .set_certificate import certify_over_set
 from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
 
@@ -600,9 +601,14 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     laps.lap("sampled_check")
     impl = _implemented_certificate(ar, opts, vals["F"])
     laps.lap("implemented_certificate")
+    over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), vals["F"],
+                                polytope=pset["used"] == "polytope", rho=opts.implemented_rho)
+    laps.lap("set_certificate")
     gains = _design_gains(ar, opts, vals, pset)
-    return _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined,
-                        Cz)
+    out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)
+    if over_set is not None:
+        out["set_certificate"] = over_set
+    return out
 
 
 def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> tuple[dict, DesignOptions]:

@@ -1,0 +1,83 @@
+"""The implemented-loop certificate over the set of ``[uncertainty]`` (lmi.set_certificate).
+
+Properties, checked with loops rebuilt here from model.json's plant vertices (not the certificate's
+own): a certified delay's Lyapunov matrix decreases along every frozen loop of every plant and filter
+end, and also at filter cutoffs inside the range (the pole enters affinely); a refused set names a loop
+whose spectral radius, computed independently, is at least ρ; design.json records the set it covers.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lmi.implemented import Chain, closed_loop
+
+
+@pytest.fixture(scope="module")
+def shipped(two_link_build):
+    return two_link_build[0]
+
+
+def _plants(design):
+    unc = design["uncertainty"]
+    return ([(np.array(design["A_vertices"]), np.array(design["E_vertices"]))]
+            + [(np.array(v["A_vertices"]), np.array(v["E_vertices"])) for v in unc["vertices"]])
+
+
+def _chain(design, delay, cutoff):
+    s = design["design_options"]["implemented_loop"]
+    return Chain.of({"velocity": s["velocity"], "velocity_filter_hz": cutoff, "delay_steps": delay}, s["dt"])
+
+
+def test_design_json_records_the_set_and_what_it_covers(shipped):
+    st = shipped["set_certificate"]
+    assert st["set"]["parameters"] == {"m2": [0.8, 1.3], "I2": [0.8, 1.3]}
+    assert st["plants"] == [{}, {"m2": 0.8, "I2": 0.8}, {"m2": 1.3, "I2": 1.3}]
+    assert set(st["per_delay"]) == {"0", "1"} and st["covers"] and st["does_not_cover"]
+    for c in st["per_delay"].values():
+        assert c["pairs"] == 3 * 2 * 16 * 2  # plants x filter ends x A rules x E rules
+
+
+def test_the_shipped_gains_are_refused_at_delay_1_by_a_loop_that_really_is_unstable(shipped):
+    """The shipped gains (searched on the nominal preset) are not certified over the set: at 0.8x payload
+    a frozen loop's spectral radius is at least rho, which this test recomputes from the plant vertex."""
+    st = shipped["set_certificate"]
+    c = st["per_delay"]["1"]
+    assert not st["holds"] and not c["holds"] and c["why"] == "radius"
+    i, k, v, ch = c["worst_radius_pair"]
+    A, E = _plants(shipped)[v]
+    F = np.array(shipped["gains"])[i][k]
+    cutoff = c["loop"]["velocity_filter_hz"][ch]
+    Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], F, _chain(shipped, 1, cutoff))
+    radius = max(abs(np.linalg.eigvals(Acl)))
+    assert radius >= c["rho"] and radius == pytest.approx(c["worst_radius"], rel=1e-9)
+    assert st["plants"][v] == {"m2": 0.8, "I2": 0.8}
+
+
+def test_a_certified_delay_decreases_along_every_loop_of_the_set(shipped):
+    """Delay 0 is certified for the shipped gains: the reported P (in the balanced coordinates) gives
+    A'PA - rho^2 P < 0 for every plant, vertex pair and filter end, and for cutoffs between the ends."""
+    c = shipped["set_certificate"]["per_delay"]["0"]
+    assert c["holds"]
+    P = np.array(c["P_scaled"])
+    Si = np.diag(1.0 / np.array(c["scale"]))
+    Pw = Si @ P @ Si  # in the loop's own coordinates: the certificate's are xi = diag(scale) xi~
+    rho = c["rho"]
+    lo, hi = c["loop"]["velocity_filter_hz"]
+    G = np.array(shipped["gains"])
+    worst = -np.inf
+    for A, E in _plants(shipped):
+        for cutoff in (lo, hi, 0.5 * (lo + hi), lo + 0.1 * (hi - lo)):
+            chain = _chain(shipped, 0, cutoff)
+            for i in range(len(A)):
+                for k in range(len(E)):
+                    Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], G[i][k], chain)
+                    M = Acl.T @ Pw @ Acl - rho ** 2 * Pw
+                    worst = max(worst, max(np.linalg.eigvalsh((M + M.T) / 2)) / max(np.linalg.eigvalsh(Pw)))
+    assert worst < 0, worst
+
+
+def test_a_model_without_uncertainty_has_no_set_certificate():
+    from lmi.set_certificate import certify_over_set
+
+    assert certify_over_set({}, None, None, [], polytope=False, rho=0.995) is None
