@@ -458,3 +458,42 @@ def make_all(design: Mapping, trajs: Mapping[str, Mapping], out_dir, *, eig: Map
                     title=f"{name}: closed-loop eigenvalues of the {eig['pairs']} vertex pairs (i, k)"
                     + (" (k: a vertex of the E premises' polytope)" if eig.get("premise_set") == "polytope" else ""))
     return dict(FIGURES)
+
+
+def fig_set(summary: Mapping, path, *, title: str = "") -> Path:
+    """One panel per joint: the distribution of the RMSE q after settling over the members of the set
+    (a box per controller, every member a dot, filled when the set certificate covers it, log scale), with the count of members in which the
+    controller failed (saturated after settling or diverged) under its name; the title says how many
+    members the set certificate covers."""
+    from .set_cases import LABELS
+
+    ctl = [c for c in LABELS if c in summary["controllers"]]
+    n = max((len(summary["controllers"][c].get("median_rmse_q") or []) for c in ctl), default=0)
+    fig, axes = plt.subplots(1, max(n, 1), figsize=(4.4 * max(n, 1), 4.2), constrained_layout=True, squeeze=False)
+    for j, ax in enumerate(axes[0]):
+        data, names = [], []
+        for i, c in enumerate(ctl):
+            rec = summary["controllers"][c]
+            vals = [row[j] for row in rec.get("rmse_q") or []]
+            cov = rec.get("rmse_covered") or [False] * len(vals)
+            data.append(vals if vals else [math.nan])
+            names.append(f"{LABELS[c]}\nfailed {rec['failed']}/{rec['runs']}")
+            _, color, _, _ = _style(c)
+            if vals:
+                x = np.full(len(vals), i + 1.0) + np.linspace(-0.18, 0.18, len(vals))
+                for flag, face in ((True, color), (False, "none")):
+                    pick = [k for k, f in enumerate(cov) if f == flag]
+                    ax.plot(x[pick], [vals[k] for k in pick], "o", ms=3, mec=color, mfc=face, alpha=0.7,
+                            label=("covered by its set certificate" if flag else "not covered") if i == 0 and j == 0 else None)
+        ax.boxplot(data, widths=0.5, showfliers=False)
+        ax.set_xticks(range(1, len(names) + 1))
+        ax.set_xticklabels(names, fontsize=7)
+        ax.set_yscale("log")
+        ax.set_ylabel(f"RMSE q{j + 1} after settling [rad]")
+        ax.grid(True, which="both", axis="y", lw=0.3)
+    axes[0][0].legend(fontsize=7, loc="upper right")
+    cov = summary.get("covered") or {}
+    fig.suptitle((title + "\n" if title else "") + f"{summary['members']} members ({summary['vertices']} vertices of "
+                 f"the set); filled: the controller's own set certificate covers the member (T-S PDC "
+                 f"{cov.get('ts_pdc', 0)}, PD {cov.get('pd', 0)}; computed torque has none)", fontsize=9)
+    return _save(fig, path)

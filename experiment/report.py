@@ -669,8 +669,74 @@ def _timings_section(design: Mapping, exp: Mapping) -> list[str]:
 
 
 #: The sections of REPORT.md, in order; each renders its lines from (design.json, experiment.json).
+def _set_section(design: Mapping, exp: Mapping) -> list[str]:
+    """The certificate over the set of ``[uncertainty]`` and the Monte Carlo over its members (nothing
+    when the model declares no set)."""
+    st, ov = design.get("set_certificate"), exp.get("over_set")
+    if not st and not ov:
+        return []
+    n = int(design["n"])
+    L = ["## Over the set of `[uncertainty]`", ""]
+    rec = (ov or {}).get("set") or st.get("set") or {}
+    par = rec.get("parameters") or {}
+    sens = {k: v for k, v in (rec.get("sensing") or {}).items() if v}
+    L.append("The set: " + (", ".join(f"{p} × [{lo:g}, {hi:g}]" for p, (lo, hi) in par.items()) or "the nominal plant")
+             + (f" (tied: {', '.join('+'.join(g) for g in rec.get('tied') or [])})" if rec.get("tied") else "")
+             + ("; " + ", ".join(f"{k} {v}" for k, v in sens.items()) if sens else "") + ".")
+    L.append("")
+    if st:
+        if "per_delay" not in st:
+            L.append(f"- **Certificate over the set: not made** ({st.get('reason')}).")
+        for d, c in (st.get("per_delay") or {}).items():
+            f = c["loop"]["velocity_filter_hz"]
+            verdict = (f"**certified** (one Lyapunov matrix, decay {c['rho']:g} per sample"
+                       + (f", ℓ2 gain from w to e_q ≤ {c['gamma']:.4g} rad/(N·m)" if c.get("gamma") else "") + ")"
+                       if c["holds"] else f"**not certified**: {c.get('reason')}")
+            L.append(f"- Delay {d}, filter {min(f):g}–{max(f):g} Hz, {len(st['plants'])} plants (nominal and the "
+                     f"parameter box's vertices), {c['pairs']} frozen loops: {verdict}.")
+        L.append(f"- Covers: {st['covers']}. Does not cover: {st['does_not_cover']}.")
+        L.append("")
+    if ov:
+        s = ov["summary"]
+        L.append(f"Monte Carlo over the set, laid over preset `{ov['preset']}`: {s['members']} members "
+                 f"({s['vertices']} vertices of the set, then {ov['random_members']} drawn with seed {ov['seed']}); "
+                 f"the design's set certificate covers {s['covered'].get('ts_pdc', 0)} of them. The baselines run with the gains tuned on the "
+                 "nominal preset, **not** tuned for the set. RMSE and torque rate after settling; a run that "
+                 "saturates after settling or diverges counts as failed and is left out of the statistics.")
+        L.append("")
+        pdc = ov.get("pd_set_certificate")
+        if pdc and "per_delay" in pdc:
+            L.append("The PD tuned on the preset, certified over the same set (a constant-gain PDC on the measured "
+                     "error): " + "; ".join(f"delay {d}: " + ("certified" if c["holds"] else
+                                                                f"not certified (worst frozen radius {c['worst_radius']:.4f})")
+                                            for d, c in pdc["per_delay"].items())
+                     + f"; it covers {s['covered'].get('pd', 0)} members. Computed torque is not linear in the "
+                       "measured error: no certificate.")
+            L.append("")
+        head = (["controller", "failed (of them covered)", "saturated after settling", "median domain-exit steps"]
+                + [f"median q{j + 1}" for j in range(n)] + [f"worst q{j + 1}" for j in range(n)]
+                + [f"median torque rate {j + 1}" for j in range(n)])
+        L.append(_row(head))
+        L.append(_row(["---"] * len(head)))
+        for c, e in s["controllers"].items():
+            cells = [_label(c) + ("" if c == "ts_pdc" else " (tuned on the preset)"),
+                     f"{e['failed']} ({e['failed_covered']})", e["saturated_after_settle"],
+                     f"{e['median_domain_exit_steps']:g}"]
+            if "median_rmse_q" in e:
+                cells += ([_e(v) for v in e["median_rmse_q"]] + [_e(v) for v in e["worst_rmse_q"]]
+                          + [f"{v:.3g}" for v in e["median_torque_rate"]])
+            else:
+                cells += ["—"] * (3 * n)
+            L.append(_row(cells))
+        L.append("")
+        if ov.get("figure"):
+            L.append(f"![RMSE over the set]({ov['figure']})")
+            L.append("")
+    return L
+
+
 SECTIONS = (_header_section, _presets_section, _tab1_section, _figures_section, _hinf_section, _robustness_section,
-            _monte_carlo_section, _design_section, _timings_section)
+            _monte_carlo_section, _set_section, _design_section, _timings_section)
 
 
 def render_report(design: Mapping, exp: Mapping) -> str:

@@ -32,6 +32,7 @@ from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS
                     monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
 from .executor import shared_executor
 from .seed import SEED_TAB1
+from .set_cases import RUNS as SET_RUNS, covered, set_cases, summarize_set
 from .report import render_report
 from .tuning import tune
 
@@ -303,11 +304,19 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
         hinf, va = _hinf_check(run, trajs)
         rres = _robustness(run)
         mres, msum = _monte_carlo(run, runs, seed)
+        over_set = _set_monte_carlo(run, presets, tuning, runs, seed)
         with staged_files(run.out_dir, last="REPORT.md") as stage:  # the make target moves last
             figs = _figures(run, stage, trajs, va, nom.report["scenario"], realistic)
+            if over_set is not None:
+                from . import figures
+                figures.fig_set(over_set["summary"], stage / "set_rmse.png", title=f"{run.name}: over the set of "
+                                f"[uncertainty] (preset {over_set['preset']})")
+                over_set["figure"] = "set_rmse.png"
             run.timings["total"] = time.perf_counter() - t_all
             exp = _experiment_json(run, set_args, nom.report, tab1, tuning, realistic, hinf, va, rres,
                                    (runs, seed, msum, mres), figs)
+            if over_set is not None:
+                exp["over_set"] = over_set
             (stage / "experiment.json").write_text(dumps_json(_jsonable(exp)), encoding="utf-8")
             (stage / "REPORT.md").write_text(render_report(run.design, exp), encoding="utf-8")
     say(f"  wrote {run.out_dir}/REPORT.md, experiment.json, {len(figs)} figures  "
@@ -457,6 +466,60 @@ def _monte_carlo(run: _Run, runs: int, seed: int) -> tuple[list, dict]:
         say(f"  Monte Carlo      {run.timings['monte_carlo']:6.2f} s  {runs} runs "
             f"({run.timings['monte_carlo'] / runs * 1e3:.0f} ms/run with {run.workers} worker(s))")
     return mres, msum
+
+
+def _set_monte_carlo(run: _Run, presets: Mapping[str, dict], tuning: Mapping, runs: int, seed: int) -> dict | None:
+    """Step 4b: every controller on the members of the set of ``[uncertainty]`` (:mod:`experiment.set_cases`),
+    laid over the preset whose loop the design certifies (``[design].implemented_loop``, else the first),
+    the baselines at the gains tuned on that preset. ``None`` without a set, presets or runs."""
+    record = run.design.get("uncertainty")
+    if not record or not runs or not presets:
+        return None
+    name = ((run.design.get("design_options") or {}).get("implemented_loop") or {}).get("preset")
+    name = name if name in presets else sorted(presets)[0]
+    gains = {k: v for r in tuning[name].values() for k, v in r["gains"].items()}
+    t0 = time.perf_counter()
+    cases = set_cases(record, presets[name], gains, SET_RUNS, seed)
+    res = run_cases(run.design, cases, gen_dir=run.gen_dir, binary=run.binary, base=presets[name],
+                    workers=run.workers, label="over the set", scheduler=run.scheduler)
+    certs = {"ts_pdc": run.design.get("set_certificate"), "pd": _pd_set_certificate(run.design, gains),
+             "computed_torque": None}
+    summary = summarize_set(cases, res, certs)
+    run.timings["over_set"] = time.perf_counter() - t0
+    ts = summary["controllers"]["ts_pdc"]
+    say(f"  over the set     {run.timings['over_set']:6.2f} s  {len(cases)} members ({summary['vertices']} vertices); "
+        f"ts_pdc failed in {ts['failed']}, worst rmse q after settling "
+        + (" ".join(f"{x:.3e}" for x in ts["worst_rmse_q"]) if "worst_rmse_q" in ts else "-") + " rad")
+    return {"preset": name, "random_members": SET_RUNS, "seed": seed, "set": {k: record[k] for k in
+            ("parameters", "tied", "sensing")}, "summary": summary,
+            "pd_set_certificate": _brief(certs["pd"]),
+            "members": [{"key": c.key, "group": c.group, "label": c.label,
+                         "covered": {k: covered(c, v) for k, v in certs.items()}} for c in cases]}
+
+
+def _pd_set_certificate(design: Mapping, gains: Mapping) -> dict | None:
+    """The set certificate of the PD tuned on the preset (a constant-gain PDC on the measured error), for
+    the loop of ``[design].implemented_loop``; ``None`` over the E polytope or without that loop."""
+    from lmi.set_certificate import certify_over_set
+
+    opts = design.get("design_options") or {}
+    loop = opts.get("implemented_loop")
+    if (design.get("premise_set") or {}).get("used") == "polytope" or not loop:
+        return None
+    F = np.hstack([np.diag(gains["pd_kp"]), np.diag(gains["pd_kd"])])
+    ar = {"A": design["A_vertices"], "E_lmi": design["E_vertices"], "B": design["B"], "D": design["D"]}
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    return certify_over_set(ar, design["uncertainty"], sensing, F, polytope=False,
+                            rho=float(opts.get("implemented_rho", LOOP_RHO)), label="pd_tuned")
+
+
+def _brief(cert: Mapping | None) -> dict | None:
+    """A set certificate without its matrices (experiment.json keeps the verdicts)."""
+    if cert is None:
+        return None
+    drop = ("P_scaled", "scale", "proves", "does_not_prove")
+    return {**{k: v for k, v in cert.items() if k != "per_delay"},
+            "per_delay": {d: {k: v for k, v in c.items() if k not in drop} for d, c in (cert.get("per_delay") or {}).items()}}
 
 
 def _figures(run: _Run, stage: Path, trajs: Mapping, va: Mapping, scenario: Mapping, realistic: dict) -> list:

@@ -1,0 +1,155 @@
+"""The Monte Carlo over the set of ``[uncertainty]``: every controller on members of the set.
+
+A member is a plant (a factor per parameter group of the set, tied parameters together) and a sensing
+chain (filter cutoff, delay, encoder counts), laid over the preset whose loop the design certifies.
+:func:`set_cases` gives the vertices of the set (every group, the filter and the encoder at an end,
+every delay) and then ``runs`` members drawn from ``numpy.random.default_rng(seed)``: factors and the
+cutoff uniform in their ranges, the encoder counts log-uniform (rounded), the delay uniform over the
+set's delays. The baselines run with the gains tuned on that preset (the set's own robust tuning is
+not done here: the report says so). :func:`summarize_set` gives, per controller, the statistics over the
+members after ``settle_time``: saturated or diverged runs, domain exits, median and worst RMSE q per
+joint, median and worst RMS torque rate per joint, and which members failed (and how many of them the
+set certificate covers: quantization and saturation are outside it).
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .cases import Case
+
+CONTROLLERS = ("ts_pdc", "pd", "computed_torque")   # the baselines with the preset's tuned gains
+LABELS = {"ts_pdc": "certified T-S PDC", "pd": "PD\n(tuned on the preset)",
+          "computed_torque": "computed torque\n(tuned on the preset)"}
+RUNS = 100   # random members beside the vertices
+
+
+def _axes(record: Mapping[str, Any], sensing: Mapping[str, Any]) -> list[tuple[str, list]]:
+    """``[(name, [low, high] or the values)]`` of every coordinate of the set, in a fixed order."""
+    par = record.get("parameters") or {}
+    tied = [tuple(g) for g in record.get("tied") or []]
+    in_tied = {p for g in tied for p in g}
+    groups = tied + [(p,) for p in par if p not in in_tied]
+    axes: list[tuple[str, list]] = [("+".join(g), list(par[g[0]])) for g in groups]
+    sens = record.get("sensing") or {}
+    if sens.get("velocity_filter_hz"):
+        axes.append(("velocity_filter_hz", list(sens["velocity_filter_hz"])))
+    if sens.get("delay_steps"):
+        axes.append(("delay_steps", list(sens["delay_steps"])))
+    if sens.get("encoder_counts"):
+        axes.append(("encoder_counts", list(sens["encoder_counts"])))
+    return axes
+
+
+def _overrides(point: Mapping[str, Any], sensing: Mapping[str, Any]) -> dict:
+    mismatch = {p: float(v) for name, v in point.items() if name not in ("velocity_filter_hz", "delay_steps",
+                                                                          "encoder_counts") for p in name.split("+")}
+    sens = dict(sensing)
+    for key in ("velocity_filter_hz", "delay_steps", "encoder_counts"):
+        if key in point:
+            sens[key] = point[key]
+    return {"mismatch": mismatch, "sensing": sens}
+
+
+def set_cases(record: Mapping[str, Any], preset: Mapping[str, Any], tuned_gains: Mapping[str, Any], runs: int,
+              seed: int) -> list[Case]:
+    """The set's vertices, then ``runs`` random members (see the module docstring).
+
+    Parameters
+    ----------
+    record : mapping
+        design.json's ``uncertainty`` (modelgen's resolved set).
+    preset : mapping
+        The overrides of the preset the members are laid over (its ``sensing`` is the chain's base).
+    tuned_gains : mapping
+        The ``[scenario.baselines]`` keys tuned on that preset.
+    runs, seed : int
+
+    Returns
+    -------
+    list of Case
+        Each with ``overrides`` = the tuned gains, the member's ``mismatch`` and ``sensing``, and the
+        member itself in ``label``; the group ``"vertex"`` or ``"random"``.
+    """
+    sensing = dict(preset.get("sensing") or {})
+    axes = _axes(record, sensing)
+    base = {"baselines": dict(tuned_gains)}
+    cases = []
+    for idx, ends in enumerate(itertools.product(*[sorted(set(v)) for _, v in axes])):
+        point = dict(zip([a for a, _ in axes], ends))
+        cases.append(Case(f"vertex{idx:03d}", _label(point), {**base, **_overrides(point, sensing)}, "vertex",
+                          CONTROLLERS))
+    rng = np.random.default_rng(seed)
+    for r in range(runs):
+        point: dict[str, Any] = {}
+        for name, vals in axes:   # every draw in the same order, whatever the ranges
+            u = float(rng.random())
+            if name == "delay_steps":
+                point[name] = int(sorted(set(vals))[min(int(u * len(set(vals))), len(set(vals)) - 1)])
+            elif name == "encoder_counts":
+                lo, hi = math.log(vals[0]), math.log(vals[1])
+                point[name] = int(round(math.exp(lo + u * (hi - lo))))
+            else:
+                point[name] = float(vals[0] + u * (vals[1] - vals[0]))
+        cases.append(Case(f"member{r:03d}", _label(point), {**base, **_overrides(point, sensing)}, "random",
+                          CONTROLLERS))
+    return cases
+
+
+def _label(point: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in point.items())
+
+
+def covered(case: Case, certificate: Mapping[str, Any] | None) -> bool:
+    """Whether the set certificate holds for this member's delay (it covers the filter range and the
+    parameter box's vertices; see lmi.set_certificate for what it does not cover)."""
+    if not certificate or "per_delay" not in certificate:
+        return False
+    delay = (case.overrides.get("sensing") or {}).get("delay_steps", 0)
+    c = certificate["per_delay"].get(str(int(delay or 0)))
+    return bool(c and c["holds"])
+
+
+def summarize_set(cases: Sequence[Case], results: Sequence[Mapping], certificates: Mapping[str, Mapping | None]) -> dict:
+    """Per controller, over the members: the counts and the RMSE and torque-rate statistics after
+    settling (saturation after settling, divergence and a non-finite RMSE count as *failed*; their
+    RMSEs are left out of the statistics and counted). ``certificates`` holds each controller's set
+    certificate (``None`` for one that has none): ``covered`` counts the members it covers."""
+    out: dict[str, Any] = {"members": len(results), "vertices": sum(c.group == "vertex" for c in cases),
+                           "covered": {k: sum(covered(c, v) for c in cases) for k, v in certificates.items()},
+                           "controllers": {}}
+    for ctl in CONTROLLERS:
+        cert = certificates.get(ctl)
+        rq, rate, failed, sat, exits, keys, bad = [], [], 0, 0, [], [], []
+        for case, res in zip(cases, results):
+            e = res["controllers"].get(ctl)
+            if e is None:
+                continue
+            late = e.get("after_settle") or {}
+            exits.append(int(e.get("domain_exits") or 0))
+            saturated = (late.get("saturated_steps") or 0) > 0
+            sat += int(saturated)
+            q = late.get("rmse_q")
+            if e.get("diverged") or saturated or not q or any(v is None for v in q):
+                failed += 1
+                bad.append(case.key)
+                continue
+            rq.append(q)
+            rate.append(late.get("rms_torque_rate") or [math.nan] * len(q))
+            keys.append(case.key)
+        rec: dict[str, Any] = {"runs": len(results), "failed": failed, "saturated_after_settle": sat,
+                               "median_domain_exit_steps": float(np.median(exits)) if exits else 0.0,
+                               "failed_members": bad, "certificate": cert is not None,
+                               "failed_covered": sum(covered(c, cert) for c in cases if c.key in set(bad))}
+        if rq:
+            a, t = np.array(rq), np.array(rate, dtype=float)
+            worst = int(np.argmax(a.max(axis=1)))
+            rec.update(median_rmse_q=np.median(a, axis=0).tolist(), worst_rmse_q=a.max(axis=0).tolist(),
+                       median_torque_rate=np.median(t, axis=0).tolist(), worst_torque_rate=t.max(axis=0).tolist(),
+                       worst_member=keys[worst], rmse_q=a.tolist(),
+                       rmse_covered=[covered(c, cert) for c in cases if c.key in set(keys)])
+        out["controllers"][ctl] = rec
+    return out

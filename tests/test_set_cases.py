@@ -1,0 +1,58 @@
+"""The Monte Carlo over the set of ``[uncertainty]`` (experiment.set_cases): members and statistics."""
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+
+from experiment.set_cases import covered, set_cases, summarize_set
+
+RECORD = {"parameters": {"m2": [0.8, 1.3], "I2": [0.8, 1.3], "fv1": [0.5, 2.0]}, "tied": [["m2", "I2"]],
+          "sensing": {"velocity_filter_hz": [150.0, 300.0], "delay_steps": [0, 1], "encoder_counts": [65536, 1048576]}}
+PRESET = {"initial_error": [0.05, -0.05, 0, 0],
+          "sensing": {"encoder_counts": 131072, "velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}}
+GAINS = {"pd_kp": [7000.0, 7000.0], "pd_kd": [40.0, 20.0]}
+
+
+def test_the_vertices_come_first_then_reproducible_members_inside_the_set():
+    cases = set_cases(RECORD, PRESET, GAINS, 50, seed=3)
+    vertices = [c for c in cases if c.group == "vertex"]
+    assert len(vertices) == 2 ** 5 and cases[:32] == vertices  # (m2, I2), fv1, filter, delay, encoder
+    corners = {(c.overrides["mismatch"]["m2"], c.overrides["mismatch"]["fv1"], c.overrides["sensing"]["velocity_filter_hz"],
+                c.overrides["sensing"]["delay_steps"], c.overrides["sensing"]["encoder_counts"]) for c in vertices}
+    assert corners == set(itertools.product((0.8, 1.3), (0.5, 2.0), (150.0, 300.0), (0, 1), (65536, 1048576)))
+    assert cases == set_cases(RECORD, PRESET, GAINS, 50, seed=3)
+    assert cases != set_cases(RECORD, PRESET, GAINS, 50, seed=4)
+    for c in cases:
+        m, s = c.overrides["mismatch"], c.overrides["sensing"]
+        assert m["m2"] == m["I2"] and 0.8 <= m["m2"] <= 1.3 and 0.5 <= m["fv1"] <= 2.0
+        assert 150.0 <= s["velocity_filter_hz"] <= 300.0 and s["delay_steps"] in (0, 1)
+        assert 65536 <= s["encoder_counts"] <= 1048576 and isinstance(s["encoder_counts"], int)
+        assert s["velocity"] == "difference"                   # the preset's chain, the set's ranges
+        assert c.overrides["baselines"] == GAINS
+
+
+def _result(q, sat=0, diverged=False):
+    late = {"rmse_q": q, "saturated_steps": sat, "rms_torque_rate": [100.0, 50.0]}
+    return {"rmse_q": q, "diverged": diverged, "domain_exits": 3, "after_settle": late}
+
+
+def test_the_statistics_leave_failed_members_out_and_count_them():
+    cases = set_cases(RECORD, PRESET, GAINS, 0, seed=0)[:4]
+    good = [[1e-5, 2e-5], [3e-5, 1e-5]]
+    results = [{"controllers": {"ts_pdc": _result(good[0]), "pd": _result(good[0], sat=7),
+                                "computed_torque": _result(good[0])}},
+               {"controllers": {"ts_pdc": _result(good[1]), "pd": _result(good[1]), "computed_torque": _result(good[1])}},
+               {"controllers": {"ts_pdc": _result([5e-5, 5e-5], sat=2), "pd": _result(None, diverged=True),
+                                "computed_torque": _result(good[1])}},
+               {"controllers": {"ts_pdc": _result(good[0]), "pd": _result(good[1]), "computed_torque": _result(good[0])}}]
+    cert = {"per_delay": {"0": {"holds": True}, "1": {"holds": False}}}
+    s = summarize_set(cases, results, {"ts_pdc": cert, "pd": None, "computed_torque": None})
+    ts, pd = s["controllers"]["ts_pdc"], s["controllers"]["pd"]
+    assert ts["failed"] == 1 and ts["saturated_after_settle"] == 1 and ts["worst_rmse_q"] == [3e-5, 2e-5]
+    assert pd["failed"] == 2 and pd["median_rmse_q"] == pytest.approx([3e-5, 1e-5])  # runs 2 and 4: good[1]
+    assert s["covered"]["ts_pdc"] == sum(c.overrides["sensing"]["delay_steps"] == 0 for c in cases)
+    assert s["covered"]["pd"] == 0
+    assert ts["failed_covered"] == int(cases[2].overrides["sensing"]["delay_steps"] == 0)
+    assert covered(cases[0], None) is False and math.isclose(ts["median_domain_exit_steps"], 3.0)
