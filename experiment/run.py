@@ -574,8 +574,9 @@ def _experiment_json(run: _Run, set_args, report: Mapping, tab1, tuning, realist
 
 
 def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Path]:
-    """The committed example: ``<docs>/<name>_REPORT.md`` and ``<docs>/<name>_path.png`` (the headline
-    figure). The other figures stay in ``build/<name>/``; their links in the copy say so."""
+    """The committed example: ``<docs>/<name>_REPORT.md``, ``<docs>/<name>_path.png`` (the headline
+    figure) and, with a set, ``<docs>/<name>_set_rmse.png``. The other figures stay in ``build/<name>/``;
+    their links in the copy say so."""
     from . import figures
 
     out_dir, docs_dir = Path(out_dir), Path(docs_dir)
@@ -587,10 +588,14 @@ def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Pa
         else:
             text = text.replace(f"![{key}]({fname})", f"*(`build/{name}/{fname}` after `make pipeline`)*")
     text = re.sub(r"!\[([^\]]*)\]\((sensitivity_[^)]+\.png)\)", rf"*(`build/{name}/\2` after `make pipeline`)*", text)
+    extra = [f for f in ("set_rmse.png",) if (out_dir / f).is_file()]
+    for f in extra:
+        text = text.replace(f"]({f})", f"]({name}_{f})")
     with staged_files(docs_dir, last=f"{name}_REPORT.md") as stage:
         (stage / f"{name}_REPORT.md").write_text(text, encoding="utf-8")
-        shutil.copyfile(out_dir / head, stage / f"{name}_{head}")
-    return [docs_dir / f"{name}_REPORT.md", docs_dir / f"{name}_{head}"]
+        for f in (head, *extra):
+            shutil.copyfile(out_dir / f, stage / f"{name}_{f}")
+    return [docs_dir / f"{name}_REPORT.md"] + [docs_dir / f"{name}_{f}" for f in (head, *extra)]
 
 
 def _compare_report(path: Path, report: Mapping) -> str:
