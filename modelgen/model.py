@@ -22,7 +22,7 @@ from tsfuzzy.errors import ModelError
 from .polytope import EPolytope, VertexCheck, e_polytope, vertex_check
 from .premises import AffineSplit, affine_split, functional_rank
 from .spec import ModelSpec
-from .uncertainty import parse_uncertainty, plant_vertices
+from .uncertainty import parse_uncertainty, plant_vertices, set_split
 from .ts import RULE_ORDER, TSPart, ts_part
 
 SCHEMA = "tsfuzzy-model/1"
@@ -145,7 +145,11 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
     states = dyn.q + dyn.dq
     box = _box(spec, states)
     E_num, A_num = desc.E.subs(dyn.values), desc.A.subs(dyn.values)
-    A_split, E_split = affine_split(A_num, states), affine_split(E_num, states)
+    unc = parse_uncertainty(spec.uncertainty, [s.name for s, _ in dyn.params],
+                            dt=float(spec.scenario.get("dt", DEFAULT_DT)), file=spec.path)
+    # premises that span every plant of [uncertainty] too (the nominal ones when they already do)
+    A_split, A_plants = set_split(A_num, desc.A, dyn, unc, states)
+    E_split, E_plants = set_split(E_num, desc.E, dyn, unc, states)
     pA, pE = len(A_split.premises), len(E_split.premises)
     minimal = {
         "A": (pA, functional_rank(list(A_num), states, box)),
@@ -174,11 +178,9 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
         step("E polytope", f"{E_poly.cuts} cuts -> {len(E_poly.vertices)} vertices, all E positive definite "
                            f"(min lambda_min {E_poly.min_lambda_min:.4g} >= margin {E_poly.margin:.4g})")
     model = TSModel(spec, dyn, desc, E_split, A_split, E_ts, A_ts, std, minimal, timings, E_check, E_poly)
-    unc = parse_uncertainty(spec.uncertainty, [s.name for s, _ in dyn.params],
-                            dt=float(spec.scenario.get("dt", DEFAULT_DT)), file=spec.path)
     if unc is None:
         return model
-    record = {**unc.to_json(), "vertices": plant_vertices(model, unc)}
+    record = {**unc.to_json(), "vertices": plant_vertices(model, unc, A_plants, E_plants)}
     step("uncertainty", f"{len(record['vertices'])} parameter vertices of the set, the plant's T-S vertices in the "
                         "nominal premises")
     return dataclasses.replace(model, uncertainty=record, timings=timings)

@@ -13,15 +13,16 @@ A model file may declare, besides its nominal robot, the set a real robot meets:
 
 :func:`parse_uncertainty` validates the table (the parameter names are the plant parameters, the
 names of ``[scenario].mismatch``). :func:`plant_vertices` gives, for every vertex of the parameter box
-(a tied group is one coordinate), the plant's T-S vertices **in the nominal model's premises**: the
-plant ``E(x; θ) ẋ = A(x; θ) x + B u`` at parameters θ has the same nonlinear terms as the model with
-other coefficients, so each entry is written exactly (rational coefficients, by matching the terms
-of :func:`modelgen.premises.atoms_of`) as an affine function of the nominal premises z(x). The
-controller's memberships h(x) are then the plant's too, and the plant at state x is
+(a tied group is one coordinate), the plant's T-S vertices **in the model's premises**: the
+plant ``E(x; θ) ẋ = A(x; θ) x + B u`` at parameters θ has the model's nonlinear terms with other
+coefficients, and modelgen chooses its premises so that they span every plant of the set as well
+(:func:`set_split`: the nominal premises when they already do, as for the planar two-link arm; one
+more premise per term whose coefficient ratio the set changes otherwise), each plant's entries an
+exact affine function of them. The controller's memberships h(x) are then the plant's too, and the plant at state x is
 ``Σ_i h_i(x) A_i(θ)`` with the vertices below: a certificate over these vertices (and, since E and A
 are affine in masses, inertias and frictions, over the box between them) covers every plant of the set
 at every state of the domain, in the frozen-loop sense of the certificate that uses it. A factor that
-changes a term no nominal premise spans is refused with its name.
+changes a term the nominal premises do not span thus adds a premise (and doubles the rules).
 """
 from __future__ import annotations
 
@@ -35,7 +36,6 @@ import sympy as sp
 from tsfuzzy import check, sensing
 from tsfuzzy.errors import ModelError
 
-from .premises import atoms_of
 from .ts import digits
 
 KEYS = ("parameters", "tied", "sensing")
@@ -185,43 +185,42 @@ def parse_uncertainty(raw: Mapping[str, Any] | None, params: Sequence[str], *, d
 
 
 # ---------------------------------------------------------------------------------------------------
-def _in_premises(entry: sp.Expr, premises: Sequence[sp.Expr], states: set, where: str) -> tuple:
-    """``(c0, c)`` with ``entry == c0 + Σ_j c_j premises_j`` exactly (rationals), or ModelError."""
-    target = atoms_of(entry, states)
-    rows = [atoms_of(z, states) for z in premises]
-    atoms = sorted({a for d in rows + [target] for a in d if a != 1}, key=sp.default_sort_key)
-    Z = sp.Matrix([[d.get(a, 0) for d in rows] for a in atoms]) if atoms else sp.zeros(0, len(rows))
-    t = sp.Matrix([target.get(a, 0) for a in atoms])
-    c0 = target.get(sp.Integer(1), sp.Integer(0))
-    if not atoms:
-        return c0, [sp.Integer(0)] * len(rows)
-    try:
-        sol, params = Z.gauss_jordan_solve(t)
-    except ValueError:
-        raise ModelError(f"the plant's entry {sp.sstr(entry)} has a nonlinear term that no premise of the nominal "
-                         "model spans: this parameter cannot be varied in [uncertainty] (the controller's "
-                         "memberships would not describe the plant)", where=where) from None
-    sol = sol.subs({p: 0 for p in params})
-    return c0, list(sol)
+def _values(dyn, factors: Mapping[str, float]) -> dict:
+    """The parameter values of the plant with ``factors`` (exact rationals of the factors' decimals)."""
+    names = {s.name: s for s, _ in dyn.params}
+    values = dict(dyn.values)
+    for name, f in factors.items():
+        values[names[name]] = values[names[name]] * sp.Rational(repr(float(f)))
+    return values
 
 
-def plant_forms(split, premises: Sequence[sp.Expr], X: sp.Matrix, states: Sequence[sp.Symbol],
-                where: str) -> tuple[np.ndarray, list[np.ndarray]]:
-    """``(X0, [X_j])`` with ``X(x) = X0 + Σ_j z_j(x) X_j`` exactly for the nominal ``premises`` z_j."""
-    st = set(states)
-    rows, cols = X.shape
-    X0 = np.zeros((rows, cols))
-    Xj = [np.zeros((rows, cols)) for _ in premises]
-    for r in range(rows):
-        for c in range(cols):
-            c0, cs = _in_premises(X[r, c], premises, st, where)
-            X0[r, c] = float(c0)
-            for j, v in enumerate(cs):
-                Xj[j][r, c] = float(v)
-    return X0, Xj
+def set_split(X_nominal: sp.Matrix, X_symbolic: sp.Matrix, dyn, unc: "Uncertainty | None", states):
+    """The affine split of the nominal matrix with premises that also span every plant of the set.
+
+    The nominal matrix and the plant's at every parameter vertex are stacked and split at once
+    (:func:`modelgen.premises.affine_split`, which takes its premises in entry order: the nominal
+    entries first, so a set whose plants the nominal premises already span keeps exactly the nominal
+    model). Returns ``(nominal AffineSplit, [(X0, [X_j]) per parameter vertex])``, the plants' affine
+    forms in the same premises (exact rationals); ``[]`` without a set.
+    """
+    from .premises import AffineSplit, affine_split
+
+    if unc is None or not unc.parameters:
+        split = affine_split(X_nominal, states)
+        return split, ([] if unc is None else [(split.X0, list(split.terms))])
+    plants = [X_symbolic.subs(_values(dyn, f)) for f in unc.parameter_vertices()]
+    rows = X_nominal.shape[0]
+    full = affine_split(sp.Matrix.vstack(X_nominal, *plants), states)
+    block = lambda M, v: M[v * rows:(v + 1) * rows, :]  # noqa: E731
+    nominal = AffineSplit(full.premises, block(full.X0, 0), tuple(block(T, 0) for T in full.terms),
+                          tuple((r % rows, c) for r, c in full.where))
+    forms = [(block(full.X0, v + 1), [block(T, v + 1) for T in full.terms]) for v in range(len(plants))]
+    return nominal, forms
 
 
-def _vertices(X0: np.ndarray, Xj: Sequence[np.ndarray], points: Sequence[Sequence[float]]) -> list[list]:
+def _vertices(X0, Xj: Sequence, points: Sequence[Sequence[float]]) -> list[list]:
+    X0 = np.array(X0.tolist(), dtype=float)
+    Xj = [np.array(T.tolist(), dtype=float) for T in Xj]
     return [(X0 + sum(z * T for z, T in zip(pt, Xj))).tolist() if Xj else X0.tolist() for pt in points]
 
 
@@ -231,36 +230,27 @@ def box_points(bounds: Sequence[tuple[float, float]]) -> list[tuple[float, ...]]
     return [tuple(hi if d else lo for d, (lo, hi) in zip(digits(i, p), bounds)) for i in range(2 ** p)]
 
 
-def plant_vertices(model, unc: Uncertainty) -> list[dict]:
-    """For every parameter vertex of ``unc``: the plant's T-S vertices in the nominal premises.
+def plant_vertices(model, unc: Uncertainty, A_forms: Sequence, E_forms: Sequence) -> list[dict]:
+    """For every parameter vertex of ``unc``: the plant's T-S vertices in the model's premises.
 
     Parameters
     ----------
     model : modelgen.model.TSModel
-        The nominal model.
+        The model, whose premises span every plant of the set (:func:`set_split`).
     unc : Uncertainty
+    A_forms, E_forms : sequence
+        The plants' affine forms ``(X0, [X_j])`` from :func:`set_split`, one per parameter vertex.
 
     Returns
     -------
     list of dict
         ``{"factors", "A_vertices", "E_vertices"[, "E_polytope_vertices"]}`` per parameter vertex, the
-        vertices in the nominal model's rule order (and at its E polytope's vertices when it has one).
+        vertices in the model's rule order (and at its E polytope's vertices when it has one).
     """
-    dyn, desc = model.dynamics, model.descriptor
-    states = dyn.q + dyn.dq
-    names = {s.name: s for s, _ in dyn.params}
-    A_prem = [p.expr for p in model.A_ts.premises]
-    E_prem = [p.expr for p in model.E_ts.premises]
     A_pts = box_points([(p.zmin, p.zmax) for p in model.A_ts.premises])
     E_pts = box_points([(p.zmin, p.zmax) for p in model.E_ts.premises])
     out = []
-    for factors in unc.parameter_vertices():
-        values = dict(dyn.values)
-        for name, f in factors.items():
-            values[names[name]] = values[names[name]] * sp.Rational(repr(float(f)))
-        where = f"{model.spec.path}: [uncertainty].parameters ({', '.join(f'{k} x {v:g}' for k, v in factors.items())})"
-        A0, Aj = plant_forms(None, A_prem, desc.A.subs(values), states, where)
-        E0, Ej = plant_forms(None, E_prem, desc.E.subs(values), states, where)
+    for factors, (A0, Aj), (E0, Ej) in zip(unc.parameter_vertices(), A_forms, E_forms):
         rec = {"factors": dict(factors), "A_vertices": _vertices(A0, Aj, A_pts), "E_vertices": _vertices(E0, Ej, E_pts)}
         if model.E_polytope is not None:
             rec["E_polytope_vertices"] = _vertices(E0, Ej, [tuple(v) for v in model.E_polytope.vertices])

@@ -31,15 +31,24 @@ def built():
     return build(spec)
 
 
+@pytest.fixture(scope="module")
+def built3():
+    """The shipped three-link model with its payload set: the nominal premises do not span it (m3
+    changes the ratio of two Coriolis terms), so modelgen adds premises."""
+    from modelgen.model import build
+    from modelgen.spec import load_model
+
+    return build(load_model("models/three_link.toml"))
+
+
 def _numeric(expr_matrix, states, x):
     f = sp.lambdify(states, expr_matrix, modules=[{"sinc": lambda v: np.sinc(v / np.pi)}, "numpy"])
     return np.array(f(*x), dtype=float)
 
 
-def test_the_plant_is_the_blend_of_its_vertices_with_the_nominal_memberships(built):
+def _check_blend(m, vertices_expected):
     from modelgen.ts import membership_values
 
-    m = built
     states = m.dynamics.q + m.dynamics.dq
     names = {s.name: s for s, _ in m.dynamics.params}
     lo = np.array([m.spec.domain[s.name][0] for s in states])
@@ -47,7 +56,7 @@ def test_the_plant_is_the_blend_of_its_vertices_with_the_nominal_memberships(bui
     rng = np.random.default_rng(7)
     premises_A = [p.expr for p in m.A_ts.premises]
     premises_E = [p.expr for p in m.E_ts.premises]
-    assert len(m.uncertainty["vertices"]) == 8  # 3 coordinates: (m2, I2) tied, fv1, L1
+    assert len(m.uncertainty["vertices"]) == vertices_expected
     for vert in m.uncertainty["vertices"]:
         values = dict(m.dynamics.values)
         for name, f in vert["factors"].items():
@@ -62,6 +71,32 @@ def test_the_plant_is_the_blend_of_its_vertices_with_the_nominal_memberships(bui
             E_blend = np.tensordot(hE, np.array(vert["E_vertices"]), axes=1)
             np.testing.assert_allclose(A_blend, _numeric(A_true, states, x), rtol=0, atol=1e-12)
             np.testing.assert_allclose(E_blend, _numeric(E_true, states, x), rtol=0, atol=1e-12)
+
+
+def test_the_plant_is_the_blend_of_its_vertices_with_the_models_memberships(built):
+    _check_blend(built, 8)  # 3 coordinates: (m2, I2) tied, fv1, L1
+
+
+def test_a_set_the_nominal_premises_span_keeps_the_nominal_model(built):
+    """The planar two-link arm's premises span its set (geometry and friction included): the model,
+    and so its C, is the one without [uncertainty]."""
+    from modelgen.model import build
+    from modelgen.spec import load_model
+
+    plain = build(dataclasses.replace(load_model("models/two_link.toml"), uncertainty={}))
+    assert [str(p.expr) for p in built.premises] == [str(p.expr) for p in plain.premises]
+    assert all(np.array_equal(a, b) for a, b in zip(built.A_ts.vertices, plain.A_ts.vertices))
+
+
+@pytest.mark.slow
+def test_a_set_the_nominal_premises_do_not_span_adds_premises_and_stays_exact(built3):
+    from modelgen.model import build
+    from modelgen.spec import load_model
+
+    spec = load_model("models/three_link.toml")
+    plain = build(dataclasses.replace(spec, uncertainty={}))
+    assert len(built3.A_ts.premises) > len(plain.A_ts.premises)
+    _check_blend(built3, 2)
 
 
 def test_factor_one_gives_the_nominal_vertices():
