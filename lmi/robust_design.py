@@ -1,0 +1,191 @@
+"""``[design] method = "robust"``: inertia-scheduled gains chosen and certified over the set.
+
+No start is given. The family is the inertia-scheduled PDC of :func:`lmi.loop_certificate.inertia_scheduled`
+(``F_ik = M_k [diag(ω²), diag(2ζω)] + (A_i − A_c)₂``, the matched premises cancelled), one ω per joint
+and one damping ζ for all. For every ζ of ``robust.damping``:
+
+1. **Edge.** The largest common ω for which every frozen implemented loop of the set — the nominal
+   plant and every parameter vertex of ``[uncertainty]`` (:mod:`lmi.set_certificate`), both ends of the
+   filter range, every delay — has spectral radius below ρ (``implemented_rho``): a geometric scan from
+   1 s⁻¹ to the Nyquist rate, then bisection on the first crossing. Then each joint's ω alone is raised
+   the same way, the others held (the joints need not share a bandwidth).
+2. **Margin.** ω times ``robust.margin`` (default 0.8: the edge has no decay to spare), rounded to 3
+   significant digits (the same gains on every machine).
+3. **Score.** The worst static disturbance gain over the set's frozen loops: the largest ‖(I − 𝒜)⁻¹𝒢‖
+   from a constant torque disturbance to the angle error, rad per N·m — the low-frequency error
+   the design lets through, which sets the tracking RMSE under the slow disturbances and the payload
+   mismatch of the feedforward.
+
+The damping with the least score whose gains the set certificate accepts (tried in order of score; the
+ω is lowered by 10 % up to :data:`BACKOFF` times when the LMIs refuse it) is the design. Without
+``[uncertainty]`` the set is the nominal plant on the implemented loop. The torque rate is not part of
+the choice (it needs the measurement chain's noise, which the experiment measures): the report shows it.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from tsfuzzy.errors import DesignError
+
+from .implemented import closed_loop, loop_matrices
+from .loop_certificate import inertia_scheduled
+from .set_certificate import certify_over_set, set_chains
+
+DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8)}
+BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
+SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
+BISECT = 30          # bisection steps on an edge (relative width 2⁻³⁰ of the bracket)
+
+
+def _round3(v: float) -> float:
+    return float(f"{v:.3g}")
+
+
+class _Set:
+    """The frozen implemented loops of the set for any gains of the family: plants × chains × pairs."""
+
+    def __init__(self, ar: Mapping, record: Mapping | None, sensing: Mapping, polytope: bool):
+        key = "E_polytope_vertices" if polytope else "E_vertices"
+        verts = (record or {}).get("vertices") or []
+        self.A = [np.asarray(ar["A"], float)] + [np.asarray(v["A_vertices"], float) for v in verts]
+        self.E = [np.asarray(ar["E_lmi"], float)] + [np.asarray(v[key], float) for v in verts]
+        self.ar = ar
+        self.chains = [c for cs in set_chains(sensing, record or {}).values() for c in cs]
+        self.B, self.D = np.asarray(ar["B"], float), np.asarray(ar["D"], float)
+        self.n = self.B.shape[1]
+
+    def gains(self, omega, zeta) -> np.ndarray:
+        return inertia_scheduled(self.ar["A"], self.ar["E_lmi"], omega, zeta)
+
+    def radius(self, omega, zeta) -> float:
+        F = self.gains(omega, zeta)
+        worst = 0.0
+        for A, E in zip(self.A, self.E):
+            for chain in self.chains:
+                for i in range(len(A)):
+                    for k in range(len(E)):
+                        r = float(np.max(np.abs(np.linalg.eigvals(closed_loop(A[i], E[k], self.B, self.D, F[i][k], chain)))))
+                        worst = max(worst, r)
+        return worst
+
+    def static_gain(self, omega, zeta) -> float:
+        """The worst ‖(I − 𝒜_cl)⁻¹ 𝒢‖₂ restricted to the angle error, over every loop of the set."""
+        F = self.gains(omega, zeta)
+        worst = 0.0
+        for A, E in zip(self.A, self.E):
+            for chain in self.chains:
+                for i in range(len(A)):
+                    for k in range(len(E)):
+                        Acal, Bcal, G, H = loop_matrices(A[i], E[k], self.B, self.D, chain)
+                        Acl = Acal - Bcal @ F[i][k] @ H
+                        S = np.linalg.solve(np.eye(Acl.shape[0]) - Acl, G)[:self.n]
+                        worst = max(worst, float(np.linalg.norm(S, 2)))
+        return worst
+
+
+def _edge(ok: Callable[[float], bool], lo: float, hi: float) -> float:
+    """The largest x in [lo, hi] with ok(x) after lo (ok(lo) must hold), by bisection on log x."""
+    a, b = math.log(lo), math.log(hi)
+    if ok(hi):
+        return hi
+    for _ in range(BISECT):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if ok(math.exp(m)) else (a, m)
+    return math.exp(a)
+
+
+def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *, polytope: bool,
+           margin: float = DEFAULTS["margin"], damping: Sequence[float] = DEFAULTS["damping"],
+           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, dict]:
+    """The robust design: ``(omega per joint, damping per joint, record)`` (see the module docstring).
+
+    Parameters
+    ----------
+    ar : mapping
+        The lmi stage's nominal arrays (``A``, ``E_lmi``, ``B``, ``D``).
+    record : mapping or None
+        model.json's ``uncertainty`` (None: the nominal plant only).
+    sensing : mapping
+        The implemented loop's chain (with ``dt``); the set's filter range and delays extend it.
+    rho : float
+        The decay per sample every loop must show.
+    polytope : bool
+        The E vertices are modelgen's polytope's.
+    margin : float
+        The fraction of the edge bandwidth the design keeps, in (0, 1).
+    damping : sequence of float
+        The dampings tried.
+    log : callable
+        Receives one progress line per damping.
+
+    Returns
+    -------
+    tuple
+        ``(omega, zeta, record)``; ``record`` has every candidate (edge, chosen ω, score, verdict), the
+        chosen one, its set certificate and the time.
+
+    Raises
+    ------
+    DesignError
+        No damping gives gains whose every frozen loop of the set decays, or the set certificate
+        refuses every candidate after the back-off (exit 3).
+    """
+    t0 = time.perf_counter()
+    S = _Set(ar, record, sensing, polytope)
+    n = S.n
+    nyquist = math.pi / float(sensing["dt"])
+    grid = np.geomspace(1.0, nyquist, SCAN)
+    candidates = []
+    for z in damping:
+        zeta = (float(z),) * n
+        decays = [S.radius((w,) * n, zeta) < rho for w in grid]
+        if not any(decays):
+            candidates.append({"damping": float(z), "verdict": f"no common omega in [1, {nyquist:.4g}] 1/s "
+                               f"decays at rho = {rho} on every loop of the set"})
+            log(f"lmi: robust design, damping {z:g}: no omega decays on every loop of the set")
+            continue
+        i0 = decays.index(True)           # the lowest bandwidth that decays: the run of decaying ones from it
+        i1 = next((i for i in range(i0, SCAN) if not decays[i]), SCAN)
+        common = (float(grid[-1]) if i1 == SCAN else
+                  _edge(lambda w: S.radius((w,) * n, zeta) < rho, float(grid[i1 - 1]), float(grid[i1])))
+        edge = [common] * n
+        for j in range(n):   # each joint alone, the others at the edge
+            def ok(w, j=j):
+                om = list(edge)
+                om[j] = w
+                return S.radius(tuple(om), zeta) < rho
+            edge[j] = _edge(ok, edge[j], min(3.0 * edge[j], nyquist))
+        omega = tuple(_round3(margin * w) for w in edge)
+        score = S.static_gain(omega, zeta)
+        candidates.append({"damping": float(z), "edge_omega": [float(w) for w in edge], "omega": list(omega),
+                           "worst_radius": S.radius(omega, zeta), "static_gain": score})
+        log(f"lmi: robust design, damping {z:g}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s, "
+            f"keep {', '.join(f'{w:g}' for w in omega)}; worst static disturbance gain {score:.4g} rad/(N m)")
+    ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["static_gain"])
+    if not ranked:
+        raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
+                          "frozen loop of the set decays; widen the damping list, raise [design].implemented_rho "
+                          f"(now {rho}), or narrow [uncertainty]", where="[design].method")
+    for c in ranked:
+        omega, zeta = tuple(c["omega"]), (c["damping"],) * n
+        for step in range(BACKOFF + 1):
+            cert = certify_over_set(ar, record or {"vertices": [], "parameters": {}, "tied": [], "sensing": {}},
+                                    sensing, S.gains(omega, zeta), polytope=polytope, rho=rho, label="robust")
+            c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
+                                              "reason": cert.get("reason")})
+            if cert["holds"]:
+                log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)} 1/s, damping {zeta[0]:g}: "
+                    f"certified over the set ({time.perf_counter() - t0:.1f} s)")
+                return omega, zeta, {"candidates": candidates, "chosen": {"omega": list(omega), "damping": list(zeta)},
+                                     "margin": margin, "set_certificate": cert, "time": time.perf_counter() - t0,
+                                     "criterion": "least worst static disturbance gain from w to e_q over the set's "
+                                                  "frozen loops, among gains its certificate accepts; the torque "
+                                                  "rate is not part of it"}
+            omega = tuple(_round3(0.9 * w) for w in omega)
+    raise DesignError("method = \"robust\": the set certificate refused every candidate after "
+                      f"{BACKOFF} back-off steps (last: {ranked[-1]['tries'][-1]['reason']}); lower "
+                      "[design].robust.margin or raise [design].implemented_rho", where="[design].method")
