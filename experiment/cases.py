@@ -8,6 +8,7 @@ on the executor.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 import shutil
@@ -24,7 +25,7 @@ from tsfuzzy.cli import merged
 from tsfuzzy.progress import batch
 
 from .analysis import is_default_cz as _is_default_cz, performance_output
-from .executor import current_context, run_batch, set_context as _set_context
+from .executor import LocalPool, current_context, local_file, platform_tag, run_batch, set_context as _set_context
 
 ROBUST_FACTORS = (0.7, 0.8, 0.9, 1.1, 1.2, 1.3)
 MC_SPREAD = 0.3          # parameter factors uniform in [1 - s, 1 + s]
@@ -48,8 +49,12 @@ class Case:
 class CaseContext:
     """What every case of a batch shares; sent once to each worker (see :mod:`experiment.executor`).
 
-    ``gen_dir`` and ``binary`` are absolute paths: a worker on another host needs the same files at
-    the same paths (a shared filesystem).
+    ``gen_dir`` and ``binary`` are absolute paths on the calling machine. A run reads only the binary
+    (the generated C is compiled into it; ``gen_dir`` is not read at run time). For a Dask cluster,
+    :func:`run_cases` also ships the binary's bytes (``binary_bytes``, ``binary_sha256``, and the
+    platform it was compiled on, ``binary_platform``): a worker without the file at that path runs a
+    private copy (:func:`experiment.executor.local_file`), so no shared filesystem is needed. The
+    local pool ships no bytes (``binary_bytes`` is ``None``) and runs ``binary`` itself.
     """
 
     design: Mapping
@@ -58,6 +63,9 @@ class CaseContext:
     base: Mapping
     performance: bool = False
     default_cz: bool = True   # C_z = [I 0]: ‖p‖₂ from the RMSEs, no CSV needed
+    binary_bytes: bytes | None = field(default=None, repr=False)
+    binary_sha256: str | None = None
+    binary_platform: str | None = None
 
 
 def _init(design: Mapping, gen_dir: str, binary: str, base: Mapping, performance: bool,
@@ -77,10 +85,11 @@ def _run_case_with(ctx: CaseContext, case: Case) -> dict:
     over = merged(ctx.base, case.overrides)
     scn = scenario_with(design, over)
     t0 = time.perf_counter()
+    binary = local_file(ctx.binary, ctx.binary_bytes, ctx.binary_sha256, built_on=ctx.binary_platform)
     tmp = Path(tempfile.mkdtemp(prefix="tsfuzzy-exp-"))
     try:
         need_csv = bool(ctx.performance) and not ctx.default_cz
-        res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=ctx.gen_dir, binary=ctx.binary,
+        res = run_harness(design, scn, out_dir=tmp / "run", gen_dir=ctx.gen_dir, binary=binary,
                           csv=need_csv, compile=False, **({"controllers": case.controllers} if case.controllers else {}))  # compiled once by run_cases, in the parent
         w = scn.disturbance() if ctx.performance else None  # the harness made its own copy
         out = {"key": case.key, "label": case.label, "group": case.group, "overrides": dict(case.overrides),
@@ -141,8 +150,9 @@ def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: 
     scheduler
         ``None`` (the local pool), ``"local"`` (a Dask LocalCluster for this call), a Dask scheduler
         address (``tcp://HOST:PORT``, ``--scheduler``) or a ``distributed.Client``; see
-        :mod:`experiment.executor`. A cluster's workers need the toolchain installed and ``gen_dir``
-        and ``binary`` at the same absolute paths (same machine or a shared filesystem).
+        :mod:`experiment.executor`. A cluster's scheduler and workers need this package (same
+        version) installed; the binary's bytes travel with the batch (:class:`CaseContext`), so they
+        need no shared filesystem.
 
     Returns
     -------
@@ -152,12 +162,18 @@ def run_cases(design: Mapping, cases: Sequence[Case], *, gen_dir, binary, base: 
     Raises
     ------
     ModelError
-        ``scheduler`` is an address that cannot be reached.
+        ``scheduler`` is an address that cannot be reached, or a cluster that cannot run the cases
+        (:func:`experiment.executor.check_cluster`).
     """
     binary = compile_harness(str(design["name"]), Path(gen_dir), Path(binary))
     perf_default = _is_default_cz(performance_output(design), 2 * int(design["n"])) if performance else True
+    shipped: dict = {}
+    if scheduler is not None and not isinstance(scheduler, LocalPool):  # a Dask cluster: the bytes go along
+        data = Path(binary).read_bytes()
+        shipped = {"binary_bytes": data, "binary_sha256": hashlib.sha256(data).hexdigest(),
+                   "binary_platform": platform_tag()}
     ctx = CaseContext(dict(design), str(Path(gen_dir).resolve()), str(Path(binary).resolve()), dict(base or {}),
-                      performance, perf_default)
+                      performance, perf_default, **shipped)
     with batch(label, len(cases), indent="    ") as progress:  # a bar on a terminal, else one summary line
         return run_batch(_run_case_with, ctx, list(cases), workers=workers, scheduler=scheduler, progress=progress)
 

@@ -18,18 +18,27 @@ by hand on a remote machine:
   ``--scheduler``); the context is scattered to every worker and each item is one task;
 * ``scheduler=<distributed.Client>``: that client, left open.
 
-On a cluster, ``fn`` must be importable by the workers (the same toolchain installed there) and
-every path in the context must name the same file on every worker: the same machine or a shared
-filesystem mounted at the same path.
+On a cluster, ``fn`` must be importable by the scheduler and the workers (the same toolchain, same
+version, installed there). No shared filesystem is needed for a
+file the context ships: :func:`local_file` turns its bytes into a private file on a worker that does
+not have it at the same path (written once per worker machine, keyed by its sha256).
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import hashlib
 import itertools
 import logging
 import multiprocessing as mp
+import os
 import pickle
+import platform
+import stat
+import sys
+import tempfile
+import threading
+from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
 from tsfuzzy.errors import ModelError
@@ -177,6 +186,105 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
         except BaseException:
             client.cancel(list(futs) + [ctx])
             raise
+
+
+def platform_tag() -> str:
+    """This machine's ``<sys.platform>-<machine>``, e.g. ``linux-x86_64``: where a compiled file runs."""
+    return f"{sys.platform}-{platform.machine()}"
+
+
+def file_digest(path: str | os.PathLike) -> str | None:
+    """The sha256 (hex) of the file at ``path``, or ``None`` when it cannot be read."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+_LOCAL_FILES: dict = {}          # sha256 -> the private copy this process wrote or checked
+_LOCAL_LOCK = threading.Lock()
+_PRIVATE_DIR: list = []
+
+
+def _private_dir() -> Path:
+    """This user's folder for shipped files: ``<tmp>/tsfuzzy-files-<uid>`` (mode 0700, owned by this
+    user), else a new private temporary folder for this process."""
+    if _PRIVATE_DIR:
+        return _PRIVATE_DIR[0]
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    folder = Path(tempfile.gettempdir()) / f"tsfuzzy-files-{uid if uid is not None else 'user'}"
+    try:
+        folder.mkdir(mode=0o700, exist_ok=True)
+        st = os.lstat(folder)
+        ok = stat.S_ISDIR(st.st_mode) and not st.st_mode & 0o077 and (uid is None or st.st_uid == uid)
+    except OSError:
+        ok = False
+    if not ok:  # someone else's, a link or open to others: not trusted with an executable
+        folder = Path(tempfile.mkdtemp(prefix="tsfuzzy-files-"))
+    _PRIVATE_DIR.append(folder)
+    return folder
+
+
+def local_file(path: str, data: bytes | None, sha256: str | None, *, built_on: str | None = None) -> str:
+    """The path of a file shipped with a context, on the machine that runs the task.
+
+    ``data is None`` (nothing shipped: the local pool): ``path`` itself. Else ``path`` when the file
+    there has ``sha256`` (this machine, or a shared filesystem); otherwise a private copy of ``data``,
+    ``<tmp>/tsfuzzy-files-<uid>/<sha256>`` (mode 0755), written once per machine (atomically: tasks
+    and worker processes running at the same time reuse it) and checked against ``sha256``.
+
+    Parameters
+    ----------
+    path : str
+        Where the file is on the calling machine.
+    data : bytes or None
+        Its bytes, shipped with the context (``None``: not shipped).
+    sha256 : str or None
+        The sha256 of ``data`` (hex).
+    built_on : str, optional
+        The :func:`platform_tag` of the machine the file was compiled on: the file runs on no other.
+
+    Returns
+    -------
+    str
+        A path to the file on this machine.
+
+    Raises
+    ------
+    ModelError
+        ``built_on`` is not this machine's platform (``where`` is ``command line: --scheduler``).
+    ValueError
+        ``data`` does not have ``sha256``.
+    """
+    if data is None:
+        return str(path)
+    if built_on is not None and built_on != platform_tag():
+        raise ModelError(f"the harness binary was compiled on {built_on}, and this worker is "
+                         f"{platform_tag()}: run the Dask workers on machines of the calling machine's "
+                         f"platform", where="command line: --scheduler")
+    if file_digest(path) == sha256:
+        return str(path)
+    with _LOCAL_LOCK:
+        known = _LOCAL_FILES.get(sha256)
+        if known is not None and os.path.isfile(known):
+            return known
+        if hashlib.sha256(data).hexdigest() != sha256:
+            raise ValueError(f"the shipped bytes of {path} do not have the sha256 {sha256}")
+        folder = _private_dir()
+        target = folder / str(sha256)
+        if file_digest(target) != sha256:
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{str(sha256)[:16]}.")
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    f.write(data)
+                os.chmod(tmp, 0o755)
+                os.replace(tmp, target)  # whole or absent, for another process reading it
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
+        _LOCAL_FILES[sha256] = str(target)
+        return str(target)
 
 
 def _collect(futs: dict, as_completed: Callable, report: Callable[[int], None]) -> list:

@@ -4,12 +4,27 @@ A small Monte Carlo batch (4 runs of 0.5 s, seed 0) of the shipped two-link desi
 runs in a pool of 2 processes and on a Dask ``LocalCluster`` of 2 workers: the results are the same
 bit for bit, except the wall-clock time. An unreachable scheduler address is an option error (exit 2)
 naming ``--scheduler``, raised within the connect timeout.
+
+A real cluster (``python -m dask scheduler`` / ``dask worker`` subprocesses on 127.0.0.1, the workers
+in another working directory) runs the batch from the shipped binary bytes after the generated C and
+the binary were deleted, with the pool's results.
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import logging
 import multiprocessing as mp
+import os
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -19,7 +34,7 @@ except ImportError:  # the optional [cluster] extra: the pool tests still run
     distributed = None
 
 import experiment as X
-from experiment import executor
+from experiment import cases as cases_module, executor
 from tsfuzzy.errors import ModelError
 
 BASE = {"duration": 0.5}
@@ -123,3 +138,185 @@ def test_a_kept_local_pool_gives_the_per_batch_pools_results(batch):
     assert not mp.active_children(), "the pool's processes are stopped"
     with executor.shared_executor(None, 1) as nothing:
         assert nothing is None
+
+
+# ----------------------------------------------------------------------------------------------
+# shipped files: the private copy of a binary a worker does not have at its path
+
+@pytest.fixture
+def private_tmp(tmp_path, monkeypatch):
+    """A fresh temporary folder for :func:`executor.local_file`'s copies (and no copies cached)."""
+    monkeypatch.setattr(executor.tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(executor, "_PRIVATE_DIR", [])
+    monkeypatch.setattr(executor, "_LOCAL_FILES", {})
+    return tmp_path / "tmp"
+
+
+def test_a_shipped_file_is_the_path_if_there_else_one_private_executable_copy(tmp_path, private_tmp):
+    data = b"#!/bin/sh\necho shipped\n"
+    sha = hashlib.sha256(data).hexdigest()
+    here = tmp_path / "harness"
+    here.write_bytes(data)
+    assert executor.local_file(str(here), None, None) == str(here), "nothing shipped: the path as it is"
+    assert executor.local_file(str(here), data, sha) == str(here), "the same file at the path: no copy"
+    assert not any(private_tmp.iterdir())
+    here.write_bytes(b"another build")  # the path names another file: not that one
+    gone = tmp_path / "absent" / "harness"
+    got = set()
+    threads = [threading.Thread(target=lambda p=p: got.add(executor.local_file(p, data, sha)))
+               for p in (str(here), str(gone)) * 4]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(got) == 1
+    copy = Path(got.pop())
+    assert copy.name == sha and copy.read_bytes() == data
+    assert stat.S_IMODE(copy.stat().st_mode) == 0o755
+    assert stat.S_IMODE(copy.parent.stat().st_mode) == 0o700 and copy.parent.parent == private_tmp
+    assert sorted(p.name for p in copy.parent.iterdir()) == [sha], "written once, no temporary left"
+    assert subprocess.run([str(copy)], capture_output=True, text=True).stdout == "shipped\n"
+    executor._LOCAL_FILES.clear()  # another process of the machine: reuses the copy, checked
+    assert executor.local_file(str(gone), data, sha) == str(copy)
+    with pytest.raises(ValueError, match="sha256"):
+        executor.local_file(str(gone), b"corrupted", "0" * 64)
+
+
+def test_a_shipped_binary_of_another_platform_is_an_option_error(tmp_path, private_tmp):
+    data = b"\x7fELF"
+    with pytest.raises(ModelError, match="compiled on plan9-mips") as err:
+        executor.local_file(str(tmp_path / "x"), data, hashlib.sha256(data).hexdigest(), built_on="plan9-mips")
+    assert err.value.exit_code == 2 and err.value.where == "command line: --scheduler"
+    assert not any(private_tmp.iterdir())
+
+
+# ----------------------------------------------------------------------------------------------
+# a real cluster: scheduler and workers as subprocesses, as a user starts them
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _env(pythonpath: Path | None, tmpdir: Path | None = None) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)
+    if tmpdir is not None:
+        env["TMPDIR"] = str(tmpdir)
+    return env
+
+
+@contextlib.contextmanager
+def _process(args: list[str], cwd: Path, env: dict, log: Path):
+    """A subprocess in its own session, stopped (SIGTERM, then SIGKILL) on exit."""
+    cwd.mkdir(parents=True, exist_ok=True)
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(args, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    try:
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
+@contextlib.contextmanager
+def _scheduler(folder: Path, pythonpath: Path | None):
+    """``python -m dask scheduler`` on 127.0.0.1, a free port; yields its address."""
+    folder.mkdir(parents=True, exist_ok=True)
+    info = folder / "scheduler.json"
+    with _process([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                   "--no-dashboard", "--scheduler-file", str(info)], folder / "cwd", _env(pythonpath),
+                  folder / "scheduler.log") as proc:
+        t0 = time.monotonic()
+        while not info.exists() or not info.read_text().strip():
+            assert proc.poll() is None, (folder / "scheduler.log").read_text()
+            assert time.monotonic() - t0 < 60, "the scheduler did not start"
+            time.sleep(0.1)
+        time.sleep(0.1)
+        yield json.loads(info.read_text())["address"]
+
+
+@contextlib.contextmanager
+def _worker(address: str, folder: Path, pythonpath: Path | None, name: str):
+    """``python -m dask worker ADDRESS --nthreads 1`` in ``folder/cwd`` (TMPDIR ``folder/tmp``); yields
+    its address once it joined."""
+    (folder / "tmp").mkdir(parents=True, exist_ok=True)
+    with distributed.Client(address, timeout=30) as client:
+        before = set(client.scheduler_info()["workers"])
+        with _process([sys.executable, "-m", "dask", "worker", address, "--nthreads", "1", "--host",
+                       "127.0.0.1", "--no-dashboard", "--name", name], folder / "cwd",
+                      _env(pythonpath, folder / "tmp"), folder / "worker.log") as proc:
+            t0 = time.monotonic()
+            while not (new := set(client.scheduler_info()["workers"]) - before):
+                assert proc.poll() is None, (folder / "worker.log").read_text()
+                assert time.monotonic() - t0 < 60, "the worker did not join"
+                time.sleep(0.2)
+            (joined,) = new
+            yield joined
+            os.killpg(proc.pid, signal.SIGTERM)
+            t0 = time.monotonic()
+            while joined in client.scheduler_info()["workers"] and time.monotonic() - t0 < 20:
+                time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """(scheduler address, the worker's address, its TMPDIR): a scheduler and one worker that import
+    this checkout through PYTHONPATH, the worker in another working directory."""
+    if distributed is None:
+        pytest.skip("distributed not installed: pip install 'tsfuzzy-codegen[cluster]'")
+    root = tmp_path_factory.mktemp("cluster")
+    with _scheduler(root / "scheduler", REPO) as address, \
+            _worker(address, root / "worker", REPO, "good") as worker:
+        yield address, worker, root / "worker" / "tmp"
+
+
+@pytest.fixture
+def spy_run_batch(monkeypatch):
+    """The contexts given to executor.run_batch; ``spy.before`` runs before each call."""
+    real = cases_module.run_batch
+    seen: list = []
+
+    def spy(fn, ctx, items, **kw):
+        seen.append(ctx)
+        spy.before()
+        return real(fn, ctx, items, **kw)
+    spy.before = lambda: None
+    spy.seen = seen
+    monkeypatch.setattr(cases_module, "run_batch", spy)
+    return spy
+
+
+@needs_cluster
+@pytest.mark.slow
+def test_a_worker_without_the_files_runs_the_shipped_binary_with_the_pools_results(
+        batch, cluster, tmp_path, spy_run_batch):
+    """No shared filesystem: the generated C and the binary are deleted before the cluster runs."""
+    design, gen, _, cases = batch
+    address, _, worker_tmp = cluster
+    own_gen, binary = tmp_path / "generated", tmp_path / "bin" / "harness"
+    shutil.copytree(gen, own_gen)
+    pool = X.run_cases(design, cases, gen_dir=own_gen, binary=binary, base=BASE, workers=2, label="pool")
+    assert spy_run_batch.seen[-1].binary_bytes is None, "the local pool ships no bytes"
+    sha = hashlib.sha256(binary.read_bytes()).hexdigest()
+
+    def delete():
+        shutil.rmtree(own_gen)
+        shutil.rmtree(binary.parent)
+    spy_run_batch.before = delete
+    dask = X.run_cases(design, cases, gen_dir=own_gen, binary=binary, base=BASE, label="dask", scheduler=address)
+    ctx = spy_run_batch.seen[-1]
+    assert ctx.binary == str(binary) and ctx.binary_sha256 == sha and not binary.exists() and not own_gen.exists()
+    assert [r["key"] for r in dask] == [c.key for c in cases]
+    assert _timeless(dask) == _timeless(pool)
+    copies = list(worker_tmp.glob("tsfuzzy-files-*/*"))
+    assert [c.name for c in copies] == [sha], "one private copy on the worker, named by its sha256"
+    assert stat.S_IMODE(copies[0].stat().st_mode) == 0o755
+    assert hashlib.sha256(copies[0].read_bytes()).hexdigest() == sha
