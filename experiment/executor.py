@@ -19,7 +19,10 @@ by hand on a remote machine:
 * ``scheduler=<distributed.Client>``: that client, left open.
 
 On a cluster, ``fn`` must be importable by the scheduler and the workers (the same toolchain, same
-version, installed there). No shared filesystem is needed for a
+version, installed there). Before each batch, :func:`check_cluster` probes the scheduler and every
+worker (within :data:`SCHEDULER_TIMEOUT` seconds): one that cannot import the task's modules, or runs
+another version of this package, or no worker at all, is a :class:`~tsfuzzy.errors.ModelError`
+naming ``--scheduler`` and the fix, never a traceback or a hang. No shared filesystem is needed for a
 file the context ships: :func:`local_file` turns its bytes into a private file on a worker that does
 not have it at the same path (written once per worker machine, keyed by its sha256).
 """
@@ -43,7 +46,9 @@ from typing import Any, Callable, Iterator, Sequence
 
 from tsfuzzy.errors import ModelError
 
-SCHEDULER_TIMEOUT = 10.0  #: seconds to reach a scheduler address before giving up
+SCHEDULER_TIMEOUT = 10.0  #: seconds to reach a scheduler address, for a worker to join, for the probe to answer
+INSTALL_HINT = ("pip install 'tsfuzzy-codegen[cluster]' and this package, at the same version as the calling "
+                "machine's, in the environment of the scheduler and of every worker")
 LOCAL = "local"           #: the ``scheduler`` value that starts a LocalCluster for the call
 
 _CONTEXT: list = []       # this process's context, set by set_context (the pool's initializer)
@@ -156,7 +161,8 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
     Raises
     ------
     ModelError
-        The scheduler address is malformed or not reached within :data:`SCHEDULER_TIMEOUT`.
+        The scheduler address is malformed or not reached within :data:`SCHEDULER_TIMEOUT`, or the
+        cluster cannot run the tasks (:func:`check_cluster`).
     """
     report = progress or (lambda done: None)
     if not items:
@@ -179,6 +185,7 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
     as_completed = _distributed().as_completed
 
     with dask_client(scheduler, workers) as client:
+        check_cluster(client, task_modules(fn, context, items))
         ctx = client.scatter(context, broadcast=True, hash=False)
         futs = {client.submit(fn, ctx, item, pure=False): i for i, item in enumerate(items)}
         try:
@@ -186,6 +193,138 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
         except BaseException:
             client.cancel(list(futs) + [ctx])
             raise
+
+
+def task_modules(fn: Callable, context: Any, items: Sequence = ()) -> tuple[str, ...]:
+    """The modules a task of ``fn`` on ``context`` and ``items`` imports when it is unpickled.
+
+    The modules of ``fn``, of the context's and the first item's types, and ``tsfuzzy`` (whose version
+    :func:`check_cluster` compares); builtins and ``__main__`` left out.
+    """
+    names = {getattr(fn, "__module__", None), type(context).__module__, "tsfuzzy"}
+    if items:
+        names.add(type(items[0]).__module__)
+    return tuple(sorted(n for n in names if n and n not in ("builtins", "__main__")))
+
+
+def _make_probe() -> Callable[[Sequence[str]], dict]:
+    """The probe :func:`check_cluster` runs on the scheduler and every worker.
+
+    A closure, so that Dask pickles it by value: it runs where this package cannot be imported, to say
+    so. Everything it uses is imported inside it.
+    """
+    def probe(modules):
+        import importlib
+        import platform
+        import socket
+        import sys
+        from pathlib import Path
+
+        missing = {}
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except ImportError as exc:
+                missing[name] = exc.name or str(exc)
+            except Exception as exc:  # noqa: BLE001  (a broken install: reported, not raised)
+                missing[name] = f"{type(exc).__name__}: {exc}"
+        version = None
+        tsfuzzy = sys.modules.get("tsfuzzy")
+        if tsfuzzy is not None:
+            try:  # a checkout: the pyproject.toml beside the package is the version that runs
+                import tomllib
+                meta = tomllib.loads((Path(tsfuzzy.__file__).parent.parent / "pyproject.toml")
+                                     .read_text(encoding="utf-8"))["project"]
+                if meta.get("name") == "tsfuzzy-codegen":
+                    version = str(meta["version"])
+            except (OSError, KeyError, TypeError, ValueError):
+                pass
+            if version is None:
+                from importlib import metadata
+                try:
+                    version = metadata.version("tsfuzzy-codegen")
+                except metadata.PackageNotFoundError:
+                    pass
+        return {"missing": missing, "version": version, "python": platform.python_version(),
+                "host": socket.gethostname()}
+    return probe
+
+
+def toolchain_version() -> str | None:
+    """This package's version as :func:`check_cluster` compares it: the ``pyproject.toml`` of the
+    checkout it runs from, else the installed distribution's (``tsfuzzy-codegen``), else ``None``."""
+    return _make_probe()(("tsfuzzy",))["version"]
+
+
+def _problem(who: str, got: Any, here: dict) -> str | None:
+    """What keeps ``who`` (the scheduler or a worker) from running the tasks, from its probe's answer."""
+    if isinstance(got, BaseException):
+        return f"{who}: the probe failed there ({type(got).__name__}: {got})"
+    host = f" on {got.get('host')}" if got.get("host") else ""
+    if got["missing"]:
+        what = ", ".join(f"{m} (missing: {why})" for m, why in sorted(got["missing"].items()))
+        return f"{who}{host} cannot import {what}"
+    if got["version"] != here["version"]:
+        return f"{who}{host} runs tsfuzzy-codegen {got['version']}, this machine {here['version']}"
+    if got["python"].split(".")[:2] != here["python"].split(".")[:2]:
+        return f"{who}{host} runs Python {got['python']}, this machine {here['python']}"
+    return None
+
+
+def check_cluster(client: Any, modules: Sequence[str]) -> None:
+    """Raise unless the scheduler and at least one worker, every worker, can run tasks needing ``modules``.
+
+    The scheduler (which unpickles the task graph) and every worker run a probe that imports
+    ``modules`` and reports this package's version (:func:`toolchain_version`) and Python's; any
+    missing module, other version, or another Python ``major.minor`` than this machine's is an error.
+    Each step is bounded by :data:`SCHEDULER_TIMEOUT` seconds: the probe answer of the scheduler, a
+    first worker joining, the probe answers of the workers.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The open client of the cluster.
+    modules : sequence of str
+        What a task imports when it is unpickled (:func:`task_modules`).
+
+    Raises
+    ------
+    ModelError
+        Naming ``--scheduler`` (``where``), every scheduler or worker that cannot run the tasks, and
+        the fix; or that no worker joined, or a probe was not answered, within the timeout.
+    """
+    modules = tuple(modules)
+    probe = _make_probe()
+    here = probe(modules)
+    addr = client.scheduler.address
+    where = "command line: --scheduler"
+    timeout = SCHEDULER_TIMEOUT
+    try:
+        on_scheduler = client.sync(client._run_on_scheduler, probe, modules, callback_timeout=timeout)
+    except TimeoutError:
+        raise ModelError(f"the Dask scheduler at {addr} did not answer within {timeout:g} s: restart it, "
+                         f"or give another scheduler's address", where=where) from None
+    except Exception as exc:  # noqa: BLE001  (the probe itself could not run there)
+        on_scheduler = exc
+    problems = [p for p in [_problem("the scheduler", on_scheduler, here)] if p]
+    if not problems:  # a scheduler that cannot unpickle the graph: no worker needed to say so
+        try:
+            client.wait_for_workers(1, timeout=timeout)
+        except TimeoutError:
+            raise ModelError(f"no Dask worker joined the scheduler at {addr} within {timeout:g} s: start one "
+                             f"on each machine that should run the cases (dask worker {addr} --nthreads 1) "
+                             f"after {INSTALL_HINT}",
+                             where=where) from None
+        try:
+            answers = client.sync(client._run, probe, modules, on_error="return", callback_timeout=timeout)
+        except TimeoutError:
+            raise ModelError(f"a worker of the Dask scheduler at {addr} did not answer within {timeout:g} s: "
+                             f"restart or stop the workers that hang", where=where) from None
+        problems += [p for w, got in sorted(answers.items()) if (p := _problem(f"worker {w}", got, here))]
+    if problems:
+        raise ModelError(f"the Dask cluster at {addr} cannot run these tasks: {'; '.join(problems)}; "
+                         f"fix: {INSTALL_HINT} (or leave out --scheduler: the runs then use the local "
+                         f"process pool)", where=where)
 
 
 def platform_tag() -> str:

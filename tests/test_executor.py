@@ -7,7 +7,8 @@ naming ``--scheduler``, raised within the connect timeout.
 
 A real cluster (``python -m dask scheduler`` / ``dask worker`` subprocesses on 127.0.0.1, the workers
 in another working directory) runs the batch from the shipped binary bytes after the generated C and
-the binary were deleted, with the pool's results.
+the binary were deleted, with the pool's results; a worker or scheduler that cannot import the package,
+a worker of another version, and a scheduler without workers are option errors within seconds.
 """
 from __future__ import annotations
 
@@ -320,3 +321,83 @@ def test_a_worker_without_the_files_runs_the_shipped_binary_with_the_pools_resul
     assert [c.name for c in copies] == [sha], "one private copy on the worker, named by its sha256"
     assert stat.S_IMODE(copies[0].stat().st_mode) == 0o755
     assert hashlib.sha256(copies[0].read_bytes()).hexdigest() == sha
+
+
+def _error_within(seconds: float, call) -> tuple[ModelError, float]:
+    """The ModelError ``call()`` raises and the seconds it took; fails (does not hang) if it runs longer
+    than ``seconds`` or raises nothing."""
+    box: dict = {}
+
+    def target():
+        t0 = time.perf_counter()
+        try:
+            call()
+        except BaseException as exc:  # noqa: BLE001  (checked below)
+            box["exc"] = exc
+        box["took"] = time.perf_counter() - t0
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    assert not thread.is_alive(), f"no answer within {seconds:g} s (a hang)"
+    assert isinstance(box.get("exc"), ModelError), f"not a ModelError: {box.get('exc')!r}"
+    return box["exc"], box["took"]
+
+
+@needs_cluster
+@pytest.mark.slow
+def test_a_worker_that_cannot_import_the_package_is_an_option_error_not_a_hang(batch, cluster, tmp_path):
+    design, gen, binary, cases = batch
+    address, good, _ = cluster
+    with _worker(address, tmp_path / "bare", None, "bare") as bare:  # no PYTHONPATH: no `experiment`
+        err, took = _error_within(30, lambda: X.run_cases(design, cases[:2], gen_dir=gen, binary=binary,
+                                                          base=BASE, scheduler=address))
+    msg = str(err)
+    assert took < 5.0, f"{took:.1f} s"
+    assert err.exit_code == 2 and err.where == "command line: --scheduler"
+    assert f"worker {bare} on " in msg and f"worker {good}" not in msg and "the scheduler on " not in msg, msg
+    assert "cannot import experiment" in msg and "tsfuzzy-codegen[cluster]" in msg and "every worker" in msg
+
+
+@needs_cluster
+@pytest.mark.slow
+def test_a_worker_of_another_version_is_an_option_error(batch, cluster, tmp_path):
+    """A checkout whose pyproject.toml says 0.0.1 (the same sources, linked)."""
+    design, gen, binary, cases = batch
+    address, good, _ = cluster
+    tree = tmp_path / "old"
+    tree.mkdir()
+    for pkg in REPO.iterdir():
+        if (pkg / "__init__.py").is_file():
+            (tree / pkg.name).symlink_to(pkg, target_is_directory=True)
+    text = (REPO / "pyproject.toml").read_text()
+    here = executor.toolchain_version()
+    assert here and f'version = "{here}"' in text
+    (tree / "pyproject.toml").write_text(text.replace(f'version = "{here}"', 'version = "0.0.1"', 1))
+    with _worker(address, tmp_path / "old_worker", tree, "old") as old:
+        err, took = _error_within(30, lambda: X.run_cases(design, cases[:2], gen_dir=gen, binary=binary,
+                                                          base=BASE, scheduler=address))
+    msg = str(err)
+    assert took < 5.0, f"{took:.1f} s"
+    assert err.exit_code == 2 and err.where == "command line: --scheduler"
+    assert f"worker {old}" in msg and f"runs tsfuzzy-codegen 0.0.1, this machine {here}" in msg
+    assert f"worker {good}" not in msg
+
+
+@needs_cluster
+@pytest.mark.slow
+def test_a_scheduler_without_the_package_or_without_workers_is_an_option_error(batch, tmp_path, monkeypatch):
+    design, gen, binary, cases = batch
+    monkeypatch.setattr(executor, "SCHEDULER_TIMEOUT", 1.0)
+    with _scheduler(tmp_path / "bare", None) as bare:  # cannot unpickle the tasks: said before any worker
+        err, took = _error_within(30, lambda: X.run_cases(design, cases[:2], gen_dir=gen, binary=binary,
+                                                          base=BASE, scheduler=bare))
+    assert took < 5.0, f"{took:.1f} s"
+    assert err.exit_code == 2 and err.where == "command line: --scheduler"
+    assert "the scheduler on " in str(err) and "cannot import experiment" in str(err), str(err)
+    assert "tsfuzzy-codegen[cluster]" in str(err)
+    with _scheduler(tmp_path / "empty", REPO) as empty:
+        err, took = _error_within(30, lambda: X.run_cases(design, cases[:2], gen_dir=gen, binary=binary,
+                                                          base=BASE, scheduler=empty))
+    assert "no Dask worker joined" in str(err)
+    assert 1.0 <= took < 5.0, f"{took:.1f} s"
+    assert err.where == "command line: --scheduler" and f"dask worker {empty}" in str(err)
