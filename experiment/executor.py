@@ -300,7 +300,8 @@ def check_cluster(client: Any, modules: Sequence[str]) -> None:
     where = "command line: --scheduler"
     timeout = SCHEDULER_TIMEOUT
     try:
-        on_scheduler = client.sync(client._run_on_scheduler, probe, modules, callback_timeout=timeout)
+        # callback_timeout: taken by Client.sync, through which every blocking Client method goes
+        on_scheduler = client.run_on_scheduler(probe, modules, callback_timeout=timeout)
     except TimeoutError:
         raise ModelError(f"the Dask scheduler at {addr} did not answer within {timeout:g} s: restart it, "
                          f"or give another scheduler's address", where=where) from None
@@ -316,7 +317,7 @@ def check_cluster(client: Any, modules: Sequence[str]) -> None:
                              f"after {INSTALL_HINT}",
                              where=where) from None
         try:
-            answers = client.sync(client._run, probe, modules, on_error="return", callback_timeout=timeout)
+            answers = client.run(probe, modules, on_error="return", callback_timeout=timeout)
         except TimeoutError:
             raise ModelError(f"a worker of the Dask scheduler at {addr} did not answer within {timeout:g} s: "
                              f"restart or stop the workers that hang", where=where) from None

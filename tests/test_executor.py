@@ -401,3 +401,24 @@ def test_a_scheduler_without_the_package_or_without_workers_is_an_option_error(b
     assert "no Dask worker joined" in str(err)
     assert 1.0 <= took < 5.0, f"{took:.1f} s"
     assert err.where == "command line: --scheduler" and f"dask worker {empty}" in str(err)
+
+
+@needs_cluster
+@pytest.mark.slow
+def test_a_worker_that_does_not_answer_is_an_option_error_within_the_timeout(batch, cluster, tmp_path, monkeypatch):
+    """A frozen worker process (SIGSTOP): the probe gives up after SCHEDULER_TIMEOUT, no hang."""
+    design, gen, binary, cases = batch
+    address, _, _ = cluster
+    monkeypatch.setattr(executor, "SCHEDULER_TIMEOUT", 2.0)
+    with _worker(address, tmp_path / "frozen", REPO, "frozen") as frozen:
+        with distributed.Client(address, timeout=30) as client:
+            pid = client.run(os.getpid, workers=[frozen])[frozen]
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            err, took = _error_within(30, lambda: X.run_cases(design, cases[:2], gen_dir=gen, binary=binary,
+                                                              base=BASE, scheduler=address))
+        finally:
+            os.kill(pid, signal.SIGCONT)
+    assert 2.0 <= took < 6.0, f"{took:.1f} s"
+    assert err.exit_code == 2 and err.where == "command line: --scheduler"
+    assert "did not answer within 2 s" in str(err), str(err)
