@@ -18,23 +18,37 @@ by hand on a remote machine:
   ``--scheduler``); the context is scattered to every worker and each item is one task;
 * ``scheduler=<distributed.Client>``: that client, left open.
 
-On a cluster, ``fn`` must be importable by the workers (the same toolchain installed there) and
-every path in the context must name the same file on every worker: the same machine or a shared
-filesystem mounted at the same path.
+On a cluster, ``fn`` must be importable by the scheduler and the workers (the same toolchain, same
+version, installed there). Before each batch, :func:`check_cluster` probes the scheduler and every
+worker (within :data:`SCHEDULER_TIMEOUT` seconds): one that cannot import the task's modules, or runs
+another version of this package, or no worker at all, is a :class:`~tsfuzzy.errors.ModelError`
+naming ``--scheduler`` and the fix, never a traceback or a hang. No shared filesystem is needed for a
+file the context ships: :func:`local_file` turns its bytes into a private file on a worker that does
+not have it at the same path (written once per worker machine, keyed by its sha256).
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import hashlib
 import itertools
 import logging
 import multiprocessing as mp
+import os
 import pickle
+import platform
+import stat
+import sys
+import tempfile
+import threading
+from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
 from tsfuzzy.errors import ModelError
 
-SCHEDULER_TIMEOUT = 10.0  #: seconds to reach a scheduler address before giving up
+SCHEDULER_TIMEOUT = 10.0  #: seconds to reach a scheduler address, for a worker to join, for the probe to answer
+INSTALL_HINT = ("pip install 'tsfuzzy-codegen[cluster]' and this package, at the same version as the calling "
+                "machine's, in the environment of the scheduler and of every worker")
 LOCAL = "local"           #: the ``scheduler`` value that starts a LocalCluster for the call
 
 _CONTEXT: list = []       # this process's context, set by set_context (the pool's initializer)
@@ -147,7 +161,8 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
     Raises
     ------
     ModelError
-        The scheduler address is malformed or not reached within :data:`SCHEDULER_TIMEOUT`.
+        The scheduler address is malformed or not reached within :data:`SCHEDULER_TIMEOUT`, or the
+        cluster cannot run the tasks (:func:`check_cluster`).
     """
     report = progress or (lambda done: None)
     if not items:
@@ -170,6 +185,7 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
     as_completed = _distributed().as_completed
 
     with dask_client(scheduler, workers) as client:
+        check_cluster(client, task_modules(fn, context, items))
         ctx = client.scatter(context, broadcast=True, hash=False)
         futs = {client.submit(fn, ctx, item, pure=False): i for i, item in enumerate(items)}
         try:
@@ -177,6 +193,238 @@ def run_batch(fn: Callable[[Any, Any], Any], context: Any, items: Sequence, *, w
         except BaseException:
             client.cancel(list(futs) + [ctx])
             raise
+
+
+def task_modules(fn: Callable, context: Any, items: Sequence = ()) -> tuple[str, ...]:
+    """The modules a task of ``fn`` on ``context`` and ``items`` imports when it is unpickled.
+
+    The modules of ``fn``, of the context's and the first item's types, and ``tsfuzzy`` (whose version
+    :func:`check_cluster` compares); builtins and ``__main__`` left out.
+    """
+    names = {getattr(fn, "__module__", None), type(context).__module__, "tsfuzzy"}
+    if items:
+        names.add(type(items[0]).__module__)
+    return tuple(sorted(n for n in names if n and n not in ("builtins", "__main__")))
+
+
+def _make_probe() -> Callable[[Sequence[str]], dict]:
+    """The probe :func:`check_cluster` runs on the scheduler and every worker.
+
+    A closure, so that Dask pickles it by value: it runs where this package cannot be imported, to say
+    so. Everything it uses is imported inside it.
+    """
+    def probe(modules):
+        import importlib
+        import platform
+        import socket
+        import sys
+        from pathlib import Path
+
+        missing = {}
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except ImportError as exc:
+                missing[name] = exc.name or str(exc)
+            except Exception as exc:  # noqa: BLE001  (a broken install: reported, not raised)
+                missing[name] = f"{type(exc).__name__}: {exc}"
+        version = None
+        tsfuzzy = sys.modules.get("tsfuzzy")
+        if tsfuzzy is not None:
+            try:  # a checkout: the pyproject.toml beside the package is the version that runs
+                import tomllib
+                meta = tomllib.loads((Path(tsfuzzy.__file__).parent.parent / "pyproject.toml")
+                                     .read_text(encoding="utf-8"))["project"]
+                if meta.get("name") == "tsfuzzy-codegen":
+                    version = str(meta["version"])
+            except (OSError, KeyError, TypeError, ValueError):
+                pass
+            if version is None:
+                from importlib import metadata
+                try:
+                    version = metadata.version("tsfuzzy-codegen")
+                except metadata.PackageNotFoundError:
+                    pass
+        return {"missing": missing, "version": version, "python": platform.python_version(),
+                "host": socket.gethostname()}
+    return probe
+
+
+def toolchain_version() -> str | None:
+    """This package's version as :func:`check_cluster` compares it: the ``pyproject.toml`` of the
+    checkout it runs from, else the installed distribution's (``tsfuzzy-codegen``), else ``None``."""
+    return _make_probe()(("tsfuzzy",))["version"]
+
+
+def _problem(who: str, got: Any, here: dict) -> str | None:
+    """What keeps ``who`` (the scheduler or a worker) from running the tasks, from its probe's answer."""
+    if isinstance(got, BaseException):
+        return f"{who}: the probe failed there ({type(got).__name__}: {got})"
+    host = f" on {got.get('host')}" if got.get("host") else ""
+    if got["missing"]:
+        what = ", ".join(f"{m} (missing: {why})" for m, why in sorted(got["missing"].items()))
+        return f"{who}{host} cannot import {what}"
+    if got["version"] != here["version"]:
+        return f"{who}{host} runs tsfuzzy-codegen {got['version']}, this machine {here['version']}"
+    if got["python"].split(".")[:2] != here["python"].split(".")[:2]:
+        return f"{who}{host} runs Python {got['python']}, this machine {here['python']}"
+    return None
+
+
+def check_cluster(client: Any, modules: Sequence[str]) -> None:
+    """Raise unless the scheduler and at least one worker, every worker, can run tasks needing ``modules``.
+
+    The scheduler (which unpickles the task graph) and every worker run a probe that imports
+    ``modules`` and reports this package's version (:func:`toolchain_version`) and Python's; any
+    missing module, other version, or another Python ``major.minor`` than this machine's is an error.
+    Each step is bounded by :data:`SCHEDULER_TIMEOUT` seconds: the probe answer of the scheduler, a
+    first worker joining, the probe answers of the workers.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The open client of the cluster.
+    modules : sequence of str
+        What a task imports when it is unpickled (:func:`task_modules`).
+
+    Raises
+    ------
+    ModelError
+        Naming ``--scheduler`` (``where``), every scheduler or worker that cannot run the tasks, and
+        the fix; or that no worker joined, or a probe was not answered, within the timeout.
+    """
+    modules = tuple(modules)
+    probe = _make_probe()
+    here = probe(modules)
+    addr = client.scheduler.address
+    where = "command line: --scheduler"
+    timeout = SCHEDULER_TIMEOUT
+    try:
+        # callback_timeout: taken by Client.sync, through which every blocking Client method goes
+        on_scheduler = client.run_on_scheduler(probe, modules, callback_timeout=timeout)
+    except TimeoutError:
+        raise ModelError(f"the Dask scheduler at {addr} did not answer within {timeout:g} s: restart it, "
+                         f"or give another scheduler's address", where=where) from None
+    except Exception as exc:  # noqa: BLE001  (the probe itself could not run there)
+        on_scheduler = exc
+    problems = [p for p in [_problem("the scheduler", on_scheduler, here)] if p]
+    if not problems:  # a scheduler that cannot unpickle the graph: no worker needed to say so
+        try:
+            client.wait_for_workers(1, timeout=timeout)
+        except TimeoutError:
+            raise ModelError(f"no Dask worker joined the scheduler at {addr} within {timeout:g} s: start one "
+                             f"on each machine that should run the cases (dask worker {addr} --nthreads 1) "
+                             f"after {INSTALL_HINT}",
+                             where=where) from None
+        try:
+            answers = client.run(probe, modules, on_error="return", callback_timeout=timeout)
+        except TimeoutError:
+            raise ModelError(f"a worker of the Dask scheduler at {addr} did not answer within {timeout:g} s: "
+                             f"restart or stop the workers that hang", where=where) from None
+        problems += [p for w, got in sorted(answers.items()) if (p := _problem(f"worker {w}", got, here))]
+    if problems:
+        raise ModelError(f"the Dask cluster at {addr} cannot run these tasks: {'; '.join(problems)}; "
+                         f"fix: {INSTALL_HINT} (or leave out --scheduler: the runs then use the local "
+                         f"process pool)", where=where)
+
+
+def platform_tag() -> str:
+    """This machine's ``<sys.platform>-<machine>``, e.g. ``linux-x86_64``: where a compiled file runs."""
+    return f"{sys.platform}-{platform.machine()}"
+
+
+def file_digest(path: str | os.PathLike) -> str | None:
+    """The sha256 (hex) of the file at ``path``, or ``None`` when it cannot be read."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+_LOCAL_FILES: dict = {}          # sha256 -> the private copy this process wrote or checked
+_LOCAL_LOCK = threading.Lock()
+_PRIVATE_DIR: list = []
+
+
+def _private_dir() -> Path:
+    """This user's folder for shipped files: ``<tmp>/tsfuzzy-files-<uid>`` (mode 0700, owned by this
+    user), else a new private temporary folder for this process."""
+    if _PRIVATE_DIR:
+        return _PRIVATE_DIR[0]
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    folder = Path(tempfile.gettempdir()) / f"tsfuzzy-files-{uid if uid is not None else 'user'}"
+    try:
+        folder.mkdir(mode=0o700, exist_ok=True)
+        st = os.lstat(folder)
+        ok = stat.S_ISDIR(st.st_mode) and not st.st_mode & 0o077 and (uid is None or st.st_uid == uid)
+    except OSError:
+        ok = False
+    if not ok:  # someone else's, a link or open to others: not trusted with an executable
+        folder = Path(tempfile.mkdtemp(prefix="tsfuzzy-files-"))
+    _PRIVATE_DIR.append(folder)
+    return folder
+
+
+def local_file(path: str, data: bytes | None, sha256: str | None, *, built_on: str | None = None) -> str:
+    """The path of a file shipped with a context, on the machine that runs the task.
+
+    ``data is None`` (nothing shipped: the local pool): ``path`` itself. Else ``path`` when the file
+    there has ``sha256`` (this machine, or a shared filesystem); otherwise a private copy of ``data``,
+    ``<tmp>/tsfuzzy-files-<uid>/<sha256>`` (mode 0755), written once per machine (atomically: tasks
+    and worker processes running at the same time reuse it) and checked against ``sha256``.
+
+    Parameters
+    ----------
+    path : str
+        Where the file is on the calling machine.
+    data : bytes or None
+        Its bytes, shipped with the context (``None``: not shipped).
+    sha256 : str or None
+        The sha256 of ``data`` (hex).
+    built_on : str, optional
+        The :func:`platform_tag` of the machine the file was compiled on: the file runs on no other.
+
+    Returns
+    -------
+    str
+        A path to the file on this machine.
+
+    Raises
+    ------
+    ModelError
+        ``built_on`` is not this machine's platform (``where`` is ``command line: --scheduler``).
+    ValueError
+        ``data`` does not have ``sha256``.
+    """
+    if data is None:
+        return str(path)
+    if built_on is not None and built_on != platform_tag():
+        raise ModelError(f"the harness binary was compiled on {built_on}, and this worker is "
+                         f"{platform_tag()}: run the Dask workers on machines of the calling machine's "
+                         f"platform", where="command line: --scheduler")
+    if file_digest(path) == sha256:
+        return str(path)
+    with _LOCAL_LOCK:
+        known = _LOCAL_FILES.get(sha256)
+        if known is not None and os.path.isfile(known):
+            return known
+        if hashlib.sha256(data).hexdigest() != sha256:
+            raise ValueError(f"the shipped bytes of {path} do not have the sha256 {sha256}")
+        folder = _private_dir()
+        target = folder / str(sha256)
+        if file_digest(target) != sha256:
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{str(sha256)[:16]}.")
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    f.write(data)
+                os.chmod(tmp, 0o755)
+                os.replace(tmp, target)  # whole or absent, for another process reading it
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
+        _LOCAL_FILES[sha256] = str(target)
+        return str(target)
 
 
 def _collect(futs: dict, as_completed: Callable, report: Callable[[int], None]) -> list:
