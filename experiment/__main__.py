@@ -28,9 +28,10 @@ Options
 --scheduler ADDRESS
                  run the batches of harness runs (tuning, sweeps, robustness, Monte Carlo) on the Dask
                  distributed scheduler at ADDRESS (tcp://HOST:PORT; "local": a LocalCluster of W
-                 processes) instead of the local pool; its workers need the toolchain and the same
-                 absolute paths to the generated C and the harness binary (same machine or a shared
-                 filesystem); exit 2 when it cannot be reached within 10 s
+                 processes) instead of the local pool; the scheduler and every worker need this package
+                 (same version) and `distributed` (pip install 'tsfuzzy-codegen[cluster]'); the compiled
+                 harness is shipped to the workers, no shared filesystem is needed; exit 2 when the
+                 cluster cannot be reached or a worker lacks the package, within about 10 s
 --no-tune        skip the baseline tuning (grid + local search per baseline, on the scenario and on each
                  [scenario.presets] table) and the presets' tables
 --docs DIR       also write DIR/<name>_REPORT.md and DIR/<name>_path.png (the committed example, docs/)
