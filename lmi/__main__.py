@@ -51,6 +51,11 @@ def summary(d: dict) -> str:
                         f"{impl['gamma']:.4g} from w [N m] to {impl.get('performance_output', 'e_q')}")
                      + f" (worst frozen radius {impl['worst_radius']:.4f}, proof margin {impl['worst_margin']:.3g}, "
                        f"{impl['time']:.1f} s)")
+    rd = d.get("robust_design")
+    if rd:
+        ch = rd["chosen"]
+        lines.append(f"  robust design (method = \"robust\"): omega {', '.join(f'{w:g}' for w in ch['omega'])} 1/s, "
+                     f"damping {ch['damping'][0]:g}, from {len(rd['candidates'])} dampings ({rd['time']:.1f} s)")
     st = d.get("set_certificate")
     if st:
         lines.append(set_line(st))
@@ -88,7 +93,8 @@ def warn_deprecated(model: dict, overrides: dict, model_file: str) -> None:
     """One ``warning: <file>: [design].<key>: …`` line on stderr per deprecated key of the design."""
     from .options import parse_design
     raw = {**(model.get("design") or {}), **overrides}
-    opts = parse_design(raw, model.get("scenario"), len(model.get("state") or ()) // 2)
+    opts = parse_design(raw, model.get("scenario"), len(model.get("state") or ()) // 2,
+                        has_set=bool(model.get("uncertainty")))
     for note in opts.deprecations:
         print(f"warning: {model_file}: {note}", file=sys.stderr)
 

@@ -38,6 +38,7 @@ CENTRE_ROOM = 1.1    # the certificate is centred at γ (1 + 10 %), rounded up t
 # The KKT system of many small cones coupled by every entry of P: faer's supernodal LDLᵀ is about twice
 # as fast as QDLDL here, and the numpy proof (not the solver's accuracy) is what certifies
 CLARABEL_SETTINGS = {"direct_solve_method": "faer", "iterative_refinement_enable": False}
+SET_CENTRE_STEPS = 300  # Newton steps the set certificate's centring may take (its LMIs are large; see certify_set)
 ANGLE_SCALE = 1e4    # the performance output is 10⁴·e_q (0.1 mrad) so that γ² and P are of order 1
 
 PROVES = [
@@ -479,7 +480,8 @@ def _loop_record(chain: Chain) -> dict:
             "velocity_filter_hz": filter_hz(chain.pole, chain.dt)}
 
 
-def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effort_weight: float, t0: float) -> dict:
+def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effort_weight: float, t0: float,
+                 centre_steps: int = NEWTON_MAX) -> dict:
     """The certificate of a list of frozen loops (one common P): the radius check, the solve, the
     numpy proof at the rounded numbers, the analytic centre. See :func:`certify`."""
     radii = [float(np.max(np.abs(np.linalg.eigvals(Acl)))) for _, Acl, _ in loops]
@@ -522,10 +524,13 @@ def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effo
             if full["holds"]:
                 proof, gamma = full, ceil_significant(g * (1.0 + grow), 4)
                 break
-    if proof["holds"]:  # the analytic centre at a γ and a ρ with room: the same on every machine
+    if proof["holds"] and not centre_steps:
+        out["centring"] = "none: not asked for (the solver's P)"
+    elif proof["holds"]:  # the analytic centre at a γ and a ρ with room: the same on every machine
         gamma_c = None if gamma is None else ceil_significant(gamma * CENTRE_ROOM, 2)
         try:
-            Pc = round_matrix(centred_lyapunov(Pr, scale, loops, C, rho * (1.0 - SOLVE_SHRINK), gamma_c), DIGITS)
+            Pc = round_matrix(centred_lyapunov(Pr, scale, loops, C, rho * (1.0 - SOLVE_SHRINK), gamma_c,
+                                               max_steps=centre_steps), DIGITS)
             Pc = (Pc + Pc.T) / 2
             centred = prove(Pc, scale, loops, C, rho, gamma_c)
         except (CenteringError, np.linalg.LinAlgError) as exc:
@@ -559,7 +564,7 @@ def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=No
 
 
 def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequence[Chain], rho: float = 0.995,
-                *, E_schedule: Sequence, label: str = "") -> dict:
+                *, E_schedule: Sequence, label: str = "", centre: bool = True) -> dict:
     """One Lyapunov matrix for the frozen implemented loops of every plant of a set and every chain.
 
     The controller (``gains``, scheduled on the nominal model's memberships) is the same for every
@@ -584,6 +589,10 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
     E_schedule : sequence of array_like
         The nominal E vertices (the similarity of the delayed command).
     label : str
+    centre : bool
+        Replace the solver's P by the analytic centre (at most :data:`SET_CENTRE_STEPS` Newton steps per
+        centring), so that P is the same on every machine. Without it, or when the centre does not
+        converge, P is not returned and γ is rounded up to 2 digits (the verdict alone is the result).
 
     Returns
     -------
@@ -609,7 +618,16 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
               if scheduled else "[e; e_q,k-1; v_k-1; u_k]")
     loop = {**_loop_record(chains[0]), "velocity_filter_hz": [filter_hz(c.pole, c.dt) for c in chains],
             "velocity_filter_pole": [c.pole for c in chains], "plants": len(A_sets), "effort_weight": 0.0}
-    return _certificate(loops, C, coords, loop, rho, label, 0.0, t0)
+    out = _certificate(loops, C, coords, loop, rho, label, 0.0, t0, centre_steps=SET_CENTRE_STEPS if centre else 0)
+    if out["holds"] and not str(out.get("centring", "")).startswith("analytic centre"):
+        # the solver's P: proved, but its digits depend on the machine's BLAS kernel; design.json keeps
+        # the verdict and a gamma rounded up to 2 digits (proved: the bound holds a fortiori), not P
+        for key in ("P_scaled", "scale"):
+            out.pop(key, None)
+        if out.get("gamma") is not None:
+            out["gamma"] = ceil_significant(out["gamma"], 2)
+        out["P_note"] = "not recorded: the analytic centre did not converge, and the solver's P is machine-dependent"
+    return out
 
 
 def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping,

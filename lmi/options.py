@@ -58,6 +58,7 @@ class DesignOptions:
     implemented_rho: float = 0.995
     effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
     implemented_synthesis: tuple | None = None  # (rounds, tolerance): refine the start gains for that loop
+    robust: tuple | None = None        # (margin, dampings): method = "robust"'s search (lmi.robust_design)
     multiplier_bound: float | None = None
     strictness: float = 1e-6
     central_gap: float = 1.0
@@ -91,6 +92,8 @@ class DesignOptions:
             out["implemented_loop"] = {"preset": self.implemented_loop[0] or None, **dict(self.implemented_loop[1])}
         if self.implemented_synthesis is not None:
             out["implemented_synthesis"] = dict(zip(SYNTHESIS_DEFAULTS, self.implemented_synthesis))
+        if self.robust is not None:
+            out["robust"] = {"margin": self.robust[0], "damping": list(self.robust[1])}
         return out
 
     def implemented_sensing(self) -> dict | None:
@@ -190,6 +193,24 @@ def _refine(value: Any, key: str) -> tuple:
     return rounds, tol
 
 
+ROBUST_DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8)}  # lmi.robust_design.DEFAULTS
+
+
+def _robust(value: Any) -> tuple:
+    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping}``: the fraction of the edge
+    bandwidth kept, in (0, 1), and the dampings tried (numbers > 0)."""
+    where = _where("robust")
+    if value is True:
+        return ROBUST_DEFAULTS["margin"], tuple(ROBUST_DEFAULTS["damping"])
+    check.table(value, where, f"true or a table of {', '.join(ROBUST_DEFAULTS)}")
+    check.no_unknown(value, ROBUST_DEFAULTS, where)
+    margin = check.number(value.get("margin", ROBUST_DEFAULTS["margin"]), f"{where}.margin", above=0, below=1)
+    damp = value.get("damping", list(ROBUST_DEFAULTS["damping"]))
+    if not isinstance(damp, list) or not damp:
+        raise ModelError(f"must be a non-empty list of dampings, got {check.got(damp)}", where=f"{where}.damping")
+    return margin, tuple(check.number(d, f"{where}.damping[{i}]", above=0) for i, d in enumerate(damp))
+
+
 def _scheduled(value: Any, n: int) -> tuple:
     """``[design].scheduled_gain = {omega, damping, cancel_matched}``."""
     where = _where("scheduled_gain")
@@ -268,6 +289,7 @@ _KEY_PARSERS: dict[str, Any] = {
     "implemented_rho": lambda v, n, s, dt: check.number(v, _where("implemented_rho"), above=0, maximum=1),
     "effort_weight": lambda v, n, s, dt: check.number(v, _where("effort_weight"), minimum=0),
     "refine": lambda v, n, s, dt: _refine(v, "refine"),
+    "robust": lambda v, n, s, dt: _robust(v),
     "multiplier_bound": lambda v, n, s, dt: _multiplier_bound(v),
     "strictness": lambda v, n, s, dt: check.number(v, _where("strictness"), above=0),
     "central_gap": lambda v, n, s, dt: check.number(v, _where("central_gap"), above=0),
@@ -308,6 +330,8 @@ METHODS = {m.name: m for m in (
            "analysis", ("scheduled_gain",), ("scheduled_gain",)),
     Method("refine", "refine scheduled_gain or fixed_gain for the implemented loop by P–F LMI alternation",
            "analysis", ("scheduled_gain", "fixed_gain", "refine"), ("implemented_loop",)),
+    Method("robust", "choose inertia-scheduled gains certified over the set of [uncertainty] for the implemented "
+           "loop, with no start (lmi.robust_design)", "analysis", ("robust",)),
 )}
 DEFAULT_METHOD = "theorem1"
 
@@ -372,6 +396,16 @@ def _modernize(design: dict) -> tuple[dict, list[str]]:
     return out, notes
 
 
+def _first_preset(scenario: Mapping[str, Any]) -> str:
+    """method = "robust" without ``implemented_loop``: the loop of the model file's first preset."""
+    presets = scenario.get("presets") or {}
+    if not isinstance(presets, Mapping) or not presets:
+        raise ModelError("method = \"robust\" designs for the loop a robot runs: set [design].implemented_loop "
+                         "(a [scenario.presets] name or a table of delay_steps, velocity, velocity_filter_hz), or "
+                         "add a [scenario.presets.<name>] with its sensing", where=_where("implemented_loop"))
+    return next(iter(presets))
+
+
 def _toml_list(items) -> str:
     return "[" + ", ".join(f'"{x}"' for x in items) + "]"
 
@@ -379,6 +413,7 @@ def _toml_list(items) -> str:
 # The sub-keys of the [design] keys that are tables.
 SUBKEYS = {"scheduled_gain": ("omega", "damping", "cancel_matched"), "fixed_gain": ("kp", "kd"),
            "refine": tuple(SYNTHESIS_DEFAULTS), "implemented_synthesis": tuple(SYNTHESIS_DEFAULTS),
+           "robust": tuple(ROBUST_DEFAULTS),
            "implemented_loop": CHAIN_KEYS}
 
 
@@ -464,7 +499,7 @@ def _cross_rules(opts: DesignOptions, given: set, n: int, notes: list[str], lega
 
 
 def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
-                 n: int, *, file: str = "") -> DesignOptions:
+                 n: int, *, file: str = "", has_set: bool = False) -> DesignOptions:
     """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints.
 
     Parameters
@@ -477,6 +512,9 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
         The number of joints.
     file : str, optional
         The model file, prefixed to every error's location: ``<file>: [design].<key>``.
+    has_set : bool, optional
+        The model file declares ``[uncertainty]``: then a ``[design]`` without ``method`` and without
+        gains means ``method = "robust"`` (the pipeline designs), else ``"theorem1"``.
 
     Returns
     -------
@@ -496,20 +534,30 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
     ('certify', 'analysis', (1000.0, 0.0, 30.0, 0.0))
     """
     try:
-        return _parse_design(design, scenario, n)
+        return _parse_design(design, scenario, n, has_set)
     except ModelError as exc:
         raise in_file(exc, file) from None
 
 
+GAIN_KEYS = ("fixed_gain", "scheduled_gain", "refine")  # keys that give (or refine) gains: no automatic design
+
+
+def _default_method(design: Mapping[str, Any], has_set: bool) -> str:
+    """The method of a ``[design]`` without ``method`` (and without the 0.5 ``mode``)."""
+    return "robust" if has_set and not any(k in design for k in GAIN_KEYS) else DEFAULT_METHOD
+
+
 def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
-                  n: int) -> DesignOptions:
+                  n: int, has_set: bool = False) -> DesignOptions:
     scenario = dict(scenario or {})
     # [scenario].dt is optional (README, harness): the same default as every other stage.
     dt_given = "dt" in scenario
     dt = check.number(scenario["dt"], "[scenario].dt", above=0) if dt_given else DEFAULT_DT
     design = {k: v for k, v in dict(design or {}).items() if not (k in UNSETTABLE and v is False)}
     design, notes = _modernize(design)
-    method = METHODS[check.choice(design.get("method", DEFAULT_METHOD), _where("method"), METHODS)]
+    method = METHODS[check.choice(design.get("method", _default_method(design, has_set)), _where("method"), METHODS)]
+    if method.name == "robust" and "implemented_loop" not in design:
+        design = {**design, "implemented_loop": _first_preset(scenario)}
     legacy = bool(notes)
     kw = _parse_keys(design, method, scenario, float(dt), n, notes, legacy)
     design = {k: v for k, v in design.items() if k in method.keys}
@@ -521,6 +569,8 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
         kw["multiplier_bound"] = 1e4
     if method.name == "refine" and "implemented_synthesis" not in kw:
         kw["implemented_synthesis"] = tuple(SYNTHESIS_DEFAULTS.values())
+    if method.name == "robust" and "robust" not in kw:
+        kw["robust"] = (ROBUST_DEFAULTS["margin"], tuple(ROBUST_DEFAULTS["damping"]))
     opts = DesignOptions(**kw)
     _cross_rules(opts, set(design) - {"method"}, n, notes, legacy)
     return replace(opts, deprecations=tuple(notes))

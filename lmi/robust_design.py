@@ -174,7 +174,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         omega, zeta = tuple(c["omega"]), (c["damping"],) * n
         for step in range(BACKOFF + 1):
             cert = certify_over_set(ar, record or {"vertices": [], "parameters": {}, "tied": [], "sensing": {}},
-                                    sensing, S.gains(omega, zeta), polytope=polytope, rho=rho, label="robust")
+                                    sensing, S.gains(omega, zeta), polytope=polytope, rho=rho, label="robust",
+                                    centre=False)
             c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
                                               "reason": cert.get("reason")})
             if cert["holds"]:

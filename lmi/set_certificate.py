@@ -41,7 +41,7 @@ def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any]) -> dict[in
 
 
 def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sensing: Mapping[str, Any] | None,
-                     gains, *, polytope: bool, rho: float, label: str = "design") -> dict | None:
+                     gains, *, polytope: bool, rho: float, label: str = "design", centre: bool = True) -> dict | None:
     """The certificate over the set, or ``None`` when the model declares no ``[uncertainty]``.
 
     Parameters
@@ -59,6 +59,8 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         The E vertices are modelgen's polytope vertices (then each plant's polytope vertices are used).
     rho : float
         The decay per sample to certify.
+    centre : bool
+        Centre each delay's P (see :func:`lmi.loop_certificate.certify_set`); the verdict is the same.
 
     Returns
     -------
@@ -82,7 +84,7 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
     per = {}
     for delay, chains in set_chains(sensing, record).items():
         per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
-                                      label=label)
+                                      label=label, centre=centre)
     out["per_delay"] = per
     out["holds"] = all(c["holds"] for c in per.values())
     if not out["holds"]:

@@ -585,6 +585,10 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     """
     ar, opts = _design_options(model, overrides)
     laps = _Laps()
+    robust = None
+    if opts.method == "robust":
+        opts, robust = _robust_gains(model, ar, opts)
+        laps.lap("robust_design")
     ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)
     distinct = distinct_pairs(ar, opts, fixed)
     est = size_guard(ar, opts, distinct)
@@ -601,14 +605,33 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     laps.lap("sampled_check")
     impl = _implemented_certificate(ar, opts, vals["F"])
     laps.lap("implemented_certificate")
-    over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), vals["F"],
-                                polytope=pset["used"] == "polytope", rho=opts.implemented_rho)
+    if robust is not None:  # the search certified these gains over the set already
+        over_set = robust.pop("set_certificate")
+    else:
+        over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), vals["F"],
+                                    polytope=pset["used"] == "polytope", rho=opts.implemented_rho)
     laps.lap("set_certificate")
     gains = _design_gains(ar, opts, vals, pset)
     out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)
     if over_set is not None:
         out["set_certificate"] = over_set
+    if robust is not None:
+        out["robust_design"] = robust
     return out
+
+
+def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tuple[DesignOptions, dict]:
+    """``method = "robust"``: the inertia-scheduled gains :func:`lmi.robust_design.choose` picks over the set
+    of ``[uncertainty]``; the options from here on are those of ``scheduled`` with them."""
+    import dataclasses
+
+    from .robust_design import choose
+
+    ar2, pset = premise_set(model, ar, opts)
+    margin, dampings = opts.robust
+    omega, zeta, record = choose(ar2, model.get("uncertainty"), opts.implemented_sensing(), opts.implemented_rho,
+                                 polytope=pset["used"] == "polytope", margin=margin, damping=dampings, log=say)
+    return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True)), record
 
 
 def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> tuple[dict, DesignOptions]:
@@ -616,7 +639,7 @@ def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | Non
     ar = _arrays(model)
     raw = dict(model.get("design") or {})
     raw.update(overrides or {})
-    opts = parse_design(raw, model.get("scenario"), ar["n"])
+    opts = parse_design(raw, model.get("scenario"), ar["n"], has_set=bool(model.get("uncertainty")))
     return ar, opts
 
 

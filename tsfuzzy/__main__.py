@@ -177,7 +177,8 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
         reference_function(design)  # reads name, n, params and [scenario] only (reference_inputs)
 
     def design_keys():  # [design]: the method, its keys and every rule between them (lmi.options)
-        opts = parse_design({**(design.get("design") or {}), **set_design}, scenario, int(design["n"]), file=file)
+        opts = parse_design({**(design.get("design") or {}), **set_design}, scenario, int(design["n"]), file=file,
+                            has_set=bool(design.get("uncertainty")))
         for note in opts.deprecations:
             print(f"warning: {file}: {note}", file=sys.stderr, flush=True)
 

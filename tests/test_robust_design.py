@@ -1,0 +1,83 @@
+"""method = "robust" (lmi.robust_design): gains chosen by the pipeline, certified over the set.
+
+Properties: with [uncertainty] and no gain keys the method is the default; the edge it reports is a
+real edge (every frozen loop of the set decays just below it, one does not just above); the chosen
+gains are the margin of the edge, certified over the set, the same on a second run; bad settings are
+exit 2. The set here has delay 0 only (its certificate takes seconds; the shipped set's delay-1
+certificate is exercised by the pipeline).
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tsfuzzy.errors import ModelError
+
+PD = {"kp": 1000.0, "kd": 30.0}
+
+
+def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
+    from lmi import parse_design
+
+    scenario = {"dt": 0.001, "presets": {"realistic": {"sensing": {"velocity": "difference", "delay_steps": 1,
+                                                                  "velocity_filter_hz": 200.0}}}}
+    o = parse_design({}, scenario, 2, has_set=True)
+    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == (0.8, (0.5, 0.6, 0.7, 0.8))
+    assert parse_design({}, scenario, 2).method == "theorem1"
+    assert parse_design({"fixed_gain": PD, "method": "certify"}, scenario, 2, has_set=True).method == "certify"
+    with pytest.raises(ModelError, match=r"\[design\].fixed_gain"):   # gains given: not robust, and theorem1 reads none
+        parse_design({"fixed_gain": PD}, scenario, 2, has_set=True)
+    with pytest.raises(ModelError) as exc:                          # no loop to design for
+        parse_design({}, {"dt": 0.001}, 2, has_set=True)
+    assert "[design].implemented_loop" in str(exc.value)
+
+
+@pytest.mark.parametrize("value, where", [({"margin": 1.0}, "robust.margin"), ({"damping": []}, "robust.damping"),
+                                          ({"damping": [0.5, -1]}, "robust.damping[1]"), ({"margins": 0.5}, "robust.margins"),
+                                          ("yes", "robust")])
+def test_bad_settings_name_the_key(value, where):
+    from lmi import parse_design
+
+    with pytest.raises(ModelError) as exc:
+        parse_design({"method": "robust", "robust": value, "implemented_loop": {"delay_steps": 1}}, {"dt": 0.001}, 2)
+    assert exc.value.exit_code == 2 and f"[design].{where}" in str(exc.value)
+
+
+@pytest.fixture(scope="module")
+def chosen(two_link_model):
+    from lmi.options import parse_design
+    from lmi.robust_design import _Set, choose
+    from lmi.synthesis import _arrays, premise_set
+
+    model = json.loads((two_link_model / "model.json").read_text())
+    record = {**model["uncertainty"], "sensing": {**model["uncertainty"]["sensing"], "delay_steps": [0]}}
+    ar = _arrays(model)
+    opts = parse_design(model["design"], model["scenario"], 2)
+    ar, _ = premise_set(model, ar, opts)
+    sensing = opts.implemented_sensing()
+    out = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8))
+    return out, _Set(ar, record, sensing, False), (ar, record, sensing)
+
+
+@pytest.mark.slow
+def test_the_reported_edge_is_an_edge_and_the_gains_keep_the_margin(chosen):
+    (omega, zeta, rec), S, _ = chosen
+    for c in rec["candidates"]:
+        edge, z = np.array(c["edge_omega"]), (c["damping"],) * 2
+        assert S.radius(tuple(0.999 * edge), z) < 0.995 <= S.radius(tuple(1.01 * edge), z)
+        assert c["omega"] == [float(f"{0.8 * w:.3g}") for w in edge]
+    assert rec["set_certificate"]["holds"] and list(omega) in [t["omega"] for c in rec["candidates"]
+                                                                for t in c.get("tries", []) if t["holds"]]
+
+
+@pytest.mark.slow
+def test_the_choice_is_the_least_static_gain_certified_and_reproducible(chosen):
+    from lmi.robust_design import choose
+
+    (omega, zeta, rec), S, (ar, record, sensing) = chosen
+    tried = [c for c in rec["candidates"] if c.get("tries")]
+    assert min(rec["candidates"], key=lambda c: c["static_gain"]) is tried[0]  # the best score is tried first
+    again = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8))
+    assert again[:2] == (omega, zeta)
