@@ -20,7 +20,7 @@ import numpy as np
 
 from tsfuzzy import check
 from tsfuzzy.errors import ModelError
-from tsfuzzy.defaults import DEFAULT_DT
+from tsfuzzy.defaults import DEFAULT_DT, DEFAULT_TORQUE_LIMIT
 from tsfuzzy import sensing
 from tsfuzzy.sensing import filter_pole
 
@@ -43,7 +43,7 @@ DEFAULTS: dict[str, Any] = {
     "dt": DEFAULT_DT,  # 0.001 s; tsfuzzy.defaults holds the one value
     "substeps": 1,
     "initial_error": 0.0,
-    "torque_limit": 50.0,
+    "torque_limit": DEFAULT_TORQUE_LIMIT,
     "disturbance_amplitude": 0.5,
     "noise_amplitude": 0.0,
     "noise_bandwidth": 5.0,

@@ -93,7 +93,8 @@ class DesignOptions:
         if self.implemented_synthesis is not None:
             out["implemented_synthesis"] = dict(zip(SYNTHESIS_DEFAULTS, self.implemented_synthesis))
         if self.robust is not None:
-            out["robust"] = {"margin": self.robust[0], "damping": list(self.robust[1])}
+            out["robust"] = {"margin": self.robust[0], "damping": list(self.robust[1]),
+                             "quantization_torque": self.robust[2]}
         return out
 
     def implemented_sensing(self) -> dict | None:
@@ -193,22 +194,25 @@ def _refine(value: Any, key: str) -> tuple:
     return rounds, tol
 
 
-ROBUST_DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8)}  # lmi.robust_design.DEFAULTS
+ROBUST_DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3}  # lmi.robust_design
 
 
 def _robust(value: Any) -> tuple:
-    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping}``: the fraction of the edge
-    bandwidth kept, in (0, 1), and the dampings tried (numbers > 0)."""
+    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping, quantization_torque}``: the
+    fraction of the edge bandwidth kept, in (0, 1), the dampings tried (numbers > 0), and the share of the
+    torque limit the encoder's rounding may cause as RMS command, in (0, 1]."""
     where = _where("robust")
     if value is True:
-        return ROBUST_DEFAULTS["margin"], tuple(ROBUST_DEFAULTS["damping"])
+        return ROBUST_DEFAULTS["margin"], tuple(ROBUST_DEFAULTS["damping"]), ROBUST_DEFAULTS["quantization_torque"]
     check.table(value, where, f"true or a table of {', '.join(ROBUST_DEFAULTS)}")
     check.no_unknown(value, ROBUST_DEFAULTS, where)
     margin = check.number(value.get("margin", ROBUST_DEFAULTS["margin"]), f"{where}.margin", above=0, below=1)
     damp = value.get("damping", list(ROBUST_DEFAULTS["damping"]))
     if not isinstance(damp, list) or not damp:
         raise ModelError(f"must be a non-empty list of dampings, got {check.got(damp)}", where=f"{where}.damping")
-    return margin, tuple(check.number(d, f"{where}.damping[{i}]", above=0) for i, d in enumerate(damp))
+    share = check.number(value.get("quantization_torque", ROBUST_DEFAULTS["quantization_torque"]),
+                         f"{where}.quantization_torque", above=0, maximum=1)
+    return margin, tuple(check.number(d, f"{where}.damping[{i}]", above=0) for i, d in enumerate(damp)), share
 
 
 def _scheduled(value: Any, n: int) -> tuple:
@@ -570,7 +574,7 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
     if method.name == "refine" and "implemented_synthesis" not in kw:
         kw["implemented_synthesis"] = tuple(SYNTHESIS_DEFAULTS.values())
     if method.name == "robust" and "robust" not in kw:
-        kw["robust"] = (ROBUST_DEFAULTS["margin"], tuple(ROBUST_DEFAULTS["damping"]))
+        kw["robust"] = _robust(True)
     opts = DesignOptions(**kw)
     _cross_rules(opts, set(design) - {"method"}, n, notes, legacy)
     return replace(opts, deprecations=tuple(notes))

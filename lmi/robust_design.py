@@ -9,8 +9,12 @@ and one damping ζ for all. For every ζ of ``robust.damping``:
    filter range, every delay — has spectral radius below ρ (``implemented_rho``): a geometric scan from
    1 s⁻¹ to the Nyquist rate, then bisection on the first crossing. Then each joint's ω alone is raised
    the same way, the others held (the joints need not share a bandwidth).
-2. **Margin.** ω times ``robust.margin`` (default 0.8: the edge has no decay to spare), rounded to 3
-   significant digits (the same gains on every machine).
+2. **Margin.** ω times ``robust.margin`` (default 0.8: the edge has no decay to spare). Then, with an
+   encoder in the set, each joint's ω is lowered until the RMS command that the coarsest encoder's
+   rounding causes (white noise of variance Δ²/12 on the measured angles, through the frozen loops of
+   the set: :meth:`_Set.noise_rms`) is at most ``robust.quantization_torque`` (default 0.3) of that
+   joint's torque limit — a stiffer loop amplifies the rounding into torque spikes that saturate.
+   Rounded to 3 significant digits (the same gains on every machine).
 3. **Score.** The worst static disturbance gain over the set's frozen loops: the largest ‖(I − 𝒜)⁻¹𝒢‖
    from a constant torque disturbance to the angle error, rad per N·m — the low-frequency error
    the design lets through, which sets the tracking RMSE under the slow disturbances and the payload
@@ -18,8 +22,9 @@ and one damping ζ for all. For every ζ of ``robust.damping``:
 
 The damping with the least score whose gains the set certificate accepts (tried in order of score; the
 ω is lowered by 10 % up to :data:`BACKOFF` times when the LMIs refuse it) is the design. Without
-``[uncertainty]`` the set is the nominal plant on the implemented loop. The torque rate is not part of
-the choice (it needs the measurement chain's noise, which the experiment measures): the report shows it.
+``[uncertainty]`` the set is the nominal plant on the implemented loop. The predicted RMS torque rate
+of the rounding is recorded, not constrained (the white-noise model over-states the measured torque
+rate 2–3× on the shipped arms, where the rounding error is correlated with the slow motion).
 """
 from __future__ import annotations
 
@@ -35,7 +40,7 @@ from .implemented import closed_loop, loop_matrices
 from .loop_certificate import inertia_scheduled
 from .set_certificate import certify_over_set, set_chains
 
-DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8)}
+DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3}
 BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
 SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
 BISECT = 30          # bisection steps on an edge (relative width 2⁻³⁰ of the bracket)
@@ -72,6 +77,45 @@ class _Set:
                         worst = max(worst, r)
         return worst
 
+    def noise_rms(self, omega, zeta, counts: int) -> tuple[np.ndarray, np.ndarray]:
+        """The steady-state RMS command and RMS command rate per joint (N·m, N·m/s) that the encoder's
+        rounding alone causes, worst over the set's frozen loops: the rounding as white noise of
+        variance Δ²/12 (Δ = 2π/counts) on every measured angle, through the loop (the difference, the
+        filter and the controller see it; the previous measured angle and filter state carry it)."""
+        import scipy.linalg as sla
+
+        F = self.gains(omega, zeta)
+        n, step = self.n, 2.0 * math.pi / counts
+        var = step * step / 12.0
+        worst_u, worst_r = np.zeros(n), np.zeros(n)
+        for A, E in zip(self.A, self.E):
+            for chain in self.chains:
+                for i in range(len(A)):
+                    for k in range(len(E)):
+                        Acal, Bcal, _, H = loop_matrices(A[i], E[k], self.B, self.D, chain)
+                        N = Acal.shape[0]
+                        a = chain.pole
+                        Hn = np.vstack([np.eye(n), ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference
+                                        else np.zeros((n, n))])
+                        J = np.zeros((N, n))
+                        at = 2 * n
+                        if chain.difference:
+                            J[at:at + n] = np.eye(n)          # the previous measured angle keeps the rounding
+                            at += n
+                        if a:
+                            J[at:at + n] = (1.0 - a) / chain.dt * np.eye(n) if chain.difference else 0.0
+                        K = F[i][k]
+                        Acl = Acal - Bcal @ K @ H
+                        Nn = J - Bcal @ K @ Hn
+                        X = sla.solve_discrete_lyapunov(Acl, var * Nn @ Nn.T)
+                        KH, KHn = K @ H, K @ Hn
+                        Su = KH @ X @ KH.T + var * KHn @ KHn.T
+                        C1 = KH @ Acl @ X @ KH.T + var * KH @ Nn @ KHn.T
+                        Sr = (2.0 * Su - C1 - C1.T) / chain.dt ** 2
+                        worst_u = np.maximum(worst_u, np.sqrt(np.maximum(np.diag(Su), 0.0)))
+                        worst_r = np.maximum(worst_r, np.sqrt(np.maximum(np.diag(Sr), 0.0)))
+        return worst_u, worst_r
+
     def static_gain(self, omega, zeta) -> float:
         """The worst ‖(I − 𝒜_cl)⁻¹ 𝒢‖₂ restricted to the angle error, over every loop of the set."""
         F = self.gains(omega, zeta)
@@ -100,6 +144,8 @@ def _edge(ok: Callable[[float], bool], lo: float, hi: float) -> float:
 
 def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *, polytope: bool,
            margin: float = DEFAULTS["margin"], damping: Sequence[float] = DEFAULTS["damping"],
+           counts: int | None = None, torque_limit: Sequence[float] | None = None,
+           quantization_torque: float = DEFAULTS["quantization_torque"],
            log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, dict]:
     """The robust design: ``(omega per joint, damping per joint, record)`` (see the module docstring).
 
@@ -119,6 +165,14 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         The fraction of the edge bandwidth the design keeps, in (0, 1).
     damping : sequence of float
         The dampings tried.
+    counts : int or None
+        The coarsest encoder of the set (counts/rev; None: exact angles, no rounding).
+    torque_limit : sequence of float or None
+        Per joint, N·m.
+    quantization_torque : float
+        With ``counts`` and ``torque_limit``: every joint's ω is lowered (one common factor per joint
+        found by bisection) until the RMS command the rounding causes (:meth:`_Set.noise_rms`, worst over
+        the set) is at most this fraction of that joint's torque limit.
     log : callable
         Receives one progress line per damping.
 
@@ -159,12 +213,31 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                 om[j] = w
                 return S.radius(tuple(om), zeta) < rho
             edge[j] = _edge(ok, edge[j], min(3.0 * edge[j], nyquist))
-        omega = tuple(_round3(margin * w) for w in edge)
+        omega = [margin * w for w in edge]
+        capped = []
+        if counts and torque_limit is not None:
+            for j in range(n):   # the rounding's RMS torque on joint j below its share of the limit
+                cap = quantization_torque * float(torque_limit[j])
+
+                def quiet(f, j=j):
+                    om = list(omega)
+                    om[j] = f * omega[j]
+                    return S.noise_rms(tuple(om), zeta, counts)[0][j] <= cap
+                if not quiet(1.0):
+                    f = _edge(quiet, 1e-3, 1.0) if quiet(1e-3) else 1e-3
+                    omega[j] *= f
+                    capped.append(j + 1)
+        omega = tuple(_round3(w) for w in omega)
         score = S.static_gain(omega, zeta)
+        u_rms, rate_rms = S.noise_rms(omega, zeta, counts) if counts else (np.zeros(n), np.zeros(n))
         candidates.append({"damping": float(z), "edge_omega": [float(w) for w in edge], "omega": list(omega),
-                           "worst_radius": S.radius(omega, zeta), "static_gain": score})
+                           "worst_radius": S.radius(omega, zeta), "static_gain": score,
+                           "quantization": {"counts": counts, "rms_torque": u_rms.tolist(),
+                                            "rms_torque_rate": rate_rms.tolist(), "capped_joints": capped}})
         log(f"lmi: robust design, damping {z:g}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s, "
-            f"keep {', '.join(f'{w:g}' for w in omega)}; worst static disturbance gain {score:.4g} rad/(N m)")
+            f"keep {', '.join(f'{w:g}' for w in omega)}"
+            + (f" (joint(s) {', '.join(map(str, capped))} lowered for the {counts} counts/rev encoder)" if capped else "")
+            + f"; worst static disturbance gain {score:.4g} rad/(N m)")
     ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["static_gain"])
     if not ranked:
         raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "

@@ -627,10 +627,21 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
 
     from .robust_design import choose
 
+    from tsfuzzy.defaults import DEFAULT_TORQUE_LIMIT
+
     ar2, pset = premise_set(model, ar, opts)
-    margin, dampings = opts.robust
-    omega, zeta, record = choose(ar2, model.get("uncertainty"), opts.implemented_sensing(), opts.implemented_rho,
-                                 polytope=pset["used"] == "polytope", margin=margin, damping=dampings, log=say)
+    margin, dampings, share = opts.robust
+    unc = model.get("uncertainty") or {}
+    scenario = model.get("scenario") or {}
+    preset = ((scenario.get("presets") or {}).get(opts.implemented_loop[0] or "") or {})
+    chain_counts = (preset.get("sensing") or scenario.get("sensing") or {}).get("encoder_counts") or None
+    counts = ((unc.get("sensing") or {}).get("encoder_counts") or [chain_counts])[0]
+    limit = preset.get("torque_limit", scenario.get("torque_limit", DEFAULT_TORQUE_LIMIT))
+    limit = [float(limit)] * ar["n"] if not isinstance(limit, list) else [float(v) for v in limit]
+    omega, zeta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
+                                 polytope=pset["used"] == "polytope", margin=margin, damping=dampings,
+                                 counts=int(counts) if counts else None, torque_limit=limit,
+                                 quantization_torque=share, log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True)), record
 
 

@@ -24,7 +24,7 @@ def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
     scenario = {"dt": 0.001, "presets": {"realistic": {"sensing": {"velocity": "difference", "delay_steps": 1,
                                                                   "velocity_filter_hz": 200.0}}}}
     o = parse_design({}, scenario, 2, has_set=True)
-    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == (0.8, (0.5, 0.6, 0.7, 0.8))
+    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == (0.8, (0.5, 0.6, 0.7, 0.8), 0.3)
     assert parse_design({}, scenario, 2).method == "theorem1"
     assert parse_design({"fixed_gain": PD, "method": "certify"}, scenario, 2, has_set=True).method == "certify"
     with pytest.raises(ModelError, match=r"\[design\].fixed_gain"):   # gains given: not robust, and theorem1 reads none
@@ -81,3 +81,39 @@ def test_the_choice_is_the_least_static_gain_certified_and_reproducible(chosen):
     assert min(rec["candidates"], key=lambda c: c["static_gain"]) is tried[0]  # the best score is tried first
     again = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8))
     assert again[:2] == (omega, zeta)
+
+
+def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model):
+    """_Set.noise_rms against the loop simulated step by step from its definition (ZOH plant, rounding
+    as uniform noise of ±Δ/2 on the measured angles, difference, filter, one period of delay): the RMS
+    command agrees to 3 %, and it scales with Δ as a linear model must."""
+    from lmi.implemented import Chain
+    from lmi.robust_design import _Set
+    from lmi.sampled import zoh
+    from lmi.synthesis import _arrays
+
+    model = json.loads((two_link_model / "model.json").read_text())
+    ar = _arrays(model)
+    ar["E_lmi"] = ar["E"]
+    sensing = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1, "dt": 0.001}
+    S = _Set(ar, None, sensing, False)
+    S.A, S.E = [np.asarray(ar["A"])[:1]], [np.asarray(ar["E"])[:1]]     # one frozen loop: pair (0, 0)
+    omega, zeta, counts = (150.0, 150.0), (0.6, 0.6), 65536
+    u_rms, _ = S.noise_rms(omega, zeta, counts)
+    np.testing.assert_allclose(S.noise_rms(omega, zeta, counts // 2)[0], 2 * u_rms, rtol=1e-9)
+    F = S.gains(omega, zeta)[0][0]
+    chain = Chain.of(sensing, 0.001)
+    Phi, Gam = zoh(np.asarray(ar["A"])[0], np.asarray(ar["B"]), np.asarray(ar["E"])[0], 0.001)
+    rng = np.random.default_rng(1)
+    step = 2 * np.pi / counts
+    e, q_prev, v_prev, u_prev = np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2)
+    us = []
+    for k in range(60000):
+        q = e[:2] + rng.uniform(-step / 2, step / 2, 2)      # the measured angle error
+        ve = chain.pole * v_prev + (1 - chain.pole) * (q - q_prev) / 0.001
+        u = -F @ np.concatenate([q, ve])
+        e = Phi @ e + Gam @ u_prev                           # the command of the previous sample acts now
+        q_prev, v_prev, u_prev = q, ve, u
+        if k >= 5000:
+            us.append(u)
+    np.testing.assert_allclose(np.sqrt(np.mean(np.square(us), axis=0)), u_rms, rtol=0.03)
