@@ -66,16 +66,18 @@ class _Set:
     def gains(self, omega, zeta) -> np.ndarray:
         return inertia_scheduled(self.ar["A"], self.ar["E_lmi"], omega, zeta)
 
-    def radius(self, omega, zeta) -> float:
+    def loops(self, omega, zeta):
+        """Every ``(A_i, E_k, chain, F_ik)`` of the set: plant vertices, chains, vertex pairs."""
         F = self.gains(omega, zeta)
-        worst = 0.0
         for A, E in zip(self.A, self.E):
             for chain in self.chains:
                 for i in range(len(A)):
                     for k in range(len(E)):
-                        r = float(np.max(np.abs(np.linalg.eigvals(closed_loop(A[i], E[k], self.B, self.D, F[i][k], chain)))))
-                        worst = max(worst, r)
-        return worst
+                        yield A[i], E[k], chain, F[i][k]
+
+    def radius(self, omega, zeta) -> float:
+        return max(float(np.max(np.abs(np.linalg.eigvals(closed_loop(A, E, self.B, self.D, F, chain)))))
+                   for A, E, chain, F in self.loops(omega, zeta))
 
     def noise_rms(self, omega, zeta, counts: int) -> tuple[np.ndarray, np.ndarray]:
         """The steady-state RMS command and RMS command rate per joint (N·m, N·m/s) that the encoder's
@@ -84,50 +86,39 @@ class _Set:
         filter and the controller see it; the previous measured angle and filter state carry it)."""
         import scipy.linalg as sla
 
-        F = self.gains(omega, zeta)
         n, step = self.n, 2.0 * math.pi / counts
         var = step * step / 12.0
         worst_u, worst_r = np.zeros(n), np.zeros(n)
-        for A, E in zip(self.A, self.E):
-            for chain in self.chains:
-                for i in range(len(A)):
-                    for k in range(len(E)):
-                        Acal, Bcal, _, H = loop_matrices(A[i], E[k], self.B, self.D, chain)
-                        N = Acal.shape[0]
-                        a = chain.pole
-                        Hn = np.vstack([np.eye(n), ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference
-                                        else np.zeros((n, n))])
-                        J = np.zeros((N, n))
-                        at = 2 * n
-                        if chain.difference:
-                            J[at:at + n] = np.eye(n)          # the previous measured angle keeps the rounding
-                            at += n
-                        if a:
-                            J[at:at + n] = (1.0 - a) / chain.dt * np.eye(n) if chain.difference else 0.0
-                        K = F[i][k]
-                        Acl = Acal - Bcal @ K @ H
-                        Nn = J - Bcal @ K @ Hn
-                        X = sla.solve_discrete_lyapunov(Acl, var * Nn @ Nn.T)
-                        KH, KHn = K @ H, K @ Hn
-                        Su = KH @ X @ KH.T + var * KHn @ KHn.T
-                        C1 = KH @ Acl @ X @ KH.T + var * KH @ Nn @ KHn.T
-                        Sr = (2.0 * Su - C1 - C1.T) / chain.dt ** 2
-                        worst_u = np.maximum(worst_u, np.sqrt(np.maximum(np.diag(Su), 0.0)))
-                        worst_r = np.maximum(worst_r, np.sqrt(np.maximum(np.diag(Sr), 0.0)))
+        for A, E, chain, K in self.loops(omega, zeta):
+            Acal, Bcal, _, H = loop_matrices(A, E, self.B, self.D, chain)
+            N, a = Acal.shape[0], chain.pole
+            Hn = np.vstack([np.eye(n), ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))])
+            J = np.zeros((N, n))
+            at = 2 * n
+            if chain.difference:
+                J[at:at + n] = np.eye(n)          # the previous measured angle keeps the rounding
+                at += n
+                if a:
+                    J[at:at + n] = (1.0 - a) / chain.dt * np.eye(n)   # and so does the filter state
+            Acl = Acal - Bcal @ K @ H
+            Nn = J - Bcal @ K @ Hn
+            X = sla.solve_discrete_lyapunov(Acl, var * Nn @ Nn.T)
+            KH, KHn = K @ H, K @ Hn
+            Su = KH @ X @ KH.T + var * KHn @ KHn.T
+            C1 = KH @ Acl @ X @ KH.T + var * KH @ Nn @ KHn.T
+            Sr = (2.0 * Su - C1 - C1.T) / chain.dt ** 2
+            worst_u = np.maximum(worst_u, np.sqrt(np.maximum(np.diag(Su), 0.0)))
+            worst_r = np.maximum(worst_r, np.sqrt(np.maximum(np.diag(Sr), 0.0)))
         return worst_u, worst_r
 
     def static_gain(self, omega, zeta) -> float:
         """The worst ‖(I − 𝒜_cl)⁻¹ 𝒢‖₂ restricted to the angle error, over every loop of the set."""
-        F = self.gains(omega, zeta)
         worst = 0.0
-        for A, E in zip(self.A, self.E):
-            for chain in self.chains:
-                for i in range(len(A)):
-                    for k in range(len(E)):
-                        Acal, Bcal, G, H = loop_matrices(A[i], E[k], self.B, self.D, chain)
-                        Acl = Acal - Bcal @ F[i][k] @ H
-                        S = np.linalg.solve(np.eye(Acl.shape[0]) - Acl, G)[:self.n]
-                        worst = max(worst, float(np.linalg.norm(S, 2)))
+        for A, E, chain, F in self.loops(omega, zeta):
+            Acal, Bcal, G, H = loop_matrices(A, E, self.B, self.D, chain)
+            Acl = Acal - Bcal @ F @ H
+            S = np.linalg.solve(np.eye(Acl.shape[0]) - Acl, G)[:self.n]
+            worst = max(worst, float(np.linalg.norm(S, 2)))
         return worst
 
 
