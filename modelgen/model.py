@@ -151,9 +151,14 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
     A_split, A_plants = set_split(A_num, desc.A, dyn, unc, states)
     E_split, E_plants = set_split(E_num, desc.E, dyn, unc, states)
     pA, pE = len(A_split.premises), len(E_split.premises)
+    # the least premise count: of the nominal entries, and with a set of every plant's entries too
+    plants_A = [e for X0, Xj in A_plants for e in (X0 + sum((z * T for z, T in zip(A_split.premises, Xj)),
+                                                                   sp.zeros(*X0.shape)))] if unc else []
+    plants_E = [e for X0, Xj in E_plants for e in (X0 + sum((z * T for z, T in zip(E_split.premises, Xj)),
+                                                                   sp.zeros(*X0.shape)))] if unc else []
     minimal = {
-        "A": (pA, functional_rank(list(A_num), states, box)),
-        "E": (pE, functional_rank(list(E_num), states, box)),
+        "A": (pA, functional_rank(list(A_num) + plants_A, states, box)),
+        "E": (pE, functional_rank(list(E_num) + plants_E, states, box)),
     }
     step("premises", f"{pA} in A, {pE} in E")
     names = [f"z{j + 1}" for j in range(pA + pE)]

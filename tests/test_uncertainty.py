@@ -33,12 +33,13 @@ def built():
 
 @pytest.fixture(scope="module")
 def built3():
-    """The shipped three-link model with its payload set: the nominal premises do not span it (m3
-    changes the ratio of two Coriolis terms), so modelgen adds premises."""
+    """The three-link model with a payload set: the nominal premises do not span it (m3 changes the
+    ratio of two Coriolis terms), so modelgen adds premises."""
     from modelgen.model import build
     from modelgen.spec import load_model
 
-    return build(load_model("models/three_link.toml"))
+    payload = {"parameters": {"m3": [0.8, 1.3], "I3": [0.8, 1.3]}, "tied": [["m3", "I3"]]}
+    return build(dataclasses.replace(load_model("models/three_link.toml"), uncertainty=payload))
 
 
 def _numeric(expr_matrix, states, x):
@@ -96,6 +97,7 @@ def test_a_set_the_nominal_premises_do_not_span_adds_premises_and_stays_exact(bu
     spec = load_model("models/three_link.toml")
     plain = build(dataclasses.replace(spec, uncertainty={}))
     assert len(built3.A_ts.premises) > len(plain.A_ts.premises)
+    assert built3.minimal["A"][0] == built3.minimal["A"][1]   # minimal for the set (modelgen check passes)
     _check_blend(built3, 2)
 
 
