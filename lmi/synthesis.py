@@ -608,8 +608,10 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if robust is not None:  # the search certified these gains over the set already
         over_set = robust.pop("set_certificate")
     else:
+        # the verdict and a 2-digit gamma (no analytic centre: it costs more than the proof, and its P is
+        # not used downstream; certify_over_set(..., centre=True) gives the centred P)
         over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), vals["F"],
-                                    polytope=pset["used"] == "polytope", rho=opts.implemented_rho)
+                                    polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False)
     laps.lap("set_certificate")
     gains = _design_gains(ar, opts, vals, pset)
     out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)

@@ -30,6 +30,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -59,9 +60,16 @@ def _tree(out: Path) -> dict[str, str]:
     return files
 
 
+def _without_set(text: str) -> str:
+    """The model file without its [uncertainty] tables: the set certificate (seconds per lmi run) is not
+    what these tests are about."""
+    return re.sub(r"^\[uncertainty(\.sensing)?\]\n(?:(?!\[).*\n)*", "", text, flags=re.M)
+
+
 def _variant(folder: Path, tag: str, edit: tuple[str, str] | None = None) -> Path:
-    """The shipped two_link.toml with another description (and ``edit``), as folder/<tag>/two_link.toml."""
-    text = (ROOT / "models" / f"{NAME}.toml").read_text(encoding="utf-8")
+    """The shipped two_link.toml (without its set) with another description (and ``edit``), as
+    folder/<tag>/two_link.toml."""
+    text = _without_set((ROOT / "models" / f"{NAME}.toml").read_text(encoding="utf-8"))
     text, count = re.subn(r'^description = ".*"$', f'description = "atomic test variant {tag}"', text, count=1,
                           flags=re.M)
     assert count == 1
@@ -84,10 +92,13 @@ def good(tmp_path_factory):
         shutil.copytree(ROOT / d, out / d, ignore=shutil.ignore_patterns("__pycache__"))
     for f in ("Makefile", "requirements.lock", "pyproject.toml"):
         shutil.copy2(ROOT / f, out / f)
+    shipped = out / "models" / f"{NAME}.toml"
+    shipped.write_text(_without_set(shipped.read_text(encoding="utf-8")), encoding="utf-8")
+    assert "uncertainty" not in tomllib.loads(shipped.read_text(encoding="utf-8"))
     os.utime(out / "requirements.lock", (0, 0))  # older than .venv/.installed: `make` does not run setup
     (out / ".venv").symlink_to((ROOT / ".venv").resolve())
     t0 = time.perf_counter()
-    r = subprocess.run(["make", "--no-print-directory", "pipeline", "EXPERIMENT_ARGS=--runs 0"], cwd=out,
+    r = subprocess.run(["make", "--no-print-directory", "pipeline", "EXPERIMENT_ARGS=--runs 0 --no-tune"], cwd=out,
                        env=_env(out), capture_output=True, text=True)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr
     print(f"\ngood make pipeline: {time.perf_counter() - t0:.1f} s")
@@ -124,7 +135,7 @@ def test_lmi_failure_through_tsfuzzy_pipeline(good):
 def test_lmi_failure_through_make_pipeline(good):
     out, before, work = good
     model = _variant(work, "lmi-make", (r"^implemented_rho = 0\.995", "implemented_rho = 0.95"))
-    res = subprocess.run(["make", "--no-print-directory", "pipeline", f"MODEL={model}", "EXPERIMENT_ARGS=--runs 0"],
+    res = subprocess.run(["make", "--no-print-directory", "pipeline", f"MODEL={model}", "EXPERIMENT_ARGS=--runs 0 --no-tune"],
                          cwd=out, env=_env(out), capture_output=True, text=True)
     # make itself always exits 2 on a failed recipe; the stage's code is the staging helper's
     _unchanged(out, before, res, 2, "a stage failed (exit 3)")

@@ -114,6 +114,7 @@ def test_the_lmi_stage_writes_and_certifies_the_refined_gains(two_link_build, tm
 
     shipped = two_link_build[0]
     model = json.loads((two_link_build[1].parent / "model.json").read_text())
+    model.pop("uncertainty", None)  # the set certificate is not what this test is about (seconds)
     d = lmi_design(model, {"method": "refine", "refine": {"iterations": 1}})
     syn = d["implemented_synthesis"]
     assert syn["start"] == "scheduled_gain" and syn["rounds"] == 1 and syn["gamma"] < syn["gamma_start"]

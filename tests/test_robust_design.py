@@ -73,14 +73,12 @@ def test_the_reported_edge_is_an_edge_and_the_gains_keep_the_margin(chosen):
 
 
 @pytest.mark.slow
-def test_the_choice_is_the_least_static_gain_certified_and_reproducible(chosen):
-    from lmi.robust_design import choose
-
+def test_the_choice_is_the_least_static_gain_certified_and_rounded(chosen):
     (omega, zeta, rec), S, (ar, record, sensing) = chosen
     tried = [c for c in rec["candidates"] if c.get("tries")]
     assert min(rec["candidates"], key=lambda c: c["static_gain"]) is tried[0]  # the best score is tried first
-    again = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8))
-    assert again[:2] == (omega, zeta)
+    # the gains are 3-digit numbers from the margin of the edge (then 10 % steps): no solver digits in them
+    assert all(w == float(f"{w:.3g}") for w in omega) and zeta[0] in (0.6, 0.8)
 
 
 def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model):

@@ -55,10 +55,19 @@ def test_the_shipped_gains_are_refused_at_delay_1_by_a_loop_that_really_is_unsta
 
 
 def test_a_certified_delay_decreases_along_every_loop_of_the_set(shipped):
-    """Delay 0 is certified for the shipped gains: the reported P (in the balanced coordinates) gives
-    A'PA - rho^2 P < 0 for every plant, vertex pair and filter end, and for cutoffs between the ends."""
-    c = shipped["set_certificate"]["per_delay"]["0"]
-    assert c["holds"]
+    """Delay 0 is certified for the shipped gains (design.json says so, without P); the centred
+    certificate's P (in the balanced coordinates) gives A'PA - rho^2 P < 0 for every plant, vertex
+    pair and filter end, and for cutoffs between the ends."""
+    from lmi.set_certificate import certify_over_set
+
+    rec = shipped["set_certificate"]["per_delay"]["0"]
+    assert rec["holds"] and "P_scaled" not in rec and rec["gamma"] == float(f"{rec['gamma']:.2g}")
+    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
+    loop = shipped["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [0]}}
+    c = certify_over_set(ar, record, sensing, shipped["gains"], polytope=False, rho=0.995)["per_delay"]["0"]
+    assert c["holds"] and c.get("centring", "").startswith("analytic centre")
     P = np.array(c["P_scaled"])
     Si = np.diag(1.0 / np.array(c["scale"]))
     Pw = Si @ P @ Si  # in the loop's own coordinates: the certificate's are xi = diag(scale) xi~
