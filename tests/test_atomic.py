@@ -35,6 +35,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # whole pipelines: make test, not make test-fast
+
 ROOT = Path(__file__).resolve().parent.parent
 NAME = "two_link"
 SOURCES = ("tsfuzzy", "modelgen", "lmi", "codegen", "harness", "experiment", "models")

@@ -34,6 +34,7 @@ def test_an_evaluation_is_the_harness_run_of_the_shipped_gains(two_link_build, t
     assert s2 == 2.0
 
 
+@pytest.mark.slow
 def test_bad_options_exit_2(two_link_build):
     path = str(two_link_build[1])
     for args, key in ((["--start", "1,2"], "--start"), (["--start", "a,b,c,d"], "--start"),

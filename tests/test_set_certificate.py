@@ -54,6 +54,7 @@ def test_the_shipped_gains_are_refused_at_delay_1_by_a_loop_that_really_is_unsta
     assert st["plants"][v] == {"m2": 0.8, "I2": 0.8}
 
 
+@pytest.mark.slow
 def test_a_certified_delay_decreases_along_every_loop_of_the_set(shipped):
     """Delay 0 is certified for the shipped gains (design.json says so, without P); the centred
     certificate's P (in the balanced coordinates) gives A'PA - rho^2 P < 0 for every plant, vertex
