@@ -140,16 +140,17 @@ def summarize_set(cases: Sequence[Case], results: Sequence[Mapping], certificate
             rq.append(q)
             rate.append(late.get("rms_torque_rate") or [math.nan] * len(q))
             keys.append(case.key)
+        bad_keys, ok_keys = set(bad), set(keys)
         rec: dict[str, Any] = {"runs": len(results), "failed": failed, "saturated_after_settle": sat,
                                "median_domain_exit_steps": float(np.median(exits)) if exits else 0.0,
                                "failed_members": bad, "certificate": cert is not None,
-                               "failed_covered": sum(covered(c, cert) for c in cases if c.key in set(bad))}
+                               "failed_covered": sum(covered(c, cert) for c in cases if c.key in bad_keys)}
         if rq:
             a, t = np.array(rq), np.array(rate, dtype=float)
             worst = int(np.argmax(a.max(axis=1)))
             rec.update(median_rmse_q=np.median(a, axis=0).tolist(), worst_rmse_q=a.max(axis=0).tolist(),
                        median_torque_rate=np.median(t, axis=0).tolist(), worst_torque_rate=t.max(axis=0).tolist(),
                        worst_member=keys[worst], rmse_q=a.tolist(),
-                       rmse_covered=[covered(c, cert) for c in cases if c.key in set(keys)])
+                       rmse_covered=[covered(c, cert) for c in cases if c.key in ok_keys])
         out["controllers"][ctl] = rec
     return out

@@ -94,6 +94,14 @@ def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weig
     return loops, C
 
 
+def _follows_inertia(gains, chain: Chain, n_e: int) -> bool:
+    """Whether the loops are written with the delayed command as an acceleration (one period of delay
+    and gains that change with the E vertex: :func:`certified_loops`)."""
+    G = np.asarray(gains, float)
+    return bool(chain.delay) and G.ndim == 4 and n_e > 1 and any(
+        not np.array_equal(G[i][k], G[i][0]) for i in range(G.shape[0]) for k in range(n_e))
+
+
 def _per_loop(C, loops) -> list:
     """The performance rows of each loop: ``C`` is one matrix for all, or a list aligned with ``loops``."""
     return list(C) if isinstance(C, list) else [C] * len(loops)
@@ -109,11 +117,7 @@ def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_we
     """
     B, D = np.asarray(B, float), np.asarray(D, float)
     loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
-    G = np.asarray(gains, float)
-    n_e = len(E_vertices)
-    scheduled = bool(chain.delay) and G.ndim == 4 and n_e > 1 and any(
-        not np.array_equal(G[i][k], G[i][0]) for i in range(G.shape[0]) for k in range(n_e))
-    if scheduled:
+    if _follows_inertia(gains, chain, len(E_vertices)):
         loops, C = _to_acceleration(loops, E_vertices, B.shape[1], C)
         return (loops, C,
                 "[e; e_q,k-1; v_k-1; M_k^-1 u_k] (the delayed torque in acceleration units of the frozen inertia)")
@@ -604,9 +608,7 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
         raise ValueError("one delay and one velocity estimate per set certificate")
     t0 = time.perf_counter()
     B, D = np.asarray(B, float), np.asarray(D, float)
-    G = np.asarray(gains, float)
-    scheduled = bool(chains[0].delay) and G.ndim == 4 and len(E_schedule) > 1 and any(
-        not np.array_equal(G[i][k], G[i][0]) for i in range(G.shape[0]) for k in range(len(E_schedule)))
+    scheduled = _follows_inertia(gains, chains[0], len(E_schedule))
     loops, C = [], None
     for v, (A_v, E_v) in enumerate(zip(A_sets, E_sets)):
         for c, chain in enumerate(chains):

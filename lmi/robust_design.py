@@ -38,7 +38,7 @@ from tsfuzzy.errors import DesignError
 
 from .implemented import closed_loop, loop_matrices
 from .loop_certificate import inertia_scheduled
-from .set_certificate import certify_over_set, set_chains
+from .set_certificate import certify_over_set, plant_sets, set_chains
 
 DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3}
 BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
@@ -54,10 +54,9 @@ class _Set:
     """The frozen implemented loops of the set for any gains of the family: plants × chains × pairs."""
 
     def __init__(self, ar: Mapping, record: Mapping | None, sensing: Mapping, polytope: bool):
-        key = "E_polytope_vertices" if polytope else "E_vertices"
-        verts = (record or {}).get("vertices") or []
-        self.A = [np.asarray(ar["A"], float)] + [np.asarray(v["A_vertices"], float) for v in verts]
-        self.E = [np.asarray(ar["E_lmi"], float)] + [np.asarray(v[key], float) for v in verts]
+        A_sets, E_sets = plant_sets(ar, record, polytope)
+        self.A = [np.asarray(A, float) for A in A_sets]
+        self.E = [np.asarray(E, float) for E in E_sets]
         self.ar = ar
         self.chains = [c for cs in set_chains(sensing, record or {}).values() for c in cs]
         self.B, self.D = np.asarray(ar["B"], float), np.asarray(ar["D"], float)

@@ -40,6 +40,14 @@ def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any]) -> dict[in
             for d in delays}
 
 
+def plant_sets(ar: Mapping[str, Any], record: Mapping[str, Any] | None, polytope: bool) -> tuple[list, list]:
+    """``(A vertex sets, E vertex sets)`` of the set's plants: the nominal one, then each parameter vertex
+    of model.json's ``uncertainty`` (its E polytope vertices when ``polytope``)."""
+    key = "E_polytope_vertices" if polytope else "E_vertices"
+    verts = (record or {}).get("vertices") or []
+    return ([ar["A"]] + [v["A_vertices"] for v in verts], [ar["E_lmi"]] + [v[key] for v in verts])
+
+
 def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sensing: Mapping[str, Any] | None,
                      gains, *, polytope: bool, rho: float, label: str = "design", centre: bool = True) -> dict | None:
     """The certificate over the set, or ``None`` when the model declares no ``[uncertainty]``.
@@ -78,9 +86,7 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         out.update(holds=False, why="no loop",
                    reason="the set extends the loop of [design].implemented_loop, which the design does not set")
         return out
-    key = "E_polytope_vertices" if polytope else "E_vertices"
-    A_sets = [ar["A"]] + [v["A_vertices"] for v in record["vertices"]]
-    E_sets = [ar["E_lmi"]] + [v[key] for v in record["vertices"]]
+    A_sets, E_sets = plant_sets(ar, record, polytope)
     per = {}
     for delay, chains in set_chains(sensing, record).items():
         per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
