@@ -55,7 +55,7 @@ def summary(d: dict) -> str:
     if rd:
         ch = rd["chosen"]
         lines.append(f"  robust design (method = \"robust\"): omega {', '.join(f'{w:g}' for w in ch['omega'])} 1/s, "
-                     f"damping {ch['damping'][0]:g}, from {len(rd['candidates'])} dampings ({rd['time']:.1f} s)")
+                     f"damping {ch['damping'][0]:g}, integral ratio {(ch.get('integral') or [0])[0]:g}, from {len(rd['candidates'])} candidates ({rd['time']:.1f} s)")
     st = d.get("set_certificate")
     if st:
         lines.append(set_line(st))

@@ -5,9 +5,14 @@ Input: a frozen vertex plant ``E ẋ = A x + B u + D w`` (error coordinates), th
 chain (velocity by difference or exact, the first-order filter's pole ``a``, 0 or 1 period of delay),
 and gains ``F`` (n×2n) acting on the *measured* error ``[e_q; ê_v]``. Output: the matrices of
 
-    ξ_{k+1} = (𝒜 − ℬ F H) ξ_k + 𝒢 w_k,   ξ_k = [e_k; e_q,k−1 (difference); ê_v,k−1 (filter); u_k (delay)],
+    ξ_{k+1} = (𝒜 − ℬ F H) ξ_k + 𝒢 w_k,
+    ξ_k = [e_k; e_q,k−1 (difference); ê_v,k−1 (filter); z_k (integral action); u_k (delay)],
 
-where ``H ξ_k`` is what the controller measures and ``u_k`` the torque applied during period k.
+where ``H ξ_k`` is what the controller measures and ``u_k`` the torque applied during period k. With
+integral action (``integral=True``: gains n×3n, ``F = [F_q, F_v, K]``) the controller also holds
+``z_{k+1} = z_k + dt e_q,k``, the integral of the measured angle error (rad·s), and ``H ξ_k =
+[e_q,k; ê_v,k; z_k]``; the anti-windup of the C code (hold z while the command saturates) acts only
+outside this linear loop.
 Encoder quantization and measurement noise are not in it (they act as bounded disturbances). A frozen
 loop whose spectral radius exceeds 1 grows at that vertex; with a common Lyapunov matrix every frozen
 loop would be stable, so a radius above 1 at a vertex rules out a vertex certificate of those gains.
@@ -44,19 +49,36 @@ class Chain:
         return not self.difference and not self.pole and not self.delay
 
 
-def loop_matrices(A, E, B, D, chain: Chain):
-    """``(𝒜, ℬ, 𝒢, H)`` of the frozen implemented loop (see the module docstring)."""
+def layout(chain: Chain, N: int, n: int, integral: bool = False) -> tuple[dict[str, slice], int]:
+    """``({block: slice}, size)`` of the loop state ξ (see the module docstring): blocks ``e`` (N),
+    ``q_prev``, ``v_prev``, ``z``, ``u`` (n each) where the chain and ``integral`` have them, in that order
+    (the delayed command last)."""
+    blocks = ["e"] + (["q_prev"] if chain.difference else []) + (["v_prev"] if chain.pole else []) \
+        + (["z"] if integral else []) + (["u"] if chain.delay else [])
+    at, off = {}, 0
+    for b in blocks:
+        size = N if b == "e" else n
+        at[b] = slice(off, off + size)
+        off += size
+    return at, off
+
+
+def has_integral(F, n: int) -> bool:
+    """Whether gains of this shape act on ``[e_q; ê_v; z]`` (n×3n) rather than ``[e_q; ê_v]`` (n×2n)."""
+    cols = np.shape(F)[-1]
+    if cols not in (2 * n, 3 * n):
+        raise ValueError(f"gains must have 2n = {2 * n} or 3n = {3 * n} columns, got {cols}")
+    return cols == 3 * n
+
+
+def loop_matrices(A, E, B, D, chain: Chain, integral: bool = False):
+    """``(𝒜, ℬ, 𝒢, H)`` of the frozen implemented loop (see the module docstring); with ``integral``
+    the loop holds the integral of the measured angle error and H measures it too."""
     A, E, B, D = (np.asarray(X, float) for X in (A, E, B, D))
     N, n = B.shape
     Phi, Gam = zoh(A, B, E, chain.dt)
     _, Gw = zoh(A, D, E, chain.dt)
-    blocks = ["e"] + (["q_prev"] if chain.difference else []) + (["v_prev"] if chain.pole else []) \
-        + (["u"] if chain.delay else [])
-    size = {"e": N, "q_prev": n, "v_prev": n, "u": n}
-    at, off = {}, 0
-    for b in blocks:
-        at[b] = slice(off, off + size[b])
-        off += size[b]
+    at, off = layout(chain, N, n, integral)
     Sq = np.zeros((n, off))
     Sq[:, at["e"].start:at["e"].start + n] = np.eye(n)          # e_q,k
     v = np.zeros((n, off))                                       # raw velocity estimate v_k
@@ -66,7 +88,7 @@ def loop_matrices(A, E, B, D, chain: Chain):
         v[:, at["e"].start + n:at["e"].stop] = np.eye(n)         # e_dq,k
     a = chain.pole
     ve = a * _rows(at["v_prev"], n, off) + (1.0 - a) * v if a else v   # filtered ê_v,k
-    H = np.vstack([Sq, ve])
+    H = np.vstack([Sq, ve] + ([_rows(at["z"], n, off)] if integral else []))
     Acal = np.zeros((off, off))
     Bcal = np.zeros((off, n))
     G = np.zeros((off, n))
@@ -81,6 +103,8 @@ def loop_matrices(A, E, B, D, chain: Chain):
         Acal[at["q_prev"]] = Sq
     if a:
         Acal[at["v_prev"]] = ve
+    if integral:
+        Acal[at["z"]] = _rows(at["z"], n, off) + chain.dt * Sq   # z_{k+1} = z_k + dt e_q,k
     return Acal, Bcal, G, H
 
 
@@ -92,15 +116,17 @@ def _rows(sl: slice | None, n: int, width: int) -> np.ndarray:
 
 
 def closed_loop(A, E, B, D, F, chain: Chain) -> np.ndarray:
-    """``𝒜 − ℬ F H`` for gains F (n×2n) on the measured error."""
-    Acal, Bcal, _, H = loop_matrices(A, E, B, D, chain)
+    """``𝒜 − ℬ F H`` for gains F on the measured error (n×2n, or n×3n with integral action)."""
+    F = np.asarray(F, float)
+    Acal, Bcal, _, H = loop_matrices(A, E, B, D, chain, has_integral(F, F.shape[0]))
     return Acal - Bcal @ np.asarray(F, float) @ H
 
 
 def worst_radius(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chain) -> tuple[float, list[int]]:
     """The largest spectral radius of the frozen implemented loop over every vertex pair (i, k), and that pair.
 
-    ``gains`` is ``F[i][k]`` (design.json's layout) or one n×2n matrix for every pair.
+    ``gains`` is ``F[i][k]`` (design.json's layout) or one matrix for every pair (n×2n, or n×3n with
+    integral action).
     """
     G = np.asarray(gains, float)
     worst, pair = -1.0, [0, 0]

@@ -28,7 +28,7 @@ from tsfuzzy.sensing import filter_hz
 
 from .affine import lmi_block
 from .center import NEWTON_MAX, CenteringError
-from .implemented import Chain, loop_matrices
+from .implemented import Chain, has_integral, loop_matrices
 from .rounding import ceil_significant, round_matrix
 
 REL_TOL = 1e-9       # least eigenvalue the diagonally normalised inequalities must show
@@ -78,9 +78,10 @@ def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weig
     G = np.asarray(gains, float)
     loops, Cs = [], []
     n = np.asarray(B).shape[1]
+    integral = has_integral(G, n)
     for i, Ai in enumerate(A_vertices):
         for k, Ek in enumerate(E_vertices):
-            Acal, Bcal, Gw, H = loop_matrices(Ai, Ek, B, D, chain)
+            Acal, Bcal, Gw, H = loop_matrices(Ai, Ek, B, D, chain, integral)
             F = G if G.ndim == 2 else G[i][k]
             loops.append(([i, k], Acal - Bcal @ F @ H, Gw))
             if effort_weight:
@@ -117,11 +118,12 @@ def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_we
     """
     B, D = np.asarray(B, float), np.asarray(D, float)
     loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
+    z = "; z_k" if has_integral(gains, B.shape[1]) else ""
     if _follows_inertia(gains, chain, len(E_vertices)):
         loops, C = _to_acceleration(loops, E_vertices, B.shape[1], C)
-        return (loops, C,
-                "[e; e_q,k-1; v_k-1; M_k^-1 u_k] (the delayed torque in acceleration units of the frozen inertia)")
-    return loops, C, "[e; e_q,k-1; v_k-1; u_k]"
+        return (loops, C, f"[e; e_q,k-1; v_k-1{z}; M_k^-1 u_k] (the delayed torque in acceleration units of the "
+                          "frozen inertia)")
+    return loops, C, f"[e; e_q,k-1; v_k-1{z}; u_k]"
 
 
 def balancing(Acl: np.ndarray) -> np.ndarray:
@@ -616,8 +618,9 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
             if scheduled:
                 part, C = _to_acceleration(part, E_schedule, B.shape[1], C)
             loops += [(pr + [v, c], Acl, Gw) for pr, Acl, Gw in part]
-    coords = ("[e; e_q,k-1; v_k-1; M_k^-1 u_k] (the delayed torque in acceleration units of the nominal inertia)"
-              if scheduled else "[e; e_q,k-1; v_k-1; u_k]")
+    z = "; z_k" if has_integral(gains, B.shape[1]) else ""
+    coords = (f"[e; e_q,k-1; v_k-1{z}; M_k^-1 u_k] (the delayed torque in acceleration units of the nominal inertia)"
+              if scheduled else f"[e; e_q,k-1; v_k-1{z}; u_k]")
     loop = {**_loop_record(chains[0]), "velocity_filter_hz": [filter_hz(c.pole, c.dt) for c in chains],
             "velocity_filter_pole": [c.pole for c in chains], "plants": len(A_sets), "effort_weight": 0.0}
     out = _certificate(loops, C, coords, loop, rho, label, 0.0, t0, centre_steps=SET_CENTRE_STEPS if centre else 0)
@@ -632,12 +635,25 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
     return out
 
 
+def pid_coefficients(omega, damping, integral=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(kp, kd, ki)`` per joint (1/s², 1/s, 1/s³) of the closed-loop polynomial
+    ``(s² + 2ζω s + ω²)(s + βω) = s³ + kd s² + kp s + ki`` (β = ``integral``): ``kp = ω²(1 + 2ζβ)``,
+    ``kd = ω(2ζ + β)``, ``ki = βω³``. β = 0 is the PD ``(ω², 2ζω, 0)``."""
+    om, ze, be = (np.atleast_1d(np.asarray(v, float)) for v in (omega, damping, integral))
+    return om * om * (1.0 + 2.0 * ze * be), om * (2.0 * ze + be), be * om ** 3
+
+
 def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping,
-                      cancel_matched: bool = True) -> np.ndarray:
-    """The gains ``F_ik = M_k [diag(ω²), diag(2ζω)] + (A_i − A_c)₂`` of every vertex pair (design.json's
+                      cancel_matched: bool = True, integral=None) -> np.ndarray:
+    """The gains ``F_ik = M_k [diag(kp), diag(kd)] + (A_i − A_c)₂`` of every vertex pair (design.json's
     layout, as an array of shape (n_A, n_E, n, 2n); ``.tolist()`` for JSON), ``M_k`` the inertia block of
     E_k, ``(·)₂`` the actuated rows and ``A_c`` the centre of the A vertices (left out when
-    ``cancel_matched`` is false).
+    ``cancel_matched`` is false), ``(kp, kd) = (ω², 2ζω)``.
+
+    With ``integral`` (β per joint, a number ≥ 0 or one per joint) the gains act on ``[e_q; ê_v; z]``,
+    shape (n_A, n_E, n, 3n): ``[M_k diag(kp), M_k diag(kd), M_k diag(ki)] + [(A_i − A_c)₂, 0]`` with the
+    coefficients of :func:`pid_coefficients`, so that every frozen loop's error obeys the third-order
+    polynomial of ω, ζ, β up to the same residue as without it.
 
     In the frozen loop ``M_k ë = A_i e − F_ik ê`` this gives ``ë = M_k⁻¹A_c e − K ê + M_k⁻¹(A_i − A_c)(e − ê)``:
     the same loop at every vertex pair up to the centre's gravity and friction and the measurement's
@@ -649,10 +665,15 @@ def inertia_scheduled(A_vertices: Sequence, E_vertices: Sequence, omega, damping
     n = E.shape[-1] // 2
     om, ze = np.broadcast_to(np.asarray(omega, float), (n,)), np.broadcast_to(np.asarray(damping, float), (n,))
     M = E[:, n:, n:]                                                   # (n_E, n, n)
-    FE = np.concatenate([M * (om * om)[None, None, :], M * (2.0 * ze * om)[None, None, :]], axis=2)
+    if integral is None:
+        kp, kd, cols = om * om, 2.0 * ze * om, []
+    else:
+        kp, kd, ki = pid_coefficients(om, ze, np.broadcast_to(np.asarray(integral, float), (n,)))
+        cols = [M * ki[None, None, :]]
+    FE = np.concatenate([M * kp[None, None, :], M * kd[None, None, :]] + cols, axis=2)
     F = np.broadcast_to(FE[None], (len(A),) + FE.shape).copy()
     if cancel_matched:
-        F = F + (A - np.mean(A, axis=0))[:, None, n:, :]
+        F[..., :2 * n] += (A - np.mean(A, axis=0))[:, None, n:, :]
     return F
 
 

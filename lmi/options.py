@@ -53,12 +53,14 @@ class DesignOptions:
     sampled_hinf: bool = False
     gain_structure: str = "pdc"
     fixed_gain: tuple | None = None    # n×2n nested tuples (analysis mode)
-    scheduled_gain: tuple | None = None  # (omega n-tuple 1/s, damping n-tuple, cancel_matched) (analysis mode)
+    scheduled_gain: tuple | None = None  # (omega n-tuple 1/s, damping n-tuple, cancel_matched, integral
+    #                                      n-tuple or None) (analysis mode)
     implemented_loop: tuple | None = None  # (preset name or "", sorted (key, value) of the chain) to certify
     implemented_rho: float = 0.995
     effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
     implemented_synthesis: tuple | None = None  # (rounds, tolerance): refine the start gains for that loop
-    robust: tuple | None = None        # (margin, dampings): method = "robust"'s search (lmi.robust_design)
+    robust: tuple | None = None        # (margin, dampings, quantization_torque, integrals, band): method =
+    #                                    "robust"'s search (lmi.robust_design; ROBUST_DEFAULTS's order)
     multiplier_bound: float | None = None
     strictness: float = 1e-6
     central_gap: float = 1.0
@@ -86,15 +88,15 @@ class DesignOptions:
             if out[key] is not None:
                 out[key] = [list(r) for r in out[key]]
         if self.scheduled_gain is not None:
-            om, ze, cancel = self.scheduled_gain
-            out["scheduled_gain"] = {"omega": list(om), "damping": list(ze), "cancel_matched": cancel}
+            om, ze, cancel, beta = self.scheduled_gain
+            out["scheduled_gain"] = {"omega": list(om), "damping": list(ze), "cancel_matched": cancel,
+                                     "integral": None if beta is None else list(beta)}
         if self.implemented_loop is not None:
             out["implemented_loop"] = {"preset": self.implemented_loop[0] or None, **dict(self.implemented_loop[1])}
         if self.implemented_synthesis is not None:
             out["implemented_synthesis"] = dict(zip(SYNTHESIS_DEFAULTS, self.implemented_synthesis))
         if self.robust is not None:
-            out["robust"] = {"margin": self.robust[0], "damping": list(self.robust[1]),
-                             "quantization_torque": self.robust[2]}
+            out["robust"] = {k: list(v) if isinstance(v, tuple) else v for k, v in zip(ROBUST_DEFAULTS, self.robust)}
         return out
 
     def implemented_sensing(self) -> dict | None:
@@ -194,29 +196,38 @@ def _refine(value: Any, key: str) -> tuple:
     return rounds, tol
 
 
-ROBUST_DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3}  # lmi.robust_design
+# lmi.robust_design's settings, in the order of DesignOptions.robust
+ROBUST_DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3,
+                   "integral": (0.0, 0.1, 0.2, 0.3, 0.5), "band": 3.0}
+
+
+def _number_list(value: Any, where: str, what: str, **bounds) -> tuple:
+    if not isinstance(value, list) or not value:
+        raise ModelError(f"must be a non-empty list of {what}, got {check.got(value)}", where=where)
+    return tuple(check.number(v, f"{where}[{i}]", **bounds) for i, v in enumerate(value))
 
 
 def _robust(value: Any) -> tuple:
-    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping, quantization_torque}``: the
-    fraction of the edge bandwidth kept, in (0, 1), the dampings tried (numbers > 0), and the share of the
-    torque limit the encoder's rounding may cause as RMS command, in (0, 1]."""
+    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping, quantization_torque, integral,
+    band}``: the fraction of the edge bandwidth kept, in (0, 1), the dampings tried (numbers > 0), the
+    share of the torque limit the encoder's rounding may cause as RMS command, in (0, 1], the integral
+    ratios β tried (numbers ≥ 0; 0 = no integral action) and the score's frequency in rad/s (≥ 0)."""
     where = _where("robust")
     if value is True:
-        return ROBUST_DEFAULTS["margin"], tuple(ROBUST_DEFAULTS["damping"]), ROBUST_DEFAULTS["quantization_torque"]
+        value = {}
     check.table(value, where, f"true or a table of {', '.join(ROBUST_DEFAULTS)}")
     check.no_unknown(value, ROBUST_DEFAULTS, where)
-    margin = check.number(value.get("margin", ROBUST_DEFAULTS["margin"]), f"{where}.margin", above=0, below=1)
-    damp = value.get("damping", list(ROBUST_DEFAULTS["damping"]))
-    if not isinstance(damp, list) or not damp:
-        raise ModelError(f"must be a non-empty list of dampings, got {check.got(damp)}", where=f"{where}.damping")
-    share = check.number(value.get("quantization_torque", ROBUST_DEFAULTS["quantization_torque"]),
-                         f"{where}.quantization_torque", above=0, maximum=1)
-    return margin, tuple(check.number(d, f"{where}.damping[{i}]", above=0) for i, d in enumerate(damp)), share
+    get = lambda k: value.get(k, list(ROBUST_DEFAULTS[k]) if isinstance(ROBUST_DEFAULTS[k], tuple) else ROBUST_DEFAULTS[k])  # noqa: E731
+    margin = check.number(get("margin"), f"{where}.margin", above=0, below=1)
+    damp = _number_list(get("damping"), f"{where}.damping", "dampings", above=0)
+    share = check.number(get("quantization_torque"), f"{where}.quantization_torque", above=0, maximum=1)
+    integral = _number_list(get("integral"), f"{where}.integral", "integral ratios", minimum=0)
+    band = check.number(get("band"), f"{where}.band", minimum=0)
+    return margin, damp, share, integral, band
 
 
 def _scheduled(value: Any, n: int) -> tuple:
-    """``[design].scheduled_gain = {omega, damping, cancel_matched}``."""
+    """``[design].scheduled_gain = {omega, damping, cancel_matched, integral}``."""
     where = _where("scheduled_gain")
     check.table(value, where, "a table with omega, damping and optionally cancel_matched")
     check.no_unknown(value, SUBKEYS["scheduled_gain"], where)
@@ -224,7 +235,9 @@ def _scheduled(value: Any, n: int) -> tuple:
     om = check.per_joint(value["omega"], n, f"{where}.omega", "1/s per joint", above=0)
     ze = check.per_joint(value["damping"], n, f"{where}.damping", "per joint", above=0)
     cancel = check.boolean(value.get("cancel_matched", True), f"{where}.cancel_matched")
-    return om, ze, cancel
+    beta = (None if "integral" not in value else
+            check.per_joint(value["integral"], n, f"{where}.integral", "integral ratio per joint", minimum=0))
+    return om, ze, cancel, beta
 
 
 def _fixed(value: Any, n: int) -> tuple:
@@ -415,7 +428,7 @@ def _toml_list(items) -> str:
 
 
 # The sub-keys of the [design] keys that are tables.
-SUBKEYS = {"scheduled_gain": ("omega", "damping", "cancel_matched"), "fixed_gain": ("kp", "kd"),
+SUBKEYS = {"scheduled_gain": ("omega", "damping", "cancel_matched", "integral"), "fixed_gain": ("kp", "kd"),
            "refine": tuple(SYNTHESIS_DEFAULTS), "implemented_synthesis": tuple(SYNTHESIS_DEFAULTS),
            "robust": tuple(ROBUST_DEFAULTS),
            "implemented_loop": CHAIN_KEYS}
@@ -465,6 +478,13 @@ def _cross_rules(opts: DesignOptions, given: set, n: int, notes: list[str], lega
     if m.name == "refine" and ("scheduled_gain" in given) == ("fixed_gain" in given):
         raise ModelError("method = \"refine\" starts from the gains of scheduled_gain or of fixed_gain: give "
                          "exactly one of them", where=_where("scheduled_gain"))
+    if opts.scheduled_gain is not None and opts.scheduled_gain[3] is not None:
+        if m.name == "refine":
+            raise ModelError("method = \"refine\" refines gains without integral action: remove "
+                             "scheduled_gain.integral, or use method = \"scheduled\"", where=_where("scheduled_gain.integral"))
+        if "implemented_loop" not in given:
+            raise ModelError("integral action is certified on the loop as implemented only (Theorem 1's loop has "
+                             "no integral state): set [design].implemented_loop too", where=_where("scheduled_gain.integral"))
     for key in ("implemented_rho", "effort_weight"):
         if key in given and "implemented_loop" not in given:
             if legacy:  # 0.5 ignored it silently

@@ -36,11 +36,11 @@ import numpy as np
 
 from tsfuzzy.errors import DesignError
 
-from .implemented import closed_loop, loop_matrices
+from .implemented import layout, loop_matrices
 from .loop_certificate import inertia_scheduled
+from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral, band
 from .set_certificate import certify_over_set, plant_sets, set_chains
 
-DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3}
 BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
 SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
 BISECT = 30          # bisection steps on an edge (relative width 2⁻³⁰ of the bracket)
@@ -51,7 +51,10 @@ def _round3(v: float) -> float:
 
 
 class _Set:
-    """The frozen implemented loops of the set for any gains of the family: plants × chains × pairs."""
+    """The frozen implemented loops of the set for any gains of the family: plants × chains × pairs.
+
+    The loop matrices do not depend on the gains, so they are built once (per flavour: with or
+    without the integral state) and every candidate costs batched products and eigenvalues only."""
 
     def __init__(self, ar: Mapping, record: Mapping | None, sensing: Mapping, polytope: bool):
         A_sets, E_sets = plant_sets(ar, record, polytope)
@@ -61,48 +64,70 @@ class _Set:
         self.chains = [c for cs in set_chains(sensing, record or {}).values() for c in cs]
         self.B, self.D = np.asarray(ar["B"], float), np.asarray(ar["D"], float)
         self.n = self.B.shape[1]
+        self._mats: dict = {}
 
-    def gains(self, omega, zeta) -> np.ndarray:
-        return inertia_scheduled(self.ar["A"], self.ar["E_lmi"], omega, zeta)
+    def gains(self, omega, zeta, beta=None) -> np.ndarray:
+        """``F[i][k]``: n×2n, or n×3n with an integral ratio β (:func:`lmi.loop_certificate.inertia_scheduled`)."""
+        return inertia_scheduled(self.ar["A"], self.ar["E_lmi"], omega, zeta, integral=beta)
 
-    def loops(self, omega, zeta):
-        """Every ``(A_i, E_k, chain, F_ik)`` of the set: plant vertices, chains, vertex pairs."""
-        F = self.gains(omega, zeta)
-        for A, E in zip(self.A, self.E):
-            for chain in self.chains:
-                for i in range(len(A)):
-                    for k in range(len(E)):
-                        yield A[i], E[k], chain, F[i][k]
+    def matrices(self, integral: bool) -> list:
+        """Per group of loops of one size (one delay): stacked ``(𝒜, ℬ, 𝒢, H, pairs, chains)``, each
+        loop's vertex pair (i, k) and chain."""
+        if integral not in self._mats:
+            groups: dict = {}
+            for A, E in zip(self.A, self.E):
+                for chain in self.chains:
+                    g = groups.setdefault((chain.delay, chain.difference, bool(chain.pole)), ([], [], []))
+                    for i in range(len(A)):
+                        for k in range(len(E)):
+                            g[0].append(loop_matrices(A[i], E[k], self.B, self.D, chain, integral))
+                            g[1].append((i, k))
+                            g[2].append(chain)
+            self._mats[integral] = [tuple(np.stack([r[j] for r in rows]) for j in range(4))
+                                    + (np.array(pairs), chains) for rows, pairs, chains in groups.values()]
+        return self._mats[integral]
 
-    def radius(self, omega, zeta) -> float:
-        return max(float(np.max(np.abs(np.linalg.eigvals(closed_loop(A, E, self.B, self.D, F, chain)))))
-                   for A, E, chain, F in self.loops(omega, zeta))
+    def closed(self, omega, zeta, beta=None) -> list:
+        """Per group of :meth:`matrices`: ``(𝒜_cl stack, per-loop F, the group)`` of the candidate."""
+        F = self.gains(omega, zeta, beta)
+        out = []
+        for mats in self.matrices(beta is not None):
+            Acal, Bcal, _, H, pairs, _ = mats
+            Fl = F[pairs[:, 0], pairs[:, 1]]
+            out.append((Acal - Bcal @ Fl @ H, Fl, mats))
+        return out
 
-    def noise_rms(self, omega, zeta, counts: int) -> tuple[np.ndarray, np.ndarray]:
+    def radius(self, omega, zeta, beta=None) -> float:
+        return max(float(np.max(np.abs(np.linalg.eigvals(Acl)))) for Acl, _, _ in self.closed(omega, zeta, beta))
+
+    def noise_rms(self, omega, zeta, counts: int, beta=None) -> tuple[np.ndarray, np.ndarray]:
         """The steady-state RMS command and RMS command rate per joint (N·m, N·m/s) that the encoder's
         rounding alone causes, worst over the set's frozen loops: the rounding as white noise of
         variance Δ²/12 (Δ = 2π/counts) on every measured angle, through the loop (the difference, the
-        filter and the controller see it; the previous measured angle and filter state carry it)."""
+        filter, the integral and the controller see it; the previous measured angle, the filter state
+        and the integral carry it)."""
         import scipy.linalg as sla
 
         n, step = self.n, 2.0 * math.pi / counts
         var = step * step / 12.0
         worst_u, worst_r = np.zeros(n), np.zeros(n)
-        for A, E, chain, K in self.loops(omega, zeta):
-            Acal, Bcal, _, H = loop_matrices(A, E, self.B, self.D, chain)
-            N, a = Acal.shape[0], chain.pole
-            Hn = np.vstack([np.eye(n), ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))])
+        loops = ((Acl, Bc, Hl, K, chain) for Acls, Fl, (_, Bcal, _, H, _, chains) in self.closed(omega, zeta, beta)
+                 for Acl, Bc, Hl, K, chain in zip(Acls, Bcal, H, Fl, chains))
+        for Acl, Bc, Hl, K, chain in loops:
+            at, N = layout(chain, self.B.shape[0], n, beta is not None)
+            a = chain.pole
+            dv = ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))
+            Hn = np.vstack([np.eye(n), dv] + ([np.zeros((n, n))] if beta is not None else []))
             J = np.zeros((N, n))
-            at = 2 * n
             if chain.difference:
-                J[at:at + n] = np.eye(n)          # the previous measured angle keeps the rounding
-                at += n
+                J[at["q_prev"]] = np.eye(n)       # the previous measured angle keeps the rounding
                 if a:
-                    J[at:at + n] = (1.0 - a) / chain.dt * np.eye(n)   # and so does the filter state
-            Acl = Acal - Bcal @ K @ H
-            Nn = J - Bcal @ K @ Hn
+                    J[at["v_prev"]] = dv          # and so does the filter state
+            if beta is not None:
+                J[at["z"]] = chain.dt * np.eye(n)  # and the integral
+            Nn = J - Bc @ K @ Hn
             X = sla.solve_discrete_lyapunov(Acl, var * Nn @ Nn.T)
-            KH, KHn = K @ H, K @ Hn
+            KH, KHn = K @ Hl, K @ Hn
             Su = KH @ X @ KH.T + var * KHn @ KHn.T
             C1 = KH @ Acl @ X @ KH.T + var * KH @ Nn @ KHn.T
             Sr = (2.0 * Su - C1 - C1.T) / chain.dt ** 2
@@ -110,14 +135,18 @@ class _Set:
             worst_r = np.maximum(worst_r, np.sqrt(np.maximum(np.diag(Sr), 0.0)))
         return worst_u, worst_r
 
-    def static_gain(self, omega, zeta) -> float:
-        """The worst ‖(I − 𝒜_cl)⁻¹ 𝒢‖₂ restricted to the angle error, over every loop of the set."""
+    def band_gain(self, omega, zeta, beta=None, band: float = 0.0) -> float:
+        """The worst gain from the held torque disturbance to the angle error over the set's frozen loops,
+        ‖C (zI − 𝒜_cl)⁻¹ 𝒢‖₂ at z = 1 (a constant disturbance) and at z = e^{jω_b dt} (ω_b = ``band``,
+        rad/s): the low-frequency error the design lets through, rad per N·m. With integral action the
+        static gain is zero and the band edge carries the score."""
         worst = 0.0
-        for A, E, chain, F in self.loops(omega, zeta):
-            Acal, Bcal, G, H = loop_matrices(A, E, self.B, self.D, chain)
-            Acl = Acal - Bcal @ F @ H
-            S = np.linalg.solve(np.eye(Acl.shape[0]) - Acl, G)[:self.n]
-            worst = max(worst, float(np.linalg.norm(S, 2)))
+        for Acl, _, (_, _, G, _, _, chains) in self.closed(omega, zeta, beta):
+            N = Acl.shape[1]
+            for w in ([0.0, band] if band else [0.0]):
+                zs = np.array([np.exp(1j * w * c.dt) for c in chains])
+                S = np.linalg.solve(zs[:, None, None] * np.eye(N)[None] - Acl, G.astype(complex))[:, :self.n]
+                worst = max(worst, float(np.max(np.linalg.norm(S, 2, axis=(1, 2)))))
         return worst
 
 
@@ -132,12 +161,67 @@ def _edge(ok: Callable[[float], bool], lo: float, hi: float) -> float:
     return math.exp(a)
 
 
+def _candidate(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, nyquist: float, margin: float,
+               counts: int | None, torque_limit: Sequence[float] | None, share: float, band: float,
+               log: Callable[[str], None]) -> dict:
+    """One (damping, integral ratio) of the search: its edge, the kept ω and its score (module docstring)."""
+    n = S.n
+    zeta = (float(z),) * n
+    b = None if beta == 0 else (float(beta),) * n
+    name = f"damping {z:g}, integral ratio {beta:g}"
+    rec: dict[str, Any] = {"damping": float(z), "integral": float(beta)}
+    decays = [S.radius((w,) * n, zeta, b) < rho for w in grid]
+    if not any(decays):
+        rec["verdict"] = f"no common omega in [1, {nyquist:.4g}] 1/s decays at rho = {rho} on every loop of the set"
+        log(f"lmi: robust design, {name}: no omega decays on every loop of the set")
+        return rec
+    i0 = decays.index(True)           # the lowest bandwidth that decays: the run of decaying ones from it
+    i1 = next((i for i in range(i0, len(grid)) if not decays[i]), len(grid))
+    common = (float(grid[-1]) if i1 == len(grid) else
+              _edge(lambda w: S.radius((w,) * n, zeta, b) < rho, float(grid[i1 - 1]), float(grid[i1])))
+    edge = [common] * n
+    for j in range(n):   # each joint alone, the others at the edge
+        def ok(w, j=j):
+            om = list(edge)
+            om[j] = w
+            return S.radius(tuple(om), zeta, b) < rho
+        edge[j] = _edge(ok, edge[j], min(3.0 * edge[j], nyquist))
+    omega = [margin * w for w in edge]
+    capped = []
+    if counts and torque_limit is not None:
+        for j in range(n):   # the rounding's RMS torque on joint j below its share of the limit
+            cap = share * float(torque_limit[j])
+
+            def quiet(f, j=j):
+                om = list(omega)
+                om[j] = f * omega[j]
+                return S.noise_rms(tuple(om), zeta, counts, b)[0][j] <= cap
+            if not quiet(1.0):
+                f = _edge(quiet, 1e-3, 1.0) if quiet(1e-3) else 1e-3
+                omega[j] *= f
+                capped.append(j + 1)
+    omega = [_round3(w) for w in omega]
+    score = S.band_gain(tuple(omega), zeta, b, band)
+    u_rms, rate_rms = S.noise_rms(tuple(omega), zeta, counts, b) if counts else (np.zeros(n), np.zeros(n))
+    rec.update({"edge_omega": [float(w) for w in edge], "omega": omega,
+                "worst_radius": S.radius(tuple(omega), zeta, b), "score": score,
+                "quantization": {"counts": counts, "rms_torque": u_rms.tolist(),
+                                 "rms_torque_rate": rate_rms.tolist(), "capped_joints": capped}})
+    log(f"lmi: robust design, {name}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s, "
+        f"keep {', '.join(f'{w:g}' for w in omega)}"
+        + (f" (joint(s) {', '.join(map(str, capped))} lowered for the {counts} counts/rev encoder)" if capped else "")
+        + f"; worst disturbance gain {score:.4g} rad/(N m)")
+    return rec
+
+
 def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *, polytope: bool,
            margin: float = DEFAULTS["margin"], damping: Sequence[float] = DEFAULTS["damping"],
            counts: int | None = None, torque_limit: Sequence[float] | None = None,
            quantization_torque: float = DEFAULTS["quantization_torque"],
-           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, dict]:
-    """The robust design: ``(omega per joint, damping per joint, record)`` (see the module docstring).
+           integral: Sequence[float] = DEFAULTS["integral"], band: float = DEFAULTS["band"],
+           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
+    """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
+    (see the module docstring).
 
     Parameters
     ----------
@@ -163,19 +247,24 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         With ``counts`` and ``torque_limit``: every joint's ω is lowered (one common factor per joint
         found by bisection) until the RMS command the rounding causes (:meth:`_Set.noise_rms`, worst over
         the set) is at most this fraction of that joint's torque limit.
+    integral : sequence of float
+        The integral ratios β tried with every damping (0: no integral action).
+    band : float
+        The score's frequency, rad/s (:meth:`_Set.band_gain`).
     log : callable
-        Receives one progress line per damping.
+        Receives one progress line per candidate.
 
     Returns
     -------
     tuple
-        ``(omega, zeta, record)``; ``record`` has every candidate (edge, chosen ω, score, verdict), the
-        chosen one, its set certificate and the time.
+        ``(omega, zeta, beta, record)``; ``beta`` is None for a design without integral action;
+        ``record`` has every candidate (edge, chosen ω, score, verdict), the chosen one, its set
+        certificate and the time.
 
     Raises
     ------
     DesignError
-        No damping gives gains whose every frozen loop of the set decays, or the set certificate
+        No candidate gives gains whose every frozen loop of the set decays, or the set certificate
         refuses every candidate after the back-off (exit 3).
     """
     t0 = time.perf_counter()
@@ -183,72 +272,32 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     n = S.n
     nyquist = math.pi / float(sensing["dt"])
     grid = np.geomspace(1.0, nyquist, SCAN)
-    candidates = []
-    for z in damping:
-        zeta = (float(z),) * n
-        decays = [S.radius((w,) * n, zeta) < rho for w in grid]
-        if not any(decays):
-            candidates.append({"damping": float(z), "verdict": f"no common omega in [1, {nyquist:.4g}] 1/s "
-                               f"decays at rho = {rho} on every loop of the set"})
-            log(f"lmi: robust design, damping {z:g}: no omega decays on every loop of the set")
-            continue
-        i0 = decays.index(True)           # the lowest bandwidth that decays: the run of decaying ones from it
-        i1 = next((i for i in range(i0, SCAN) if not decays[i]), SCAN)
-        common = (float(grid[-1]) if i1 == SCAN else
-                  _edge(lambda w: S.radius((w,) * n, zeta) < rho, float(grid[i1 - 1]), float(grid[i1])))
-        edge = [common] * n
-        for j in range(n):   # each joint alone, the others at the edge
-            def ok(w, j=j):
-                om = list(edge)
-                om[j] = w
-                return S.radius(tuple(om), zeta) < rho
-            edge[j] = _edge(ok, edge[j], min(3.0 * edge[j], nyquist))
-        omega = [margin * w for w in edge]
-        capped = []
-        if counts and torque_limit is not None:
-            for j in range(n):   # the rounding's RMS torque on joint j below its share of the limit
-                cap = quantization_torque * float(torque_limit[j])
-
-                def quiet(f, j=j):
-                    om = list(omega)
-                    om[j] = f * omega[j]
-                    return S.noise_rms(tuple(om), zeta, counts)[0][j] <= cap
-                if not quiet(1.0):
-                    f = _edge(quiet, 1e-3, 1.0) if quiet(1e-3) else 1e-3
-                    omega[j] *= f
-                    capped.append(j + 1)
-        omega = tuple(_round3(w) for w in omega)
-        score = S.static_gain(omega, zeta)
-        u_rms, rate_rms = S.noise_rms(omega, zeta, counts) if counts else (np.zeros(n), np.zeros(n))
-        candidates.append({"damping": float(z), "edge_omega": [float(w) for w in edge], "omega": list(omega),
-                           "worst_radius": S.radius(omega, zeta), "static_gain": score,
-                           "quantization": {"counts": counts, "rms_torque": u_rms.tolist(),
-                                            "rms_torque_rate": rate_rms.tolist(), "capped_joints": capped}})
-        log(f"lmi: robust design, damping {z:g}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s, "
-            f"keep {', '.join(f'{w:g}' for w in omega)}"
-            + (f" (joint(s) {', '.join(map(str, capped))} lowered for the {counts} counts/rev encoder)" if capped else "")
-            + f"; worst static disturbance gain {score:.4g} rad/(N m)")
-    ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["static_gain"])
+    candidates = [_candidate(S, z, beta, rho, grid, nyquist, margin, counts, torque_limit, quantization_torque,
+                             band, log) for z in damping for beta in integral]
+    ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
     if not ranked:
         raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
                           "frozen loop of the set decays; widen the damping list, raise [design].implemented_rho "
                           f"(now {rho}), or narrow [uncertainty]", where="[design].method")
+    empty = {"vertices": [], "parameters": {}, "tied": [], "sensing": {}}
     for c in ranked:
         omega, zeta = tuple(c["omega"]), (c["damping"],) * n
+        beta = None if c["integral"] == 0 else (c["integral"],) * n
         for step in range(BACKOFF + 1):
-            cert = certify_over_set(ar, record or {"vertices": [], "parameters": {}, "tied": [], "sensing": {}},
-                                    sensing, S.gains(omega, zeta), polytope=polytope, rho=rho, label="robust",
-                                    centre=False)
+            cert = certify_over_set(ar, record or empty, sensing, S.gains(omega, zeta, beta), polytope=polytope,
+                                    rho=rho, label="robust", centre=False)
             c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
                                               "reason": cert.get("reason")})
             if cert["holds"]:
-                log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)} 1/s, damping {zeta[0]:g}: "
-                    f"certified over the set ({time.perf_counter() - t0:.1f} s)")
-                return omega, zeta, {"candidates": candidates, "chosen": {"omega": list(omega), "damping": list(zeta)},
-                                     "margin": margin, "set_certificate": cert, "time": time.perf_counter() - t0,
-                                     "criterion": "least worst static disturbance gain from w to e_q over the set's "
-                                                  "frozen loops, among gains its certificate accepts; the torque "
-                                                  "rate is not part of it"}
+                log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)} 1/s, damping {zeta[0]:g}, "
+                    f"integral ratio {c['integral']:g}: certified over the set ({time.perf_counter() - t0:.1f} s)")
+                chosen = {"omega": list(omega), "damping": list(zeta), "integral": None if beta is None else list(beta)}
+                return omega, zeta, beta, {
+                    "candidates": candidates, "chosen": chosen, "margin": margin, "band": band,
+                    "set_certificate": cert, "time": time.perf_counter() - t0,
+                    "criterion": (f"least worst gain from the held torque disturbance to e_q over the set's frozen "
+                                  f"loops at 0 and {band:g} rad/s, among gains its certificate accepts; the torque "
+                                  "rate is not part of it")}
             omega = tuple(_round3(0.9 * w) for w in omega)
     raise DesignError("method = \"robust\": the set certificate refused every candidate after "
                       f"{BACKOFF} back-off steps (last: {ranked[-1]['tries'][-1]['reason']}); lower "

@@ -289,10 +289,28 @@ def fixed_gains(ar: dict, opts: DesignOptions, E_key: str = "E_lmi") -> list:
     if opts.scheduled_gain is not None:
         from .loop_certificate import inertia_scheduled
 
-        om, ze, cancel = opts.scheduled_gain
-        return inertia_scheduled(ar["A"], Ev, om, ze, cancel)
+        om, ze, cancel, beta = opts.scheduled_gain
+        return inertia_scheduled(ar["A"], Ev, om, ze, cancel, integral=beta)[..., :2 * ar["n"]]
     F = np.asarray(opts.fixed_gain, float)
     return np.broadcast_to(F, (len(ar["A"]), len(Ev)) + F.shape)
+
+
+def integral_gains(ar: dict, opts: DesignOptions, E_key: str = "E_lmi") -> np.ndarray | None:
+    """The gains ``K[i][k]`` (n×n) on the integral of the measured angle error at the pairs of
+    :func:`fixed_gains`, or None when the design has no integral action (``scheduled_gain.integral``,
+    or the ratio ``method = "robust"`` chose)."""
+    if opts.scheduled_gain is None or opts.scheduled_gain[3] is None:
+        return None
+    from .loop_certificate import inertia_scheduled
+
+    om, ze, cancel, beta = opts.scheduled_gain
+    return inertia_scheduled(ar["A"], ar.get(E_key, ar["E"]), om, ze, cancel, integral=beta)[..., 2 * ar["n"]:]
+
+
+def loop_gains(F, K) -> np.ndarray:
+    """The gains of the implemented loop: ``F[i][k]`` (n×2n), with integral action ``[F_ik, K_ik]`` (n×3n)."""
+    F = np.asarray(F, float)
+    return F if K is None else np.concatenate([F, np.asarray(K, float)], axis=-1)
 
 
 CLOSED_LOOP_DIGITS = 11  # closed loops equal to this many significant digits share one Theorem 1 LMI
@@ -603,18 +621,22 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     laps.lap("certificate")
     samp = _sampled_checked(ar, opts, vals, Cz)
     laps.lap("sampled_check")
-    impl = _implemented_certificate(ar, opts, vals["F"])
+    K = integral_gains(ar, opts)
+    impl = _implemented_certificate(ar, opts, loop_gains(vals["F"], K))
     laps.lap("implemented_certificate")
     if robust is not None:  # the search certified these gains over the set already
         over_set = robust.pop("set_certificate")
     else:
         # the verdict and a 2-digit gamma (no analytic centre: it costs more than the proof, and its P is
         # not used downstream; certify_over_set(..., centre=True) gives the centred P)
-        over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), vals["F"],
+        over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), loop_gains(vals["F"], K),
                                     polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False)
     laps.lap("set_certificate")
     gains = _design_gains(ar, opts, vals, pset)
     out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)
+    if K is not None:   # at the box corners, like gains
+        Kb = K if pset["used"] == "box" else integral_gains(ar, opts, "E")
+        out["integral_gains"] = [[np.asarray(Kk).tolist() for Kk in row] for row in Kb]
     if over_set is not None:
         out["set_certificate"] = over_set
     if robust is not None:
@@ -632,7 +654,7 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
     from tsfuzzy.defaults import DEFAULT_TORQUE_LIMIT
 
     ar2, pset = premise_set(model, ar, opts)
-    margin, dampings, share = opts.robust
+    margin, dampings, share, integrals, band = opts.robust
     unc = model.get("uncertainty") or {}
     scenario = model.get("scenario") or {}
     preset = ((scenario.get("presets") or {}).get(opts.implemented_loop[0] or "") or {})
@@ -640,11 +662,11 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
     counts = ((unc.get("sensing") or {}).get("encoder_counts") or [chain_counts])[0]
     limit = preset.get("torque_limit", scenario.get("torque_limit", DEFAULT_TORQUE_LIMIT))
     limit = [float(limit)] * ar["n"] if not isinstance(limit, list) else [float(v) for v in limit]
-    omega, zeta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
-                                 polytope=pset["used"] == "polytope", margin=margin, damping=dampings,
-                                 counts=int(counts) if counts else None, torque_limit=limit,
-                                 quantization_torque=share, log=say)
-    return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True)), record
+    omega, zeta, beta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
+                                       polytope=pset["used"] == "polytope", margin=margin, damping=dampings,
+                                       counts=int(counts) if counts else None, torque_limit=limit,
+                                       quantization_torque=share, integral=integrals, band=band, log=say)
+    return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record
 
 
 def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> tuple[dict, DesignOptions]:

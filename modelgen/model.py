@@ -146,7 +146,7 @@ def build(spec: ModelSpec, *, progress: Callable[[str], None] | None = None) -> 
     box = _box(spec, states)
     E_num, A_num = desc.E.subs(dyn.values), desc.A.subs(dyn.values)
     unc = parse_uncertainty(spec.uncertainty, [s.name for s, _ in dyn.params],
-                            dt=float(spec.scenario.get("dt", DEFAULT_DT)), file=spec.path)
+                            dt=float(spec.scenario.get("dt", DEFAULT_DT)), file=spec.path, n=dyn.n)
     # premises that span every plant of [uncertainty] too (the nominal ones when they already do)
     A_split, A_plants = set_split(A_num, desc.A, dyn, unc, states)
     E_split, E_plants = set_split(E_num, desc.E, dyn, unc, states)

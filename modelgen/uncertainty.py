@@ -11,6 +11,11 @@ A model file may declare, besides its nominal robot, the set a real robot meets:
     delay_steps = [0, 1]                                 # every delay in the set
     encoder_counts = [65536, 1048576]                    # counts/rev range (measured, not certified)
 
+and where the task goes: ``reference_offsets = [[0.0, 0.0], [0.0, 1.5]]`` (rad), joint-space offsets of
+the reference (``[scenario].reference_offset``), each a placement of the same task that the
+experiment's tuning and Monte Carlo run (the certificate covers the whole domain, so every placement
+whose reference stays inside it).
+
 :func:`parse_uncertainty` validates the table (the parameter names are the plant parameters, the
 names of ``[scenario].mismatch``). :func:`plant_vertices` gives, for every vertex of the parameter box
 (a tied group is one coordinate), the plant's T-S vertices **in the model's premises**: the
@@ -38,7 +43,7 @@ from tsfuzzy.errors import ModelError
 
 from .ts import digits
 
-KEYS = ("parameters", "tied", "sensing")
+KEYS = ("parameters", "tied", "reference_offsets", "sensing")
 SENSING_KEYS = ("velocity_filter_hz", "delay_steps", "encoder_counts")
 
 
@@ -56,6 +61,7 @@ class Uncertainty:
     velocity_filter_hz: tuple[float, float] | None = None   # Hz
     delay_steps: tuple[int, ...] | None = None               # periods
     encoder_counts: tuple[int, int] | None = None            # counts/rev
+    reference_offsets: tuple[tuple[float, ...], ...] = ()   # rad, per placement, one per joint
 
     @property
     def groups(self) -> tuple[tuple[str, ...], ...]:
@@ -75,6 +81,7 @@ class Uncertainty:
     def to_json(self) -> dict:
         return {"parameters": {p: [lo, hi] for p, lo, hi in self.parameters},
                 "tied": [list(g) for g in self.tied],
+                "reference_offsets": [list(o) for o in self.reference_offsets],
                 "sensing": {"velocity_filter_hz": None if self.velocity_filter_hz is None else list(self.velocity_filter_hz),
                             "delay_steps": None if self.delay_steps is None else list(self.delay_steps),
                             "encoder_counts": None if self.encoder_counts is None else list(self.encoder_counts)}}
@@ -95,7 +102,7 @@ def _range(value: Any, where: str, *, integer: bool = False, minimum: float | No
 
 
 def parse_uncertainty(raw: Mapping[str, Any] | None, params: Sequence[str], *, dt: float,
-                      file: str = "") -> Uncertainty | None:
+                      file: str = "", n: int | None = None) -> Uncertainty | None:
     """Validate ``[uncertainty]``; ``None`` when the model file has none.
 
     Parameters
@@ -108,6 +115,8 @@ def parse_uncertainty(raw: Mapping[str, Any] | None, params: Sequence[str], *, d
         The sample period ([scenario].dt): a filter cutoff must stay below its Nyquist frequency.
     file : str
         The model file, for messages.
+    n : int or None
+        The joint count: each of ``reference_offsets`` needs one angle per joint (not checked without it).
 
     Returns
     -------
@@ -181,7 +190,21 @@ def parse_uncertainty(raw: Mapping[str, Any] | None, params: Sequence[str], *, d
         d_set = tuple(sorted(set(vals)))
     if "encoder_counts" in sens:
         c_rng = _range(sens["encoder_counts"], f"{where}.encoder_counts", integer=True, minimum=1)
-    return Uncertainty(parameters, tuple(tied), f_rng, d_set, c_rng)
+    return Uncertainty(parameters, tuple(tied), f_rng, d_set, c_rng, _offsets(raw.get("reference_offsets", []),
+                                                                            f"{top}.reference_offsets", n))
+
+
+def _offsets(value: Any, where: str, n: int | None) -> tuple[tuple[float, ...], ...]:
+    """``reference_offsets``: a list of placements, each a list of one angle per joint (rad)."""
+    if not isinstance(value, list) or not all(isinstance(o, list) and o for o in value):
+        raise ModelError(f"must be a list of joint-angle offsets such as [[0.0, 0.0], [0.0, 1.5]] (rad), got "
+                         f"{check.got(value)}", where=where)
+    out = []
+    for i, o in enumerate(value):
+        if n is not None and len(o) != n:
+            raise ModelError(f"must have one angle per joint ({n}), got {len(o)}", where=f"{where}[{i}]")
+        out.append(tuple(check.number(v, f"{where}[{i}][{j}]") for j, v in enumerate(o)))
+    return tuple(dict.fromkeys(out))
 
 
 # ---------------------------------------------------------------------------------------------------

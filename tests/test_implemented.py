@@ -22,15 +22,21 @@ D = B.copy()
 F = np.hstack([np.diag([300.0, 200.0]), np.diag([8.0, 5.0])])
 
 
+K = np.diag([4000.0, 2500.0])   # on the integral of the measured angle error
+
+
 @pytest.mark.parametrize("difference", [False, True])
 @pytest.mark.parametrize("f_hz", [0.0, 150.0])
 @pytest.mark.parametrize("delay", [0, 1])
-def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay):
+@pytest.mark.parametrize("integral", [False, True])
+def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay, integral):
     dt = 1e-3
     chain = Chain.of({"velocity": "difference" if difference else "exact", "velocity_filter_hz": f_hz,
                       "delay_steps": delay}, dt)
-    Acal, Bcal, G, H = loop_matrices(A, E, B, D, chain)
-    Acl = Acal - Bcal @ F @ H
+    Acal, Bcal, G, H = loop_matrices(A, E, B, D, chain, integral)
+    FK = np.hstack([F, K]) if integral else F
+    Acl = Acal - Bcal @ FK @ H
+    np.testing.assert_array_equal(Acl, closed_loop(A, E, B, D, FK, chain))
     Phi, Gam = zoh(A, B, E, dt)
     _, Gw = zoh(A, D, E, dt)
     a = math.exp(-2 * math.pi * f_hz * dt) if f_hz else 0.0
@@ -44,6 +50,9 @@ def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay):
     v0 = (e[:n] - q_prev) / dt if difference else e[n:]
     if a:
         xi.append(v0)
+    z = RNG.normal(size=n) * 1e-4
+    if integral:
+        xi.append(z)
     if delay:
         xi.append(pending)
     xi = np.concatenate(xi)
@@ -51,7 +60,8 @@ def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay):
     for k in range(30):
         v = (e[:n] - q_prev) / dt if difference else e[n:]
         v_f = a * v_f + (1 - a) * v if a else v
-        c = -F @ np.concatenate([e[:n], v_f])
+        c = -F @ np.concatenate([e[:n], v_f]) - (K @ z if integral else 0.0)
+        z = z + dt * e[:n]                 # the integral of the measured angle error, after the command
         u = pending if delay else c
         pending = c
         q_prev = e[:n].copy()
@@ -69,6 +79,20 @@ def test_the_ideal_chain_is_the_sampled_check():
     check = sampled_check(np.array(As), np.array(Es), B, np.array(gains), 2e-3, 0.999)
     assert radius == pytest.approx(check["worst_modulus"], rel=1e-12)
     assert pair == list(check["worst_pair"])
+
+
+def test_integral_action_removes_the_static_disturbance_gain():
+    """With the integral state fed back, a constant torque disturbance leaves no steady angle error
+    (the static gain from w to e_q is zero); without it the same PD leaves one."""
+    chain = Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, 1e-3)
+    for FK, zero in ((np.hstack([F, K]), True), (F, False)):
+        Acal, Bcal, G, H = loop_matrices(A, E, B, D, chain, FK.shape[1] == 3 * n)
+        Acl = Acal - Bcal @ FK @ H
+        assert np.max(np.abs(np.linalg.eigvals(Acl))) < 1
+        static = np.linalg.solve(np.eye(Acl.shape[0]) - Acl, G)[:n]
+        assert (np.abs(static).max() < 1e-12) == zero, static
+    with pytest.raises(ValueError, match="columns"):
+        closed_loop(A, E, B, D, F[:, :3], chain)
 
 
 def test_a_period_of_delay_costs_margin():

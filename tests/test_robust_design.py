@@ -24,7 +24,7 @@ def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
     scenario = {"dt": 0.001, "presets": {"realistic": {"sensing": {"velocity": "difference", "delay_steps": 1,
                                                                   "velocity_filter_hz": 200.0}}}}
     o = parse_design({}, scenario, 2, has_set=True)
-    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == (0.8, (0.5, 0.6, 0.7, 0.8), 0.3)
+    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == (0.8, (0.5, 0.6, 0.7, 0.8), 0.3, (0.0, 0.1, 0.2, 0.3, 0.5), 3.0)
     assert parse_design({}, scenario, 2).method == "theorem1"
     assert parse_design({"fixed_gain": PD, "method": "certify"}, scenario, 2, has_set=True).method == "certify"
     with pytest.raises(ModelError, match=r"\[design\].fixed_gain"):   # gains given: not robust, and theorem1 reads none
@@ -57,34 +57,37 @@ def chosen(two_link_model):
     opts = parse_design(model["design"], model["scenario"], 2)
     ar, _ = premise_set(model, ar, opts)
     sensing = opts.implemented_sensing()
-    out = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8))
+    out = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8), integral=(0.0, 0.3))
     return out, _Set(ar, record, sensing, False), (ar, record, sensing)
 
 
 @pytest.mark.slow
 def test_the_reported_edge_is_an_edge_and_the_gains_keep_the_margin(chosen):
-    (omega, zeta, rec), S, _ = chosen
+    (omega, zeta, beta, rec), S, _ = chosen
     for c in rec["candidates"]:
         edge, z = np.array(c["edge_omega"]), (c["damping"],) * 2
-        assert S.radius(tuple(0.999 * edge), z) < 0.995 <= S.radius(tuple(1.01 * edge), z)
+        b = (c["integral"],) * 2 if c["integral"] else None
+        assert S.radius(tuple(0.999 * edge), z, b) < 0.995 <= S.radius(tuple(1.01 * edge), z, b)
         assert c["omega"] == [float(f"{0.8 * w:.3g}") for w in edge]
     assert rec["set_certificate"]["holds"] and list(omega) in [t["omega"] for c in rec["candidates"]
                                                                 for t in c.get("tries", []) if t["holds"]]
 
 
 @pytest.mark.slow
-def test_the_choice_is_the_least_static_gain_certified_and_rounded(chosen):
-    (omega, zeta, rec), S, (ar, record, sensing) = chosen
+def test_the_choice_is_the_least_score_certified_and_rounded(chosen):
+    (omega, zeta, beta, rec), S, (ar, record, sensing) = chosen
     tried = [c for c in rec["candidates"] if c.get("tries")]
-    assert min(rec["candidates"], key=lambda c: c["static_gain"]) is tried[0]  # the best score is tried first
+    assert min(rec["candidates"], key=lambda c: c["score"]) is tried[0]  # the best score is tried first
     # the gains are 3-digit numbers from the margin of the edge (then 10 % steps): no solver digits in them
     assert all(w == float(f"{w:.3g}") for w in omega) and zeta[0] in (0.6, 0.8)
 
 
-def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model):
+@pytest.mark.parametrize("beta", [None, 0.3])
+def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model, beta):
     """_Set.noise_rms against the loop simulated step by step from its definition (ZOH plant, rounding
-    as uniform noise of ±Δ/2 on the measured angles, difference, filter, one period of delay): the RMS
-    command agrees to 3 %, and it scales with Δ as a linear model must."""
+    as uniform noise of ±Δ/2 on the measured angles, difference, filter, integral of the measured angle
+    error, one period of delay): the RMS command agrees to 3 %, and it scales with Δ as a linear model
+    must."""
     from lmi.implemented import Chain
     from lmi.robust_design import _Set
     from lmi.sampled import zoh
@@ -97,21 +100,22 @@ def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model):
     S = _Set(ar, None, sensing, False)
     S.A, S.E = [np.asarray(ar["A"])[:1]], [np.asarray(ar["E"])[:1]]     # one frozen loop: pair (0, 0)
     omega, zeta, counts = (150.0, 150.0), (0.6, 0.6), 65536
-    u_rms, _ = S.noise_rms(omega, zeta, counts)
-    np.testing.assert_allclose(S.noise_rms(omega, zeta, counts // 2)[0], 2 * u_rms, rtol=1e-9)
-    F = S.gains(omega, zeta)[0][0]
+    b = None if beta is None else (beta, beta)
+    u_rms, _ = S.noise_rms(omega, zeta, counts, b)
+    np.testing.assert_allclose(S.noise_rms(omega, zeta, counts // 2, b)[0], 2 * u_rms, rtol=1e-9)
+    F = S.gains(omega, zeta, b)[0][0]
     chain = Chain.of(sensing, 0.001)
     Phi, Gam = zoh(np.asarray(ar["A"])[0], np.asarray(ar["B"]), np.asarray(ar["E"])[0], 0.001)
     rng = np.random.default_rng(1)
     step = 2 * np.pi / counts
-    e, q_prev, v_prev, u_prev = np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2)
+    e, q_prev, v_prev, u_prev, z = np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
     us = []
     for k in range(60000):
         q = e[:2] + rng.uniform(-step / 2, step / 2, 2)      # the measured angle error
         ve = chain.pole * v_prev + (1 - chain.pole) * (q - q_prev) / 0.001
-        u = -F @ np.concatenate([q, ve])
+        u = -F @ np.concatenate([q, ve] + ([z] if beta is not None else []))
         e = Phi @ e + Gam @ u_prev                           # the command of the previous sample acts now
-        q_prev, v_prev, u_prev = q, ve, u
+        q_prev, v_prev, u_prev, z = q, ve, u, z + 0.001 * q
         if k >= 5000:
             us.append(u)
     np.testing.assert_allclose(np.sqrt(np.mean(np.square(us), axis=0)), u_rms, rtol=0.03)

@@ -192,7 +192,7 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
         dt = scenario.get("dt", DEFAULT_DT) if isinstance(scenario, dict) else DEFAULT_DT
         parse_uncertainty(raw, design["dynamics"]["params"],
                           dt=float(dt) if isinstance(dt, (int, float)) and not isinstance(dt, bool) and dt > 0 else DEFAULT_DT,
-                          file=file)
+                          file=file, n=int(design["n"]) if isinstance(design.get("n"), int) else None)
 
     return [
         ("[design]", design_keys),
