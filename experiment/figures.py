@@ -26,6 +26,8 @@ STYLE = {
     "ts_pdc": ("certified T-S PDC", "tab:blue", 1.1, 3),
     "pd": ("feedforward + PD", "tab:orange", 0.9, 2),
     "computed_torque": ("computed torque", "tab:green", 0.9, 1),
+    "pid": ("feedforward + PID", "tab:red", 0.9, 1),
+    "ct_pid": ("computed torque + I", "tab:purple", 0.9, 1),
 }
 REF_STYLE = {"color": "k", "ls": "--", "lw": 1.0, "label": "reference"}
 DPI = 110
@@ -53,7 +55,9 @@ CAPTIONS = {
 
 
 def _style(c: str):
-    return STYLE.get(c, (c, None, 0.9, 1))
+    """(label, colour, line width, z-order) of a controller; a row tuned over the set (``<c>_set``) has its
+    controller's colour."""
+    return STYLE.get(c) or STYLE.get(c.removesuffix("_set"), (c, None, 0.9, 1))
 
 
 def _save(fig, path: str | os.PathLike) -> Path:
@@ -469,8 +473,9 @@ def fig_set(summary: Mapping, path, *, title: str = "") -> Path:
 
     ctl = [c for c in LABELS if c in summary["controllers"]]
     n = max((len(summary["controllers"][c].get("median_rmse_q") or []) for c in ctl), default=0)
-    fig, axes = plt.subplots(1, max(n, 1), figsize=(4.4 * max(n, 1), 4.2), constrained_layout=True, squeeze=False)
-    for j, ax in enumerate(axes[0]):
+    fig, axes = plt.subplots(max(n, 1), 1, figsize=(1.25 * len(ctl) + 2.0, 3.6 * max(n, 1)), constrained_layout=True,
+                             squeeze=False)
+    for j, ax in enumerate(axes[:, 0]):
         data, names = [], []
         for i, c in enumerate(ctl):
             rec = summary["controllers"][c]
@@ -495,5 +500,5 @@ def fig_set(summary: Mapping, path, *, title: str = "") -> Path:
     cov = summary.get("covered") or {}
     fig.suptitle((title + "\n" if title else "") + f"{summary['members']} members ({summary['vertices']} vertices of "
                  f"the set); filled: the controller's own set certificate covers the member (T-S PDC "
-                 f"{cov.get('ts_pdc', 0)}, PD {cov.get('pd', 0)}; computed torque has none)", fontsize=9)
+                 f"{cov.get('ts_pdc', 0)})", fontsize=9)
     return _save(fig, path)

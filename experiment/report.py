@@ -41,6 +41,13 @@ def _label(c: str) -> str:
             "pd_tuned": "PD, tuned", "computed_torque_tuned": "computed torque, tuned"}.get(c, c)
 
 
+def _set_label(row: str) -> str:
+    """A row of the Monte Carlo over the set (experiment.set_cases.ROWS) on one line."""
+    from .set_cases import LABELS
+
+    return LABELS.get(row, row).replace("\n", " ")
+
+
 def _gains(tuned: Mapping) -> str:
     """``PD, tuned: Kp = .., Kd = ..; ...`` from experiment.json's tuning entry."""
     out = []
@@ -700,18 +707,38 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
         s = ov["summary"]
         L.append(f"Monte Carlo over the set, laid over preset `{ov['preset']}`: {s['members']} members "
                  f"({s['vertices']} vertices of the set, then {ov['random_members']} drawn with seed {ov['seed']}); "
-                 f"the design's set certificate covers {s['covered'].get('ts_pdc', 0)} of them. The baselines run with the gains tuned on the "
-                 "nominal preset, **not** tuned for the set. RMSE and torque rate after settling; a run that "
+                 f"the design's set certificate covers {s['covered'].get('ts_pdc', 0)} of them. Each baseline runs "
+                 "twice: with the gains tuned on the nominal preset, and with the gains tuned for the worst case "
+                 "over a fixed sample of the set (below). RMSE and torque rate after settling; a run that "
                  "saturates after settling or diverges counts as failed and is left out of the statistics.")
         L.append("")
-        pdc = ov.get("pd_set_certificate")
-        if pdc and "per_delay" in pdc:
-            L.append("The PD tuned on the preset, certified over the same set (a constant-gain PDC on the measured "
-                     "error): " + "; ".join(f"delay {d}: " + ("certified" if c["holds"] else
-                                                                f"not certified (worst frozen radius {c['worst_radius']:.4f})")
-                                            for d, c in pdc["per_delay"].items())
-                     + f"; it covers {s['covered'].get('pd', 0)} members. Computed torque is not linear in the "
-                       "measured error: no certificate.")
+        tuned = ov.get("set_tuning") or {}
+        if tuned:
+            any_t = next(iter(tuned.values()))
+            L.append(f"Tuned over the set: every baseline with the same search (a 36-point grid, then a coordinate "
+                     f"search per joint) and the same budget of {any_t['evaluations']} or fewer gain evaluations, each "
+                     f"scored by the worst member of the same sample (the set's vertices at the largest delay and the "
+                     f"coarsest encoder, every placement):")
+            L.append("")
+            for c, t in tuned.items():
+                g = ", ".join(f"{k} [{', '.join(f'{v:.4g}' for v in vals)}]" for k, vals in t["gains"].items())
+                L.append(f"- {_set_label(c + '_set')}: {g}; worst RMSE q over the sample {t['score']:.3e} rad "
+                         f"({t['evaluations']} evaluations, {t['runs']} runs).")
+            L.append("")
+        certs = ov.get("set_certificates") or {}
+        if certs:
+            L.append("The same set certificate run on each baseline (the PD and the PID as constant-gain PDCs on the "
+                     "measured error and its integral; computed torque, with and without integral action, as the "
+                     "inertia-scheduled PDC that cancels the model's A premises):")
+            L.append("")
+            for c, cert in certs.items():
+                if not cert or "per_delay" not in cert:
+                    L.append(f"- {_set_label(c)}: not made.")
+                    continue
+                L.append(f"- {_set_label(c)}: " + "; ".join(
+                    f"delay {d}: " + ("certified" if v["holds"] else f"not certified (worst frozen radius "
+                                                                     f"{v['worst_radius']:.4f})")
+                    for d, v in cert["per_delay"].items()) + f"; covers {s['covered'].get(c, 0)} members.")
             L.append("")
         head = (["controller", "failed (of them covered)", "saturated after settling", "median domain-exit steps"]
                 + [f"median q{j + 1}" for j in range(n)] + [f"worst q{j + 1}" for j in range(n)]
@@ -719,7 +746,7 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
         L.append(_row(head))
         L.append(_row(["---"] * len(head)))
         for c, e in s["controllers"].items():
-            cells = [_label(c) + ("" if c == "ts_pdc" else " (tuned on the preset)"),
+            cells = [_set_label(c),
                      f"{e['failed']} ({e['failed_covered']})", e["saturated_after_settle"],
                      f"{e['median_domain_exit_steps']:g}"]
             if "median_rmse_q" in e:

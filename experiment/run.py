@@ -8,6 +8,7 @@ stage runs, and why, is in ``docs/experiment.md``.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import shutil
@@ -32,9 +33,9 @@ from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS
                     monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
 from .executor import shared_executor
 from .seed import SEED_TAB1
-from .set_cases import RUNS as SET_RUNS, covered, set_cases, summarize_set
+from .set_cases import RUNS as SET_RUNS, SET_TUNED, covered, set_cases, summarize_set, tuning_members
 from .report import render_report
-from .tuning import tune
+from .tuning import SET_BUDGET, tune
 
 SCHEMA = "tsfuzzy.experiment/1"
 
@@ -470,47 +471,94 @@ def _monte_carlo(run: _Run, runs: int, seed: int) -> tuple[list, dict]:
 
 def _set_monte_carlo(run: _Run, presets: Mapping[str, dict], tuning: Mapping, runs: int, seed: int) -> dict | None:
     """Step 4b: every controller on the members of the set of ``[uncertainty]`` (:mod:`experiment.set_cases`),
-    laid over the preset whose loop the design certifies (``[design].implemented_loop``, else the first),
-    the baselines at the gains tuned on that preset. ``None`` without a set, presets or runs."""
+    laid over the preset whose loop the design certifies (``[design].implemented_loop``, else the first):
+    the baselines at the gains tuned on that preset, and at the gains tuned over the set
+    (:func:`_set_tuning`: PD, computed torque, PID, computed torque + I, one budget), each row with its
+    own set certificate. ``None`` without a set, presets or runs."""
     record = run.design.get("uncertainty")
     if not record or not runs or not presets:
         return None
     name = ((run.design.get("design_options") or {}).get("implemented_loop") or {}).get("preset")
     name = name if name in presets else sorted(presets)[0]
     gains = {k: v for r in tuning[name].values() for k, v in r["gains"].items()}
+    set_tuned = _set_tuning(run, record, presets[name])
+    set_gains = {k: v for r in set_tuned.values() for k, v in r["gains"].items()}
     t0 = time.perf_counter()
     cases = set_cases(record, presets[name], gains, SET_RUNS, seed)
     res = run_cases(run.design, cases, gen_dir=run.gen_dir, binary=run.binary, base=presets[name],
                     workers=run.workers, label="over the set", scheduler=run.scheduler)
-    certs = {"ts_pdc": run.design.get("set_certificate"), "pd": _pd_set_certificate(run.design, gains),
-             "computed_torque": None}
-    summary = summarize_set(cases, res, certs)
+    again = [dataclasses.replace(c, overrides={**c.overrides, "baselines": set_gains}, controllers=SET_TUNED)
+             for c in cases]
+    res2 = run_cases(run.design, again, gen_dir=run.gen_dir, binary=run.binary, base=presets[name],
+                     workers=run.workers, label="over the set (baselines tuned over the set)", scheduler=run.scheduler)
+    merged = [{**r, "controllers": {**r["controllers"], **{f"{k}_set": v for k, v in r2["controllers"].items()}}}
+              for r, r2 in zip(res, res2)]
+    certs = {"ts_pdc": run.design.get("set_certificate"), **_baseline_set_certificates(run.design, gains, ""),
+             **_baseline_set_certificates(run.design, set_gains, "_set")}
+    summary = summarize_set(cases, merged, certs)
     run.timings["over_set"] = time.perf_counter() - t0
     ts = summary["controllers"]["ts_pdc"]
     say(f"  over the set     {run.timings['over_set']:6.2f} s  {len(cases)} members ({summary['vertices']} vertices); "
         f"ts_pdc failed in {ts['failed']}, worst rmse q after settling "
         + (" ".join(f"{x:.3e}" for x in ts["worst_rmse_q"]) if "worst_rmse_q" in ts else "-") + " rad")
-    return {"preset": name, "random_members": SET_RUNS, "seed": seed, "set": {k: record[k] for k in
-            ("parameters", "tied", "sensing")}, "summary": summary,
-            "pd_set_certificate": _brief(certs["pd"]),
+    return {"preset": name, "random_members": SET_RUNS, "seed": seed, "set": {k: record.get(k) for k in
+            ("parameters", "tied", "sensing", "reference_offsets")}, "summary": summary,
+            "set_tuning": {k: {kk: vv for kk, vv in v.items() if kk != "entry"} for k, v in set_tuned.items()},
+            "set_certificates": {k: _brief(v) for k, v in certs.items() if k != "ts_pdc"},
             "members": [{"key": c.key, "group": c.group, "label": c.label,
                          "covered": {k: covered(c, v) for k, v in certs.items()}} for c in cases]}
 
 
-def _pd_set_certificate(design: Mapping, gains: Mapping) -> dict | None:
-    """The set certificate of the PD tuned on the preset (a constant-gain PDC on the measured error), for
-    the loop of ``[design].implemented_loop``; ``None`` over the E polytope or without that loop."""
+def _set_tuning(run: _Run, record: Mapping, preset: Mapping) -> dict:
+    """Every baseline of :data:`experiment.set_cases.SET_TUNED` tuned for the worst case over the same fixed
+    sample of the set (:func:`experiment.set_cases.tuning_members`) with the same budget
+    (:data:`experiment.tuning.SET_BUDGET` gain evaluations)."""
+    members = tuning_members(record, preset)
+    t0 = time.perf_counter()
+    out = {c: tune(run.design, c, gen_dir=run.gen_dir, binary=run.binary, base=preset, workers=run.workers,
+                   label=" (over the set)", scheduler=run.scheduler, members=members, budget=SET_BUDGET)
+           for c in SET_TUNED}
+    run.timings["set_tuning"] = time.perf_counter() - t0
+    say(f"  set tuning       {run.timings['set_tuning']:6.2f} s  {len(SET_TUNED)} baselines, {len(members)} members, "
+        f"{SET_BUDGET} evaluations each")
+    return out
+
+
+def _baseline_set_certificates(design: Mapping, gains: Mapping, suffix: str) -> dict:
+    """The set certificate of each baseline at ``gains`` (for the loop of ``[design].implemented_loop``):
+    the PD and the PID as constant-gain PDCs on the measured error ``[e_q; ê_v]`` (and its integral), computed
+    torque with and without integral action as the inertia-scheduled PDC ``M_k [Kp, Kd, (Ki)] + (A_i)₂`` (its
+    exact cancellation of the model's A premises, read in the T-S model). ``None`` entries over the E polytope or
+    without that loop; keys ``<controller><suffix>``."""
     from lmi.set_certificate import certify_over_set
 
     opts = design.get("design_options") or {}
     loop = opts.get("implemented_loop")
-    if (design.get("premise_set") or {}).get("used") == "polytope" or not loop:
-        return None
-    F = np.hstack([np.diag(gains["pd_kp"]), np.diag(gains["pd_kd"])])
-    ar = {"A": design["A_vertices"], "E_lmi": design["E_vertices"], "B": design["B"], "D": design["D"]}
-    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
-    return certify_over_set(ar, design["uncertainty"], sensing, F, polytope=False,
-                            rho=float(opts.get("implemented_rho", LOOP_RHO)), label="pd_tuned")
+    rows = {"pd": ("pd_kp", "pd_kd"), "pid": ("pid_kp", "pid_kd", "pid_ki"),
+            "computed_torque": ("ct_kp", "ct_kd"), "ct_pid": ("ctpid_kp", "ctpid_kd", "ctpid_ki")}
+    out: dict[str, Any] = {}
+    for ctl, keys in rows.items():
+        if not all(k in gains for k in keys):
+            continue
+        if (design.get("premise_set") or {}).get("used") == "polytope" or not loop:
+            out[ctl + suffix] = None
+            continue
+        diag = [np.diag(gains[k]) for k in keys]
+        A, E = np.asarray(design["A_vertices"], float), np.asarray(design["E_vertices"], float)
+        n = int(design["n"])
+        if ctl in ("pd", "pid"):
+            F = np.hstack(diag)
+        else:   # M_k [Kp, Kd, (Ki)] plus the actuated rows of A_i on [e_q; e_v]
+            M = E[:, n:, n:]
+            FE = np.concatenate([M @ d for d in diag], axis=2)
+            F = np.broadcast_to(FE[None], (len(A),) + FE.shape).copy()
+            F[..., :2 * n] += A[:, None, n:, :]
+        ar = {"A": design["A_vertices"], "E_lmi": design["E_vertices"], "B": design["B"], "D": design["D"]}
+        sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+        out[ctl + suffix] = certify_over_set(ar, design["uncertainty"], sensing, F, polytope=False,
+                                             rho=float(opts.get("implemented_rho", LOOP_RHO)),
+                                             label=f"{ctl}{suffix}", centre=False)
+    return out
 
 
 def _brief(cert: Mapping | None) -> dict | None:

@@ -1,15 +1,17 @@
 """The Monte Carlo over the set of ``[uncertainty]``: every controller on members of the set.
 
-A member is a plant (a factor per parameter group of the set, tied parameters together) and a sensing
-chain (filter cutoff, delay, encoder counts), laid over the preset whose loop the design certifies.
-:func:`set_cases` gives the vertices of the set (every group, the filter and the encoder at an end,
-every delay) and then ``runs`` members drawn from ``numpy.random.default_rng(seed)``: factors and the
-cutoff uniform in their ranges, the encoder counts log-uniform (rounded), the delay uniform over the
-set's delays. The baselines run with the gains tuned on that preset (the set's own robust tuning is
-not done here: the report says so). :func:`summarize_set` gives, per controller, the statistics over the
-members after ``settle_time``: saturated or diverged runs, domain exits, median and worst RMSE q per
-joint, median and worst RMS torque rate per joint, and which members failed (and how many of them the
-set certificate covers: quantization and saturation are outside it).
+A member is a plant (a factor per parameter group of the set, tied parameters together), a sensing
+chain (filter cutoff, delay, encoder counts) and a placement of the task (``reference_offsets``), laid
+over the preset whose loop the design certifies. :func:`set_cases` gives the vertices of the set (every
+group, the filter and the encoder at an end, every delay, every placement) and then ``runs`` members
+drawn from ``numpy.random.default_rng(seed)``: factors and the cutoff uniform in their ranges, the
+encoder counts log-uniform (rounded), the delay and the placement uniform over the set's. The
+baselines run twice: with the gains tuned on that preset, and with the gains tuned over the set
+(:func:`tuning_members`, the same budget for every baseline; rows ``<controller>_set``).
+:func:`summarize_set` gives, per row, the statistics over the members after ``settle_time``: saturated
+or diverged runs, domain exits, median and worst RMSE q per joint, median and worst RMS torque rate
+per joint, and which members failed (and how many of them the row's set certificate covers:
+quantization and saturation are outside it).
 """
 from __future__ import annotations
 
@@ -22,9 +24,14 @@ import numpy as np
 from .cases import Case
 
 CONTROLLERS = ("ts_pdc", "pd", "computed_torque")   # the baselines with the preset's tuned gains
+SET_TUNED = ("pd", "computed_torque", "pid", "ct_pid")   # the baselines tuned over the set
+ROWS = CONTROLLERS + tuple(f"{c}_set" for c in SET_TUNED)
 LABELS = {"ts_pdc": "certified T-S PDC", "pd": "PD\n(tuned on the preset)",
-          "computed_torque": "computed torque\n(tuned on the preset)"}
+          "computed_torque": "computed torque\n(tuned on the preset)",
+          "pd_set": "PD\n(tuned over the set)", "computed_torque_set": "computed torque\n(tuned over the set)",
+          "pid_set": "PID\n(tuned over the set)", "ct_pid_set": "computed torque + I\n(tuned over the set)"}
 RUNS = 100   # random members beside the vertices
+DISCRETE = ("delay_steps", "reference_offset")   # axes whose values are a list, not a range
 
 
 def _axes(record: Mapping[str, Any], sensing: Mapping[str, Any]) -> list[tuple[str, list]]:
@@ -41,17 +48,39 @@ def _axes(record: Mapping[str, Any], sensing: Mapping[str, Any]) -> list[tuple[s
         axes.append(("delay_steps", list(sens["delay_steps"])))
     if sens.get("encoder_counts"):
         axes.append(("encoder_counts", list(sens["encoder_counts"])))
+    if record.get("reference_offsets"):
+        axes.append(("reference_offset", [tuple(o) for o in record["reference_offsets"]]))
     return axes
+
+
+def _ends(name: str, vals: list) -> list:
+    """The vertex values of an axis: both ends of a range, every value of a discrete axis."""
+    return list(dict.fromkeys(vals)) if name == "reference_offset" else sorted(set(vals))
 
 
 def _overrides(point: Mapping[str, Any], sensing: Mapping[str, Any]) -> dict:
     mismatch = {p: float(v) for name, v in point.items() if name not in ("velocity_filter_hz", "delay_steps",
-                                                                          "encoder_counts") for p in name.split("+")}
+                                                                          "encoder_counts", "reference_offset")
+                for p in name.split("+")}
     sens = dict(sensing)
     for key in ("velocity_filter_hz", "delay_steps", "encoder_counts"):
         if key in point:
             sens[key] = point[key]
-    return {"mismatch": mismatch, "sensing": sens}
+    out = {"mismatch": mismatch, "sensing": sens}
+    if "reference_offset" in point:
+        out["reference_offset"] = [float(v) for v in point["reference_offset"]]
+    return out
+
+
+def tuning_members(record: Mapping[str, Any], preset: Mapping[str, Any]) -> list[dict]:
+    """The fixed sample of the set the baselines are tuned over: its vertices at the largest delay and the
+    coarsest encoder (the hardest chain), every parameter vertex, filter end and placement; as scenario
+    overrides laid over the preset."""
+    sensing = dict(preset.get("sensing") or {})
+    axes = _axes(record, sensing)
+    pick = {"delay_steps": max, "encoder_counts": min}
+    vals = [[pick[name](v)] if name in pick else _ends(name, v) for name, v in axes]
+    return [_overrides(dict(zip([a for a, _ in axes], ends)), sensing) for ends in itertools.product(*vals)]
 
 
 def set_cases(record: Mapping[str, Any], preset: Mapping[str, Any], tuned_gains: Mapping[str, Any], runs: int,
@@ -78,7 +107,7 @@ def set_cases(record: Mapping[str, Any], preset: Mapping[str, Any], tuned_gains:
     axes = _axes(record, sensing)
     base = {"baselines": dict(tuned_gains)}
     cases = []
-    for idx, ends in enumerate(itertools.product(*[sorted(set(v)) for _, v in axes])):
+    for idx, ends in enumerate(itertools.product(*[_ends(name, v) for name, v in axes])):
         point = dict(zip([a for a, _ in axes], ends))
         cases.append(Case(f"vertex{idx:03d}", _label(point), {**base, **_overrides(point, sensing)}, "vertex",
                           CONTROLLERS))
@@ -87,8 +116,9 @@ def set_cases(record: Mapping[str, Any], preset: Mapping[str, Any], tuned_gains:
         point: dict[str, Any] = {}
         for name, vals in axes:   # every draw in the same order, whatever the ranges
             u = float(rng.random())
-            if name == "delay_steps":
-                point[name] = int(sorted(set(vals))[min(int(u * len(set(vals))), len(set(vals)) - 1)])
+            if name in DISCRETE:
+                choices = _ends(name, vals)
+                point[name] = choices[min(int(u * len(choices)), len(choices) - 1)]
             elif name == "encoder_counts":
                 lo, hi = math.log(vals[0]), math.log(vals[1])
                 point[name] = int(round(math.exp(lo + u * (hi - lo))))
@@ -100,7 +130,11 @@ def set_cases(record: Mapping[str, Any], preset: Mapping[str, Any], tuned_gains:
 
 
 def _label(point: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in point.items())
+    def fmt(v):
+        if isinstance(v, tuple):
+            return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+        return f"{v:.4g}" if isinstance(v, float) else f"{v}"
+    return ", ".join(f"{k} {fmt(v)}" for k, v in point.items())
 
 
 def covered(case: Case, certificate: Mapping[str, Any] | None) -> bool:
@@ -121,7 +155,7 @@ def summarize_set(cases: Sequence[Case], results: Sequence[Mapping], certificate
     out: dict[str, Any] = {"members": len(results), "vertices": sum(c.group == "vertex" for c in cases),
                            "covered": {k: sum(covered(c, v) for c in cases) for k, v in certificates.items()},
                            "controllers": {}}
-    for ctl in CONTROLLERS:
+    for ctl in ROWS:
         cert = certificates.get(ctl)
         rq, rate, failed, sat, exits, keys, bad = [], [], 0, 0, [], [], []
         for case, res in zip(cases, results):

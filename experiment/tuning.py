@@ -1,16 +1,21 @@
-"""Tuning the baselines on the scenario being reported: a grid, then a local search per joint.
+"""Tuning the baselines: a grid, then a local search per joint, on one scenario or over a set.
 
 :func:`tune` takes a design, the scenario overrides of the run being reported and a baseline
-(``"pd"``: feedforward + PD, ``"computed_torque"``), and returns the gains with the smallest score:
-the worst joint's RMSE of q after ``settle_time``, among runs that did not diverge and did not
-saturate after ``settle_time`` (otherwise the score is infinite). Stage 1 tries the same (Kp, Kd) on
-every joint over a logarithmic grid; stage 2 is a coordinate search on each joint's Kp and Kd with
-multiplicative steps 2, √2, 2^¼, keeping a step only when it lowers the score. Every evaluation is a
-C harness run through :func:`experiment.cases.run_cases` (the gains change at run time, see
-``harness/harness.c``), so the result does not depend on the worker count nor on the executor.
+(``"pd"``: feedforward + PD, ``"computed_torque"``, ``"pid"``: feedforward + PID, ``"ct_pid"``: computed
+torque with integral action), and returns the gains with the smallest score: the worst joint's RMSE
+of q after ``settle_time``, among runs that did not diverge and did not saturate after
+``settle_time`` (otherwise the score is infinite). With ``members`` (scenario overrides, e.g. a
+fixed sample of the set of ``[uncertainty]``) one evaluation runs every member and scores the worst
+of them. Stage 1 tries the same gains on every joint over a logarithmic grid; stage 2 is a
+coordinate search on each joint's gains with multiplicative steps 2, √2, 2^¼, keeping a step only
+when it lowers the score, until the steps stop helping or the ``budget`` of evaluations is spent.
+Every evaluation is a C harness run through :func:`experiment.cases.run_cases` (the gains change at
+run time, see ``harness/harness.c``), so the result does not depend on the worker count nor on the
+executor.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any, Mapping, Sequence
 
@@ -20,16 +25,27 @@ from tsfuzzy.progress import group
 from .cases import Case, run_cases
 from .executor import shared_executor
 
-#: Stage 1 grids (Kp in 1/s², Kd in 1/s for computed torque; N·m/rad and N·m·s/rad for the PD).
+#: Stage 1 grids (Kp in 1/s², Kd in 1/s, Ki in 1/s³ for computed torque; N·m/rad, N·m·s/rad and
+#: N·m/(rad·s) for the PD and PID).
 GRIDS = {
     "pd": ((250.0, 500.0, 1000.0, 2000.0, 4000.0, 6000.0, 8000.0, 12000.0, 16000.0),
            (5.0, 10.0, 20.0, 30.0, 50.0, 80.0)),
     "computed_torque": ((100.0, 400.0, 900.0, 2500.0, 6400.0, 10000.0, 25000.0),
                         (10.0, 20.0, 40.0, 60.0, 100.0, 160.0, 250.0)),
 }
+#: The grids of the set tuning: the same number of points (36) for every baseline, so that an equal
+#: evaluation budget is an equal search.
+SET_GRIDS = {
+    "pd": ((500.0, 1000.0, 2000.0, 4000.0, 8000.0, 16000.0), (10.0, 20.0, 30.0, 50.0, 80.0, 130.0)),
+    "computed_torque": ((400.0, 900.0, 2500.0, 6400.0, 16000.0, 40000.0), (20.0, 40.0, 60.0, 100.0, 160.0, 250.0)),
+    "pid": ((1000.0, 2000.0, 4000.0, 8000.0), (20.0, 40.0, 80.0), (1e4, 5e4, 2e5)),
+    "ct_pid": ((900.0, 2500.0, 6400.0, 16000.0), (40.0, 100.0, 250.0), (1e4, 1e5, 1e6)),
+}
 STEPS = (2.0, math.sqrt(2.0), 2.0 ** 0.25)   # stage 2 step factors, coarse to fine
-KEYS = {"pd": ("pd_kp", "pd_kd"), "computed_torque": ("ct_kp", "ct_kd")}
+KEYS = {"pd": ("pd_kp", "pd_kd"), "computed_torque": ("ct_kp", "ct_kd"),
+        "pid": ("pid_kp", "pid_kd", "pid_ki"), "ct_pid": ("ctpid_kp", "ctpid_kd", "ctpid_ki")}
 MAX_BATCHES = 12                             # stage 2 batches per step size
+SET_BUDGET = 96                              # gain evaluations per baseline in the set tuning
 
 
 def score(entry: Mapping) -> float:
@@ -41,15 +57,19 @@ def score(entry: Mapping) -> float:
     return float(max(rq))
 
 
-def _case(controller: str, kp: Sequence[float], kd: Sequence[float], tag: str) -> Case:
-    k_p, k_d = KEYS[controller]
-    gains = {k_p: [float(v) for v in kp], k_d: [float(v) for v in kd]}
-    return Case(f"{controller}:{tag}", f"{controller} Kp {list(kp)} Kd {list(kd)}", {"baselines": gains},
+def _gains(controller: str, point: Sequence[Sequence[float]]) -> dict:
+    return {k: [float(v) for v in g] for k, g in zip(KEYS[controller], point)}
+
+
+def _case(controller: str, point: Sequence[Sequence[float]], tag: str, member: Mapping | None = None) -> Case:
+    gains = _gains(controller, point)
+    return Case(f"{controller}:{tag}", f"{controller} {gains}", {**(member or {}), "baselines": gains},
                 "tuning", (controller,))
 
 
 def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, workers: int = 2,
-         label: str = "", scheduler: Any = None) -> dict[str, Any]:
+         label: str = "", scheduler: Any = None, members: Sequence[Mapping] | None = None,
+         budget: int | None = None) -> dict[str, Any]:
     """The best gains for ``controller`` on the scenario ``base`` (see the module docstring).
 
     Parameters
@@ -57,69 +77,90 @@ def tune(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, wo
     design
         The design (design.json as a dict).
     controller
-        ``"pd"`` or ``"computed_torque"``.
+        ``"pd"``, ``"computed_torque"``, ``"pid"`` or ``"ct_pid"``.
     gen_dir, binary, base, workers, label, scheduler
         As for :func:`experiment.cases.run_cases`, which runs every evaluation (``scheduler``: the
         local pool by default, or a Dask cluster).
+    members : sequence of mapping or None
+        Scenario overrides laid over ``base``, one run each per evaluation; the score is the worst
+        member's (None: ``base`` alone). With members the grid is :data:`SET_GRIDS`' (the same size for
+        every baseline), else :data:`GRIDS`' (two-gain baselines only).
+    budget : int or None
+        The most gain evaluations (grid included); None: until the steps stop helping.
 
     Returns
     -------
     dict
-        ``{"controller", "gains": {<kp key>: [..], <kd key>: [..]}, "score", "entry", "evaluations",
-        "grid_best": {...}, "criterion"}``; ``entry`` is the compact harness result of the best run.
+        ``{"controller", "gains": {<kp key>: [..], <kd key>: [..], (<ki key>: [..])}, "score", "entry",
+        "evaluations", "runs", "grid_best": {...}, "criterion"}``; ``entry`` is the compact harness result of
+        the best point's worst member.
     """
-    if controller not in GRIDS:
-        raise ValueError(f"no tuning grid for {controller!r} (known: {', '.join(GRIDS)})")
+    grids = SET_GRIDS if members is not None else GRIDS
+    if controller not in grids:
+        raise ValueError(f"no tuning grid for {controller!r} (known: {', '.join(grids)})")
     # one pool or client for every batch of the search, and one progress summary for all of them
     with shared_executor(scheduler, workers) as sched, group(f"tuning {controller}{label}", indent="    "):
-        return _search(design, controller, gen_dir=gen_dir, binary=binary, base=base, workers=workers, label=label,
-                       scheduler=sched)
+        return _search(design, controller, grids[controller], gen_dir=gen_dir, binary=binary, base=base,
+                       workers=workers, label=label, scheduler=sched, members=members, budget=budget)
 
 
-def _search(design: Mapping, controller: str, *, gen_dir, binary, base: Mapping, workers: int, label: str,
-            scheduler: Any) -> dict[str, Any]:
+def _search(design: Mapping, controller: str, grid: Sequence[Sequence[float]], *, gen_dir, binary, base: Mapping,
+            workers: int, label: str, scheduler: Any, members: Sequence[Mapping] | None,
+            budget: int | None) -> dict[str, Any]:
     """The grid and the local search of :func:`tune` (its arguments, ``scheduler`` possibly a client)."""
     n = int(design["n"])
-    seen: dict[tuple, dict] = {}
+    seen: dict[tuple, tuple[float, dict]] = {}
+    group_of = list(members) if members is not None else [None]
+    runs = [0]
 
-    def evaluate(points: list[tuple[tuple, tuple]], what: str) -> None:
+    def evaluate(points: list[tuple], what: str) -> None:
         new = [p for p in dict.fromkeys(points) if p not in seen]
+        if budget is not None:
+            new = new[:max(budget - len(seen), 0)]
         if not new:
             return
-        cases = [_case(controller, kp, kd, f"{len(seen) + i}") for i, (kp, kd) in enumerate(new)]
+        cases = [_case(controller, p, f"{len(seen) + i}:{m}", member)
+                 for i, p in enumerate(new) for m, member in enumerate(group_of)]
         res = run_cases(design, cases, gen_dir=gen_dir, binary=binary, base=base, workers=workers,
                         label=f"tuning {controller}{label} ({what})", scheduler=scheduler)
-        for p, r in zip(new, res):
-            seen[p] = r["controllers"][controller]
+        runs[0] += len(cases)
+        for i, p in enumerate(new):
+            entries = [r["controllers"][controller] for r in res[i * len(group_of):(i + 1) * len(group_of)]]
+            worst = max(entries, key=score)
+            seen[p] = (score(worst), worst)
 
     def best() -> tuple[tuple, float]:
-        p = min(seen, key=lambda q: (score(seen[q]), q))
-        return p, score(seen[p])
+        p = min(seen, key=lambda q: (seen[q][0], q))
+        return p, seen[p][0]
 
-    kps, kds = GRIDS[controller]
-    evaluate([((kp,) * n, (kd,) * n) for kp in kps for kd in kds], "grid")
+    evaluate([tuple((v,) * n for v in combo) for combo in itertools.product(*grid)], "grid")
     grid_point, grid_score = best()
     point, current = grid_point, grid_score
     if math.isfinite(current):
         for step in STEPS:
             for _ in range(MAX_BATCHES):
                 trials = []
-                for which in range(2):        # 0: Kp, 1: Kd
+                for which in range(len(grid)):   # each gain in turn: Kp, Kd (, Ki)
                     for j in range(n):
                         for f in (step, 1.0 / step):
-                            g = [list(point[0]), list(point[1])]
+                            g = [list(v) for v in point]
                             g[which][j] = round(g[which][j] * f, 6)
-                            trials.append((tuple(g[0]), tuple(g[1])))
+                            trials.append(tuple(tuple(v) for v in g))
                 evaluate(trials, f"step {step:.3g}")
-                cand, s = min(((t, score(seen[t])) for t in trials), key=lambda ts: (ts[1], ts[0]))
+                scored = [(t, seen[t][0]) for t in trials if t in seen]
+                if not scored:
+                    break   # the budget is spent
+                cand, s = min(scored, key=lambda ts: (ts[1], ts[0]))
                 if not s < current:
                     break
                 point, current = cand, s
-    k_p, k_d = KEYS[controller]
-    say(f"    tuned {controller}{label}: Kp {list(point[0])}, Kd {list(point[1])}, worst RMSE q after settling "
-        f"{current:.3e} rad ({len(seen)} runs)")
-    return {"controller": controller, "gains": {k_p: list(point[0]), k_d: list(point[1])}, "score": current,
-            "entry": seen[point], "evaluations": len(seen),
-            "grid_best": {"gains": {k_p: list(grid_point[0]), k_d: list(grid_point[1])}, "score": grid_score},
-            "criterion": "smallest worst-joint RMSE q after settle_time; runs that diverge or saturate after "
-                         "settle_time are excluded"}
+    gains = _gains(controller, point)
+    where = f" over {len(group_of)} members" if members is not None else ""
+    say(f"    tuned {controller}{label}: {', '.join(f'{k} {v}' for k, v in gains.items())}, worst RMSE q after "
+        f"settling{where} {current:.3e} rad ({len(seen)} evaluations, {runs[0]} runs)")
+    return {"controller": controller, "gains": gains, "score": current,
+            "entry": seen[point][1], "evaluations": len(seen), "runs": runs[0],
+            "grid_best": {"gains": _gains(controller, grid_point), "score": grid_score},
+            "criterion": ("smallest worst-joint RMSE q after settle_time" + (", worst over the members" if members
+                                                                             is not None else "")
+                          + "; runs that diverge or saturate after settle_time are excluded")}
