@@ -156,6 +156,8 @@ def summarize_set(cases: Sequence[Case], results: Sequence[Mapping], certificate
                            "covered": {k: sum(covered(c, v) for c in cases) for k, v in certificates.items()},
                            "controllers": {}}
     for ctl in ROWS:
+        if not any(ctl in res["controllers"] for res in results):
+            continue   # a row this run does not have
         cert = certificates.get(ctl)
         rq, rate, failed, sat, exits, keys, bad = [], [], 0, 0, [], [], []
         for case, res in zip(cases, results):

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from experiment.set_cases import covered, set_cases, summarize_set
+from experiment.set_cases import covered, set_cases, summarize_set, tuning_members
 
 RECORD = {"parameters": {"m2": [0.8, 1.3], "I2": [0.8, 1.3], "fv1": [0.5, 2.0]}, "tied": [["m2", "I2"]],
           "sensing": {"velocity_filter_hz": [150.0, 300.0], "delay_steps": [0, 1], "encoder_counts": [65536, 1048576]}}
@@ -31,6 +31,34 @@ def test_the_vertices_come_first_then_reproducible_members_inside_the_set():
         assert 65536 <= s["encoder_counts"] <= 1048576 and isinstance(s["encoder_counts"], int)
         assert s["velocity"] == "difference"                   # the preset's chain, the set's ranges
         assert c.overrides["baselines"] == GAINS
+
+
+def test_placements_are_an_axis_of_the_set_and_the_tuning_sample_is_its_hardest_chain():
+    record = {**RECORD, "reference_offsets": [[0.0, 0.0], [0.0, 1.5]]}
+    cases = set_cases(record, PRESET, GAINS, 40, seed=3)
+    vertices = [c for c in cases if c.group == "vertex"]
+    assert len(vertices) == 2 ** 6
+    offsets = [tuple(c.overrides["reference_offset"]) for c in cases]
+    assert set(offsets) == {(0.0, 0.0), (0.0, 1.5)}
+    assert {offsets[k] for k in range(len(vertices), len(cases))} == {(0.0, 0.0), (0.0, 1.5)}  # drawn too
+    sample = tuning_members(record, PRESET)
+    assert len(sample) == 2 ** 4   # (m2, I2), fv1, filter ends, placements at the largest delay, coarsest encoder
+    assert all(m["sensing"]["delay_steps"] == 1 and m["sensing"]["encoder_counts"] == 65536 for m in sample)
+    assert {tuple(m["reference_offset"]) for m in sample} == {(0.0, 0.0), (0.0, 1.5)}
+    assert "reference_offset" not in set_cases(RECORD, PRESET, GAINS, 2, seed=3)[0].overrides
+
+
+def test_reference_offsets_are_validated_with_the_joint_count():
+    from modelgen.uncertainty import parse_uncertainty
+    from tsfuzzy.errors import ModelError
+
+    u = parse_uncertainty({"reference_offsets": [[0, 0], [0, 1.5], [0, 1.5]]}, ["m2"], dt=1e-3, n=2)
+    assert u.reference_offsets == ((0.0, 0.0), (0.0, 1.5)) and u.to_json()["reference_offsets"] == [[0, 0], [0, 1.5]]
+    for bad, where in (([[0.0]], "reference_offsets[0]"), ([0.0, 1.0], "reference_offsets"),
+                       ([[0.0, "x"]], "reference_offsets[0][1]")):
+        with pytest.raises(ModelError) as exc:
+            parse_uncertainty({"reference_offsets": bad}, ["m2"], dt=1e-3, n=2, file="arm.toml")
+        assert f"arm.toml: [uncertainty].{where}" in str(exc.value) and exc.value.exit_code == 2
 
 
 def _result(q, sat=0, diverged=False):
