@@ -39,9 +39,14 @@ GENERATED = (
     ("controller", "controller"),
     ("pd_controller", "pd"),
     ("ct_controller", "computed_torque"),
+    ("integral_controller", "integral_controller"),
+    ("pid_controller", "pid"),
+    ("ctpid_controller", "ct_pid"),
     ("reference", "reference"),
     ("plant_step", "plant_step"),
 )
+#: The controllers with the integral state z as a fourth argument (suffixes of GENERATED).
+WITH_Z = ("integral_controller", "pid_controller", "ctpid_controller")
 
 _CHAIN_UNITS = (("fv", "N m s/rad"), ("m", "kg"), ("L", "m"), ("r", "m"), ("I", "kg m^2"), ("g", "m/s^2"))
 
@@ -251,9 +256,26 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         " * dxr[0..N-1] - xr[N..2N-1] (E = diag(I, M), A = [0 I; A21 A22]), zero for a consistent pair, and",
         " * the feedforward evaluates the lower N rows only. An inconsistent pair is not detected (no",
         " * status bit): dxr[0..N-1] is not read at all, u is that of the consistent pair with the same xr",
-        " * and ddq_r = dxr[N..2N-1], i.e. the reference speed is taken from xr. */",
+        " * and ddq_r = dxr[N..2N-1], i.e. the reference speed is taken from xr.",
+        f" * With integral action ({N}_INTEGRAL = 1) this is the designed law at z = 0 only, NOT the",
+        f" * certified law: that is {name}_integral_controller. */",
         f"int {name}_controller(const double x[{N}_NX], const double xr[{N}_NX], const double dxr[{N}_NX],",
         f"    double u[{N}_N]);", "",
+        f"/* Integral action: 1 when design.json has nonzero integral_gains K_ik (then {name}_integral_controller",
+        f" * is the certified law and {name}_controller is not), 0 when it has none (K = 0: both give the",
+        " * same u, z is not used). */",
+        f"#define {N}_INTEGRAL {1 if fns.integral else 0}", "",
+        "/* The designed law with its integral state (docs/design.md, sections 7-8):",
+        " *   u = B2^-1 [E_v(x) dxr - A_h(x) xr]_{n+1..2n} - sum_i sum_k h_i(x) v_k(x) (F_ik (x - xr) + K_ik z)",
+        " * with K_ik (N x N per rule pair) the integral_gains of design.json (0 when absent).",
+        f" * x, xr, dxr [in] as for {name}_controller (the same consistency rule)",
+        " * z   [in]  integral state, z = integral of (q_m - q_r) dt (rad s), N entries: held by the caller,",
+        f" *           0 at the start, advanced by {name}_integrate after every call (no hidden state)",
+        " * u   [out] joint torques (N m), N entries",
+        " * returns 0, or a combination of the STATUS bits above (z is tested for NONFINITE like the rest).",
+        f" * At z = 0 the u equals {name}_controller's. */",
+        f"int {name}_integral_controller(const double x[{N}_NX], const double xr[{N}_NX],",
+        f"    const double dxr[{N}_NX], const double z[{N}_N], double u[{N}_N]);", "",
         "/* Baseline: the same feedforward plus PD feedback u_fb = -[Kp I, Kd I] (x - xr)",
         f" * (Kp = {fns.baselines['pd_kp']} N m/rad, Kd = {fns.baselines['pd_kd']} N m s/rad, [scenario.baselines]).",
         f" * Same arguments, units and status as {name}_controller. */",
@@ -265,6 +287,23 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         f" * Same arguments, units and status as {name}_controller. */",
         f"int {name}_ct_controller(const double x[{N}_NX], const double xr[{N}_NX], const double dxr[{N}_NX],",
         f"    double u[{N}_N]);", "",
+        f"/* Baseline: the feedforward of {name}_pd_controller plus PID feedback, diagonal per joint,",
+        " *   u_fb = -Kp (q - q_r) - Kd (dq - dq_r) - Ki z",
+        f" * (Kp = {fns.baselines['pid_kp']} N m/rad, Kd = {fns.baselines['pid_kd']} N m s/rad, "
+        f"Ki = {fns.baselines['pid_ki']} N m/(rad s),",
+        " * [scenario.baselines] pid_kp, pid_kd, pid_ki).",
+        f" * Same arguments, units and status as {name}_integral_controller. */",
+        f"int {name}_pid_controller(const double x[{N}_NX], const double xr[{N}_NX], const double dxr[{N}_NX],",
+        f"    const double z[{N}_N], double u[{N}_N]);", "",
+        "/* Baseline: computed torque with integral action, the model's parameters,",
+        " *   u = M(q) (ddq_r + Kd (dq_r - dq) + Kp (q_r - q) - Ki z) + C(q,dq) dq + G(q) + Fv dq",
+        f" * (Kp = {fns.baselines['ctpid_kp']} 1/s^2, Kd = {fns.baselines['ctpid_kd']} 1/s, "
+        f"Ki = {fns.baselines['ctpid_ki']} 1/s^3,",
+        " * [scenario.baselines] ctpid_kp, ctpid_kd, ctpid_ki).",
+        f" * Same arguments, units and status as {name}_integral_controller. */",
+        f"int {name}_ctpid_controller(const double x[{N}_NX], const double xr[{N}_NX], const double dxr[{N}_NX],",
+        f"    const double z[{N}_N], double u[{N}_N]);", "",
+        *_integrate_header(name),
         *_measure_header(name, _implemented_loop(design)),
     ]
     ri = fns.reference_info
@@ -324,6 +363,14 @@ def _header_float(name: str) -> list[str]:
         f"    float u[{N}_N]);",
         f"int {name}_ct_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
         f"    float u[{N}_N]);",
+        f"int {name}_integral_controller_f(const float x[{N}_NX], const float xr[{N}_NX],",
+        f"    const float dxr[{N}_NX], const float z[{N}_N], float u[{N}_N]);",
+        f"int {name}_pid_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
+        f"    const float z[{N}_N], float u[{N}_N]);",
+        f"int {name}_ctpid_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
+        f"    const float z[{N}_N], float u[{N}_N]);",
+        f"void {name}_integrate_f(const float y[{N}_NX], const float xr[{N}_NX], const float c[{N}_N],",
+        f"    const float limit[{N}_N], float dt, float z[{N}_N]);",
         f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX]);",
         f"int {name}_plant_step_f(const float x[{N}_NX], const float u[{N}_N], const float w[{N}_N],",
         f"    const float p[{N}_NP], float dt, float x_next[{N}_NX]);",
@@ -384,7 +431,8 @@ def _wrapper_fn(name: str, cname: str, signature: str, inputs, outputs, post: st
 
 
 def _wrappers(fns: Functions, api: str) -> list[str]:
-    """The five wrappers of one API (``"double"``: ``<name>_controller`` …; ``"float"``: ``…_f``)."""
+    """The wrappers of one API, one per CasADi function (``"double"``: ``<name>_controller`` …;
+    ``"float"``: ``…_f``)."""
     name, n = fns.name, fns.n
     N = name.upper()
     nx, npar = 2 * n, len(fns.param_names)
@@ -395,6 +443,11 @@ def _wrappers(fns: Functions, api: str) -> list[str]:
         sig = (f"int {name}_{suffix}{sfx}(const {real} x[{N}_NX], const {real} xr[{N}_NX], "
                f"const {real} dxr[{N}_NX],\n    {real} u[{N}_N])")
         L.append(_wrapper_fn(name, f"{name}_cg_{suffix}", sig, ctrl_args, [("u", n), (None, 1)],
+                             "  return (int)out1[0];", zero, api=api))
+    for suffix in WITH_Z:
+        sig = (f"int {name}_{suffix}{sfx}(const {real} x[{N}_NX], const {real} xr[{N}_NX], "
+               f"const {real} dxr[{N}_NX],\n    const {real} z[{N}_N], {real} u[{N}_N])")
+        L.append(_wrapper_fn(name, f"{name}_cg_{suffix}", sig, [*ctrl_args, ("z", n)], [("u", n), (None, 1)],
                              "  return (int)out1[0];", zero, api=api))
     sig = f"int {name}_reference{sfx}({real} t, {real} xr[{N}_NX], {real} dxr[{N}_NX])"
     L.append(_wrapper_fn(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)], "  return 0;",
@@ -431,8 +484,45 @@ def _source(fns: Functions, design: dict) -> str:
           "  return 1;",
           "}", ""]
     L += _wrappers(fns, "double")
+    L += _integrate_source(name, "double")
     L += _measure_source(name, _implemented_loop(design))
     return "\n".join(L)
+
+
+def _integrate_header(name: str) -> list[str]:
+    """The declaration of the integral state's update (hand-written, :func:`_integrate_source`)."""
+    N = name.upper()
+    return [
+        "/* The integral state's update, conditional integration (anti-windup), once per sample after the",
+        " * controller: for every joint j",
+        " *   z[j] += dt * (y[j] - xr[j])   if |c[j]| < limit[j],   else z[j] is held.",
+        " * y     [in]     the measurement the controller was given, [q_m; v_m] (rad, rad/s), NX entries",
+        " *                (only the angles are read)",
+        " * xr    [in]     the reference the controller was given, [q_r; dq_r] (rad, rad/s), NX entries",
+        " *                (only the angles are read)",
+        " * c     [in]     the controller's command BEFORE saturation (N m), N entries (a NaN holds z)",
+        " * limit [in]     the torque limit per joint (N m; INFINITY = no saturation: always integrate)",
+        " * dt    [in]     sample period (s)",
+        " * z     [in,out] integral state (rad s), N entries, held by the caller, 0 at the start; must not",
+        " *                alias the inputs. No constant inside: everything is an argument. */",
+        f"void {name}_integrate(const double y[{N}_NX], const double xr[{N}_NX], const double c[{N}_N],",
+        f"    const double limit[{N}_N], double dt, double z[{N}_N]);", "",
+    ]
+
+
+def _integrate_source(name: str, api: str) -> list[str]:
+    """``<name>_integrate`` (``api="double"``) or ``<name>_integrate_f`` (``"float"``): one plain loop,
+    operation for operation as ``harness.simulate.integrate`` (no libm call but fabs, a builtin)."""
+    N = name.upper()
+    real, sfx, fabs = ("double", "", "fabs") if api == "double" else ("float", "_f", "fabsf")
+    return [
+        f"void {name}_integrate{sfx}(const {real} y[{N}_NX], const {real} xr[{N}_NX], const {real} c[{N}_N],",
+        f"    const {real} limit[{N}_N], {real} dt, {real} z[{N}_N]) {{",
+        "  int j;",
+        f"  for (j = 0; j < {N}_N; ++j)",
+        f"    if ({fabs}(c[j]) < limit[j]) z[j] += dt * (y[j] - xr[j]);",
+        "}", "",
+    ]
 
 
 def _implemented_loop(design: dict) -> dict | None:
@@ -531,6 +621,7 @@ def _source_f(fns: Functions) -> str:
           "  return 1;",
           "}", ""]
     L += _wrappers(fns, "float")
+    L += _integrate_source(name, "float")
     L += ["#else", f"typedef int {name}_f_needs_{N}_FLOAT; /* ISO C: a file declares something */",
           f"#endif /* {N}_FLOAT */", ""]
     return "\n".join(L)

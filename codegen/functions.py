@@ -3,8 +3,9 @@
 :func:`build_functions` takes a design dict (:func:`load_design` reads design.json) and returns
 :class:`Functions`, SX ``casadi.Function`` objects (the controller MX when its gains need a table,
 :data:`BLEND_MAX_TERMS`) on dense SI column vectors: ``controller``, ``pd``,
-``computed_torque`` ``(x[2n], xr[2n], dxr[2n]) -> (u[n], status[1])``; ``plant_rhs`` ``(x, u[n], w[n],
-p[np]) -> xdot``; ``plant_step`` ``(x, u, w, p, dt[1]) -> x_next`` (``substeps`` RK4 steps of
+``computed_torque`` ``(x[2n], xr[2n], dxr[2n]) -> (u[n], status[1])``; ``integral_controller``,
+``pid``, ``ct_pid`` ``(x, xr, dxr, z[n]) -> (u, status)`` with the integral state ``z`` (rad s);
+``plant_rhs`` ``(x, u[n], w[n], p[np]) -> xdot``; ``plant_step`` ``(x, u, w, p, dt[1]) -> x_next`` (``substeps`` RK4 steps of
 ``dt/substeps``, default 1); ``reference`` ``(t[1]) -> (xr, dxr)``. ``status`` is 0, ``STATUS_OUTSIDE``
 (1: a state outside the domain; memberships clamped, u finite) or ``STATUS_NONFINITE`` (2: an input or
 u not finite or beyond ±``FINITE_MAX``; u = 0). Bad options, a bad ``substeps``, an unreadable design
@@ -36,7 +37,11 @@ STATUS_NONFINITE = 2
 #: |value| above this counts as non-finite: FLT_MAX, exactly representable in float and double.
 FINITE_MAX = float(np.finfo(np.float32).max)
 
-BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0}
+BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60.0,
+                     # PID: N m/rad, N m s/rad, N m/(rad s); computed torque + I: 1/s^2, 1/s, 1/s^3, a
+                     # triple pole at 20 rad/s ((s + 20)^3 = s^3 + 60 s^2 + 1200 s + 8000)
+                     "pid_kp": 1000.0, "pid_kd": 30.0, "pid_ki": 10000.0,
+                     "ctpid_kp": 1200.0, "ctpid_kd": 60.0, "ctpid_ki": 8000.0}
 
 #: The largest gain blend written as straight-line code (multiply-adds of the nested multilinear form,
 #: :func:`_blend`). Gains affine in the premises (the inertia-scheduled PDC) need a few hundred even for
@@ -54,6 +59,12 @@ class Functions:
     controller: ca.Function
     pd: ca.Function
     computed_torque: ca.Function
+    #: The designed law with its integral state: ``u = u_ff − Σ h_i v_k (F_ik (x − xr) + K_ik z)``.
+    integral_controller: ca.Function
+    #: The PD baseline's feedforward with PID feedback ``−Kp e_q − Kd e_dq − Ki z``.
+    pid: ca.Function
+    #: Computed torque with integral action, ``−Ki z`` inside the commanded acceleration.
+    ct_pid: ca.Function
     plant_rhs: ca.Function
     plant_step: ca.Function
     reference: ca.Function
@@ -67,6 +78,9 @@ class Functions:
     #: How the controller blends its gains: ``"nested"`` (straight-line multilinear form) or ``"table"``
     #: (rule weights times a constant table, above :data:`BLEND_MAX_TERMS`).
     controller_blend: str = "nested"
+    #: True when design.json has nonzero ``integral_gains`` (``<NAME>_INTEGRAL`` of the header): then
+    #: ``integral_controller`` is the certified law and ``controller`` (its value at z = 0) is not.
+    integral: bool = False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -198,6 +212,10 @@ class _Model:
         self.gains = None
         if "gains" in design:
             self.gains = _mat(design["gains"], (nA, nE, n, 2 * n), "gains")
+        # integral action: K[i][k] (n x n) on z = ∫(q_m − q_r) dt, the same pairs as gains; absent = 0
+        self.integral_gains = np.zeros((nA, nE, n, n))
+        if design.get("integral_gains") is not None:
+            self.integral_gains = _mat(design["integral_gains"], (nA, nE, n, n), "integral_gains")
         self.params = list(dyn["params"])
         try:
             self.p_nominal = [float(design["params"][k]) for k in self.params]
@@ -219,9 +237,10 @@ def _inputs(m: _Model):
     return ca.SX.sym("x", n2), ca.SX.sym("xr", n2), ca.SX.sym("dxr", n2)
 
 
-def _status(m: _Model, x, xr, dxr, u):
-    """(ok, status): ok = 1 when every input and u are finite; status per the module docstring."""
-    allin = ca.vertcat(x, xr, dxr, u)
+def _status(m: _Model, x, xr, dxr, u, z=None):
+    """(ok, status): ok = 1 when every input (``z`` too, when given) and u are finite; status per the
+    module docstring."""
+    allin = ca.vertcat(x, xr, dxr, u) if z is None else ca.vertcat(x, xr, dxr, z, u)
     finite = 1
     for j in range(allin.shape[0]):
         finite = ca.logic_and(finite, ca.fabs(allin[j]) <= FINITE_MAX)
@@ -259,32 +278,40 @@ def _feedforward(m: _Model, tA, tE, xr, dxr):
     return ca.mtimes(_const(m.B2inv), r)
 
 
-def _finished(m: _Model, x, xr, dxr, u):
+def _finished(m: _Model, x, xr, dxr, u, z=None):
     """(u, status): u zeroed when an input or u is not finite, the status word (:func:`_status`)."""
-    ok, status = _status(m, x, xr, dxr, u)
+    ok, status = _status(m, x, xr, dxr, u, z)
     return ca.if_else(ok, u, ca.SX.zeros(m.n)), status  # (c ? u : 0) + (!c ? 0 : 0): a NaN in u is dropped
 
 
-def _finish(m: _Model, fname, x, xr, dxr, u):
-    u, status = _finished(m, x, xr, dxr, u)
-    return ca.Function(fname, [x, xr, dxr], [u, status], ["x", "xr", "dxr"], ["u", "status"])
+def _finish(m: _Model, fname, x, xr, dxr, u, z=None):
+    """The function ``(x, xr, dxr[, z]) -> (u, status)`` of the expression u (z: the integral state)."""
+    u, status = _finished(m, x, xr, dxr, u, z)
+    ins, names = ([x, xr, dxr], ["x", "xr", "dxr"]) if z is None else ([x, xr, dxr, z], ["x", "xr", "dxr", "z"])
+    return ca.Function(fname, ins, [u, status], names, ["u", "status"])
 
 
-def _pdc(m: _Model, fname: str, gains: np.ndarray) -> ca.Function:
+def _pdc(m: _Model, fname: str, gains: np.ndarray, integral: np.ndarray | None = None) -> ca.Function:
     """u = u_ff − Σ_i Σ_k h_i v_k F_ik (x − x_r) with gains[i][k] (n × 2n).
 
-    The blend is the nested multilinear form (:func:`_blend`) up to :data:`BLEND_MAX_TERMS`
-    multiply-adds, else a table (:func:`_pdc_table`)."""
+    With ``integral`` (K[i][k], n × n) the function takes the integral state z as a fourth input and
+    u = u_ff − Σ_i Σ_k h_i v_k (F_ik (x − x_r) + K_ik z): the concatenated [F_ik, K_ik] (n × 3n) is
+    blended like F alone and multiplied by [x − x_r; z]. The blend is the nested multilinear form
+    (:func:`_blend`) up to :data:`BLEND_MAX_TERMS` multiply-adds, else a table (:func:`_pdc_table`)."""
     x, xr, dxr = _inputs(m)
+    z = None if integral is None else ca.SX.sym("z", m.n)
+    if integral is not None:
+        gains = np.concatenate([gains, integral], axis=3)
+    e = x - xr if z is None else ca.vertcat(x - xr, z)
     tA, tE = _memberships(m, x)
-    nA, nE = gains.shape[:2]
+    nA, nE, _, width = gains.shape
     # pair (i, k) = digits of i (A premises) then of k (E premises): weight h_i v_k
     try:
-        F = _blend(tA + tE, gains.reshape(nA * nE, m.n, 2 * m.n), BLEND_MAX_TERMS)
+        F = _blend(tA + tE, gains.reshape(nA * nE, m.n, width), BLEND_MAX_TERMS)
     except _BlendTooLarge:
-        return _pdc_table(m, fname, x, xr, dxr, tA, tE, _feedforward(m, tA, tE, xr, dxr), gains)
-    u = _feedforward(m, tA, tE, xr, dxr) - ca.mtimes(F, x - xr)
-    return _finish(m, fname, x, xr, dxr, u)
+        return _pdc_table(m, fname, x, xr, dxr, tA, tE, _feedforward(m, tA, tE, xr, dxr), gains, z)
+    u = _feedforward(m, tA, tE, xr, dxr) - ca.mtimes(F, e)
+    return _finish(m, fname, x, xr, dxr, u, z)
 
 
 def _rule_weights(t: list) -> ca.SX:
@@ -298,11 +325,13 @@ def _rule_weights(t: list) -> ca.SX:
     return ca.vertcat(*w) if w else ca.SX(1.0)  # no premise: one rule of weight 1
 
 
-def _pdc_table(m: _Model, fname: str, x, xr, dxr, tA: list, tE: list, uff, gains: np.ndarray) -> ca.Function:
+def _pdc_table(m: _Model, fname: str, x, xr, dxr, tA: list, tE: list, uff, gains: np.ndarray,
+               z=None) -> ca.Function:
     """The PDC of :func:`_pdc` for gains whose nested form is too large for straight-line code.
 
     With the rule weights ``h`` (A rules) and ``v`` (E rules) of :func:`_rule_weights` (SX) and the
-    gains as a constant table ``T[k·n·2n + e, i] = F_ik[e]`` (``e`` the row-major entry of F), the blend
+    gains as a constant table ``T[k·n·w + e, i] = F_ik[e]`` (``e`` the row-major entry of F, n × w:
+    w = 2n, or 3n for [F_ik, K_ik] with the integral state ``z``, a fourth input), the blend
     is two CasADi MX products, ``G = T h`` (all A rules at once, for every E rule) and ``F = G v``, which
     the C export writes as ``static const`` arrays and loops. Code size and compile time then grow
     with the table, not with the gains' structure (the three-link chain's 4096 pairs: 16 s of codegen,
@@ -311,18 +340,22 @@ def _pdc_table(m: _Model, fname: str, x, xr, dxr, tA: list, tE: list, uff, gains
     pairs, against about 0.35 µs for gains affine in the premises), and keeps
     ``2^pA + (2^pE + 1) n 2n`` numbers in its work array. Mathematically the same blend as the
     nested form (the weights are ≥ 0 and sum to one; rounding differs by a few ulps)."""
-    n, (nA, nE) = m.n, gains.shape[:2]
-    nF = n * 2 * n
+    n, (nA, nE, _, w) = m.n, gains.shape
+    nF = n * w
     rules = ca.Function(f"{fname}_rules", [x, xr, dxr], [uff, _rule_weights(tA), _rule_weights(tE)])
     us = ca.SX.sym("u", n)
-    finish = ca.Function(f"{fname}_finish", [x, xr, dxr, us], list(_finished(m, x, xr, dxr, us)))
+    zs = [] if z is None else [z]
+    finish = ca.Function(f"{fname}_finish", [x, xr, dxr, *zs, us], list(_finished(m, x, xr, dxr, us, z)))
     X, XR, DXR = ca.MX.sym("x", 2 * n), ca.MX.sym("xr", 2 * n), ca.MX.sym("dxr", 2 * n)
+    Z = [] if z is None else [ca.MX.sym("z", n)]
     uffm, h, v = rules(X, XR, DXR)
     table = ca.DM(np.ascontiguousarray(gains.reshape(nA, nE * nF).T))
     G = ca.reshape(ca.mtimes(table, h), nF, nE)   # column-major: G[e, k] = Σ_i h_i F_ik[e]
-    F = ca.reshape(ca.mtimes(G, v), 2 * n, n).T   # Σ_k v_k G[:, k], entries row-major -> F (n × 2n)
-    u, status = finish(X, XR, DXR, uffm - ca.mtimes(F, X - XR))
-    return ca.Function(fname, [X, XR, DXR], [u, status], ["x", "xr", "dxr"], ["u", "status"])
+    F = ca.reshape(ca.mtimes(G, v), w, n).T       # Σ_k v_k G[:, k], entries row-major -> F (n × w)
+    e = X - XR if z is None else ca.vertcat(X - XR, Z[0])
+    u, status = finish(X, XR, DXR, *Z, uffm - ca.mtimes(F, e))
+    names = ["x", "xr", "dxr"] + (["z"] if Z else [])
+    return ca.Function(fname, [X, XR, DXR, *Z], [u, status], names, ["u", "status"])
 
 
 @dataclass(frozen=True)
@@ -379,15 +412,22 @@ def _dynamics_sx(m: _Model, q, dq, p):
     return M, Cdq, G, Fv
 
 
-def _computed_torque(m: _Model, fname: str, kp, kd) -> ca.Function:
-    """u = M(q)(q̈_r + Kd(dq_r − dq) + Kp(q_r − q)) + C·dq + G + Fv dq, nominal parameters."""
+def _computed_torque(m: _Model, fname: str, kp, kd, ki=None) -> ca.Function:
+    """u = M(q)(q̈_r + Kd(dq_r − dq) + Kp(q_r − q)) + C·dq + G + Fv dq, nominal parameters.
+
+    With ``ki`` the function takes the integral state z (rad s) as a fourth input and the commanded
+    acceleration has ``− Ki z`` as well."""
     n = m.n
     x, xr, dxr = _inputs(m)
     q, dq = x[:n], x[n:]
     M, Cdq, G, Fv = _dynamics_sx(m, q, dq, _const(m.p_nominal))
     a = dxr[n:] + _const(np.diag(kd)) @ (xr[n:] - dq) + _const(np.diag(kp)) @ (xr[:n] - q)
+    z = None
+    if ki is not None:
+        z = ca.SX.sym("z", n)
+        a = a - _const(np.diag(ki)) @ z
     u = ca.mtimes(M, a) + Cdq + G + ca.mtimes(Fv, dq)
-    return _finish(m, fname, x, xr, dxr, u)
+    return _finish(m, fname, x, xr, dxr, u, z)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -441,9 +481,16 @@ def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
     controller = _pdc(m, f"{m.name}_controller", m.gains)
     pd = _pdc(m, f"{m.name}_pd_controller", np.broadcast_to(pd_gain, (nA, nE, n, 2 * n)).copy())
     ct = _computed_torque(m, f"{m.name}_ct_controller", base["ct_kp"], base["ct_kd"])
+    integral = _pdc(m, f"{m.name}_integral_controller", m.gains, m.integral_gains)
+    pid_gain = np.hstack([np.diag(base["pid_kp"]), np.diag(base["pid_kd"])])
+    pid = _pdc(m, f"{m.name}_pid_controller", np.broadcast_to(pid_gain, (nA, nE, n, 2 * n)).copy(),
+               np.broadcast_to(np.diag(base["pid_ki"]), (nA, nE, n, n)).copy())
+    ct_pid = _computed_torque(m, f"{m.name}_ctpid_controller", base["ctpid_kp"], base["ctpid_kd"], base["ctpid_ki"])
     rhs, step = _plant(m, substeps)
     ref, info = reference_function(design, m)
-    return Functions(controller=controller, pd=pd, computed_torque=ct, plant_rhs=rhs, plant_step=step,
+    return Functions(controller=controller, pd=pd, computed_torque=ct, integral_controller=integral, pid=pid,
+                     ct_pid=ct_pid, plant_rhs=rhs, plant_step=step,
                      reference=ref, p_nominal=list(m.p_nominal), name=m.name, n=n,
                      param_names=list(m.params), substeps=substeps, reference_info=info, baselines=base,
-                     controller_blend="table" if controller.is_a("MXFunction") else "nested")
+                     controller_blend="table" if controller.is_a("MXFunction") else "nested",
+                     integral=bool(np.any(m.integral_gains)))
