@@ -16,16 +16,22 @@
  *
  * Loop semantics (the same in harness/simulate.py, the Python reference simulation)
  * ---------------------------------------------------------------------------------
- *   x(0) = x_r(0) + initial_error;  u_pending = 0 (no command before the first one)
+ *   every reference below is <name>_reference(t) with reference_offset added to its angles q_r
+ *   (dq_r, ddq_r unchanged): the same task at another placement of the arm
+ *   x(0) = x_r(0) + initial_error;  u_pending = 0 (no command before the first one);  z = 0
  *   for k = 0 .. steps-1, t = k * dt:
- *     (x_r, dx_r) = <name>_reference(t)                 recorded, and the RMSE's reference
+ *     (x_r, dx_r) = the reference at t                  recorded, and the RMSE's reference
  *     measurement y = [q_m; v_m] of the true x (see harness/scenario.py, class Sensing):
  *       q_m = floor(q / D + 1/2) * D  (D = encoder_step; q when D = 0)  + noise[k, 0..n-1]
  *       v   = dq (exact) or (q_m - q_m,prev) / dt (difference; 0 at k = 0)
  *       v_f = a * v_f + (1 - a) * v  (a = velocity_filter_pole; v_f = v at k = 0)
  *       v_m = v_f + noise[k, n..2n-1]
  *     (x_c, dx_c) = the reference at t + dt if delay_steps = 1 and reference_ahead = 1, else (x_r, dx_r)
- *     status      = controller(y, x_c, dx_c, c)         evaluated once per dt
+ *     status      = controller(y, x_c, dx_c, z, c)      evaluated once per dt; ts_pdc is
+ *                                                       <name>_integral_controller, pid and ct_pid use
+ *                                                       z, pd and computed_torque ignore it
+ *     <name>_integrate(y, x_c, c, limit, dt, z)         z_j += dt (q_m,j - q_c,j) if |c_j| < limit_j
+ *                                                       (the command before saturation), else held
  *     c_j         = min(max(c_j, -limit_j), limit_j)    saturation
  *     u           = c (delay_steps = 0), or u_pending then u_pending = c (delay_steps = 1)
  *     w           = w[k]                                disturbance sample, held over the step
@@ -56,7 +62,8 @@
  *   initial_error E1 .. E_NX    rad, rad/s
  *   params P1 .. P_NP           the plant's parameter vector (layout of <name>.h)
  *   disturbance PATH            N*NU doubles, row-major (step, joint), native byte order
- *   controllers NAME ...        any of ts_pdc pd computed_torque, in the order to run
+ *   controllers NAME ...        any of ts_pdc pd computed_torque pid ct_pid, in the order to run
+ *   reference_offset Q1 .. Q_NU rad added to the reference angles q_r (default 0)
  *   optional, the measurement chain (defaults: exact state, no delay):
  *   encoder_step D              rad per count (0 = exact angles)
  *   velocity_difference 0|1     velocity from the measured angles instead of the true dq
@@ -70,6 +77,11 @@
  *                               PD is affine in its gains)
  *   ct_delta DKP1.. DKD1..      likewise for computed torque, through its reference acceleration:
  *                               ct(y, x_c, dx_c + [0; DKD (dq_c - v_m) + DKP (q_c - q_m)])
+ *   pid_delta DKP1.. DKD1.. DKI1..   the PID baseline with Kp + DKP, Kd + DKD, Ki + DKI:
+ *                               u = pid(y, x_c, dx_c, z) - DKP (q_m - q_c) - DKD (v_m - dq_c) - DKI z
+ *                               (exact: the PID is affine in its gains)
+ *   ctpid_delta DKP1.. DKD1.. DKI1.. likewise for computed torque with integral action:
+ *                               ctpid(y, x_c, dx_c + [0; DKD (dq_c - v_m) + DKP (q_c - q_m) - DKI z], z)
  *
  * OUTDIR/report.json: {"name": ..., "controllers": [entry, ...]} with, per entry, the keys of
  * docs/design.md section 14 (controller, dt, duration, steps, rmse_q, rmse_dq, max_abs_u, domain_exits, wall_s) and
@@ -115,15 +127,19 @@
 #define LINE_MAX_LEN 8192
 
 typedef int (*controller_fn)(const double *x, const double *xr, const double *dxr, double *u);
+typedef int (*integral_fn)(const double *x, const double *xr, const double *dxr, const double *z, double *u);
 
-enum { CTRL_TS_PDC, CTRL_PD, CTRL_CT }; /* the order of CONTROLLERS */
+enum { CTRL_TS_PDC, CTRL_PD, CTRL_CT, CTRL_PID, CTRL_CTPID }; /* the order of CONTROLLERS */
 static const struct {
     const char *name;
-    controller_fn fn;
+    controller_fn fn;  /* a controller without integral state, or NULL */
+    integral_fn fnz;   /* one with it (z), or NULL */
 } CONTROLLERS[] = {
-    {"ts_pdc", H_FN(_controller)},
-    {"pd", H_FN(_pd_controller)},
-    {"computed_torque", H_FN(_ct_controller)},
+    {"ts_pdc", NULL, H_FN(_integral_controller)},
+    {"pd", H_FN(_pd_controller), NULL},
+    {"computed_torque", H_FN(_ct_controller), NULL},
+    {"pid", NULL, H_FN(_pid_controller)},
+    {"ct_pid", NULL, H_FN(_ctpid_controller)},
 };
 #define NCTRL ((int)(sizeof CONTROLLERS / sizeof CONTROLLERS[0]))
 
@@ -132,6 +148,8 @@ typedef struct {
     double dt, enc_step, filt_a;
     int substeps, repeats, csv, vel_diff, delay, ref_ahead;
     double limit[NU], e0[NX], p[NP], pd_delta[NX], ct_delta[NX]; /* [dKp; dKd] per joint */
+    double pid_delta[3 * NU], ctpid_delta[3 * NU];               /* [dKp; dKd; dKi] per joint */
+    double q_offset[NU];                                         /* reference_offset, rad */
     char wpath[LINE_MAX_LEN], npath[LINE_MAX_LEN];
     int order[NCTRL], nctrl;
 } config;
@@ -206,6 +224,13 @@ static int read_config(const char *path, config *c) {
         else if (!strcmp(key, "settle_row")) bad = parse_long(rest, &c->settle_row);
         else if (!strcmp(key, "pd_delta")) bad = parse_doubles(rest, c->pd_delta, NX);
         else if (!strcmp(key, "ct_delta")) bad = parse_doubles(rest, c->ct_delta, NX);
+        else if (!strcmp(key, "pid_delta")) bad = parse_doubles(rest, c->pid_delta, 3 * NU);
+        else if (!strcmp(key, "ctpid_delta")) bad = parse_doubles(rest, c->ctpid_delta, 3 * NU);
+        else if (!strcmp(key, "reference_offset")) {
+            int j;
+            bad = parse_doubles(rest, c->q_offset, NU);
+            for (j = 0; j < NU && !bad; ++j) bad = !isfinite(c->q_offset[j]);
+        }
         else if (!strcmp(key, "disturbance") || !strcmp(key, "meas_noise")) {
             char *tok = strtok(rest, "\r\n");
             bad = !tok;
@@ -300,25 +325,44 @@ static void measure(const config *c, long k, const double *x, const double *nois
         for (j = 0; j < NU; ++j) y[NU + j] += noise[NU + j];
 }
 
-/* Controller `which` at (y, xc, dxc), with the run-time gain change of a baseline (see pd_delta). */
-static int command(int which, const config *c, const double *y, const double *xc, const double *dxc, double *cmd) {
+/* The reference at t with the angle offset (reference_offset) added to q_r. */
+static void reference(const config *c, double t, double *xr, double *dxr) {
+    int j;
+    H_FN(_reference)(t, xr, dxr);
+    for (j = 0; j < NU; ++j) xr[j] += c->q_offset[j];
+}
+
+/* Controller `which` at (y, xc, dxc) and the integral state z, with the run-time gain change of a
+ * baseline (see pd_delta). */
+static int command(int which, const config *c, const double *y, const double *xc, const double *dxc,
+                   const double *z, double *cmd) {
     double dxm[NX];
     int j, status;
-    if (which == CTRL_CT) {
+    if (which == CTRL_CT || which == CTRL_CTPID) {
         memcpy(dxm, dxc, sizeof dxm);
-        for (j = 0; j < NU; ++j) dxm[NU + j] += c->ct_delta[NU + j] * (xc[NU + j] - y[NU + j]) + c->ct_delta[j] * (xc[j] - y[j]);
-        return CONTROLLERS[which].fn(y, xc, dxm, cmd);
+        if (which == CTRL_CT) {
+            for (j = 0; j < NU; ++j) dxm[NU + j] += c->ct_delta[NU + j] * (xc[NU + j] - y[NU + j]) + c->ct_delta[j] * (xc[j] - y[j]);
+            return CONTROLLERS[which].fn(y, xc, dxm, cmd);
+        }
+        for (j = 0; j < NU; ++j)
+            dxm[NU + j] += c->ctpid_delta[NU + j] * (xc[NU + j] - y[NU + j]) + c->ctpid_delta[j] * (xc[j] - y[j])
+                           - c->ctpid_delta[2 * NU + j] * z[j];
+        return CONTROLLERS[which].fnz(y, xc, dxm, z, cmd);
     }
-    status = CONTROLLERS[which].fn(y, xc, dxc, cmd);
+    status = CONTROLLERS[which].fn ? CONTROLLERS[which].fn(y, xc, dxc, cmd) : CONTROLLERS[which].fnz(y, xc, dxc, z, cmd);
     if (which == CTRL_PD)
         for (j = 0; j < NU; ++j) cmd[j] -= c->pd_delta[j] * (y[j] - xc[j]) + c->pd_delta[NU + j] * (y[NU + j] - xc[NU + j]);
+    if (which == CTRL_PID)
+        for (j = 0; j < NU; ++j)
+            cmd[j] -= c->pid_delta[j] * (y[j] - xc[j]) + c->pid_delta[NU + j] * (y[NU + j] - xc[NU + j])
+                      + c->pid_delta[2 * NU + j] * z[j];
     return status;
 }
 
 /* One closed-loop run; fills traj (steps x NCOL) and the stats. */
 static void run_loop(int which, const config *c, const double *W, const double *N, double *traj, stats *s) {
     double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
-    double st[NX];
+    double st[NX], z[NU];
     const double h = c->dt / c->substeps;
     int pending_sat = 0;
     long k;
@@ -327,18 +371,20 @@ static void run_loop(int which, const config *c, const double *W, const double *
     memset(pending, 0, sizeof pending);
     memset(u_last, 0, sizeof u_last);
     memset(st, 0, sizeof st);
-    H_FN(_reference)(0.0, xr, dxr);
+    memset(z, 0, sizeof z);
+    reference(c, 0.0, xr, dxr);
     for (i = 0; i < NX; ++i) x[i] = xr[i] + c->e0[i];
     for (k = 0; k < c->steps; ++k) {
         const double t = (double)k * c->dt;
         const double *w = W + (size_t)k * NU;
         double *row = traj + (size_t)k * NCOL;
         int status, sat = 0;
-        H_FN(_reference)(t, xr, dxr);
+        reference(c, t, xr, dxr);
         measure(c, k, x, N ? N + (size_t)k * NX : NULL, st, y);
-        if (c->delay && c->ref_ahead) H_FN(_reference)(t + c->dt, xc, dxc);
+        if (c->delay && c->ref_ahead) reference(c, t + c->dt, xc, dxc);
         else { memcpy(xc, xr, sizeof xc); memcpy(dxc, dxr, sizeof dxc); }
-        status = command(which, c, y, xc, dxc, cmd);
+        status = command(which, c, y, xc, dxc, z, cmd);
+        H_FN(_integrate)(y, xc, cmd, c->limit, c->dt, z); /* before saturation: anti-windup */
         for (j = 0; j < NU; ++j) {
             if (cmd[j] > c->limit[j]) { cmd[j] = c->limit[j]; sat = 1; }
             else if (cmd[j] < -c->limit[j]) { cmd[j] = -c->limit[j]; sat = 1; }

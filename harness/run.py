@@ -29,12 +29,25 @@ from tsfuzzy.fileio import dumps_json, staged_files
 from .build import DEFAULT_CFLAGS, compile_harness, compiler_id
 from .scenario import Scenario, scenario_of
 
-#: Report name -> (Functions field, C function suffix, description).
+#: Report name -> (Functions field, C function suffix, description). ts_pdc runs the designed law with
+#: its integral state (the same u as ``<name>_controller`` when the design has no integral gains).
 CONTROLLERS = {
-    "ts_pdc": ("controller", "_controller", "certified T-S descriptor H-infinity PDC + feedforward"),
+    "ts_pdc": ("integral_controller", "_integral_controller", "certified T-S descriptor H-infinity PDC + feedforward"),
     "pd": ("pd", "_pd_controller", "feedforward + PD baseline"),
     "computed_torque": ("computed_torque", "_ct_controller", "computed-torque baseline"),
+    "pid": ("pid", "_pid_controller", "feedforward + PID baseline (integral action, anti-windup)"),
+    "ct_pid": ("ct_pid", "_ctpid_controller", "computed-torque baseline with integral action (anti-windup)"),
 }
+#: The baselines whose gains change at run time: the prefix of harness.c's ``<prefix>_delta`` key ->
+#: its ``[scenario.baselines]`` keys, in the order of that key's numbers (each n of them).
+BASELINE_KEYS = {
+    "pd": ("pd_kp", "pd_kd"),
+    "ct": ("ct_kp", "ct_kd"),
+    "pid": ("pid_kp", "pid_kd", "pid_ki"),
+    "ctpid": ("ctpid_kp", "ctpid_kd", "ctpid_ki"),
+}
+#: Report name of a baseline -> its prefix in :data:`BASELINE_KEYS`.
+BASELINE_OF = {"pd": "pd", "computed_torque": "ct", "pid": "pid", "ct_pid": "ctpid"}
 REPORT_SCHEMA = "tsfuzzy.report/1"
 ENTRY_KEYS = ("controller", "dt", "duration", "steps", "rmse_q", "rmse_dq", "max_abs_u", "domain_exits", "wall_s")
 
@@ -70,14 +83,34 @@ def scenario_with(design: Mapping, overrides: Mapping | None) -> Scenario:
     return scenario_of({**design, "scenario": raw})
 
 
-def baseline_gains(design: Mapping, scn: Scenario) -> tuple[dict, dict]:
-    """The baseline gains to run (``scn``'s ``[scenario.baselines]``) and their change from those compiled
-    into the generated C (design.json's): ``(gains, {"pd": [dKp.., dKd..], "ct": [...]})``; gains is
-    None when the scenario has no such table (the compiled gains run unchanged)."""
+def baseline_gains(design: Mapping, scn: Scenario) -> tuple[dict | None, dict]:
+    """The baseline gains to run and their change from those compiled into the generated C.
+
+    Parameters
+    ----------
+    design : mapping
+        The design.json whose ``[scenario.baselines]`` the C was generated with (the compiled gains).
+    scn : Scenario
+        The run's scenario; its ``[scenario.baselines]`` (any keys of any baseline, the rest as
+        compiled) are the gains to run, without recompiling.
+
+    Returns
+    -------
+    tuple
+        ``(gains, delta)``: ``gains`` every resolved ``[scenario.baselines]`` key (lists of n), or None
+        when the scenario has no such table (the compiled gains run unchanged); ``delta`` per prefix
+        of :data:`BASELINE_KEYS` (``"pd"``, ``"ct"``, ``"pid"``, ``"ctpid"``) the wanted minus the
+        compiled gains in the order of harness.c's ``<prefix>_delta`` (:func:`baseline_delta`).
+
+    Raises
+    ------
+    ModelError
+        A bad ``[scenario.baselines]`` key or value, naming it (exit 2).
+    """
     from codegen.functions import baseline_options
 
     if not scn.baselines:  # the compiled gains as they are (also for a design without a model, e.g. a test toy)
-        return None, {c: [0.0] * (2 * scn.n) for c in ("pd", "ct")}
+        return None, {c: [0.0] * (len(keys) * scn.n) for c, keys in BASELINE_KEYS.items()}
     compiled = baseline_options(dict(design))
     table = {k: list(v) if isinstance(v, tuple) else v for k, v in scn.baselines}
     if "" in table:
@@ -87,10 +120,21 @@ def baseline_gains(design: Mapping, scn: Scenario) -> tuple[dict, dict]:
 
 
 def baseline_delta(compiled: Mapping, wanted: Mapping) -> dict:
-    """``{"pd": [dKp.., dKd..], "ct": [...]}``: wanted minus compiled gains, per joint (harness.c's pd_delta)."""
-    return {c: [float(w) - float(k) for w, k in zip(list(wanted[f"{c}_kp"]) + list(wanted[f"{c}_kd"]),
-                                                    list(compiled[f"{c}_kp"]) + list(compiled[f"{c}_kd"]))]
-            for c in ("pd", "ct")}
+    """Wanted minus compiled gains per baseline, in the order of harness.c's ``<prefix>_delta``.
+
+    Parameters
+    ----------
+    compiled, wanted : mapping
+        ``[scenario.baselines]`` keys -> lists of n gains (:func:`codegen.functions.baseline_options`).
+
+    Returns
+    -------
+    dict
+        ``{"pd": [dKp.., dKd..], "ct": [...], "pid": [dKp.., dKd.., dKi..], "ctpid": [...]}``, each
+        gain's n joints in a row (:data:`BASELINE_KEYS`).
+    """
+    return {c: [float(w) - float(k) for key in keys for w, k in zip(wanted[key], compiled[key], strict=True)]
+            for c, keys in BASELINE_KEYS.items()}
 
 
 def nominal_params(design: Mapping) -> tuple[list[str], list[float]]:
@@ -125,6 +169,7 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
         "params " + " ".join(map(_hex, p_plant)),
         f"disturbance {wpath}",
         "controllers " + " ".join(controllers),
+        "reference_offset " + " ".join(map(_hex, scn.q_offset)),
         f"encoder_step {_hex(chain.encoder_step)}",
         f"velocity_difference {int(chain.velocity == 'difference')}",
         f"velocity_filter_pole {_hex(chain.filter_pole(scn.dt))}",

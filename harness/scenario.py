@@ -30,6 +30,7 @@ KEYS = (
     "duration", "dt", "substeps", "initial_error", "torque_limit",
     "disturbance_amplitude", "disturbance_frequency", "disturbance_phase",
     "noise_amplitude", "noise_bandwidth", "noise_seed", "mismatch", "settle_time", "sensing",
+    "reference_offset",
 )
 #: The keys of ``[scenario.sensing]``, the measurement chain between the plant and every controller.
 SENSING_KEYS = ("encoder_counts", "velocity", "velocity_filter_hz", "noise_q", "noise_dq", "noise_seed",
@@ -49,6 +50,7 @@ DEFAULTS: dict[str, Any] = {
     "noise_bandwidth": 5.0,
     "noise_seed": 0,
     "settle_time": 2.0,  # s: the "after settling" metrics count the rows with t >= this
+    "reference_offset": 0.0,  # rad per joint, added to q_r
 }
 SENSING_DEFAULTS: dict[str, Any] = {
     "encoder_counts": 0, "velocity": "exact", "velocity_filter_hz": 0.0, "noise_q": 0.0, "noise_dq": 0.0,
@@ -147,6 +149,14 @@ class Scenario:
     #: ``[scenario.baselines]`` as given (validated by :func:`codegen.functions.baseline_options`), as
     #: sorted (key, value) pairs: the harness runs the baselines with these gains.
     baselines: tuple = ()
+    #: n, rad: a constant offset added to the reference angles q_r (dq_r, ddq_r unchanged) everywhere
+    #: in the loop; () = zeros (:attr:`q_offset`).
+    reference_offset: tuple[float, ...] = ()
+
+    @property
+    def q_offset(self) -> tuple[float, ...]:
+        """The reference offset per joint in rad (n zeros when there is none)."""
+        return self.reference_offset or (0.0,) * self.n
 
     @property
     def chain(self) -> Sensing:
@@ -206,6 +216,7 @@ class Scenario:
             "mismatch": dict(self.mismatch),
             "settle_time": self.settle_time,
             "sensing": self.chain.to_json(self.dt),
+            "reference_offset": list(self.q_offset),
         }
 
 
@@ -355,11 +366,13 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
     if settle < 0:
         raise ModelError(f"must be non-negative, got {settle}", where=w("settle_time"))
     sensing = parse_sensing(raw["sensing"], n=n, dt=dt, file=file) if "sensing" in raw else None
+    offset = check.per_joint(get("reference_offset"), n, w("reference_offset"), "rad per joint")
 
     return Scenario(n=n, duration=duration, dt=dt, substeps=substeps, initial_error=e0, torque_limit=lim,
                     disturbance_amplitude=amp, disturbance_frequency=freq, disturbance_phase=phase,
                     noise_amplitude=namp, noise_bandwidth=bw, noise_seed=seed, mismatch=tuple(factors),
-                    settle_time=settle, sensing=sensing, baselines=_frozen(raw.get("baselines") or {}))
+                    settle_time=settle, sensing=sensing, baselines=_frozen(raw.get("baselines") or {}),
+                    reference_offset=offset)
 
 
 def _frozen(table: Mapping) -> tuple:

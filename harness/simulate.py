@@ -4,11 +4,15 @@ The same loop as ``harness/harness.c`` (its header comment is the specification)
 functions of :func:`codegen.functions.build_functions` evaluated in Python through the CasADi VM
 instead of the generated C:
 
-* ``x(0) = x_r(0) + initial_error``; at step k, ``t = k * dt``: the reference at t, the measurement
-  ``y_k`` of the true state through the scenario's chain (:class:`harness.scenario.Sensing`), the
-  command ``controller(y_k, x_r, dx_r)`` saturated to ``±torque_limit``, applied at once or one period
-  later (``delay_steps``) and held; the disturbance sample ``w[k]`` (the very array the C harness
-  reads); then ``substeps`` calls of ``plant_step`` — the same RK4 the C plant runs;
+* every reference is ``reference(t)`` with the scenario's ``reference_offset`` added to its angles;
+* ``x(0) = x_r(0) + initial_error``, the integral state ``z = 0``; at step k, ``t = k * dt``: the
+  reference at t, the measurement ``y_k`` of the true state through the scenario's chain
+  (:class:`harness.scenario.Sensing`), the command ``c = controller(y_k, x_c, dx_c, z)`` (ts_pdc is the
+  ``integral_controller``; pd and computed_torque take no z), then :func:`integrate` of z with that
+  unsaturated c (anti-windup: a joint whose |c_j| reaches its limit holds z_j), then c saturated to
+  ``±torque_limit``, applied at once or one period later (``delay_steps``) and held; the disturbance
+  sample ``w[k]`` (the very array the C harness reads); then ``substeps`` calls of ``plant_step`` —
+  the same RK4 the C plant runs;
 * row k records ``t, x, x_r, u (applied), status`` before the plant step; a non-finite state stops
   the run.
 
@@ -26,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from codegen.functions import STATUS_NONFINITE, STATUS_OUTSIDE
-from .run import CONTROLLERS, baseline_delta, baseline_gains
+from .run import BASELINE_OF, CONTROLLERS, baseline_delta, baseline_gains
 from .scenario import Scenario
 
 
@@ -46,11 +50,40 @@ class Trajectory:
     dt: float
     steps: int  # planned
     settle_row: int = 0  # first row of the "after settling" metrics
+    z: np.ndarray | None = None  # (rows, n), the integral state the controller was given at row k
+    command: np.ndarray | None = None  # (rows, n), the command computed at row k, before saturation
+
+
+def integrate(y: np.ndarray, xr: np.ndarray, c: np.ndarray, limit: np.ndarray, dt: float,
+              z: np.ndarray) -> np.ndarray:
+    """The integral state after one sample: the twin of the generated ``<name>_integrate``.
+
+    Parameters
+    ----------
+    y, xr : array (2n,)
+        The measurement and the reference the controller was given (rad, rad/s; angles read).
+    c : array (n,)
+        The command before saturation (N m).
+    limit : array (n,)
+        The torque limits (N m, inf = none).
+    dt : float
+        The sample period (s).
+    z : array (n,)
+        The integral state (rad s).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``z_j + dt (y_j − xr_j)`` where ``|c_j| < limit_j``, else ``z_j`` (held), operation for
+        operation as the C.
+    """
+    n = len(z)
+    return np.where(np.abs(c) < limit, z + dt * (y[:n] - xr[:n]), z)
 
 
 def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequence[float] | None = None,
              w: np.ndarray | None = None, design: dict | None = None) -> Trajectory:
-    """Run the closed loop of ``controller`` (``ts_pdc``, ``pd`` or ``computed_torque``).
+    """Run the closed loop of ``controller`` (a name of :data:`harness.run.CONTROLLERS`).
 
     Parameters
     ----------
@@ -73,8 +106,16 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         table = dict(scn.baselines)
         wanted = {k: (list(v) if isinstance(v, tuple) else [float(v)] * scn.n) for k, v in table.items()}
         delta = baseline_delta(fns.baselines, {**fns.baselines, **wanted})
-    dpd, dct = (np.asarray(delta[c], dtype=float) for c in ("pd", "ct"))
+    d = np.asarray(delta.get(BASELINE_OF.get(controller), []), dtype=float)  # this baseline's change
     n = scn.n
+    off = np.asarray(scn.q_offset, dtype=float)
+
+    def reference(t):  # reference() in harness.c: the angles offset
+        xr_dm, dxr_dm = fns.reference(t)
+        xr = np.asarray(xr_dm, dtype=float).ravel()
+        xr[:n] += off
+        return xr, np.asarray(dxr_dm, dtype=float).ravel()
+
     if p_plant is None:
         names = list(getattr(fns, "param_names", []) or [])
         p_plant = scn.plant_params(names, fns.p_nominal) if names else list(fns.p_nominal)
@@ -87,24 +128,28 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     X = np.empty((steps, 2 * n))
     XR = np.empty((steps, 2 * n))
     U = np.empty((steps, n))
+    Z = np.empty((steps, n))
+    C = np.empty((steps, n))
     S = np.empty(steps, dtype=int)
     SAT = np.zeros(steps, dtype=bool)
-    ref, step = fns.reference, fns.plant_step
+    step = fns.plant_step
     chain = scn.chain
     D, a = chain.encoder_step, chain.filter_pole(dt)
     N = chain.noise(steps)
     ahead = chain.delay_steps == 1 and chain.delay_reference == "applied"
     diverged_at = None
     t0 = time.perf_counter()
-    xr0, _ = ref(0.0)
-    x = np.asarray(xr0, dtype=float).ravel() + e0
+    xr0, _ = reference(0.0)
+    x = xr0 + e0
+    z = np.zeros(n)
+    with_z = ctrl.n_in() == 4
     qm_last = np.zeros(n)
     vf = np.zeros(n)
     pending, pending_sat = np.zeros(n), False
     rows = 0
     for k in range(steps):
         t = k * dt
-        xr_dm, dxr_dm = ref(t)
+        xr_t, dxr_t = reference(t)
         # the measurement chain, operation for operation as measure() in harness.c
         q = np.floor(x[:n] / D + 0.5) * D if D > 0 else x[:n].copy()
         if N is not None:
@@ -113,17 +158,23 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         vf = a * vf + (1.0 - a) * v if k > 0 else v
         qm_last = q
         y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
-        xc, dxc = ref(t + dt) if ahead else (xr_dm, dxr_dm)
-        if controller == "computed_torque" and dct.any():  # command() in harness.c, operation for operation
-            xcv, dxcv = np.asarray(xc, dtype=float).ravel(), np.asarray(dxc, dtype=float).ravel().copy()
-            dxcv[n:] += dct[n:] * (xcv[n:] - y[n:]) + dct[:n] * (xcv[:n] - y[:n])
-            c_dm, st = ctrl(y, xc, dxcv)
-        else:
-            c_dm, st = ctrl(y, xc, dxc)
+        xc, dxc = reference(t + dt) if ahead else (xr_t, dxr_t)
+        zk = z
+        # command() in harness.c, operation for operation
+        if controller == "computed_torque" and d.any():
+            dxc = dxc.copy()
+            dxc[n:] += d[n:] * (xc[n:] - y[n:]) + d[:n] * (xc[:n] - y[:n])
+        elif controller == "ct_pid" and d.any():
+            dxc = dxc.copy()
+            dxc[n:] += d[n:2 * n] * (xc[n:] - y[n:]) + d[:n] * (xc[:n] - y[:n]) - d[2 * n:] * zk
+        c_dm, st = ctrl(y, xc, dxc, zk) if with_z else ctrl(y, xc, dxc)
         c = np.asarray(c_dm, dtype=float).ravel()
-        if controller == "pd" and dpd.any():
-            xcv = np.asarray(xc, dtype=float).ravel()
-            c = c - (dpd[:n] * (y[:n] - xcv[:n]) + dpd[n:] * (y[n:] - xcv[n:]))
+        if controller == "pd" and d.any():
+            c = c - (d[:n] * (y[:n] - xc[:n]) + d[n:] * (y[n:] - xc[n:]))
+        elif controller == "pid" and d.any():
+            c = c - (d[:n] * (y[:n] - xc[:n]) + d[n:2 * n] * (y[n:] - xc[n:]) + d[2 * n:] * zk)
+        z = integrate(y, xc, c, lim, dt, zk)
+        Z[k], C[k] = zk, c
         hi, lo = c > lim, c < -lim
         c = np.where(hi, lim, np.where(lo, -lim, c))
         sat = bool(hi.any() or lo.any())
@@ -134,7 +185,7 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
             u = c
         T[k] = t
         X[k] = x
-        XR[k] = np.asarray(xr_dm, dtype=float).ravel()
+        XR[k] = xr_t
         U[k] = u
         S[k] = int(float(st))
         SAT[k] = sat
@@ -150,7 +201,7 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     wall = time.perf_counter() - t0
     sl = slice(0, rows)
     return Trajectory(controller, T[sl], X[sl], XR[sl], U[sl], S[sl], SAT[sl], diverged_at, wall, dt, steps,
-                      scn.settle_row)
+                      scn.settle_row, Z[sl], C[sl])
 
 
 def _sums(tr: Trajectory, first: int) -> dict:
