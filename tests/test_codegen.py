@@ -110,6 +110,13 @@ class CLib:
             f = getattr(self.dll, f"{name}_{fn}")
             f.argtypes, f.restype = [D, D, D, D], ctypes.c_int
             setattr(self, fn, self._ctrl(f))
+        for fn in ("integral_controller", "pid_controller", "ctpid_controller"):
+            f = getattr(self.dll, f"{name}_{fn}")
+            f.argtypes, f.restype = [D, D, D, D, D], ctypes.c_int
+            setattr(self, fn, self._ctrl_z(f))
+        f = getattr(self.dll, f"{name}_integrate")
+        f.argtypes, f.restype = [D, D, D, D, ctypes.c_double, D], None
+        self._integrate = f
         f = getattr(self.dll, f"{name}_reference")
         f.argtypes, f.restype = [ctypes.c_double, D, D], ctypes.c_int
         self._ref = f
@@ -128,6 +135,21 @@ class CLib:
             s = f(self._p(x), self._p(xr), self._p(dxr), self._p(u))
             return u, s
         return call
+
+    def _ctrl_z(self, f):
+        def call(x, xr, dxr, z):
+            x, xr, dxr, z = (np.ascontiguousarray(a, dtype=float) for a in (x, xr, dxr, z))
+            u = np.zeros(self.n)
+            s = f(self._p(x), self._p(xr), self._p(dxr), self._p(z), self._p(u))
+            return u, s
+        return call
+
+    def integrate(self, y, xr, c, limit, dt, z):
+        """z after one ``<name>_integrate`` (a new array; ``z`` is not changed)."""
+        y, xr, c, limit = (np.ascontiguousarray(a, dtype=float) for a in (y, xr, c, limit))
+        out = np.array(z, dtype=float)
+        self._integrate(self._p(y), self._p(xr), self._p(c), self._p(limit), float(dt), self._p(out))
+        return out
 
     def reference(self, t):
         xr, dxr = np.zeros(self.nx), np.zeros(self.nx)
@@ -354,6 +376,97 @@ def test_c_controller_equals_vm(fns, clib, design):
             u_c, s_c = cf(x, xr, dxr)
             assert s_c == int(s_vm[0]) == 0
             assert np.all(np.abs(u_c - u_vm) <= 1e-12 * (1 + np.abs(u_vm))), (which, x, u_c, u_vm)
+    Z = np.random.default_rng(11).normal(0, 0.01, (len(X), fns.n))  # rad s
+    for which, cf in (("integral_controller", clib.integral_controller), ("pid", clib.pid_controller),
+                      ("ct_pid", clib.ctpid_controller)):
+        f = getattr(fns, which)
+        for x, xr, dxr, z in zip(X[:500], XR, DXR, Z):
+            u_vm, s_vm = _vm(f, x, xr, dxr, z)
+            u_c, s_c = cf(x, xr, dxr, z)
+            assert s_c == int(s_vm[0]) == 0
+            assert np.all(np.abs(u_c - u_vm) <= 1e-12 * (1 + np.abs(u_vm))), (which, x, u_c, u_vm)
+
+
+@needs_gcc
+def test_integral_controller_at_z_zero_is_the_controller(design, fns, clib):
+    """The shipped design has no integral gains: <NAME>_INTEGRAL is 0 and <name>_integral_controller gives
+    <name>_controller's u bit for bit at z = 0 (and, K being 0, at any z); the baselines with integral
+    action at z = 0 are their PD parts: pid is the PD with pid_kp, pid_kd, and a z moves u by -Ki z."""
+    assert not np.any(design.get("integral_gains") or 0) and not fns.integral
+    X, XR, DXR = random_points(design, 300, seed=12)
+    n = fns.n
+    z = np.array([0.02, -0.01][:n] + [0.0] * (n - 2))
+    for x, xr, dxr in zip(X, XR, DXR):
+        u0, s0 = clib.controller(x, xr, dxr)
+        for zz in (np.zeros(n), z):
+            u, s = clib.integral_controller(x, xr, dxr, zz)
+            assert s == s0 and np.array_equal(u, u0)
+        u_pid0, _ = clib.pid_controller(x, xr, dxr, np.zeros(n))
+        u_pid, _ = clib.pid_controller(x, xr, dxr, z)
+        np.testing.assert_allclose(u_pid0 - u_pid, np.asarray(fns.baselines["pid_ki"]) * z, rtol=1e-9)
+        e = x - xr
+        u_pd, _ = clib.pd_controller(x, xr, dxr)
+        kp, kd = (np.asarray(fns.baselines[k]) for k in ("pd_kp", "pd_kd"))
+        pkp, pkd = (np.asarray(fns.baselines[k]) for k in ("pid_kp", "pid_kd"))
+        np.testing.assert_allclose(u_pid0, u_pd + (kp - pkp) * e[:n] + (kd - pkd) * e[n:], rtol=1e-9, atol=1e-9)
+
+
+@needs_gcc
+def test_integral_gains_of_a_hand_made_design(design, tmp_path):
+    """A design with nonzero integral_gains: <NAME>_INTEGRAL = 1, and <name>_integral_controller (VM and C)
+    equals u_ff - F e - K z with the rule weights, F and K blended in numpy (codegen.reference_np);
+    a wrong shape is exit 4 naming integral_gains."""
+    from codegen.functions import build_functions
+    from codegen.reference_np import NumpyController
+    from tsfuzzy.errors import CodegenError
+
+    n = int(design["n"])
+    F = np.array(design["gains"], dtype=float)
+    rng = np.random.default_rng(13)
+    K = rng.uniform(-1.0, 1.0, F.shape[:2] + (n, n)) * 1e4  # differs at every rule pair: the full blend
+    mine = {**design, "integral_gains": K.tolist()}
+    fns = build_functions(mine)
+    assert fns.integral
+    files = write_generated(mine, tmp_path / "gen")
+    assert f"#define {fns.name.upper()}_INTEGRAL 1\n" in files[f"{fns.name}.h"]
+    lib = CLib(compile_shared(tmp_path / "gen", fns.name), fns.name, n, len(fns.p_nominal))
+    ref = NumpyController(design)
+    X, XR, DXR = random_points(design, 300, seed=14)
+    Z = rng.normal(0, 0.01, (len(X), n))
+    for x, xr, dxr, z in zip(X, XR, DXR, Z):
+        u_pd, s = ref(x, xr, dxr)  # u_ff - F e
+        h, v = ref.memberships(x)
+        want = u_pd - np.einsum("i,k,ikrc->rc", h, v, K) @ z
+        u_vm, s_vm = _vm(fns.integral_controller, x, xr, dxr, z)
+        assert int(s_vm[0]) == s == 0
+        assert np.all(np.abs(u_vm - want) <= 1e-10 * (1 + np.abs(want))), (x, u_vm, want)
+        u_c, s_c = lib.integral_controller(x, xr, dxr, z)
+        assert s_c == 0 and np.all(np.abs(u_c - u_vm) <= 1e-12 * (1 + np.abs(u_vm)))
+        u0, _ = lib.controller(x, xr, dxr)  # <name>_controller is the law at z = 0, K plays no part
+        assert np.all(np.abs(u0 - u_pd) <= 1e-10 * (1 + np.abs(u_pd)))
+    with pytest.raises(CodegenError, match="integral_gains"):
+        build_functions({**design, "integral_gains": K[..., :1].tolist()})
+
+
+@needs_gcc
+def test_integrate_holds_while_saturated(clib, fns):
+    """<name>_integrate: z_j += dt (y_j - xr_j) where |c_j| < limit_j, else held (at the limit, beyond
+    it, a NaN command); inf = no limit; operation for operation the Python twin's."""
+    from harness.simulate import integrate
+
+    n, nx = fns.n, 2 * fns.n
+    rng = np.random.default_rng(15)
+    for _ in range(200):
+        y, xr = rng.normal(0, 1, nx), rng.normal(0, 1, nx)
+        z = rng.normal(0, 0.1, n)
+        lim = rng.choice([5.0, 50.0, np.inf], n)
+        c = rng.choice([-60.0, -50.0, -5.0, -4.0, 0.0, 4.0, 5.0, 50.0, 60.0, np.nan], n)
+        dt = float(rng.choice([1e-3, 2e-3]))
+        got = clib.integrate(y, xr, c, lim, dt, z)
+        assert np.array_equal(got, integrate(y, xr, c, lim, dt, z))
+        free = np.abs(c) < lim
+        assert np.array_equal(got[~free], z[~free])  # held: at or beyond the limit, or NaN
+        assert np.array_equal(got[free], z[free] + dt * (y[:n] - xr[:n])[free])
 
 
 @needs_gcc
@@ -394,12 +507,21 @@ def test_status_nonfinite_and_outside(design, clib, fns):
     X, XR, DXR = random_points(design, 50, seed=4)
     rng = np.random.default_rng(9)
     fcs = (clib.controller, clib.pd_controller, clib.ct_controller)
+    fzs = (clib.integral_controller, clib.pid_controller, clib.ctpid_controller)
     for x, xr, dxr in zip(X, XR, DXR):
         for bad in (np.nan, np.inf, -np.inf, 1e39):
             args = [x.copy(), xr.copy(), dxr.copy()]
             args[rng.integers(3)][rng.integers(x.size)] = bad
             for cf in fcs:
                 u, s = cf(*args)
+                assert s == 2 and np.all(u == 0.0)
+            for cf in fzs:
+                u, s = cf(*args, np.zeros(fns.n))
+                assert s == 2 and np.all(u == 0.0)
+            zbad = np.zeros(fns.n)
+            zbad[rng.integers(fns.n)] = bad
+            for cf in fzs:  # the integral state is an input like the others
+                u, s = cf(x, xr, dxr, zbad)
                 assert s == 2 and np.all(u == 0.0)
             u, s = _vm(fns.controller, *args)
             assert s[0] == 2 and np.all(u == 0.0)
@@ -922,6 +1044,16 @@ def test_gain_table_above_the_blend_budget(design, fns, tmp_path, monkeypatch):
         assert s == int(s0)
         assert np.all(np.abs(u - u0) <= 1e-10 * (1 + np.abs(u0))), (x, u, u0)
     u, s = lib.controller(np.full(2 * tab.n, np.nan), XR[0], DXR[0])
+    assert s == 2 and not np.any(u)
+    # the designed law with its integral state blends [F K] from the same kind of table
+    assert tab.integral_controller.is_a("MXFunction")
+    Z = np.random.default_rng(7).normal(0, 0.01, (len(X), tab.n))
+    for x, xr, dxr, z in zip(X, XR, DXR, Z):
+        u, s = lib.integral_controller(x, xr, dxr, z)
+        u0, s0 = fns.integral_controller(x, xr, dxr, z)
+        u0 = np.array(u0).ravel()
+        assert s == int(s0) and np.all(np.abs(u - u0) <= 1e-10 * (1 + np.abs(u0))), (x, u, u0)
+    u, s = lib.integral_controller(XR[0], XR[0], DXR[0], np.array([np.nan] * tab.n))
     assert s == 2 and not np.any(u)
 
 
