@@ -4,8 +4,10 @@ object folder (issue 8 item 2).
 * Host gcc: the float build (``<name>_f.c`` and every ``<name>_cg_*.c``, and ``<name>.c`` over it)
   compiles with ``-std=c99 -O2 -Wall -Wextra -Werror -Wdouble-promotion -Wconversion``, and the float
   API's outputs equal the double API's, at the same (float) inputs, to the tolerance below: 20,000
-  random states of the domain for the certified controller, 5,000 for each baseline, 3,000 plant
-  steps, the whole reference; statuses are equal and NaN/Inf behave as documented.
+  random states of the domain for the certified controller, 5,000 for each baseline, 3,000 for each
+  controller with an integral state (z among the inputs), 3,000 plant steps, the whole reference;
+  statuses are equal and NaN/Inf behave as documented; ``<name>_integrate_f`` holds z exactly where
+  the double one does.
 * Cortex-M4F (``arm-none-eabi-gcc``, skipped with the reason when it is not installed): the float
   objects reference no double symbol (no ``__aeabi_d*``/``__aeabi_f2d``, no double libm), only the
   float libm; linked with newlib, the image has none either.
@@ -63,6 +65,9 @@ K = 4.0        # controllers and reference (see the module docstring)
 K_PLANT = 8.0  # the RK4 plant step
 CONTROLLERS = (("controller", "controller", 20_000), ("pd_controller", "pd", 5_000),
                ("ct_controller", "computed_torque", 5_000))
+#: The controllers with the integral state z (rad s) as a fourth argument.
+Z_CONTROLLERS = (("integral_controller", "integral_controller", 3_000), ("pid_controller", "pid", 3_000),
+                 ("ctpid_controller", "ct_pid", 3_000))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -213,6 +218,54 @@ def test_float_controllers_equal_double_within_tolerance(built, libs):
     assert outside > 1000
     _, scale = _scale(_with_jacobian(fns.controller), [X, XR, DXR])
     assert (np.abs(uf.astype(float) - ud) / (EPS * scale)).max() <= K
+
+
+@needs_gcc
+def test_float_integral_controllers_and_integrate_equal_double(built, libs):
+    """The controllers with an integral state: the float API equals the double one to the same
+    tolerance, z included among the inputs of the sensitivities; a non-finite z is NONFINITE, u = 0.
+    <name>_integrate_f takes the same hold decisions as the double one and rounds once per update."""
+    design, fns, _ = built
+    lib_d, lib_f = libs
+    name, n, nx = fns.name, fns.n, 2 * fns.n
+    rng = np.random.default_rng(60)
+    for suffix, field, count in Z_CONTROLLERS:
+        cd, cf = getattr(lib_d, f"{name}_{suffix}"), getattr(lib_f, f"{name}_{suffix}_f")
+        cd.argtypes, cf.argtypes = [F64] * 5, [F32] * 5
+        X, XR, DXR = _states(design, count, seed=60 + len(suffix))
+        Z = rng.normal(0, 0.01, (count, n)).astype(np.float32)
+        ud, uf = np.zeros((count, n)), np.zeros((count, n), np.float32)
+        for k in range(count):
+            sd = cd(*[_p64(a[k].astype(float)) for a in (X, XR, DXR, Z)], _p64(ud[k]))
+            row = np.zeros(n, np.float32)
+            sf = cf(*[_p32(np.ascontiguousarray(a[k])) for a in (X, XR, DXR, Z)], _p32(row))
+            uf[k] = row
+            assert sd == sf == 0, (suffix, k, sd, sf)
+        y, scale = _scale(_with_jacobian(getattr(fns, field)), [X, XR, DXR, Z])
+        assert np.all(np.abs(ud - y) <= 1e-12 * (1 + np.abs(y)))
+        ratio = np.abs(uf.astype(float) - ud) / (EPS * scale)
+        print(f"{suffix}: worst |du| / (u scale) = {ratio.max():.3g} over {count} states")
+        assert ratio.max() <= K, (suffix, float(ratio.max()))
+        for bad in (np.nan, np.inf, -np.inf):
+            z = Z[0].copy()
+            z[0] = bad
+            u = np.full(n, 7.0, np.float32)
+            assert cf(_p32(X[0]), _p32(XR[0]), _p32(DXR[0]), _p32(z), _p32(u)) == 2 and np.all(u == 0.0)
+    idd, idf = getattr(lib_d, f"{name}_integrate"), getattr(lib_f, f"{name}_integrate_f")
+    idd.argtypes, idd.restype = [F64, F64, F64, F64, ctypes.c_double, F64], None
+    idf.argtypes, idf.restype = [F32, F32, F32, F32, ctypes.c_float, F32], None
+    for _ in range(500):
+        y, xr = (rng.normal(0, 1, nx).astype(np.float32) for _ in range(2))
+        lim = rng.choice([5.0, 50.0, np.inf], n).astype(np.float32)
+        c = rng.choice([-60.0, -50.0, -5.0, -1.0, 0.0, 3.0, 5.0, 60.0, np.nan], n).astype(np.float32)
+        z0 = rng.normal(0, 0.1, n).astype(np.float32)
+        zd, zf = z0.astype(float), z0.copy()
+        idd(*[_p64(a.astype(float)) for a in (y, xr, c, lim)], 1e-3, _p64(zd))
+        idf(_p32(y), _p32(xr), _p32(c), _p32(lim), 1e-3, _p32(zf))
+        held = ~(np.abs(c) < lim)
+        assert np.array_equal(zf[held], z0[held]) and np.array_equal(zd[held], z0[held].astype(float))
+        step = 1e-3 * np.abs((y[:n] - xr[:n]).astype(float))
+        assert np.all(np.abs(zf.astype(float) - zd) <= 3 * EPS * (np.abs(zd) + step))
 
 
 @needs_gcc
