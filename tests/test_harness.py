@@ -83,8 +83,8 @@ def test_c_matches_python_off_nominal(built, fns, tmp_path):
     from harness.simulate import simulate
     over = {"initial_error": [0.05, -0.05, 0.0, 0.2], "torque_limit": [8.0, 3.0], "substeps": 2,
             "noise_amplitude": 0.3, "noise_seed": 7, "mismatch": {"m2": 1.3, "fv1": 2.0}}
-    scn, res = _run(built, tmp_path, over, controllers=["ts_pdc", "pd"])
-    for controller in ("ts_pdc", "pd"):
+    scn, res = _run(built, tmp_path, over, controllers=["ts_pdc", "pd", "pid", "ct_pid"])
+    for controller in ("ts_pdc", "pd", "pid", "ct_pid"):
         assert _entry(res.report, controller)["saturated_steps"] > 0  # the limit is exercised
         c = read_trajectory(tmp_path / f"trajectory_{controller}.csv")
         py = simulate(fns, scn, controller)
@@ -341,6 +341,9 @@ BAD = {
     "velocity noise length": ("sensing.noise_dq", "[0.1, 0.1, 0.1]", r"[scenario.sensing].noise_dq"),
     "two periods of delay": ("sensing.delay_steps", "2", r"[scenario.sensing].delay_steps"),
     "delay reference unknown": ("sensing.delay_reference", "'late'", r"[scenario.sensing].delay_reference"),
+    "reference offset length": ("reference_offset", "[0.1, 0.2, 0.3]", r"[scenario].reference_offset"),
+    "reference offset text": ("reference_offset", "'elbow'", r"[scenario].reference_offset"),
+    "reference offset inf": ("reference_offset", "[0.0, inf]", r"[scenario].reference_offset[1]"),
 }
 
 
@@ -496,6 +499,11 @@ TOY_H = """#ifndef TOY_H
 int toy_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]);
 int toy_pd_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]);
 int toy_ct_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]);
+int toy_integral_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]);
+int toy_pid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]);
+int toy_ctpid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]);
+void toy_integrate(const double y[2], const double xr[2], const double c[1], const double limit[1], double dt,
+                   double z[1]);
 int toy_reference(double t, double xr[2], double dxr[2]);
 int toy_plant_step(const double x[2], const double u[1], const double w[1], const double p[2], double dt,
                    double x_next[2]);
@@ -513,6 +521,19 @@ static int pd(const double *x, const double *xr, const double *dxr, double *u, d
 int toy_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]) { return pd(x, xr, dxr, u, 100, 20); }
 int toy_pd_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]) { return pd(x, xr, dxr, u, 50, 10); }
 int toy_ct_controller(const double x[2], const double xr[2], const double dxr[2], double u[1]) { return pd(x, xr, dxr, u, 25, 10); }
+int toy_integral_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]) {
+  (void)z; return pd(x, xr, dxr, u, 100, 20);
+}
+int toy_pid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]) {
+  int s = pd(x, xr, dxr, u, 50, 10); u[0] -= 40 * z[0]; return s;
+}
+int toy_ctpid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]) {
+  int s = pd(x, xr, dxr, u, 25, 10); u[0] -= 20 * z[0]; return s;
+}
+void toy_integrate(const double y[2], const double xr[2], const double c[1], const double limit[1], double dt,
+                   double z[1]) {
+  if (fabs(c[0]) < limit[0]) z[0] += dt * (y[0] - xr[0]);
+}
 int toy_reference(double t, double xr[2], double dxr[2]) {
   xr[0] = sin(t); xr[1] = cos(t); dxr[0] = cos(t); dxr[1] = -sin(t); return 0;
 }
@@ -549,14 +570,21 @@ def test_one_harness_source_serves_any_model(tmp_path):
     assert tr["x"].shape == (300, 2) and tr["u"].shape == (300, 1)
     assert (tmp_path / "out" / "trajectory_pd.csv").read_text().startswith("t,q1,dq1,q1_r,dq1_r,u1,status\n")
     # replay the toy loop in numpy from the documented semantics: same numbers
-    x = np.array([np.sin(0.0) + 0.5, np.cos(0.0)])
     w = scn.disturbance()
-    for k in range(300):
-        t = k * 0.01
-        assert np.array_equal(tr["x"][k], x), k
-        u = min(max(-np.sin(t) + 100 * (np.sin(t) - x[0]) + 20 * (np.cos(t) - x[1]), -20.0), 20.0)
-        v = x[1] + 0.01 * (u + w[k, 0] - 0.5 * x[1]) / 2.0
-        x = np.array([x[0] + 0.01 * v, v])
+    tp = read_trajectory(tmp_path / "out" / "trajectory_pid.csv")
+    for traj, kp, kd, ki in ((tr, 100, 20, 0), (tp, 50, 10, 40)):
+        x = np.array([np.sin(0.0) + 0.5, np.cos(0.0)])
+        z = 0.0
+        for k in range(300):
+            t = k * 0.01
+            assert np.array_equal(traj["x"][k], x), k
+            c = -np.sin(t) + kp * (np.sin(t) - x[0]) + kd * (np.cos(t) - x[1])
+            c -= ki * z
+            if abs(c) < 20.0:  # anti-windup: integrate the angle error only while unsaturated
+                z += 0.01 * (x[0] - np.sin(t))
+            u = min(max(c, -20.0), 20.0)
+            v = x[1] + 0.01 * (u + w[k, 0] - 0.5 * x[1]) / 2.0
+            x = np.array([x[0] + 0.01 * v, v])
 
 
 def test_baseline_gains_change_at_run_time(built, fns, tmp_path):
@@ -565,13 +593,16 @@ def test_baseline_gains_change_at_run_time(built, fns, tmp_path):
     from codegen.functions import build_functions
     from harness.simulate import simulate
     design = built[0]
-    new = {"pd_kp": [6000.0, 4000.0], "pd_kd": 22.0, "ct_kp": 2500.0, "ct_kd": [90.0, 70.0]}
+    new = {"pd_kp": [6000.0, 4000.0], "pd_kd": 22.0, "ct_kp": 2500.0, "ct_kd": [90.0, 70.0],
+           "pid_kp": [3000.0, 2000.0], "pid_ki": 30000.0, "ctpid_kd": 80.0, "ctpid_ki": [4000.0, 12000.0]}
     over = {"duration": 0.5, "initial_error": [0.02, -0.01, 0.0, 0.0], "baselines": new,
             "sensing": {"velocity": "difference", "velocity_filter_hz": 150.0, "delay_steps": 1}}
-    scn, res = _run(built, tmp_path, over, controllers=["pd", "computed_torque"])
+    controllers = ["pd", "computed_torque", "pid", "ct_pid"]
+    scn, res = _run(built, tmp_path, over, controllers=controllers)
     assert res.report["baselines"]["pd_kp"] == [6000.0, 4000.0] and res.report["baselines"]["pd_kd"] == [22.0, 22.0]
+    assert res.report["baselines"]["pid_ki"] == [30000.0, 30000.0] and res.report["baselines"]["pid_kd"] == [30.0, 30.0]
     regenerated = build_functions({**design, "scenario": {**design["scenario"], "baselines": new}})
-    for c in ("pd", "computed_torque"):
+    for c in controllers:
         tr = read_trajectory(tmp_path / f"trajectory_{c}.csv")
         twin = simulate(fns, scn, c, design=design)
         np.testing.assert_allclose(tr["u"], twin.u, rtol=0, atol=TOL)
@@ -579,3 +610,68 @@ def test_baseline_gains_change_at_run_time(built, fns, tmp_path):
         np.testing.assert_allclose(tr["u"], direct.u, rtol=1e-9, atol=1e-8)
         np.testing.assert_allclose(tr["x"], direct.x, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(simulate(fns, scn, c).u, twin.u)  # design= only validates
+
+
+def test_baseline_delta_covers_every_baseline(built):
+    """baseline_gains/baseline_delta: one change per run-time baseline, in harness.c's <prefix>_delta
+    order (Kp of every joint, then Kd, then Ki); zeros without a table, as the experiment's tuning relies on."""
+    from harness.run import BASELINE_KEYS, baseline_gains
+
+    design = built[0]
+    from codegen.functions import BASELINE_DEFAULTS
+
+    gains, delta = baseline_gains(design, scenario_with(design, SHORT))  # the compiled gains: no change
+    assert set(gains) == set(BASELINE_DEFAULTS) and delta == {c: [0.0] * (len(k) * 2) for c, k in BASELINE_KEYS.items()}
+    scn = scenario_with(design, {**SHORT, "baselines": {"pid_ki": [11000.0, 9000.0], "ctpid_kp": 1300.0,
+                                                       "pd_kd": 40.0}})
+    gains, delta = baseline_gains(design, scn)
+    assert delta["pid"] == [0.0, 0.0, 0.0, 0.0, 1000.0, -1000.0]
+    assert delta["ctpid"] == [100.0, 100.0, 0.0, 0.0, 0.0, 0.0]
+    assert delta["pd"] == [0.0, 0.0, 10.0, 10.0] and delta["ct"] == [0.0] * 4
+    assert gains["ctpid_ki"] == [8000.0, 8000.0]  # the compiled default where the run asks nothing
+
+
+def test_integral_state_holds_while_saturated(built, fns):
+    """The anti-windup of every controller, from the Python twin (which the C equals, above): a row
+    whose command has |c_j| >= limit_j leaves z_j as it was; every other row adds dt (q_m - q_c); the
+    integral of a PID at a tight limit differs from plain integration (the property is exercised)."""
+    from harness.simulate import simulate
+
+    design = built[0]
+    scn = scenario_with(design, {"duration": 0.6, "initial_error": [0.05, -0.05, 0.0, 0.0], "torque_limit": [8.0, 3.0]})
+    lim, dt, n = np.asarray(scn.torque_limit), scn.dt, scn.n
+    for controller in ("pid", "ct_pid", "ts_pdc"):
+        tr = simulate(fns, scn, controller)
+        assert np.all(tr.z[0] == 0.0)
+        held = np.abs(tr.command[:-1]) >= lim
+        assert held.any() and (~held).any(), controller  # both branches happen
+        dz = tr.z[1:] - tr.z[:-1]
+        assert np.all(dz[held] == 0.0), controller
+        e = tr.x[:-1, :n] - tr.xr[:-1, :n]  # exact angles (no encoder): q_m = q
+        np.testing.assert_allclose(dz[~held], (dt * e)[~held], rtol=1e-9, atol=1e-18)
+        if controller == "pid":  # the command is the PID's: -Ki z is in it
+            assert np.abs(tr.z[-1] - dt * e.sum(axis=0)).max() > 1e-6
+
+
+def test_reference_offset_moves_the_task(built, fns, default_run, tmp_path):
+    """reference_offset adds exactly the offset to q_r (the recorded x_r, the controllers' reference, x(0)),
+    dq_r unchanged, the torques those of another placement; C equals Python for the integral baselines."""
+    from harness.simulate import simulate
+
+    _, base = default_run
+    off = [0.0, 1.5]  # the elbow toward the stretched arm
+    scn, res = _run(built, tmp_path, {"reference_offset": off}, controllers=list(CONTROLLERS))
+    assert res.report["scenario"]["reference_offset"] == off
+    n = scn.n
+    for c in CONTROLLERS:
+        a = read_trajectory(base.out_dir / f"trajectory_{c}.csv")
+        b = read_trajectory(tmp_path / f"trajectory_{c}.csv")
+        assert np.array_equal(b["xr"][:, :n], a["xr"][:, :n] + np.array(off))
+        assert np.array_equal(b["xr"][:, n:], a["xr"][:, n:])
+        assert np.array_equal(b["x"][0], b["xr"][0])  # x(0) = x_r(0) + initial_error (0)
+        assert not np.array_equal(b["u"], a["u"])  # another placement: other torques (gravity)
+    for c in ("pid", "ct_pid"):
+        py = simulate(fns, scn, c)
+        tr = read_trajectory(tmp_path / f"trajectory_{c}.csv")
+        for key in ("x", "xr", "u"):
+            assert float(np.abs(tr[key] - getattr(py, key)).max()) <= TOL, (c, key)
