@@ -7,7 +7,8 @@ and only when everything succeeded (earlier outputs stay intact otherwise):
 
 * ``build/<name>/report.json``: ``{"schema", "name", "model_sha256", "scenario", "plant_params",
   "harness", "controllers": [entry, ...]}`` with one entry per controller (``ts_pdc`` the certified
-  T-S design, ``pd`` feedforward + PD, ``computed_torque``), each with the keys of docs/design.md §14
+  T-S design with its integral state, ``pd`` feedforward + PD, ``computed_torque``, ``pid`` feedforward +
+  PID, ``ct_pid`` computed torque with integral action), each with the keys of docs/design.md §14
   (``controller``, ``dt``, ``duration``, ``steps``, ``rmse_q``, ``rmse_dq``, ``max_abs_u``,
   ``domain_exits``, ``wall_s``; ``rmse_*`` and ``max_abs_u`` per joint) plus ``saturated_steps``,
   ``nonfinite_steps``, ``diverged``, ``diverged_at``, ``repeats``, ``wall_s_min``;
@@ -25,7 +26,7 @@ Options
 --set KEY=VALUE      override a [scenario] key, VALUE in TOML syntax (repeatable), e.g.
                      --set duration=2 --set 'initial_error=[0.1,0,0,0]' --set mismatch.m2=1.5
                      --set sensing.encoder_counts=131072 --set sensing.delay_steps=1
---controllers LIST   comma-separated subset of ts_pdc,pd,computed_torque (default: all)
+--controllers LIST   comma-separated subset of ts_pdc,pd,computed_torque,pid,ct_pid (default: all)
 --repeats R          run each loop R times and report the median wall time (default 1)
 --no-csv             skip the trajectory files (and the plot)
 --no-plot            skip build/<name>/tracking.png (reference, error per joint, torques)
@@ -61,6 +62,8 @@ def print_report(report: Mapping) -> None:
         f"({sc['steps']} steps, {sc['substeps']} RK4 substep(s)), torque limit {['inf' if v is None else v for v in sc['torque_limit']]} N m, "
         f"|w| <= {sc['disturbance_bound']} N m" + (f", mismatch {sc['mismatch']}" if sc["mismatch"] else ""))
     say(f"  measurement: {sensing_text(chain)}")
+    if any(sc.get("reference_offset") or []):
+        say(f"  reference offset: {sc['reference_offset']} rad on q_r")
     n = len(report["controllers"][0]["rmse_q"]) if report["controllers"] else 0
     w = 9 * n
     settle = f"after {sc.get('settle_time', 0):g} s"
