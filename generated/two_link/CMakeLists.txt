@@ -10,7 +10,10 @@ add_library(two_link STATIC
   ${CMAKE_CURRENT_LIST_DIR}/two_link.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_controller.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_ct_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_ctpid_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_integral_controller.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_pd_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_pid_controller.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_plant_step.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_reference.c
 )

@@ -5,6 +5,9 @@
 #include "two_link_cg_controller.h"
 #include "two_link_cg_pd_controller.h"
 #include "two_link_cg_ct_controller.h"
+#include "two_link_cg_integral_controller.h"
+#include "two_link_cg_pid_controller.h"
+#include "two_link_cg_ctpid_controller.h"
 #include "two_link_cg_reference.h"
 #include "two_link_cg_plant_step.h"
 
@@ -127,6 +130,120 @@ int two_link_ct_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
   return (int)out1[0];
 }
 
+int two_link_integral_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[2];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(xr, 4)
+      || !two_link_in_range(dxr, 4)
+      || !two_link_in_range(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)xr[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)dxr[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 2; ++i) in3[i] = (casadi_real)z[i];
+  cg_arg[3] = in3;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_integral_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_pid_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[2];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(xr, 4)
+      || !two_link_in_range(dxr, 4)
+      || !two_link_in_range(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)xr[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)dxr[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 2; ++i) in3[i] = (casadi_real)z[i];
+  cg_arg[3] = in3;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_pid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_ctpid_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[2];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(xr, 4)
+      || !two_link_in_range(dxr, 4)
+      || !two_link_in_range(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)xr[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)dxr[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 2; ++i) in3[i] = (casadi_real)z[i];
+  cg_arg[3] = in3;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_ctpid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
 int two_link_reference(double t, double xr[TWO_LINK_NX], double dxr[TWO_LINK_NX]) {
   const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_reference_SZ_ARG)];
   casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_reference_SZ_RES)];
@@ -194,6 +311,13 @@ int two_link_plant_step(const double x[TWO_LINK_NX], const double u[TWO_LINK_N],
   for (i = 0; i < 4; ++i) x_next[i] = (double)out0[i];
   for (i = 0; i < 4; ++i) if (!isfinite(x_next[i])) return TWO_LINK_STATUS_NONFINITE;
   return 0;
+}
+
+void two_link_integrate(const double y[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double c[TWO_LINK_N],
+    const double limit[TWO_LINK_N], double dt, double z[TWO_LINK_N]) {
+  int j;
+  for (j = 0; j < TWO_LINK_N; ++j)
+    if (fabs(c[j]) < limit[j]) z[j] += dt * (y[j] - xr[j]);
 }
 
 void two_link_velocity_estimate(const double q[TWO_LINK_N], double a, double dt, double state[TWO_LINK_NX],

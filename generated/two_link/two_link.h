@@ -58,6 +58,9 @@ enum two_link_param {
 #define TWO_LINK_WORK_BYTES_CONTROLLER 172
 #define TWO_LINK_WORK_BYTES_PD_CONTROLLER 172
 #define TWO_LINK_WORK_BYTES_CT_CONTROLLER 172
+#define TWO_LINK_WORK_BYTES_INTEGRAL_CONTROLLER 196
+#define TWO_LINK_WORK_BYTES_PID_CONTROLLER 196
+#define TWO_LINK_WORK_BYTES_CTPID_CONTROLLER 196
 #define TWO_LINK_WORK_BYTES_REFERENCE 108
 #define TWO_LINK_WORK_BYTES_PLANT_STEP 252
 #define TWO_LINK_WORK_BYTES 252
@@ -74,9 +77,28 @@ enum two_link_param {
  * dxr[0..N-1] - xr[N..2N-1] (E = diag(I, M), A = [0 I; A21 A22]), zero for a consistent pair, and
  * the feedforward evaluates the lower N rows only. An inconsistent pair is not detected (no
  * status bit): dxr[0..N-1] is not read at all, u is that of the consistent pair with the same xr
- * and ddq_r = dxr[N..2N-1], i.e. the reference speed is taken from xr. */
+ * and ddq_r = dxr[N..2N-1], i.e. the reference speed is taken from xr.
+ * With integral action (TWO_LINK_INTEGRAL = 1) this is the designed law at z = 0 only, NOT the
+ * certified law: that is two_link_integral_controller. */
 int two_link_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
     double u[TWO_LINK_N]);
+
+/* Integral action: 1 when design.json has nonzero integral_gains K_ik (then two_link_integral_controller
+ * is the certified law and two_link_controller is not), 0 when it has none (K = 0: both give the
+ * same u, z is not used). */
+#define TWO_LINK_INTEGRAL 0
+
+/* The designed law with its integral state (docs/design.md, sections 7-8):
+ *   u = B2^-1 [E_v(x) dxr - A_h(x) xr]_{n+1..2n} - sum_i sum_k h_i(x) v_k(x) (F_ik (x - xr) + K_ik z)
+ * with K_ik (N x N per rule pair) the integral_gains of design.json (0 when absent).
+ * x, xr, dxr [in] as for two_link_controller (the same consistency rule)
+ * z   [in]  integral state, z = integral of (q_m - q_r) dt (rad s), N entries: held by the caller,
+ *           0 at the start, advanced by two_link_integrate after every call (no hidden state)
+ * u   [out] joint torques (N m), N entries
+ * returns 0, or a combination of the STATUS bits above (z is tested for NONFINITE like the rest).
+ * At z = 0 the u equals two_link_controller's. */
+int two_link_integral_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX],
+    const double dxr[TWO_LINK_NX], const double z[TWO_LINK_N], double u[TWO_LINK_N]);
 
 /* Baseline: the same feedforward plus PD feedback u_fb = -[Kp I, Kd I] (x - xr)
  * (Kp = [1000.0, 1000.0] N m/rad, Kd = [30.0, 30.0] N m s/rad, [scenario.baselines]).
@@ -90,6 +112,37 @@ int two_link_pd_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK
  * Same arguments, units and status as two_link_controller. */
 int two_link_ct_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
     double u[TWO_LINK_N]);
+
+/* Baseline: the feedforward of two_link_pd_controller plus PID feedback, diagonal per joint,
+ *   u_fb = -Kp (q - q_r) - Kd (dq - dq_r) - Ki z
+ * (Kp = [1000.0, 1000.0] N m/rad, Kd = [30.0, 30.0] N m s/rad, Ki = [10000.0, 10000.0] N m/(rad s),
+ * [scenario.baselines] pid_kp, pid_kd, pid_ki).
+ * Same arguments, units and status as two_link_integral_controller. */
+int two_link_pid_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]);
+
+/* Baseline: computed torque with integral action, the model's parameters,
+ *   u = M(q) (ddq_r + Kd (dq_r - dq) + Kp (q_r - q) - Ki z) + C(q,dq) dq + G(q) + Fv dq
+ * (Kp = [1200.0, 1200.0] 1/s^2, Kd = [60.0, 60.0] 1/s, Ki = [8000.0, 8000.0] 1/s^3,
+ * [scenario.baselines] ctpid_kp, ctpid_kd, ctpid_ki).
+ * Same arguments, units and status as two_link_integral_controller. */
+int two_link_ctpid_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]);
+
+/* The integral state's update, conditional integration (anti-windup), once per sample after the
+ * controller: for every joint j
+ *   z[j] += dt * (y[j] - xr[j])   if |c[j]| < limit[j],   else z[j] is held.
+ * y     [in]     the measurement the controller was given, [q_m; v_m] (rad, rad/s), NX entries
+ *                (only the angles are read)
+ * xr    [in]     the reference the controller was given, [q_r; dq_r] (rad, rad/s), NX entries
+ *                (only the angles are read)
+ * c     [in]     the controller's command BEFORE saturation (N m), N entries (a NaN holds z)
+ * limit [in]     the torque limit per joint (N m; INFINITY = no saturation: always integrate)
+ * dt    [in]     sample period (s)
+ * z     [in,out] integral state (rad s), N entries, held by the caller, 0 at the start; must not
+ *                alias the inputs. No constant inside: everything is an argument. */
+void two_link_integrate(const double y[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double c[TWO_LINK_N],
+    const double limit[TWO_LINK_N], double dt, double z[TWO_LINK_N]);
 
 /* Velocity estimate by backward difference through a first-order low-pass, one sample:
  *   v = (q - q_prev) / dt,   vf = a vf_prev + (1 - a) v,   y = [q; vf]
@@ -155,6 +208,14 @@ int two_link_pd_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK
     float u[TWO_LINK_N]);
 int two_link_ct_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
     float u[TWO_LINK_N]);
+int two_link_integral_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX],
+    const float dxr[TWO_LINK_NX], const float z[TWO_LINK_N], float u[TWO_LINK_N]);
+int two_link_pid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]);
+int two_link_ctpid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]);
+void two_link_integrate_f(const float y[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float c[TWO_LINK_N],
+    const float limit[TWO_LINK_N], float dt, float z[TWO_LINK_N]);
 int two_link_reference_f(float t, float xr[TWO_LINK_NX], float dxr[TWO_LINK_NX]);
 int two_link_plant_step_f(const float x[TWO_LINK_NX], const float u[TWO_LINK_N], const float w[TWO_LINK_N],
     const float p[TWO_LINK_NP], float dt, float x_next[TWO_LINK_NX]);

@@ -12,8 +12,8 @@
 # two_link.c) and TWO_LINK_CFLAGS has -DTWO_LINK_FLOAT. (-Dcasadi_real=float alone: float arithmetic behind
 # the double API.)
 TWO_LINK_DIR := $(dir $(lastword $(MAKEFILE_LIST)))
-TWO_LINK_SRCS := $(TWO_LINK_DIR)two_link.c $(TWO_LINK_DIR)two_link_cg_controller.c $(TWO_LINK_DIR)two_link_cg_ct_controller.c $(TWO_LINK_DIR)two_link_cg_pd_controller.c $(TWO_LINK_DIR)two_link_cg_plant_step.c $(TWO_LINK_DIR)two_link_cg_reference.c
-TWO_LINK_SRCS_F := $(TWO_LINK_DIR)two_link_cg_controller.c $(TWO_LINK_DIR)two_link_cg_ct_controller.c $(TWO_LINK_DIR)two_link_cg_pd_controller.c $(TWO_LINK_DIR)two_link_cg_plant_step.c $(TWO_LINK_DIR)two_link_cg_reference.c $(TWO_LINK_DIR)two_link_f.c
+TWO_LINK_SRCS := $(TWO_LINK_DIR)two_link.c $(TWO_LINK_DIR)two_link_cg_controller.c $(TWO_LINK_DIR)two_link_cg_ct_controller.c $(TWO_LINK_DIR)two_link_cg_ctpid_controller.c $(TWO_LINK_DIR)two_link_cg_integral_controller.c $(TWO_LINK_DIR)two_link_cg_pd_controller.c $(TWO_LINK_DIR)two_link_cg_pid_controller.c $(TWO_LINK_DIR)two_link_cg_plant_step.c $(TWO_LINK_DIR)two_link_cg_reference.c
+TWO_LINK_SRCS_F := $(TWO_LINK_DIR)two_link_cg_controller.c $(TWO_LINK_DIR)two_link_cg_ct_controller.c $(TWO_LINK_DIR)two_link_cg_ctpid_controller.c $(TWO_LINK_DIR)two_link_cg_integral_controller.c $(TWO_LINK_DIR)two_link_cg_pd_controller.c $(TWO_LINK_DIR)two_link_cg_pid_controller.c $(TWO_LINK_DIR)two_link_cg_plant_step.c $(TWO_LINK_DIR)two_link_cg_reference.c $(TWO_LINK_DIR)two_link_f.c
 TWO_LINK_BUILD_DIR ?= $(BUILD_DIR)
 TWO_LINK_OBJDIR := $(if $(strip $(TWO_LINK_BUILD_DIR)),$(patsubst %/,%,$(strip $(TWO_LINK_BUILD_DIR)))/)
 TWO_LINK_OBJS := $(patsubst $(TWO_LINK_DIR)%.c,$(TWO_LINK_OBJDIR)%.o,$(if $(TWO_LINK_FLOAT),$(TWO_LINK_SRCS_F),$(TWO_LINK_SRCS)))
@@ -21,6 +21,6 @@ TWO_LINK_HEADERS := $(TWO_LINK_DIR)two_link.h
 TWO_LINK_CFLAGS := -std=c99 -I$(TWO_LINK_DIR)$(if $(TWO_LINK_FLOAT), -DTWO_LINK_FLOAT)
 TWO_LINK_LDLIBS := -lm
 
-$(TWO_LINK_OBJDIR)%.o: $(TWO_LINK_DIR)%.c $(TWO_LINK_DIR)two_link.h $(TWO_LINK_DIR)two_link_cg_controller.h $(TWO_LINK_DIR)two_link_cg_pd_controller.h $(TWO_LINK_DIR)two_link_cg_ct_controller.h $(TWO_LINK_DIR)two_link_cg_reference.h $(TWO_LINK_DIR)two_link_cg_plant_step.h
+$(TWO_LINK_OBJDIR)%.o: $(TWO_LINK_DIR)%.c $(TWO_LINK_DIR)two_link.h $(TWO_LINK_DIR)two_link_cg_controller.h $(TWO_LINK_DIR)two_link_cg_pd_controller.h $(TWO_LINK_DIR)two_link_cg_ct_controller.h $(TWO_LINK_DIR)two_link_cg_integral_controller.h $(TWO_LINK_DIR)two_link_cg_pid_controller.h $(TWO_LINK_DIR)two_link_cg_ctpid_controller.h $(TWO_LINK_DIR)two_link_cg_reference.h $(TWO_LINK_DIR)two_link_cg_plant_step.h
 	@mkdir -p $(@D)
 	$(CC) $(CPPFLAGS) $(CFLAGS) $(TWO_LINK_CFLAGS) -c -o $@ $<

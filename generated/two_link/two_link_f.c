@@ -8,6 +8,9 @@
 #include "two_link_cg_controller.h"
 #include "two_link_cg_pd_controller.h"
 #include "two_link_cg_ct_controller.h"
+#include "two_link_cg_integral_controller.h"
+#include "two_link_cg_pid_controller.h"
+#include "two_link_cg_ctpid_controller.h"
 #include "two_link_cg_reference.h"
 #include "two_link_cg_plant_step.h"
 
@@ -110,6 +113,96 @@ int two_link_ct_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK
   return (int)out1[0];
 }
 
+int two_link_integral_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_integral_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(xr, 4)
+      || !two_link_in_range_f(dxr, 4)
+      || !two_link_in_range_f(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = xr;
+  cg_arg[2] = dxr;
+  cg_arg[3] = z;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_integral_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_pid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_pid_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(xr, 4)
+      || !two_link_in_range_f(dxr, 4)
+      || !two_link_in_range_f(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = xr;
+  cg_arg[2] = dxr;
+  cg_arg[3] = z;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_pid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_ctpid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_ctpid_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(xr, 4)
+      || !two_link_in_range_f(dxr, 4)
+      || !two_link_in_range_f(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = xr;
+  cg_arg[2] = dxr;
+  cg_arg[3] = z;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_ctpid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
 int two_link_reference_f(float t, float xr[TWO_LINK_NX], float dxr[TWO_LINK_NX]) {
   const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_reference_SZ_ARG)];
   casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_reference_SZ_RES)];
@@ -165,6 +258,13 @@ int two_link_plant_step_f(const float x[TWO_LINK_NX], const float u[TWO_LINK_N],
   for (i = 0; i < 4; ++i) x_next[i] = out0[i];
   for (i = 0; i < 4; ++i) if (!isfinite(x_next[i])) return TWO_LINK_STATUS_NONFINITE;
   return 0;
+}
+
+void two_link_integrate_f(const float y[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float c[TWO_LINK_N],
+    const float limit[TWO_LINK_N], float dt, float z[TWO_LINK_N]) {
+  int j;
+  for (j = 0; j < TWO_LINK_N; ++j)
+    if (fabsf(c[j]) < limit[j]) z[j] += dt * (y[j] - xr[j]);
 }
 
 #else
