@@ -110,11 +110,17 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     n = scn.n
     off = np.asarray(scn.q_offset, dtype=float)
 
-    def reference(t):  # reference() in harness.c: the angles offset
+    shifted = bool(off.any())
+
+    def reference(t):
+        """reference() in harness.c, the angles offset: (xr, dxr) as CasADi DM for the controller (no
+        conversion when there is no offset) and xr as an array."""
         xr_dm, dxr_dm = fns.reference(t)
         xr = np.asarray(xr_dm, dtype=float).ravel()
-        xr[:n] += off
-        return xr, np.asarray(dxr_dm, dtype=float).ravel()
+        if shifted:
+            xr[:n] += off
+            xr_dm = ca.DM(xr)
+        return xr_dm, dxr_dm, xr
 
     if p_plant is None:
         names = list(getattr(fns, "param_names", []) or [])
@@ -139,8 +145,7 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     ahead = chain.delay_steps == 1 and chain.delay_reference == "applied"
     diverged_at = None
     t0 = time.perf_counter()
-    xr0, _ = reference(0.0)
-    x = xr0 + e0
+    x = reference(0.0)[2] + e0
     z = np.zeros(n)
     with_z = ctrl.n_in() == 4
     qm_last = np.zeros(n)
@@ -149,7 +154,7 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     rows = 0
     for k in range(steps):
         t = k * dt
-        xr_t, dxr_t = reference(t)
+        xr_dm, dxr_dm, xr_t = reference(t)
         # the measurement chain, operation for operation as measure() in harness.c
         q = np.floor(x[:n] / D + 0.5) * D if D > 0 else x[:n].copy()
         if N is not None:
@@ -158,16 +163,16 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         vf = a * vf + (1.0 - a) * v if k > 0 else v
         qm_last = q
         y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
-        xc, dxc = reference(t + dt) if ahead else (xr_t, dxr_t)
+        xc_dm, dxc, xc = reference(t + dt) if ahead else (xr_dm, dxr_dm, xr_t)
         zk = z
         # command() in harness.c, operation for operation
         if controller == "computed_torque" and d.any():
-            dxc = dxc.copy()
+            dxc = np.asarray(dxc, dtype=float).ravel()
             dxc[n:] += d[n:] * (xc[n:] - y[n:]) + d[:n] * (xc[:n] - y[:n])
         elif controller == "ct_pid" and d.any():
-            dxc = dxc.copy()
+            dxc = np.asarray(dxc, dtype=float).ravel()
             dxc[n:] += d[n:2 * n] * (xc[n:] - y[n:]) + d[:n] * (xc[:n] - y[:n]) - d[2 * n:] * zk
-        c_dm, st = ctrl(y, xc, dxc, zk) if with_z else ctrl(y, xc, dxc)
+        c_dm, st = ctrl(y, xc_dm, dxc, zk) if with_z else ctrl(y, xc_dm, dxc)
         c = np.asarray(c_dm, dtype=float).ravel()
         if controller == "pd" and d.any():
             c = c - (d[:n] * (y[:n] - xc[:n]) + d[n:] * (y[n:] - xc[n:]))
