@@ -716,6 +716,8 @@ def test_bad_reference_and_baseline_options_exit_2(tmp_path):
         (_with_scenario(m, "reference", {"durations": [1, 0, 1]}), r"\[scenario\.reference\]\.durations"),
         (_with_scenario(m, "baselines", {"pd_kq": 3}), r"\[scenario\.baselines\]\.pd_kq"),
         (_with_scenario(m, "baselines", {"pd_kp": "a lot"}), r"\[scenario\.baselines\]\.pd_kp"),
+        (_with_scenario(m, "baselines", {"pid_ki": -1.0}), r"\[scenario\.baselines\]\.pid_ki"),
+        (_with_scenario(m, "baselines", {"ctpid_kd": [1.0, 2.0, 3.0]}), r"\[scenario\.baselines\]\.ctpid_kd"),
     ]
     from codegen.functions import build_functions
     from tsfuzzy.errors import ModelError
