@@ -722,8 +722,11 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
             L.append("")
             for c, t in tuned.items():
                 g = ", ".join(f"{k} [{', '.join(f'{v:.4g}' for v in vals)}]" for k, vals in t["gains"].items())
-                L.append(f"- {_set_label(c + '_set')}: {g}; worst RMSE q over the sample {t['score']:.3e} rad "
-                         f"({t['evaluations']} evaluations, {t['runs']} runs).")
+                found = (f"worst RMSE q over the sample {t['score']:.3e} rad" if t.get("score") is not None
+                         and math.isfinite(t["score"]) else
+                         f"**nothing admissible found**: the best point still saturates after settling or diverges in "
+                         f"{t.get('failed_members')} member(s) of the sample")
+                L.append(f"- {_set_label(c + '_set')}: {g}; {found} ({t['evaluations']} evaluations, {t['runs']} runs).")
             L.append("")
         certs = ov.get("set_certificates") or {}
         if certs:

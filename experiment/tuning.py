@@ -38,7 +38,7 @@ GRIDS = {
 SET_GRIDS = {
     "pd": ((500.0, 1000.0, 2000.0, 4000.0, 8000.0, 16000.0), (10.0, 20.0, 30.0, 50.0, 80.0, 130.0)),
     "computed_torque": ((400.0, 900.0, 2500.0, 6400.0, 16000.0, 40000.0), (20.0, 40.0, 60.0, 100.0, 160.0, 250.0)),
-    "pid": ((1000.0, 2000.0, 4000.0, 8000.0), (20.0, 40.0, 80.0), (1e4, 5e4, 2e5)),
+    "pid": ((300.0, 1000.0, 3000.0, 8000.0), (10.0, 30.0, 80.0), (1e3, 1e4, 1e5)),
     "ct_pid": ((900.0, 2500.0, 6400.0, 16000.0), (40.0, 100.0, 250.0), (1e4, 1e5, 1e6)),
 }
 STEPS = (2.0, math.sqrt(2.0), 2.0 ** 0.25)   # stage 2 step factors, coarse to fine
@@ -127,16 +127,23 @@ def _search(design: Mapping, controller: str, grid: Sequence[Sequence[float]], *
         for i, p in enumerate(new):
             entries = [r["controllers"][controller] for r in res[i * len(group_of):(i + 1) * len(group_of)]]
             worst = max(entries, key=score)
-            seen[p] = (score(worst), worst)
+            failed = sum(not math.isfinite(score(e)) for e in entries)
+            # over members, a point where some fail is ranked by how many, then by the others' worst
+            # RMSE, so that the search can walk out of a region where nothing is admissible
+            rest = max((score(e) for e in entries if math.isfinite(score(e))), default=0.0)
+            seen[p] = (score(worst), worst, (failed, rest if members is not None or not failed else math.inf))
+
+    def key(q: tuple) -> tuple:
+        return seen[q][2], q
 
     def best() -> tuple[tuple, float]:
-        p = min(seen, key=lambda q: (seen[q][0], q))
+        p = min(seen, key=key)
         return p, seen[p][0]
 
     evaluate([tuple((v,) * n for v in combo) for combo in itertools.product(*grid)], "grid")
     grid_point, grid_score = best()
-    point, current = grid_point, grid_score
-    if math.isfinite(current):
+    point, current = grid_point, seen[grid_point][2]
+    if math.isfinite(grid_score) or members is not None:
         for step in STEPS:
             for _ in range(MAX_BATCHES):
                 trials = []
@@ -147,18 +154,22 @@ def _search(design: Mapping, controller: str, grid: Sequence[Sequence[float]], *
                             g[which][j] = round(g[which][j] * f, 6)
                             trials.append(tuple(tuple(v) for v in g))
                 evaluate(trials, f"step {step:.3g}")
-                scored = [(t, seen[t][0]) for t in trials if t in seen]
+                scored = [t for t in trials if t in seen]
                 if not scored:
                     break   # the budget is spent
-                cand, s = min(scored, key=lambda ts: (ts[1], ts[0]))
-                if not s < current:
+                cand = min(scored, key=key)
+                if not seen[cand][2] < current:
                     break
-                point, current = cand, s
+                point, current = cand, seen[cand][2]
     gains = _gains(controller, point)
+    final = seen[point][0]
     where = f" over {len(group_of)} members" if members is not None else ""
-    say(f"    tuned {controller}{label}: {', '.join(f'{k} {v}' for k, v in gains.items())}, worst RMSE q after "
-        f"settling{where} {current:.3e} rad ({len(seen)} evaluations, {runs[0]} runs)")
-    return {"controller": controller, "gains": gains, "score": current,
+    found = (f"worst RMSE q after settling{where} {final:.3e} rad" if math.isfinite(final) else
+             f"NOTHING ADMISSIBLE FOUND: the best point still fails (saturates after settling or diverges) in "
+             f"{current[0]} of {len(group_of)} member(s)")
+    say(f"    tuned {controller}{label}: {', '.join(f'{k} {v}' for k, v in gains.items())}, {found} "
+        f"({len(seen)} evaluations, {runs[0]} runs)")
+    return {"controller": controller, "gains": gains, "score": final, "failed_members": current[0],
             "entry": seen[point][1], "evaluations": len(seen), "runs": runs[0],
             "grid_best": {"gains": _gains(controller, grid_point), "score": grid_score},
             "criterion": ("smallest worst-joint RMSE q after settle_time" + (", worst over the members" if members

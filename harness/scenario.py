@@ -20,7 +20,8 @@ import numpy as np
 
 from tsfuzzy import check
 from tsfuzzy.errors import ModelError
-from tsfuzzy.defaults import DEFAULT_DT, DEFAULT_TORQUE_LIMIT
+from tsfuzzy.defaults import (DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_DT, DEFAULT_TORQUE_LIMIT,
+                              default_disturbance_frequency)
 from tsfuzzy import sensing
 from tsfuzzy.sensing import filter_pole
 
@@ -45,7 +46,7 @@ DEFAULTS: dict[str, Any] = {
     "substeps": 1,
     "initial_error": 0.0,
     "torque_limit": DEFAULT_TORQUE_LIMIT,
-    "disturbance_amplitude": 0.5,
+    "disturbance_amplitude": DEFAULT_DISTURBANCE_AMPLITUDE,
     "noise_amplitude": 0.0,
     "noise_bandwidth": 5.0,
     "noise_seed": 0,
@@ -56,11 +57,6 @@ SENSING_DEFAULTS: dict[str, Any] = {
     "encoder_counts": 0, "velocity": "exact", "velocity_filter_hz": 0.0, "noise_q": 0.0, "noise_dq": 0.0,
     "noise_seed": 0, "delay_steps": 0, "delay_reference": "sample",
 }
-
-
-def default_frequency(n: int) -> list[float]:
-    """``omega_j = j + 1`` rad/s for joint j = 1..n (the seed's 2 and 3 for two joints)."""
-    return [float(j + 2) for j in range(n)]
 
 
 def default_phase(n: int) -> list[float]:
@@ -329,7 +325,7 @@ def parse_scenario(raw: Mapping[str, Any] | None, *, n: int, params: Sequence[st
     amp = check.per_joint(get("disturbance_amplitude"), n, w("disturbance_amplitude"), "N m per joint")
     if any(v < 0 for v in amp):
         raise ModelError(f"must be non-negative, got {list(amp)}", where=w("disturbance_amplitude"))
-    freq = check.per_joint(raw.get("disturbance_frequency", default_frequency(n)), n,
+    freq = check.per_joint(raw.get("disturbance_frequency", default_disturbance_frequency(n)), n,
                       w("disturbance_frequency"), "rad/s per joint")
     if any(v < 0 for v in freq):
         raise ModelError(f"must be non-negative, got {list(freq)}", where=w("disturbance_frequency"))

@@ -59,7 +59,7 @@ class DesignOptions:
     implemented_rho: float = 0.995
     effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
     implemented_synthesis: tuple | None = None  # (rounds, tolerance): refine the start gains for that loop
-    robust: tuple | None = None        # (margin, dampings, quantization_torque, integrals, band): method =
+    robust: tuple | None = None        # (margins, dampings, quantization_torque, integrals, torque_rate): method =
     #                                    "robust"'s search (lmi.robust_design; ROBUST_DEFAULTS's order)
     multiplier_bound: float | None = None
     strictness: float = 1e-6
@@ -197,8 +197,8 @@ def _refine(value: Any, key: str) -> tuple:
 
 
 # lmi.robust_design's settings, in the order of DesignOptions.robust
-ROBUST_DEFAULTS = {"margin": 0.8, "damping": (0.5, 0.6, 0.7, 0.8), "quantization_torque": 0.3,
-                   "integral": (0.0, 0.1, 0.2, 0.3, 0.5), "band": 3.0}
+ROBUST_DEFAULTS = {"margin": (0.8, 0.6, 0.45), "damping": (0.3, 0.5, 0.7), "quantization_torque": 0.3,
+                   "integral": (0.0, 0.5, 1.0, 2.0), "torque_rate": None}
 
 
 def _number_list(value: Any, where: str, what: str, **bounds) -> tuple:
@@ -208,22 +208,28 @@ def _number_list(value: Any, where: str, what: str, **bounds) -> tuple:
 
 
 def _robust(value: Any) -> tuple:
-    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping, quantization_torque, integral,
-    band}``: the fraction of the edge bandwidth kept, in (0, 1), the dampings tried (numbers > 0), the
-    share of the torque limit the encoder's rounding may cause as RMS command, in (0, 1], the integral
-    ratios β tried (numbers ≥ 0; 0 = no integral action) and the score's frequency in rad/s (≥ 0)."""
+    """``[design].robust``: ``true`` (the defaults) or ``{margin, damping, quantization_torque, integral}``:
+    the fractions of the edge bandwidth tried (a number or a list, each in (0, 1)), the dampings tried
+    (numbers > 0), the share of the torque limit the encoder's rounding may cause as RMS command, in
+    (0, 1], the integral ratios β tried (numbers ≥ 0; 0 = no integral action), and the largest RMS
+    command rate the rounding may cause (N·m/s, one number or one per joint; none by default)."""
     where = _where("robust")
     if value is True:
         value = {}
     check.table(value, where, f"true or a table of {', '.join(ROBUST_DEFAULTS)}")
     check.no_unknown(value, ROBUST_DEFAULTS, where)
     get = lambda k: value.get(k, list(ROBUST_DEFAULTS[k]) if isinstance(ROBUST_DEFAULTS[k], tuple) else ROBUST_DEFAULTS[k])  # noqa: E731
-    margin = check.number(get("margin"), f"{where}.margin", above=0, below=1)
+    m = get("margin")
+    margin = (_number_list(m, f"{where}.margin", "fractions of the edge", above=0, below=1) if isinstance(m, list)
+              else (check.number(m, f"{where}.margin", above=0, below=1),))
     damp = _number_list(get("damping"), f"{where}.damping", "dampings", above=0)
     share = check.number(get("quantization_torque"), f"{where}.quantization_torque", above=0, maximum=1)
     integral = _number_list(get("integral"), f"{where}.integral", "integral ratios", minimum=0)
-    band = check.number(get("band"), f"{where}.band", minimum=0)
-    return margin, damp, share, integral, band
+    rate = value.get("torque_rate")
+    if rate is not None:
+        rate = (_number_list(rate, f"{where}.torque_rate", "rates", above=0) if isinstance(rate, list)
+                else (check.number(rate, f"{where}.torque_rate", above=0),))
+    return margin, damp, share, integral, rate
 
 
 def _scheduled(value: Any, n: int) -> tuple:

@@ -34,11 +34,12 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, default_disturbance_frequency
 from tsfuzzy.errors import DesignError
 
 from .implemented import layout, loop_matrices
 from .loop_certificate import inertia_scheduled
-from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral, band
+from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral
 from .set_certificate import certify_over_set, plant_sets, set_chains
 
 BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
@@ -100,17 +101,18 @@ class _Set:
     def radius(self, omega, zeta, beta=None) -> float:
         return max(float(np.max(np.abs(np.linalg.eigvals(Acl)))) for Acl, _, _ in self.closed(omega, zeta, beta))
 
-    def noise_rms(self, omega, zeta, counts: int, beta=None) -> tuple[np.ndarray, np.ndarray]:
+    def noise_rms(self, omega, zeta, counts: int, beta=None, *, angle: bool = False):
         """The steady-state RMS command and RMS command rate per joint (N·m, N·m/s) that the encoder's
         rounding alone causes, worst over the set's frozen loops: the rounding as white noise of
         variance Δ²/12 (Δ = 2π/counts) on every measured angle, through the loop (the difference, the
         filter, the integral and the controller see it; the previous measured angle, the filter state
-        and the integral carry it)."""
+        and the integral carry it). With ``angle``, also the RMS error of the true angle it causes
+        (rad per joint), worst over the loops, as a third array."""
         import scipy.linalg as sla
 
         n, step = self.n, 2.0 * math.pi / counts
         var = step * step / 12.0
-        worst_u, worst_r = np.zeros(n), np.zeros(n)
+        worst_u, worst_r, worst_q = np.zeros(n), np.zeros(n), np.zeros(n)
         loops = ((Acl, Bc, Hl, K, chain) for Acls, Fl, (_, Bcal, _, H, _, chains) in self.closed(omega, zeta, beta)
                  for Acl, Bc, Hl, K, chain in zip(Acls, Bcal, H, Fl, chains))
         for Acl, Bc, Hl, K, chain in loops:
@@ -133,20 +135,25 @@ class _Set:
             Sr = (2.0 * Su - C1 - C1.T) / chain.dt ** 2
             worst_u = np.maximum(worst_u, np.sqrt(np.maximum(np.diag(Su), 0.0)))
             worst_r = np.maximum(worst_r, np.sqrt(np.maximum(np.diag(Sr), 0.0)))
-        return worst_u, worst_r
+            worst_q = np.maximum(worst_q, np.sqrt(np.maximum(np.diag(X)[:n], 0.0)))
+        return (worst_u, worst_r, worst_q) if angle else (worst_u, worst_r)
 
-    def band_gain(self, omega, zeta, beta=None, band: float = 0.0) -> float:
-        """The worst gain from the held torque disturbance to the angle error over the set's frozen loops,
-        ‖C (zI − 𝒜_cl)⁻¹ 𝒢‖₂ at z = 1 (a constant disturbance) and at z = e^{jω_b dt} (ω_b = ``band``,
-        rad/s): the low-frequency error the design lets through, rad per N·m. With integral action the
-        static gain is zero and the band edge carries the score."""
-        worst = 0.0
+    def disturbance_rms(self, omega, zeta, beta, amplitude: Sequence[float], frequency: Sequence[float]) -> np.ndarray:
+        """The RMS angle error per joint (rad) that the sinusoidal torque disturbance of the scenario
+        (``amplitude`` N·m at ``frequency`` rad/s, per joint, held over each step) causes in steady state,
+        worst over the set's frozen loops: ``sqrt(Σ_k A_k²/2 |T_jk(e^{iω_k dt})|²)``, T the loop's
+        transfer from the held torque to the angle error. A constant disturbance (ω = 0) with integral
+        action leaves none."""
+        n = self.n
+        worst = np.zeros(n)
         for Acl, _, (_, _, G, _, _, chains) in self.closed(omega, zeta, beta):
             N = Acl.shape[1]
-            for w in ([0.0, band] if band else [0.0]):
-                zs = np.array([np.exp(1j * w * c.dt) for c in chains])
-                S = np.linalg.solve(zs[:, None, None] * np.eye(N)[None] - Acl, G.astype(complex))[:, :self.n]
-                worst = max(worst, float(np.max(np.linalg.norm(S, 2, axis=(1, 2)))))
+            power = np.zeros((Acl.shape[0], n))
+            for k in range(n):
+                zs = np.array([np.exp(1j * float(frequency[k]) * c.dt) for c in chains])
+                T = np.linalg.solve(zs[:, None, None] * np.eye(N)[None] - Acl, G[:, :, k:k + 1].astype(complex))
+                power += 0.5 * float(amplitude[k]) ** 2 * np.abs(T[:, :n, 0]) ** 2
+            worst = np.maximum(worst, np.sqrt(power.max(axis=0)))
         return worst
 
 
@@ -161,20 +168,13 @@ def _edge(ok: Callable[[float], bool], lo: float, hi: float) -> float:
     return math.exp(a)
 
 
-def _candidate(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, nyquist: float, margin: float,
-               counts: int | None, torque_limit: Sequence[float] | None, share: float, band: float,
-               log: Callable[[str], None]) -> dict:
-    """One (damping, integral ratio) of the search: its edge, the kept ω and its score (module docstring)."""
+def _edge_of(S: _Set, zeta: tuple, b: tuple | None, rho: float, grid: np.ndarray, nyquist: float) -> list | None:
+    """The edge bandwidth per joint for (ζ, β): the largest common ω whose every frozen loop of the set
+    decays at ρ, then each joint's own (module docstring); None when no ω of the scan decays."""
     n = S.n
-    zeta = (float(z),) * n
-    b = None if beta == 0 else (float(beta),) * n
-    name = f"damping {z:g}, integral ratio {beta:g}"
-    rec: dict[str, Any] = {"damping": float(z), "integral": float(beta)}
     decays = [S.radius((w,) * n, zeta, b) < rho for w in grid]
     if not any(decays):
-        rec["verdict"] = f"no common omega in [1, {nyquist:.4g}] 1/s decays at rho = {rho} on every loop of the set"
-        log(f"lmi: robust design, {name}: no omega decays on every loop of the set")
-        return rec
+        return None
     i0 = decays.index(True)           # the lowest bandwidth that decays: the run of decaying ones from it
     i1 = next((i for i in range(i0, len(grid)) if not decays[i]), len(grid))
     common = (float(grid[-1]) if i1 == len(grid) else
@@ -186,40 +186,79 @@ def _candidate(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, nyq
             om[j] = w
             return S.radius(tuple(om), zeta, b) < rho
         edge[j] = _edge(ok, edge[j], min(3.0 * edge[j], nyquist))
-    omega = [margin * w for w in edge]
-    capped = []
-    if counts and torque_limit is not None:
-        for j in range(n):   # the rounding's RMS torque on joint j below its share of the limit
-            cap = share * float(torque_limit[j])
+    return edge
 
-            def quiet(f, j=j):
-                om = list(omega)
-                om[j] = f * omega[j]
-                return S.noise_rms(tuple(om), zeta, counts, b)[0][j] <= cap
-            if not quiet(1.0):
-                f = _edge(quiet, 1e-3, 1.0) if quiet(1e-3) else 1e-3
-                omega[j] *= f
-                capped.append(j + 1)
-    omega = [_round3(w) for w in omega]
-    score = S.band_gain(tuple(omega), zeta, b, band)
-    u_rms, rate_rms = S.noise_rms(tuple(omega), zeta, counts, b) if counts else (np.zeros(n), np.zeros(n))
-    rec.update({"edge_omega": [float(w) for w in edge], "omega": omega,
-                "worst_radius": S.radius(tuple(omega), zeta, b), "score": score,
-                "quantization": {"counts": counts, "rms_torque": u_rms.tolist(),
-                                 "rms_torque_rate": rate_rms.tolist(), "capped_joints": capped}})
-    log(f"lmi: robust design, {name}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s, "
-        f"keep {', '.join(f'{w:g}' for w in omega)}"
-        + (f" (joint(s) {', '.join(map(str, capped))} lowered for the {counts} counts/rev encoder)" if capped else "")
-        + f"; worst disturbance gain {score:.4g} rad/(N m)")
-    return rec
+
+def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, caps: Sequence[float],
+             which: int = 0) -> tuple[list, list]:
+    """ω with each joint lowered until the RMS command (``which`` = 0, N·m) or the RMS command rate (1, N·m/s)
+    that the encoder's rounding causes is at most that joint's cap, and the joints that were lowered."""
+    omega, capped = list(omega), []
+    for j in range(S.n):
+        cap = float(caps[j])
+
+        def quiet(f, j=j):
+            om = list(omega)
+            om[j] = f * omega[j]
+            return S.noise_rms(tuple(om), zeta, counts, b)[which][j] <= cap
+        if not quiet(1.0):
+            f = _edge(quiet, 1e-3, 1.0) if quiet(1e-3) else 1e-3
+            omega[j] *= f
+            capped.append(j + 1)
+    return omega, capped
+
+
+def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, nyquist: float,
+                margins: Sequence[float], counts: int | None, torque_limit: Sequence[float] | None, share: float,
+                disturbance: tuple, log: Callable[[str], None], torque_rate: Sequence[float] | None = None) -> list[dict]:
+    """The candidates of one (damping, integral ratio): its edge, then per margin the kept ω and the
+    predicted worst RMSE over the set (module docstring)."""
+    n = S.n
+    zeta = (float(z),) * n
+    b = None if beta == 0 else (float(beta),) * n
+    name = f"damping {z:g}, integral ratio {beta:g}"
+    edge = _edge_of(S, zeta, b, rho, grid, nyquist)
+    if edge is None:
+        log(f"lmi: robust design, {name}: no omega decays on every loop of the set")
+        return [{"damping": float(z), "integral": float(beta),
+                 "verdict": f"no common omega in [1, {nyquist:.4g}] 1/s decays at rho = {rho} on every loop of the set"}]
+    out = []
+    for m in margins:
+        omega, capped = [m * w for w in edge], []
+        if counts and torque_limit is not None:
+            omega, capped = _quieted(S, omega, zeta, b, counts, [share * float(v) for v in torque_limit])
+        if counts and torque_rate is not None:
+            omega, slowed = _quieted(S, omega, zeta, b, counts, torque_rate, which=1)
+            capped = sorted(set(capped) | set(slowed))
+        omega = [_round3(w) for w in omega]
+        if counts:
+            u_rms, rate_rms, q_rms = S.noise_rms(tuple(omega), zeta, counts, b, angle=True)
+        else:
+            u_rms, rate_rms, q_rms = np.zeros(n), np.zeros(n), np.zeros(n)
+        d_rms = S.disturbance_rms(tuple(omega), zeta, b, *disturbance)
+        rmse = np.sqrt(q_rms ** 2 + d_rms ** 2)
+        out.append({"damping": float(z), "integral": float(beta), "margin": float(m),
+                    "edge_omega": [float(w) for w in edge], "omega": omega,
+                    "worst_radius": S.radius(tuple(omega), zeta, b), "score": float(rmse.max()),
+                    "predicted_rmse_q": rmse.tolist(), "from_disturbance": d_rms.tolist(),
+                    "from_quantization": q_rms.tolist(),
+                    "quantization": {"counts": counts, "rms_torque": u_rms.tolist(),
+                                     "rms_torque_rate": rate_rms.tolist(), "capped_joints": capped}})
+    best = min(out, key=lambda c: c["score"])
+    log(f"lmi: robust design, {name}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s; best at margin "
+        f"{best['margin']:g}: omega {', '.join(f'{w:g}' for w in best['omega'])}"
+        + (f" (joint(s) {', '.join(map(str, best['quantization']['capped_joints']))} lowered for the {counts} "
+           "counts/rev encoder)" if best["quantization"]["capped_joints"] else "")
+        + f", predicted worst RMSE q {', '.join(f'{v:.3g}' for v in best['predicted_rmse_q'])} rad")
+    return out
 
 
 def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *, polytope: bool,
-           margin: float = DEFAULTS["margin"], damping: Sequence[float] = DEFAULTS["damping"],
+           margin: Sequence[float] = DEFAULTS["margin"], damping: Sequence[float] = DEFAULTS["damping"],
            counts: int | None = None, torque_limit: Sequence[float] | None = None,
            quantization_torque: float = DEFAULTS["quantization_torque"],
-           integral: Sequence[float] = DEFAULTS["integral"], band: float = DEFAULTS["band"],
-           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
+           integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
+           torque_rate: Sequence[float] | None = None, log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
 
@@ -235,8 +274,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         The decay per sample every loop must show.
     polytope : bool
         The E vertices are modelgen's polytope's.
-    margin : float
-        The fraction of the edge bandwidth the design keeps, in (0, 1).
+    margin : sequence of float
+        The fractions of the edge bandwidth tried, each in (0, 1).
     damping : sequence of float
         The dampings tried.
     counts : int or None
@@ -249,8 +288,13 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         the set) is at most this fraction of that joint's torque limit.
     integral : sequence of float
         The integral ratios β tried with every damping (0: no integral action).
-    band : float
-        The score's frequency, rad/s (:meth:`_Set.band_gain`).
+    disturbance : tuple or None
+        ``(amplitude, frequency)`` per joint (N·m, rad/s) of the scenario's torque disturbance, for the
+        score (:meth:`_Set.disturbance_rms`); None: 0.5 N·m at 2, 3, … rad/s.
+    torque_rate : sequence of float or None
+        With ``counts``: per joint, the largest predicted RMS command rate (N·m/s) the rounding may cause;
+        each joint's ω is lowered until it holds (the white-noise prediction over-states the measured
+        rate 2–3× on the shipped arms, so this cap is conservative). None: no cap.
     log : callable
         Receives one progress line per candidate.
 
@@ -270,10 +314,14 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     t0 = time.perf_counter()
     S = _Set(ar, record, sensing, polytope)
     n = S.n
+    if disturbance is None:
+        disturbance = ([DEFAULT_DISTURBANCE_AMPLITUDE] * n, default_disturbance_frequency(n))
     nyquist = math.pi / float(sensing["dt"])
     grid = np.geomspace(1.0, nyquist, SCAN)
-    candidates = [_candidate(S, z, beta, rho, grid, nyquist, margin, counts, torque_limit, quantization_torque,
-                             band, log) for z in damping for beta in integral]
+    margins = (margin,) if isinstance(margin, (int, float)) else tuple(margin)
+    candidates = [c for z in damping for beta in integral
+                  for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
+                                       quantization_torque, disturbance, log, torque_rate)]
     ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
     if not ranked:
         raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
@@ -293,10 +341,12 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                     f"integral ratio {c['integral']:g}: certified over the set ({time.perf_counter() - t0:.1f} s)")
                 chosen = {"omega": list(omega), "damping": list(zeta), "integral": None if beta is None else list(beta)}
                 return omega, zeta, beta, {
-                    "candidates": candidates, "chosen": chosen, "margin": margin, "band": band,
+                    "candidates": candidates, "chosen": chosen, "chosen_candidate": c,
                     "set_certificate": cert, "time": time.perf_counter() - t0,
-                    "criterion": (f"least worst gain from the held torque disturbance to e_q over the set's frozen "
-                                  f"loops at 0 and {band:g} rad/s, among gains its certificate accepts; the torque "
+                    "disturbance": {"amplitude": list(disturbance[0]), "frequency": list(disturbance[1])},
+                    "criterion": ("least predicted worst RMSE q over the set's frozen loops (the encoder's rounding "
+                                  "of the coarsest encoder as white noise, and the scenario's sinusoidal torque "
+                                  "disturbance, in steady state), among gains its certificate accepts; the torque "
                                   "rate is not part of it")}
             omega = tuple(_round3(0.9 * w) for w in omega)
     raise DesignError("method = \"robust\": the set certificate refused every candidate after "

@@ -651,10 +651,10 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
 
     from .robust_design import choose
 
-    from tsfuzzy.defaults import DEFAULT_TORQUE_LIMIT
+    from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_TORQUE_LIMIT, default_disturbance_frequency
 
     ar2, pset = premise_set(model, ar, opts)
-    margin, dampings, share, integrals, band = opts.robust
+    margins, dampings, share, integrals, rate = opts.robust
     unc = model.get("uncertainty") or {}
     scenario = model.get("scenario") or {}
     preset = ((scenario.get("presets") or {}).get(opts.implemented_loop[0] or "") or {})
@@ -662,10 +662,18 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
     counts = ((unc.get("sensing") or {}).get("encoder_counts") or [chain_counts])[0]
     limit = preset.get("torque_limit", scenario.get("torque_limit", DEFAULT_TORQUE_LIMIT))
     limit = [float(limit)] * ar["n"] if not isinstance(limit, list) else [float(v) for v in limit]
+    # the torque disturbance the score weighs: the preset's, else [scenario]'s, else the defaults
+    amp = preset.get("disturbance_amplitude", scenario.get("disturbance_amplitude", DEFAULT_DISTURBANCE_AMPLITUDE))
+    freq = preset.get("disturbance_frequency", scenario.get("disturbance_frequency",
+                                                            default_disturbance_frequency(ar["n"])))
+    per = lambda v: [float(v)] * ar["n"] if not isinstance(v, list) else [float(x) for x in v]  # noqa: E731
     omega, zeta, beta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
-                                       polytope=pset["used"] == "polytope", margin=margin, damping=dampings,
+                                       polytope=pset["used"] == "polytope", margin=margins, damping=dampings,
                                        counts=int(counts) if counts else None, torque_limit=limit,
-                                       quantization_torque=share, integral=integrals, band=band, log=say)
+                                       quantization_torque=share, integral=integrals,
+                                       disturbance=(per(amp), per(freq)),
+                                       torque_rate=None if rate is None else (rate * ar["n"] if len(rate) == 1 else rate),
+                                       log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record
 
 

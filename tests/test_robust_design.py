@@ -24,7 +24,7 @@ def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
     scenario = {"dt": 0.001, "presets": {"realistic": {"sensing": {"velocity": "difference", "delay_steps": 1,
                                                                   "velocity_filter_hz": 200.0}}}}
     o = parse_design({}, scenario, 2, has_set=True)
-    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == (0.8, (0.5, 0.6, 0.7, 0.8), 0.3, (0.0, 0.1, 0.2, 0.3, 0.5), 3.0)
+    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == ((0.8, 0.6, 0.45), (0.3, 0.5, 0.7), 0.3, (0.0, 0.5, 1.0, 2.0), None)
     assert parse_design({}, scenario, 2).method == "theorem1"
     assert parse_design({"fixed_gain": PD, "method": "certify"}, scenario, 2, has_set=True).method == "certify"
     with pytest.raises(ModelError, match=r"\[design\].fixed_gain"):   # gains given: not robust, and theorem1 reads none
