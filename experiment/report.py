@@ -759,6 +759,18 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
                 cells += ["—"] * (3 * n)
             L.append(_row(cells))
         L.append("")
+        qb = design.get("quantization_bound")
+        ts = s["controllers"].get("ts_pdc") or {}
+        if qb and "worst_rmse_q" in ts:
+            L.append(f"Encoder rounding, certified beside measured: the rounding of the coarsest encoder of the set "
+                     f"({qb['counts']} counts/rev, ±{qb['step'] / 2:.3g} rad on every measured angle) adds at most "
+                     f"|e_q| ≤ {', '.join(_e(v) for v in qb['e_q'])} rad and |command rate| ≤ "
+                     f"{', '.join(f'{v:.3g}' for v in qb['torque_rate'])} N·m/s per joint, over every frozen loop of "
+                     f"the set and every rounding sequence (lmi.quantization); measured over the members, the "
+                     f"certified design's worst RMSE q is {', '.join(_e(v) for v in ts['worst_rmse_q'])} rad and its "
+                     f"worst RMS torque rate {', '.join(f'{v:.3g}' for v in ts['worst_torque_rate'])} N·m/s "
+                     "(disturbance and tracking included).")
+            L.append("")
         if ov.get("figure"):
             L.append(f"![RMSE over the set]({ov['figure']})")
             L.append("")

@@ -59,6 +59,11 @@ def summary(d: dict) -> str:
     st = d.get("set_certificate")
     if st:
         lines.append(set_line(st))
+    qb = d.get("quantization_bound")
+    if qb:
+        lines.append(f"  encoder rounding ({qb['counts']} counts/rev, +-{qb['step'] / 2:.3g} rad): adds at most |e_q| "
+                     f"{', '.join(f'{v:.3g}' for v in qb['e_q'])} rad and |command rate| "
+                     f"{', '.join(f'{v:.3g}' for v in qb['torque_rate'])} N m/s over the set's frozen loops")
     syn = d.get("implemented_synthesis")
     if syn:
         lines.append(f"  implemented-loop synthesis (method = \"refine\", from {syn['start']}): least gamma "

@@ -632,6 +632,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), loop_gains(vals["F"], K),
                                     polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False)
     laps.lap("set_certificate")
+    rounding = _rounding(model, ar, opts, pset, loop_gains(vals["F"], K))
+    laps.lap("quantization_bound")
     gains = _design_gains(ar, opts, vals, pset)
     out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)
     if K is not None:   # at the box corners, like gains
@@ -639,9 +641,32 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         out["integral_gains"] = [[np.asarray(Kk).tolist() for Kk in row] for row in Kb]
     if over_set is not None:
         out["set_certificate"] = over_set
+    if rounding is not None:
+        out["quantization_bound"] = rounding
     if robust is not None:
         out["robust_design"] = robust
     return out
+
+
+def _rounding(model: Mapping[str, Any], ar: dict, opts: DesignOptions, pset: dict, gains) -> dict | None:
+    """The bound of :func:`lmi.quantization.rounding_bound` for the coarsest encoder of the set (else of the
+    implemented loop's preset), over the set's frozen loops; None without an implemented loop or an encoder."""
+    sensing = opts.implemented_sensing()
+    counts = _coarsest_encoder(model, opts)
+    if sensing is None or not counts:
+        return None
+    from .quantization import rounding_bound
+
+    return rounding_bound(ar, model.get("uncertainty"), sensing, gains, counts, polytope=pset["used"] == "polytope")
+
+
+def _coarsest_encoder(model: Mapping[str, Any], opts: DesignOptions) -> int | None:
+    """The low end of ``[uncertainty.sensing].encoder_counts``, else the implemented loop's preset's encoder."""
+    scenario = model.get("scenario") or {}
+    preset = ((scenario.get("presets") or {}).get((opts.implemented_loop or ("",))[0] or "") or {})
+    chain_counts = (preset.get("sensing") or scenario.get("sensing") or {}).get("encoder_counts") or None
+    counts = (((model.get("uncertainty") or {}).get("sensing") or {}).get("encoder_counts") or [chain_counts])[0]
+    return int(counts) if counts else None
 
 
 def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tuple[DesignOptions, dict]:
@@ -658,8 +683,7 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
     unc = model.get("uncertainty") or {}
     scenario = model.get("scenario") or {}
     preset = ((scenario.get("presets") or {}).get(opts.implemented_loop[0] or "") or {})
-    chain_counts = (preset.get("sensing") or scenario.get("sensing") or {}).get("encoder_counts") or None
-    counts = ((unc.get("sensing") or {}).get("encoder_counts") or [chain_counts])[0]
+    counts = _coarsest_encoder(model, opts)
     limit = preset.get("torque_limit", scenario.get("torque_limit", DEFAULT_TORQUE_LIMIT))
     limit = [float(limit)] * ar["n"] if not isinstance(limit, list) else [float(v) for v in limit]
     # the torque disturbance the score weighs: the preset's, else [scenario]'s, else the defaults
@@ -669,7 +693,7 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
     per = lambda v: [float(v)] * ar["n"] if not isinstance(v, list) else [float(x) for x in v]  # noqa: E731
     omega, zeta, beta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
                                        polytope=pset["used"] == "polytope", margin=margins, damping=dampings,
-                                       counts=int(counts) if counts else None, torque_limit=limit,
+                                       counts=counts, torque_limit=limit,
                                        quantization_torque=share, integral=integrals,
                                        disturbance=(per(amp), per(freq)),
                                        torque_rate=None if rate is None else (rate * ar["n"] if len(rate) == 1 else rate),

@@ -8,8 +8,8 @@ each time with a model file whose ``description`` differs (model.json, the C hea
 everything after them would differ, so any file that moved would show), and every file of both
 folders is hashed before and after. How each stage fails, honestly and cheaply:
 
-* lmi (exit 3): ``[design] implemented_rho = 0.95`` in the model file, which validate accepts and the
-  implemented-loop certificate refuses (the frozen loop's spectral radius is 0.978);
+* lmi (exit 3): ``[design] implemented_rho = 0.3`` in the model file, which validate accepts and the
+  robust design refuses (no bandwidth makes every frozen loop of the set decay that fast);
 * codegen (exit 4): a ``gcc`` first on ``PATH`` that fails (codegen compiles the C with ``gcc``);
 * harness (exit 4): ``CC`` = gcc whose link step fails (the harness compiles and links with ``$CC``;
   codegen's compile-only check passes, with gcc or with that ``$CC``);
@@ -128,7 +128,7 @@ def _unchanged(out: Path, before: dict, res: subprocess.CompletedProcess, code: 
 
 def test_lmi_failure_through_tsfuzzy_pipeline(good):
     out, before, work = good
-    model = _variant(work, "lmi", (r"^implemented_rho = 0\.995", "implemented_rho = 0.95"))
+    model = _variant(work, "lmi", (r"^implemented_rho = 0\.995", "implemented_rho = 0.3"))
     res = _pipeline(out, model)
     _unchanged(out, before, res, 3, "stage 2/5 (design) failed")
     assert "implemented_rho" in res.stderr
@@ -136,7 +136,7 @@ def test_lmi_failure_through_tsfuzzy_pipeline(good):
 
 def test_lmi_failure_through_make_pipeline(good):
     out, before, work = good
-    model = _variant(work, "lmi-make", (r"^implemented_rho = 0\.995", "implemented_rho = 0.95"))
+    model = _variant(work, "lmi-make", (r"^implemented_rho = 0\.995", "implemented_rho = 0.3"))
     res = subprocess.run(["make", "--no-print-directory", "pipeline", f"MODEL={model}", "EXPERIMENT_ARGS=--runs 0 --no-tune"],
                          cwd=out, env=_env(out), capture_output=True, text=True)
     # make itself always exits 2 on a failed recipe; the stage's code is the staging helper's

@@ -389,18 +389,21 @@ def test_c_controller_equals_vm(fns, clib, design):
 
 @needs_gcc
 def test_integral_controller_at_z_zero_is_the_controller(design, fns, clib):
-    """The shipped design has no integral gains: <NAME>_INTEGRAL is 0 and <name>_integral_controller gives
-    <name>_controller's u bit for bit at z = 0 (and, K being 0, at any z); the baselines with integral
-    action at z = 0 are their PD parts: pid is the PD with pid_kp, pid_kd, and a z moves u by -Ki z."""
-    assert not np.any(design.get("integral_gains") or 0) and not fns.integral
+    """<name>_integral_controller gives <name>_controller's u bit for bit at z = 0, and at any z exactly
+    when the design has no integral gains (<NAME>_INTEGRAL 0; the shipped design has them, so a z moves
+    u); the baselines with integral action at z = 0 are their PD parts: pid is the PD with pid_kp,
+    pid_kd, and a z moves u by -Ki z."""
+    integral = bool(np.any(design.get("integral_gains") or 0))
+    assert fns.integral == integral
     X, XR, DXR = random_points(design, 300, seed=12)
     n = fns.n
     z = np.array([0.02, -0.01][:n] + [0.0] * (n - 2))
     for x, xr, dxr in zip(X, XR, DXR):
         u0, s0 = clib.controller(x, xr, dxr)
-        for zz in (np.zeros(n), z):
-            u, s = clib.integral_controller(x, xr, dxr, zz)
-            assert s == s0 and np.array_equal(u, u0)
+        u, s = clib.integral_controller(x, xr, dxr, np.zeros(n))
+        assert s == s0 and np.array_equal(u, u0)
+        u, s = clib.integral_controller(x, xr, dxr, z)
+        assert s == s0 and np.array_equal(u, u0) != integral
         u_pid0, _ = clib.pid_controller(x, xr, dxr, np.zeros(n))
         u_pid, _ = clib.pid_controller(x, xr, dxr, z)
         np.testing.assert_allclose(u_pid0 - u_pid, np.asarray(fns.baselines["pid_ki"]) * z, rtol=1e-9)
