@@ -13,7 +13,8 @@ a joint that is not the worst. Each evaluation writes a design.json with those g
 down, one parameter at a time) is kept when it lowers the score. The best point is then certified for
 the preset's loop (:func:`lmi.loop_certificate.certify`) and printed with its RMSEs, as the values to
 put in the model file. Several minutes (about 10 s per evaluation here); nothing is written outside a
-temporary folder. Exit 0; 2 for bad options.
+temporary folder. Exit 0; 3 when no point of the search is admissible (it says so, and names the
+automatic design, ``[design] method = "robust"``); 2 for bad options.
 """
 from __future__ import annotations
 
@@ -45,6 +46,7 @@ def _evaluate(design: dict, point: np.ndarray, preset_name: str, tmp: Path, tag:
 
     n = int(design["n"])
     d = dict(design)
+    d.pop("integral_gains", None)   # the family searched here has no integral action
     d["gains"] = np.asarray(inertia_scheduled(design["A_vertices"], design["E_vertices"], point[:n],
                                               point[n:])).tolist()
     folder = tmp / tag
@@ -129,6 +131,12 @@ def main(argv: Sequence[str]) -> int:
     except (OSError, ValueError) as exc:
         raise ModelError(f"cannot read it ({exc})", where=args.design) from None
     res = search(design, args.preset, start, max_rate, relative)
+    if not math.isfinite(res["score"]):
+        say(f"schedule search: NOTHING ADMISSIBLE FOUND in {res['evaluations']} evaluations: every point saturated "
+            "after settling, diverged or exceeded --max-torque-rate. Lower the start, relax --max-torque-rate, or "
+            "let the pipeline design the gains: [design] method = \"robust\" with an [uncertainty] table "
+            "(docs/lmi.md, \"The automatic design\").")
+        return 3
     from lmi.implemented import Chain
     from lmi.loop_certificate import inertia_scheduled
     from lmi.options import preset_chain

@@ -44,7 +44,7 @@ from .set_certificate import certify_over_set, plant_sets, set_chains
 
 BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
 SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
-BISECT = 30          # bisection steps on an edge (relative width 2⁻³⁰ of the bracket)
+BISECT = 16          # bisection steps on an edge (relative width 2⁻¹⁶ of the log bracket: far below the 3 kept digits)
 
 
 def _round3(v: float) -> float:
@@ -157,6 +157,32 @@ class _Set:
         return worst
 
 
+GRAVITY_GRID = 25   # points per joint angle of the grid the static load is bounded on
+
+
+def static_load(model: Mapping, record: Mapping | None) -> np.ndarray:
+    """The largest |G_j(q)| per joint (N·m) over the angles of ``[domain]`` and the plants of the set (the
+    nominal parameters and every parameter vertex): the torque that holding the arm still can take from
+    the limit. On a grid of :data:`GRAVITY_GRID` points per angle, the box's corners included; G is
+    model.json's ``dynamics.G``."""
+    import sympy as sp
+
+    dyn = model["dynamics"]
+    n = int(model["n"])
+    names = list(model["state"])[:n]
+    params = list(dyn["params"])
+    syms = sp.symbols(names + params)
+    G = sp.lambdify(syms, [sp.sympify(g) for g in dyn["G"]], "numpy")
+    grids = [np.linspace(*model["domain"][q], GRAVITY_GRID) if q in model["domain"] else np.zeros(1) for q in names]
+    Q = [g.ravel() for g in np.meshgrid(*grids, indexing="ij")]
+    worst = np.zeros(n)
+    for factors in [{}] + [v["factors"] for v in (record or {}).get("vertices") or []]:
+        p = [float(model["params"][k]) * float(factors.get(k, 1.0)) for k in params]
+        vals = G(*Q, *p)
+        worst = np.maximum(worst, [float(np.max(np.abs(np.broadcast_to(v, Q[0].shape)))) for v in vals])
+    return worst
+
+
 def _edge(ok: Callable[[float], bool], lo: float, hi: float) -> float:
     """The largest x in [lo, hi] with ok(x) after lo (ok(lo) must hold), by bisection on log x."""
     a, b = math.log(lo), math.log(hi)
@@ -208,9 +234,22 @@ def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, ca
     return omega, capped
 
 
+PEAK = 2.0   # the rounding's command peaks at about this many times its predicted RMS (the prediction over-states)
+
+
+def _torque_caps(torque_limit: Sequence[float], share: float, load: Sequence[float] | None) -> list[float]:
+    """Per joint, the RMS command the rounding may cause: ``share`` of the limit, and at most the part of it
+    the static load leaves, divided by :data:`PEAK` (a joint that holds a heavy arm has little room)."""
+    caps = [share * float(v) for v in torque_limit]
+    if load is not None:
+        caps = [min(c, max(float(v) - float(g), 0.0) / PEAK) for c, v, g in zip(caps, torque_limit, load)]
+    return caps
+
+
 def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, nyquist: float,
                 margins: Sequence[float], counts: int | None, torque_limit: Sequence[float] | None, share: float,
-                disturbance: tuple, log: Callable[[str], None], torque_rate: Sequence[float] | None = None) -> list[dict]:
+                disturbance: tuple, log: Callable[[str], None], torque_rate: Sequence[float] | None = None,
+                load: Sequence[float] | None = None) -> list[dict]:
     """The candidates of one (damping, integral ratio): its edge, then per margin the kept ω and the
     predicted worst RMSE over the set (module docstring)."""
     n = S.n
@@ -226,7 +265,7 @@ def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, ny
     for m in margins:
         omega, capped = [m * w for w in edge], []
         if counts and torque_limit is not None:
-            omega, capped = _quieted(S, omega, zeta, b, counts, [share * float(v) for v in torque_limit])
+            omega, capped = _quieted(S, omega, zeta, b, counts, _torque_caps(torque_limit, share, load))
         if counts and torque_rate is not None:
             omega, slowed = _quieted(S, omega, zeta, b, counts, torque_rate, which=1)
             capped = sorted(set(capped) | set(slowed))
@@ -258,7 +297,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
            counts: int | None = None, torque_limit: Sequence[float] | None = None,
            quantization_torque: float = DEFAULTS["quantization_torque"],
            integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
-           torque_rate: Sequence[float] | None = None, log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
+           torque_rate: Sequence[float] | None = None, load: Sequence[float] | None = None,
+           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
 
@@ -291,6 +331,9 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     disturbance : tuple or None
         ``(amplitude, frequency)`` per joint (N·m, rad/s) of the scenario's torque disturbance, for the
         score (:meth:`_Set.disturbance_rms`); None: 0.5 N·m at 2, 3, … rad/s.
+    load : sequence of float or None
+        Per joint, the largest static torque the arm needs (:func:`static_load`, N·m): the rounding's RMS
+        command is also kept below ``(limit − load) / PEAK``.
     torque_rate : sequence of float or None
         With ``counts``: per joint, the largest predicted RMS command rate (N·m/s) the rounding may cause;
         each joint's ω is lowered until it holds (the white-noise prediction over-states the measured
@@ -321,7 +364,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     margins = (margin,) if isinstance(margin, (int, float)) else tuple(margin)
     candidates = [c for z in damping for beta in integral
                   for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
-                                       quantization_torque, disturbance, log, torque_rate)]
+                                       quantization_torque, disturbance, log, torque_rate, load)]
     ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
     if not ranked:
         raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
@@ -343,6 +386,9 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                 return omega, zeta, beta, {
                     "candidates": candidates, "chosen": chosen, "chosen_candidate": c,
                     "set_certificate": cert, "time": time.perf_counter() - t0,
+                    "rounding_torque_caps": (None if torque_limit is None else
+                                             _torque_caps(torque_limit, quantization_torque, load)),
+                    "static_load": None if load is None else [float(v) for v in load],
                     "disturbance": {"amplitude": list(disturbance[0]), "frequency": list(disturbance[1])},
                     "criterion": ("least predicted worst RMSE q over the set's frozen loops (the encoder's rounding "
                                   "of the coarsest encoder as white noise, and the scenario's sinusoidal torque "

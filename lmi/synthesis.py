@@ -674,7 +674,7 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
     of ``[uncertainty]``; the options from here on are those of ``scheduled`` with them."""
     import dataclasses
 
-    from .robust_design import choose
+    from .robust_design import choose, static_load
 
     from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_TORQUE_LIMIT, default_disturbance_frequency
 
@@ -697,7 +697,7 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
                                        quantization_torque=share, integral=integrals,
                                        disturbance=(per(amp), per(freq)),
                                        torque_rate=None if rate is None else (rate * ar["n"] if len(rate) == 1 else rate),
-                                       log=say)
+                                       load=static_load(model, model.get("uncertainty")), log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record
 
 

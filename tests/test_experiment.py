@@ -15,7 +15,7 @@ import pytest
 
 import experiment as X
 from experiment.figures import FIGURES, planar_fk
-from harness import compile_harness, scenario_with
+from harness import CONTROLLERS, compile_harness, scenario_with
 from tests.helpers import run_cli
 from tsfuzzy.cli import merged
 
@@ -170,7 +170,7 @@ def test_report_md_links_every_figure_and_table(result):
     rob = exp["robustness"]["cases"]
     assert len(rob) == 1 + len(X.ROBUST_FACTORS) * len(exp["robustness"]["groups"])
     assert {r["overrides"].get("mismatch", {}).get("m2") for r in rob} >= set(X.ROBUST_FACTORS)
-    assert all(set(r["controllers"]) == {"ts_pdc", "pd", "computed_torque"} for r in rob)
+    assert all(set(r["controllers"]) == set(CONTROLLERS) for r in rob)
     assert "Monte Carlo" in stdout and "wrote" in stdout
     # no harness-stage outputs are written by the experiment
     assert not (out / "report.json").exists() and not list(out.glob("trajectory_*.csv"))
