@@ -47,6 +47,14 @@ def frozen_pairs(design: Mapping, gains=None) -> dict:
             "E_count": E.shape[0], "E_vertices": E, "gains": F}
 
 
+def own_loop_gains(design: Mapping) -> np.ndarray:
+    """The design's gains as its implemented loop runs them: ``F[i][k]`` (n×2n), or ``[F_ik, K_ik]`` (n×3n)
+    with design.json's ``integral_gains`` (docs/design.md §11)."""
+    F = np.asarray(design["gains"], float)
+    K = design.get("integral_gains")
+    return F if K is None else np.concatenate([F, np.asarray(K, float)], axis=-1)
+
+
 def default_cz(nx: int) -> np.ndarray:
     """The default performance output ``C_z = [I_nx 0]`` on ``e* = [e; ė]``: ``p = e``."""
     return np.hstack([np.eye(nx), np.zeros((nx, nx))])

@@ -774,6 +774,12 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
         if ov.get("figure"):
             L.append(f"![RMSE over the set]({ov['figure']})")
             L.append("")
+        if ov.get("tradeoff_figure"):
+            L.append("The family the robust design searched (every candidate's predicted RMSE on the nominal plant "
+                     "against its predicted worst over the set; the chosen one ringed, and as measured):")
+            L.append("")
+            L.append(f"![nominal against worst case]({ov['tradeoff_figure']})")
+            L.append("")
     return L
 
 

@@ -173,13 +173,14 @@ def loop_certificates(design: Mapping, chain, gains: Mapping[str, Any]) -> dict:
     (the worst frozen spectral radius, then the LMIs unless it is ≥ ρ); above, the radius alone
     (``why = "size"``), from the loop matrices computed once for every gain set, or for the design's own
     gains the certificate design.json holds for that chain."""
-    from lmi.implemented import loop_matrices
+    from lmi.implemented import has_integral, loop_matrices
     from lmi.loop_certificate import certify
 
-    from .analysis import frozen_pairs
+    from .analysis import frozen_pairs, own_loop_gains
 
     keys = ("holds", "why", "rho", "gamma", "reason", "worst_margin")
-    sets = {key: frozen_pairs(design, F) for key, F in gains.items()}
+    # None: the design's own gains, with its integral gains when it has them (the loop it runs)
+    sets = {key: frozen_pairs(design, own_loop_gains(design) if F is None else F) for key, F in gains.items()}
     first = next(iter(sets.values()))
     A, E, B, D = (np.asarray(design["A_vertices"], float), first["E_vertices"], np.asarray(design["B"], float),
                   np.asarray(design["D"], float))
@@ -191,12 +192,15 @@ def loop_certificates(design: Mapping, chain, gains: Mapping[str, Any]) -> dict:
             out[key] = {"radius": c["worst_radius"], "pair": c["worst_radius_pair"],
                         "certificate": {k: c.get(k) for k in keys}}
         return out
-    mats = [loop_matrices(A[i], E[k], B, D, chain) for i, k in first["pairs"]]  # the same for every gain set
-    Acal = np.array([m[0] for m in mats])
-    Bcal = np.array([m[1] for m in mats])
-    H = mats[0][3]
+    mats: dict[bool, tuple] = {}   # the loop matrices, once per flavour (with or without the integral state)
+    n = B.shape[1]
     own = design.get("implemented_certificate") or {}
     for key, fp in sets.items():
+        integral = has_integral(fp["F"], n)
+        if integral not in mats:
+            ms = [loop_matrices(A[i], E[k], B, D, chain, integral) for i, k in first["pairs"]]
+            mats[integral] = (np.array([m[0] for m in ms]), np.array([m[1] for m in ms]), ms[0][3])
+        Acal, Bcal, H = mats[integral]
         radii = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ fp["F"] @ H)), axis=1)
         worst = int(np.argmax(radii))
         radius, pair = float(radii[worst]), [int(v) for v in first["pairs"][worst]]
@@ -313,6 +317,17 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
                 figures.fig_set(over_set["summary"], stage / "set_rmse.png", title=f"{run.name}: over the set of "
                                 f"[uncertainty] (preset {over_set['preset']})")
                 over_set["figure"] = "set_rmse.png"
+                rd = run.design.get("robust_design")
+                ts = over_set["summary"]["controllers"].get("ts_pdc") or {}
+                entry = ((realistic.get(over_set["preset"]) or {}).get("entries") or {}).get("ts_pdc") or {}
+                if rd and rd.get("candidates"):
+                    late = (entry.get("after_settle") or {}).get("rmse_q")
+                    measured = ({"nominal": late, "worst": ts["worst_rmse_q"]}
+                                if late and "worst_rmse_q" in ts else None)
+                    figures.fig_tradeoff(rd, stage / "tradeoff.png", measured=measured,
+                                         title=f"{run.name}: the robust design's family, nominal against worst case "
+                                               f"over the set (preset {over_set['preset']})")
+                    over_set["tradeoff_figure"] = "tradeoff.png"
             run.timings["total"] = time.perf_counter() - t_all
             exp = _experiment_json(run, set_args, nom.report, tab1, tuning, realistic, hinf, va, rres,
                                    (runs, seed, msum, mres), figs)
@@ -623,7 +638,8 @@ def _experiment_json(run: _Run, set_args, report: Mapping, tab1, tuning, realist
 
 def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Path]:
     """The committed example: ``<docs>/<name>_REPORT.md``, ``<docs>/<name>_path.png`` (the headline
-    figure) and, with a set, ``<docs>/<name>_set_rmse.png``. The other figures stay in ``build/<name>/``;
+    figure) and, with a set, ``<docs>/<name>_set_rmse.png`` (and ``_tradeoff.png`` for a robust design). The
+    other figures stay in ``build/<name>/``;
     their links in the copy say so."""
     from . import figures
 
@@ -636,7 +652,7 @@ def export_docs(out_dir: str | Path, docs_dir: str | Path, name: str) -> list[Pa
         else:
             text = text.replace(f"![{key}]({fname})", f"*(`build/{name}/{fname}` after `make pipeline`)*")
     text = re.sub(r"!\[([^\]]*)\]\((sensitivity_[^)]+\.png)\)", rf"*(`build/{name}/\2` after `make pipeline`)*", text)
-    extra = [f for f in ("set_rmse.png",) if (out_dir / f).is_file()]
+    extra = [f for f in ("set_rmse.png", "tradeoff.png") if (out_dir / f).is_file()]
     for f in extra:
         text = text.replace(f"]({f})", f"]({name}_{f})")
     with staged_files(docs_dir, last=f"{name}_REPORT.md") as stage:

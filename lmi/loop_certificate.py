@@ -570,7 +570,7 @@ def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=No
 
 
 def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequence[Chain], rho: float = 0.995,
-                *, E_schedule: Sequence, label: str = "", centre: bool = True) -> dict:
+                *, E_schedule: Sequence, label: str = "", centre: bool = True, keep_p: bool = False) -> dict:
     """One Lyapunov matrix for the frozen implemented loops of every plant of a set and every chain.
 
     The controller (``gains``, scheduled on the nominal model's memberships) is the same for every
@@ -599,6 +599,9 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
         Replace the solver's P by the analytic centre (at most :data:`SET_CENTRE_STEPS` Newton steps per
         centring), so that P is the same on every machine. Without it, or when the centre does not
         converge, P is not returned and γ is rounded up to 2 digits (the verdict alone is the result).
+    keep_p : bool
+        Return the solver's P (proved, but machine-dependent) when it is not the centre: for a check
+        that recomputes the inequalities with it, never for design.json.
 
     Returns
     -------
@@ -624,7 +627,7 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
     loop = {**_loop_record(chains[0]), "velocity_filter_hz": [filter_hz(c.pole, c.dt) for c in chains],
             "velocity_filter_pole": [c.pole for c in chains], "plants": len(A_sets), "effort_weight": 0.0}
     out = _certificate(loops, C, coords, loop, rho, label, 0.0, t0, centre_steps=SET_CENTRE_STEPS if centre else 0)
-    if out["holds"] and not str(out.get("centring", "")).startswith("analytic centre"):
+    if out["holds"] and not keep_p and not str(out.get("centring", "")).startswith("analytic centre"):
         # the solver's P: proved, but its digits depend on the machine's BLAS kernel; design.json keeps
         # the verdict and a gamma rounded up to 2 digits (proved: the bound holds a fortiori), not P
         for key in ("P_scaled", "scale"):

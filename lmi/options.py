@@ -197,7 +197,7 @@ def _refine(value: Any, key: str) -> tuple:
 
 
 # lmi.robust_design's settings, in the order of DesignOptions.robust
-ROBUST_DEFAULTS = {"margin": (0.8, 0.6, 0.45), "damping": (0.3, 0.5, 0.7), "quantization_torque": 0.3,
+ROBUST_DEFAULTS = {"margin": (0.8, 0.6, 0.45), "damping": (0.2, 0.3, 0.5, 0.7), "quantization_torque": 0.3,
                    "integral": (0.0, 0.5, 1.0, 2.0), "torque_rate": None}
 
 

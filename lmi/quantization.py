@@ -30,6 +30,7 @@ from .implemented import has_integral, layout, loop_matrices
 from .set_certificate import plant_sets, set_chains
 
 HORIZON = 4000      # samples summed exactly before the tail bound (4 s at 1 kHz)
+ROUND_UP = 1e-9     # relative: room for the floating-point rounding of the sums (thousands of terms)
 
 
 def _noise_input(chain, N: int, n: int, integral: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +129,9 @@ def rounding_bound(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sens
                         D1s.append(np.vstack([Cq @ Nn, (KHn - KH @ Nn) / chain.dt]))
                         Acls.append(Acl)
                         Nns.append(Nn)
-        b = _l1_bounds(np.array(Acls), np.array(Nns), np.array(Cs), np.array(D0s), np.array(D1s), horizon) * half
+        # rounded up by ROUND_UP: the sums run in floating point, and the bound must stay an upper one
+        b = _l1_bounds(np.array(Acls), np.array(Nns), np.array(Cs), np.array(D0s), np.array(D1s), horizon) * half \
+            * (1.0 + ROUND_UP)
         worst = b.max(axis=0)
         per[str(delay)] = {"e_q": worst[:n].tolist(), "torque_rate": worst[n:].tolist(), "loops": len(Acls)}
     top = {key: np.max([v[key] for v in per.values()], axis=0).tolist() for key in ("e_q", "torque_rate")}

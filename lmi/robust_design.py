@@ -138,6 +138,19 @@ class _Set:
             worst_q = np.maximum(worst_q, np.sqrt(np.maximum(np.diag(X)[:n], 0.0)))
         return (worst_u, worst_r, worst_q) if angle else (worst_u, worst_r)
 
+    def predicted_rmse(self, omega, zeta, beta, counts: int | None, disturbance: tuple) -> dict:
+        """The steady-state prediction of the score: per joint the RMS angle error of the rounding
+        (:meth:`noise_rms`, none without an encoder) and of the disturbance (:meth:`disturbance_rms`),
+        each worst over the loops, combined as sqrt(σ_q² + σ_w²); with the rounding's RMS command and rate."""
+        n = self.n
+        if counts:
+            u_rms, rate_rms, q_rms = self.noise_rms(omega, zeta, counts, beta, angle=True)
+        else:
+            u_rms, rate_rms, q_rms = np.zeros(n), np.zeros(n), np.zeros(n)
+        d_rms = self.disturbance_rms(omega, zeta, beta, *disturbance)
+        return {"rmse_q": np.sqrt(q_rms ** 2 + d_rms ** 2), "from_quantization": q_rms, "from_disturbance": d_rms,
+                "rms_torque": u_rms, "rms_torque_rate": rate_rms}
+
     def disturbance_rms(self, omega, zeta, beta, amplitude: Sequence[float], frequency: Sequence[float]) -> np.ndarray:
         """The RMS angle error per joint (rad) that the sinusoidal torque disturbance of the scenario
         (``amplitude`` N·m at ``frequency`` rad/s, per joint, held over each step) causes in steady state,
@@ -249,7 +262,7 @@ def _torque_caps(torque_limit: Sequence[float], share: float, load: Sequence[flo
 def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, nyquist: float,
                 margins: Sequence[float], counts: int | None, torque_limit: Sequence[float] | None, share: float,
                 disturbance: tuple, log: Callable[[str], None], torque_rate: Sequence[float] | None = None,
-                load: Sequence[float] | None = None) -> list[dict]:
+                load: Sequence[float] | None = None, nominal: tuple | None = None) -> list[dict]:
     """The candidates of one (damping, integral ratio): its edge, then per margin the kept ω and the
     predicted worst RMSE over the set (module docstring)."""
     n = S.n
@@ -270,19 +283,19 @@ def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, ny
             omega, slowed = _quieted(S, omega, zeta, b, counts, torque_rate, which=1)
             capped = sorted(set(capped) | set(slowed))
         omega = [_round3(w) for w in omega]
-        if counts:
-            u_rms, rate_rms, q_rms = S.noise_rms(tuple(omega), zeta, counts, b, angle=True)
-        else:
-            u_rms, rate_rms, q_rms = np.zeros(n), np.zeros(n), np.zeros(n)
-        d_rms = S.disturbance_rms(tuple(omega), zeta, b, *disturbance)
-        rmse = np.sqrt(q_rms ** 2 + d_rms ** 2)
-        out.append({"damping": float(z), "integral": float(beta), "margin": float(m),
-                    "edge_omega": [float(w) for w in edge], "omega": omega,
-                    "worst_radius": S.radius(tuple(omega), zeta, b), "score": float(rmse.max()),
-                    "predicted_rmse_q": rmse.tolist(), "from_disturbance": d_rms.tolist(),
-                    "from_quantization": q_rms.tolist(),
-                    "quantization": {"counts": counts, "rms_torque": u_rms.tolist(),
-                                     "rms_torque_rate": rate_rms.tolist(), "capped_joints": capped}})
+        pr = S.predicted_rmse(tuple(omega), zeta, b, counts, disturbance)
+        rec = {"damping": float(z), "integral": float(beta), "margin": float(m),
+               "edge_omega": [float(w) for w in edge], "omega": omega,
+               "worst_radius": S.radius(tuple(omega), zeta, b), "score": float(pr["rmse_q"].max()),
+               "predicted_rmse_q": pr["rmse_q"].tolist(), "from_disturbance": pr["from_disturbance"].tolist(),
+               "from_quantization": pr["from_quantization"].tolist(),
+               "quantization": {"counts": counts, "rms_torque": pr["rms_torque"].tolist(),
+                                "rms_torque_rate": pr["rms_torque_rate"].tolist(), "capped_joints": capped}}
+        if nominal is not None:   # the same prediction for the nominal plant on the designed loop alone
+            S_nom, nominal_counts = nominal
+            rec["predicted_nominal_rmse_q"] = S_nom.predicted_rmse(tuple(omega), zeta, b, nominal_counts,
+                                                                   disturbance)["rmse_q"].tolist()
+        out.append(rec)
     best = min(out, key=lambda c: c["score"])
     log(f"lmi: robust design, {name}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s; best at margin "
         f"{best['margin']:g}: omega {', '.join(f'{w:g}' for w in best['omega'])}"
@@ -298,7 +311,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
            quantization_torque: float = DEFAULTS["quantization_torque"],
            integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
            torque_rate: Sequence[float] | None = None, load: Sequence[float] | None = None,
-           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
+           nominal_counts: int | None = None, log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
 
@@ -334,6 +347,9 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     load : sequence of float or None
         Per joint, the largest static torque the arm needs (:func:`static_load`, N·m): the rounding's RMS
         command is also kept below ``(limit − load) / PEAK``.
+    nominal_counts : int or None
+        The designed loop's own encoder: each candidate also gets the prediction for the nominal plant on
+        that loop alone (``predicted_nominal_rmse_q``, the nominal end of the trade-off curve).
     torque_rate : sequence of float or None
         With ``counts``: per joint, the largest predicted RMS command rate (N·m/s) the rounding may cause;
         each joint's ω is lowered until it holds (the white-noise prediction over-states the measured
@@ -362,9 +378,10 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     nyquist = math.pi / float(sensing["dt"])
     grid = np.geomspace(1.0, nyquist, SCAN)
     margins = (margin,) if isinstance(margin, (int, float)) else tuple(margin)
+    nominal = (_Set(ar, None, sensing, polytope), nominal_counts)
     candidates = [c for z in damping for beta in integral
                   for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
-                                       quantization_torque, disturbance, log, torque_rate, load)]
+                                       quantization_torque, disturbance, log, torque_rate, load, nominal)]
     ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
     if not ranked:
         raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "

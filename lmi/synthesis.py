@@ -697,7 +697,8 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
                                        quantization_torque=share, integral=integrals,
                                        disturbance=(per(amp), per(freq)),
                                        torque_rate=None if rate is None else (rate * ar["n"] if len(rate) == 1 else rate),
-                                       load=static_load(model, model.get("uncertainty")), log=say)
+                                       load=static_load(model, model.get("uncertainty")),
+                                       nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"), log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record
 
 

@@ -440,7 +440,9 @@ def test_loop_certificates_above_the_pair_limit_give_the_radius_alone(built, mon
     pd = np.hstack([np.diag([1000.0] * n), np.diag([30.0] * n)])
     solved = R.loop_certificates(design, chain, {"pd": pd})["pd"]
     monkeypatch.setattr(R, "MAX_CERTIFY_PAIRS", 0)
-    quick = R.loop_certificates(design, chain, {"ts_pdc": None, "pd": pd, "given": np.asarray(design["gains"])})
+    from experiment.analysis import own_loop_gains
+
+    quick = R.loop_certificates(design, chain, {"ts_pdc": None, "pd": pd, "given": own_loop_gains(design)})
     assert math.isclose(quick["pd"]["radius"], solved["radius"], rel_tol=1e-12)
     assert quick["pd"]["pair"] == solved["pair"]
     assert quick["pd"]["certificate"]["why"] == solved["certificate"]["why"] == "radius"

@@ -280,7 +280,7 @@ def test_mismatch_does_not_touch_controller_python(fns, built):
     scn = scenario_with(design, {"duration": 0.2, "mismatch": {"g": 1.2}})
     tr = simulate(fns, scn, "ts_pdc")
     k = 100
-    u, _ = fns.controller(tr.x[k], tr.xr[k], fns.reference(tr.t[k])[1])
+    u, _ = fns.integral_controller(tr.x[k], tr.xr[k], fns.reference(tr.t[k])[1], tr.z[k])
     np.testing.assert_array_equal(np.asarray(u).ravel(), tr.u[k])
 
 

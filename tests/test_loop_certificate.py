@@ -119,8 +119,10 @@ def test_the_shipped_design_is_certified_for_its_preset(two_link_build):
     impl = design["certified_loop"]["implemented"]
     assert impl["preset"] == "realistic" and impl["delay_steps"] == 1 and impl["velocity"] == "difference"
     assert abs(impl["velocity_filter_hz"] - 200.0) < 1e-9 and impl["dt"] == DT
+    from experiment.analysis import own_loop_gains
+
     loops, C, coords = certified_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"],
-                                       design["gains"], Chain.of(REALISTIC, DT))
+                                       own_loop_gains(design), Chain.of(REALISTIC, DT))
     assert coords == cert["coordinates"]
     again = prove(np.array(cert["P_scaled"]), np.array(cert["scale"]), loops, C, cert["rho"],
                   cert["gamma"] * ANGLE_SCALE)

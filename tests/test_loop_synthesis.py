@@ -19,12 +19,22 @@ from tsfuzzy.errors import DesignError
 
 REALISTIC = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}
 DT = 1e-3
+# the start: the inertia-scheduled PD two_link.toml shipped until it was designed by method = "robust"
+# (a PD start is what refine takes: it refines gains without integral action)
+START = {"omega": [220.0, 300.0], "damping": [0.552632, 0.55]}
+
+
+def _start(design):
+    from lmi.loop_certificate import inertia_scheduled
+
+    return inertia_scheduled(design["A_vertices"], design["E_vertices"], START["omega"], START["damping"])
 
 
 @pytest.fixture(scope="module")
 def refined(two_link_build):
-    """One P–F round from the shipped (scheduled) gains, for the loop of the preset ``realistic``."""
-    design = two_link_build[0]
+    """One P–F round from the scheduled gains of :data:`START`, for the loop of the preset ``realistic``."""
+    design = {**two_link_build[0]}
+    design["gains"] = _start(design)
     chain = Chain.of(REALISTIC, DT)
     args = (design["A_vertices"], design["E_vertices"], design["B"], design["D"])
     out = refine(*args, design["gains"], chain, 0.995, iterations=1)
@@ -55,9 +65,11 @@ import hashlib, json, sys
 import numpy as np
 from lmi.implemented import Chain
 from lmi.loop_synthesis import refine
+from lmi.loop_certificate import inertia_scheduled
 d = json.load(open(sys.argv[1]))
 chain = Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, 1e-3)
-out = refine(d["A_vertices"], d["E_vertices"], d["B"], d["D"], d["gains"], chain, 0.995, iterations=2,
+start = inertia_scheduled(d["A_vertices"], d["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
+out = refine(d["A_vertices"], d["E_vertices"], d["B"], d["D"], start, chain, 0.995, iterations=2,
              tolerance=0.0)
 print(hashlib.sha256(np.ascontiguousarray(out["gains"]).tobytes()).hexdigest(), out["rounds"])
 """
@@ -109,20 +121,23 @@ def test_a_start_that_is_not_certified_is_refused(refined):
 def test_the_lmi_stage_writes_and_certifies_the_refined_gains(two_link_build, tmp_path):
     """``[design].implemented_synthesis`` in the lmi stage: design.json's gains are the refined ones,
     certified by Theorem 1 (ideal loop), the sampled check and the implemented-loop certificate, with
-    γ below the shipped design's, and design.json records the rounds."""
+    γ below the start's, and design.json records the rounds."""
     from lmi import design as lmi_design
+    from lmi.loop_certificate import certify
 
     shipped = two_link_build[0]
     model = json.loads((two_link_build[1].parent / "model.json").read_text())
     model.pop("uncertainty", None)  # the set certificate is not what this test is about (seconds)
-    d = lmi_design(model, {"method": "refine", "refine": {"iterations": 1}})
+    d = lmi_design(model, {"method": "refine", "refine": {"iterations": 1}, "scheduled_gain": START})
+    start = certify(shipped["A_vertices"], shipped["E_vertices"], shipped["B"], shipped["D"], _start(shipped),
+                    Chain.of(REALISTIC, DT), 0.995)
     syn = d["implemented_synthesis"]
     assert syn["start"] == "scheduled_gain" and syn["rounds"] == 1 and syn["gamma"] < syn["gamma_start"]
     assert d["certificate"]["holds"] and d["sampled"]["passes"]
     assert d["implemented_certificate"]["holds"]
-    assert d["implemented_certificate"]["gamma"] < shipped["implemented_certificate"]["gamma"]
+    assert d["implemented_certificate"]["gamma"] < start["gamma"]
     assert d["design_options"]["implemented_synthesis"] == {"iterations": 1, "tolerance": 0.01}
-    assert not np.array_equal(np.asarray(d["gains"]), np.asarray(shipped["gains"]))
+    assert not np.array_equal(np.asarray(d["gains"]), np.asarray(_start(shipped)))
 
 
 def test_the_lmi_stage_refuses_a_start_it_cannot_certify(two_link_build):

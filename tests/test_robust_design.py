@@ -24,7 +24,7 @@ def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
     scenario = {"dt": 0.001, "presets": {"realistic": {"sensing": {"velocity": "difference", "delay_steps": 1,
                                                                   "velocity_filter_hz": 200.0}}}}
     o = parse_design({}, scenario, 2, has_set=True)
-    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == ((0.8, 0.6, 0.45), (0.3, 0.5, 0.7), 0.3, (0.0, 0.5, 1.0, 2.0), None)
+    assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == ((0.8, 0.6, 0.45), (0.2, 0.3, 0.5, 0.7), 0.3, (0.0, 0.5, 1.0, 2.0), None)
     assert parse_design({}, scenario, 2).method == "theorem1"
     assert parse_design({"fixed_gain": PD, "method": "certify"}, scenario, 2, has_set=True).method == "certify"
     with pytest.raises(ModelError, match=r"\[design\].fixed_gain"):   # gains given: not robust, and theorem1 reads none
@@ -68,7 +68,7 @@ def test_the_reported_edge_is_an_edge_and_the_gains_keep_the_margin(chosen):
         edge, z = np.array(c["edge_omega"]), (c["damping"],) * 2
         b = (c["integral"],) * 2 if c["integral"] else None
         assert S.radius(tuple(0.999 * edge), z, b) < 0.995 <= S.radius(tuple(1.01 * edge), z, b)
-        assert c["omega"] == [float(f"{0.8 * w:.3g}") for w in edge]
+        assert c["omega"] == [float(f"{c['margin'] * w:.3g}") for w in edge]
     assert rec["set_certificate"]["holds"] and list(omega) in [t["omega"] for c in rec["candidates"]
                                                                 for t in c.get("tries", []) if t["holds"]]
 

@@ -38,15 +38,37 @@ def test_design_json_records_the_set_and_what_it_covers(shipped):
         assert c["pairs"] == 3 * 2 * 16 * 2  # plants x filter ends x A rules x E rules
 
 
-def test_the_shipped_gains_are_refused_at_delay_1_by_a_loop_that_really_is_unstable(shipped):
-    """The shipped gains (searched on the nominal preset) are not certified over the set: at 0.8x payload
-    a frozen loop's spectral radius is at least rho, which this test recomputes from the plant vertex."""
+def _loop_gains(design):
+    from lmi.synthesis import loop_gains
+
+    return loop_gains(design["gains"], design.get("integral_gains"))
+
+
+def test_the_shipped_design_is_certified_over_the_whole_set(shipped):
+    """The shipped design (method = "robust") holds over the set at both delays, with its integral gains."""
     st = shipped["set_certificate"]
+    assert st["holds"] and all(c["holds"] for c in st["per_delay"].values())
+    assert "integral_gains" in shipped and "z_k" in st["per_delay"]["1"]["coordinates"]
+
+
+def test_gains_searched_on_the_nominal_preset_are_refused_at_delay_1_by_a_loop_that_really_is_unstable(shipped):
+    """The gains 0.6 shipped (an inertia-scheduled PD searched on the nominal preset) are not certified over
+    the set: at 0.8x payload a frozen loop's spectral radius is at least rho, which this test recomputes
+    from the plant vertex."""
+    from lmi.loop_certificate import inertia_scheduled
+    from lmi.set_certificate import certify_over_set
+
+    old = inertia_scheduled(shipped["A_vertices"], shipped["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
+    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
+    loop = shipped["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [1]}}
+    st = certify_over_set(ar, record, sensing, old, polytope=False, rho=0.995, centre=False)
     c = st["per_delay"]["1"]
     assert not st["holds"] and not c["holds"] and c["why"] == "radius"
     i, k, v, ch = c["worst_radius_pair"]
     A, E = _plants(shipped)[v]
-    F = np.array(shipped["gains"])[i][k]
+    F = old[i][k]
     cutoff = c["loop"]["velocity_filter_hz"][ch]
     Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], F, _chain(shipped, 1, cutoff))
     radius = max(abs(np.linalg.eigvals(Acl)))
@@ -56,9 +78,9 @@ def test_the_shipped_gains_are_refused_at_delay_1_by_a_loop_that_really_is_unsta
 
 @pytest.mark.slow
 def test_a_certified_delay_decreases_along_every_loop_of_the_set(shipped):
-    """Delay 0 is certified for the shipped gains (design.json says so, without P); the centred
-    certificate's P (in the balanced coordinates) gives A'PA - rho^2 P < 0 for every plant, vertex
-    pair and filter end, and for cutoffs between the ends."""
+    """Delay 0 is certified for the shipped gains with their integral action (design.json says so, without
+    P); the centred certificate's P (in the balanced coordinates) gives A'PA - rho^2 P < 0 for every plant,
+    vertex pair and filter end, and for cutoffs between the ends."""
     from lmi.set_certificate import certify_over_set
 
     rec = shipped["set_certificate"]["per_delay"]["0"]
@@ -67,14 +89,15 @@ def test_a_certified_delay_decreases_along_every_loop_of_the_set(shipped):
     loop = shipped["design_options"]["implemented_loop"]
     sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
     record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [0]}}
-    c = certify_over_set(ar, record, sensing, shipped["gains"], polytope=False, rho=0.995)["per_delay"]["0"]
-    assert c["holds"] and c.get("centring", "").startswith("analytic centre")
+    c = certify_over_set(ar, record, sensing, _loop_gains(shipped), polytope=False, rho=0.995,
+                         keep_p=True)["per_delay"]["0"]
+    assert c["holds"] and "P_scaled" in c   # the centre, or the solver's P where the centring stops
     P = np.array(c["P_scaled"])
     Si = np.diag(1.0 / np.array(c["scale"]))
     Pw = Si @ P @ Si  # in the loop's own coordinates: the certificate's are xi = diag(scale) xi~
     rho = c["rho"]
     lo, hi = c["loop"]["velocity_filter_hz"]
-    G = np.array(shipped["gains"])
+    G = _loop_gains(shipped)
     worst = -np.inf
     for A, E in _plants(shipped):
         for cutoff in (lo, hi, 0.5 * (lo + hi), lo + 0.1 * (hi - lo)):
