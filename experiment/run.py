@@ -325,8 +325,8 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
                     measured = ({"nominal": late, "worst": ts["worst_rmse_q"]}
                                 if late and "worst_rmse_q" in ts else None)
                     figures.fig_tradeoff(rd, stage / "tradeoff.png", measured=measured,
-                                         title=f"{run.name}: the robust design's family, nominal against worst case "
-                                               f"over the set (preset {over_set['preset']})")
+                                         title=f"{run.name}: the robust design's candidates, nominal against "
+                                               f"worst over the set (preset {over_set['preset']})")
                     over_set["tradeoff_figure"] = "tradeoff.png"
             run.timings["total"] = time.perf_counter() - t_all
             exp = _experiment_json(run, set_args, nom.report, tab1, tuning, realistic, hinf, va, rres,
