@@ -38,6 +38,7 @@ def _row(cells) -> str:
 
 def _label(c: str) -> str:
     return {"ts_pdc": "certified T-S PDC", "pd": "feedforward + PD", "computed_torque": "computed torque",
+            "pid": "feedforward + PID", "ct_pid": "computed torque + I",
             "pd_tuned": "PD, tuned", "computed_torque_tuned": "computed torque, tuned"}.get(c, c)
 
 
@@ -190,6 +191,13 @@ def _gain_knobs(design: Mapping, joints: list[int], raise_: bool, preset: str | 
     presets = list(((design.get("scenario") or {}).get("presets") or {}))
     p = preset or (opts.get("implemented_loop") or {}).get("preset") or (presets[0] if presets else None)
     out = []
+    if design.get("method") == "robust":
+        out.append("the gains were chosen by `method = \"robust\"` for the worst case over `[uncertainty]`, not for "
+                   "this table's scenario: narrow the set (`[uncertainty]`) where it is wider than the robot's, widen "
+                   "the search (`[design].robust.margin`, `.damping`, `.integral`), or give gains yourself "
+                   "(`method = \"scheduled\"` with `scheduled_gain`, the robust choice's values are in design.json "
+                   "`robust_design.chosen`)")
+        return out
     if sg:
         omega, damping = list(sg.get("omega") or []), list(sg.get("damping") or [])
         now = f" (now omega = {omega}, damping = {damping})" if omega else ""

@@ -605,6 +605,12 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     laps = _Laps()
     robust = None
     if opts.method == "robust":
+        # the size guard first, on the family's structure (any ω): a design too large to certify is refused
+        # before the search, not after it
+        import dataclasses
+
+        one = (1.0,) * ar["n"]
+        size_guard(premise_set(model, ar, opts)[0], dataclasses.replace(opts, scheduled_gain=(one, one, True, None)))
         opts, robust = _robust_gains(model, ar, opts)
         laps.lap("robust_design")
     ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)
