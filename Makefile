@@ -103,7 +103,8 @@ test: .venv/.installed $(BUILD_STAMP)
 
 # Not the slow tests (pyproject.toml's `slow` marker: the install, the three-link arm, the BLAS-kernel
 # reruns, the Dask cluster, the two-link syntheses, the sanitizer builds, the whole-pipeline atomicity
-# runs): about 1.5 min, for the edit-test loop. `make test` (CI) before pushing.
+# runs): about 2.5 min (the shipped design's robust search and set certificate take 40 s of it, once),
+# for the edit-test loop. `make test` (CI) before pushing.
 test-fast: .venv/.installed
 	@$(PY) -m pytest -m "not slow"
 
