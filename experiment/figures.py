@@ -268,8 +268,9 @@ def fig_torques(trajs: Mapping[str, Mapping], path, *, limits: Sequence[float | 
     n = first["u"].shape[1]
     ref = trajs.get("ts_pdc")
     rows = n + (n if ref is not None and len(trajs) > 1 else 0)
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 0.8), sharex=True, constrained_layout=True,
-                             squeeze=False)
+    ncol = min(len(trajs), 3)   # five controllers' labels do not fit one row
+    fig, axes = plt.subplots(rows, 1, figsize=(11, (2.2 + 0.25 * math.ceil(len(trajs) / ncol)) * rows + 0.8),
+                             sharex=True, constrained_layout=True, squeeze=False)
     for j in range(n):
         ax = axes[j, 0]
         for c, tr in trajs.items():
@@ -282,7 +283,7 @@ def fig_torques(trajs: Mapping[str, Mapping], path, *, limits: Sequence[float | 
             ylab += f"\n(limit ±{lim:g})"
         ax.set_ylabel(ylab)
         ax.grid(True, lw=0.3)
-        ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, ncol=len(trajs), frameon=False)
+        ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, ncol=ncol, frameon=False)
     if rows > n:
         for j in range(n):
             ax = axes[n + j, 0]

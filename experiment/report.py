@@ -767,6 +767,18 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
                 cells += ["—"] * (3 * n)
             L.append(_row(cells))
         L.append("")
+        targets = s.get("targets") or {}
+        if targets:
+            names = {"never_saturates": "never saturates after settling in any member",
+                     "worst_rmse_at_most_every_set_tuned_baseline": "worst RMSE q per joint at most every baseline "
+                                                                     "tuned over the set's (a difference under 5 % "
+                                                                     "is a tie)",
+                     "torque_rate_within_limit": "worst RMS torque rate within twice the PD tuned over the set's"}
+            L.append("**Targets over the set** (the certified design):")
+            L.append("")
+            for key, t in targets.items():
+                L.append(f"- {names.get(key, key)}: **{'met' if t['met'] else 'MISSED'}** ({t['detail']}).")
+            L.append("")
         qb = design.get("quantization_bound")
         ts = s["controllers"].get("ts_pdc") or {}
         if qb and "worst_rmse_q" in ts:

@@ -33,7 +33,7 @@ from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS
                     monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
 from .executor import shared_executor
 from .seed import SEED_TAB1
-from .set_cases import RUNS as SET_RUNS, SET_TUNED, covered, set_cases, summarize_set, tuning_members
+from .set_cases import RUNS as SET_RUNS, SET_TUNED, covered, set_cases, set_targets, summarize_set, tuning_members
 from .report import render_report
 from .tuning import SET_BUDGET, tune
 
@@ -511,6 +511,7 @@ def _set_monte_carlo(run: _Run, presets: Mapping[str, dict], tuning: Mapping, ru
     certs = {"ts_pdc": run.design.get("set_certificate"), **_baseline_set_certificates(run.design, gains, ""),
              **_baseline_set_certificates(run.design, set_gains, "_set")}
     summary = summarize_set(cases, merged, certs)
+    summary["targets"] = set_targets(summary)
     run.timings["over_set"] = time.perf_counter() - t0
     ts = summary["controllers"]["ts_pdc"]
     say(f"  over the set     {run.timings['over_set']:6.2f} s  {len(cases)} members ({summary['vertices']} vertices); "

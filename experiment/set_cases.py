@@ -190,3 +190,42 @@ def summarize_set(cases: Sequence[Case], results: Sequence[Mapping], certificate
                        rmse_covered=[covered(c, cert) for c in cases if c.key in ok_keys])
         out["controllers"][ctl] = rec
     return out
+
+
+TIE = 0.05   # relative: a difference under 5 % is a tie
+
+
+def set_targets(summary: Mapping[str, Any], rate_factor: float = 2.0) -> dict:
+    """The targets over the set, from :func:`summarize_set`'s summary: the certified design (``ts_pdc``)
+    never fails (saturates after settling or diverges) in any member; its worst RMSE q on every joint is at
+    most every baseline tuned over the set's (``<c>_set`` rows) or within :data:`TIE` of it; and its worst
+    RMS torque rate per joint is at most ``rate_factor`` times the PD tuned over the set's. Each target is
+    ``{"met": bool, "detail": str}``; a baseline row with failed members still counts (its worst is over
+    the members it did not fail)."""
+    rows = summary["controllers"]
+    ts = rows.get("ts_pdc") or {}
+    out: dict[str, Any] = {}
+    out["never_saturates"] = {"met": ts.get("failed", 1) == 0,
+                              "detail": f"failed in {ts.get('failed')} of {ts.get('runs')} members"}
+    worst = ts.get("worst_rmse_q")
+    verdicts, met = [], worst is not None
+    for c in SET_TUNED:
+        other = (rows.get(f"{c}_set") or {}).get("worst_rmse_q")
+        if worst is None or other is None:
+            continue
+        for j, (a, b) in enumerate(zip(worst, other)):
+            ratio = a / b if b else float("inf")
+            ok = ratio <= 1.0 + TIE
+            met &= ok
+            word = "tie" if abs(ratio - 1.0) < TIE else ("better" if ratio < 1 else "worse")
+            verdicts.append(f"q{j + 1} vs {c}: {ratio:.3g}x ({word})")
+    out["worst_rmse_at_most_every_set_tuned_baseline"] = {"met": bool(met), "detail": "; ".join(verdicts)}
+    pd = (rows.get("pd_set") or {}).get("worst_torque_rate")
+    rate = ts.get("worst_torque_rate")
+    if pd and rate:
+        ratios = [a / b if b else float("inf") for a, b in zip(rate, pd)]
+        out["torque_rate_within_limit"] = {
+            "met": all(r <= rate_factor for r in ratios),
+            "detail": (f"worst RMS torque rate {', '.join(f'{v:.4g}' for v in rate)} N m/s = "
+                       f"{', '.join(f'{r:.3g}' for r in ratios)}x the PD tuned over the set's (limit {rate_factor:g}x)")}
+    return out

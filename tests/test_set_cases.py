@@ -84,3 +84,24 @@ def test_the_statistics_leave_failed_members_out_and_count_them():
     assert s["covered"]["pd"] == 0
     assert ts["failed_covered"] == int(cases[2].overrides["sensing"]["delay_steps"] == 0)
     assert covered(cases[0], None) is False and math.isclose(ts["median_domain_exit_steps"], 3.0)
+
+
+def test_the_targets_over_the_set_compare_with_every_baseline_tuned_over_it():
+    """Met only when the design never fails, its worst RMSE is at most every set-tuned baseline's on every
+    joint (within the 5 % tie), and its worst torque rate within twice the set-tuned PD's."""
+    from experiment.set_cases import set_targets
+
+    def row(worst, rate=(100.0, 100.0), failed=0):
+        return {"failed": failed, "runs": 10, "worst_rmse_q": list(worst), "worst_torque_rate": list(rate)}
+
+    rows = {"ts_pdc": row((1.0, 1.04), (150.0, 190.0)), "pd_set": row((2.0, 2.0)), "computed_torque_set": row((1.5, 1.0)),
+            "pid_set": row((3.0, 3.0)), "ct_pid_set": row((1.2, 1.1))}
+    t = set_targets({"controllers": rows})
+    assert t["never_saturates"]["met"] and t["worst_rmse_at_most_every_set_tuned_baseline"]["met"]
+    assert "tie" in t["worst_rmse_at_most_every_set_tuned_baseline"]["detail"]
+    assert t["torque_rate_within_limit"]["met"]
+    rows["computed_torque_set"] = row((1.5, 0.98))        # 1.04 / 0.98 = 1.061: more than a tie
+    rows["ts_pdc"] = row((1.0, 1.04), (150.0, 201.0), failed=1)
+    t = set_targets({"controllers": rows})
+    assert not t["worst_rmse_at_most_every_set_tuned_baseline"]["met"]
+    assert not t["never_saturates"]["met"] and not t["torque_rate_within_limit"]["met"]
