@@ -1,30 +1,37 @@
-"""``[design] method = "robust"``: inertia-scheduled gains chosen and certified over the set.
+"""``[design] method = "robust"``: inertia-scheduled gains with integral action, chosen and certified over the set.
 
 No start is given. The family is the inertia-scheduled PDC of :func:`lmi.loop_certificate.inertia_scheduled`
-(``F_ik = M_k [diag(ω²), diag(2ζω)] + (A_i − A_c)₂``, the matched premises cancelled), one ω per joint
-and one damping ζ for all. For every ζ of ``robust.damping``:
+with an integral ratio β: per joint the closed-loop polynomial (s² + 2ζωs + ω²)(s + βω), so
+``F_ik = M_k [diag(ω²(1 + 2ζβ)), diag(ω(2ζ + β))] + (A_i − A_c)₂`` on the measured error and
+``K_ik = M_k diag(βω³)`` on its integral (β = 0: no integral action), one ω per joint and one ζ, β
+for all. For every ζ of ``robust.damping`` and β of ``robust.integral``:
 
 1. **Edge.** The largest common ω for which every frozen implemented loop of the set — the nominal
    plant and every parameter vertex of ``[uncertainty]`` (:mod:`lmi.set_certificate`), both ends of the
    filter range, every delay — has spectral radius below ρ (``implemented_rho``): a geometric scan from
    1 s⁻¹ to the Nyquist rate, then bisection on the first crossing. Then each joint's ω alone is raised
    the same way, the others held (the joints need not share a bandwidth).
-2. **Margin.** ω times ``robust.margin`` (default 0.8: the edge has no decay to spare). Then, with an
-   encoder in the set, each joint's ω is lowered until the RMS command that the coarsest encoder's
-   rounding causes (white noise of variance Δ²/12 on the measured angles, through the frozen loops of
-   the set: :meth:`_Set.noise_rms`) is at most ``robust.quantization_torque`` (default 0.3) of that
-   joint's torque limit — a stiffer loop amplifies the rounding into torque spikes that saturate.
-   Rounded to 3 significant digits (the same gains on every machine).
-3. **Score.** The worst static disturbance gain over the set's frozen loops: the largest ‖(I − 𝒜)⁻¹𝒢‖
-   from a constant torque disturbance to the angle error, rad per N·m — the low-frequency error
-   the design lets through, which sets the tracking RMSE under the slow disturbances and the payload
-   mismatch of the feedforward.
+2. **Margins.** For every fraction of ``robust.margin`` (the edge has no decay to spare): ω times it;
+   then, with an encoder in the set, each joint's ω lowered until the RMS command that the coarsest
+   encoder's rounding causes (white noise of variance Δ²/12 on the measured angles, through the frozen
+   loops of the set: :meth:`_Set.noise_rms`) is at most ``robust.quantization_torque`` of that joint's
+   torque limit and at most half of what the static load leaves of it (:func:`static_load`) — a stiffer
+   loop amplifies the rounding into torque spikes that saturate; with ``robust.torque_rate``, until the
+   RMS command rate it causes is at most that. Rounded to 3 significant digits (the same gains on
+   every machine).
+3. **Score.** The predicted worst RMSE q over the set (:meth:`_Set.predicted_rmse`): per joint the
+   rounding's angle error and the scenario's sinusoidal disturbance through the loop, each worst over
+   the set's frozen loops; the worse joint's. With integral action a constant disturbance and the
+   feedforward's payload mismatch leave no steady error, so what is left to rank is the rounding and
+   the moving disturbance.
 
-The damping with the least score whose gains the set certificate accepts (tried in order of score; the
+The candidate with the least score whose gains the set certificate accepts (tried in order of score; the
 ω is lowered by 10 % up to :data:`BACKOFF` times when the LMIs refuse it) is the design. Without
-``[uncertainty]`` the set is the nominal plant on the implemented loop. The predicted RMS torque rate
-of the rounding is recorded, not constrained (the white-noise model over-states the measured torque
-rate 2–3× on the shipped arms, where the rounding error is correlated with the slow motion).
+``[uncertainty]`` the set is the nominal plant on the implemented loop. The loop matrices do not depend
+on the gains: they are built once (:meth:`_Set.matrices`) and every candidate is batched products and
+eigenvalues. The prediction over-states the measured RMSE (every frozen loop's worst, premise corners
+the task never reaches included) and the torque rate (2–7×: the rounding error is correlated with the
+slow motion, not white).
 """
 from __future__ import annotations
 
