@@ -43,14 +43,17 @@ ANGLE_SCALE = 1e4    # the performance output is 10⁴·e_q (0.1 mrad) so that �
 
 PROVES = [
     "one quadratic Lyapunov function V = xi' P xi (xi: the error, the previous measured angle, the filter "
-    "state, the command waiting in the delay) decreases by the factor rho^2 per sample at every frozen "
+    "state, the integral of the measured angle error when the design has integral action, the command "
+    "waiting in the delay) decreases by the factor rho^2 per sample at every frozen "
     "vertex loop, and the l2 gain of every frozen vertex loop from the held torque disturbance to the "
     "performance output (the angle error; [e_q; W u] with an effort weight W) is below gamma",
 ]
 DOES_NOT_PROVE = [
     "the time-varying blend: the ZOH vertex plants are not an exact polytope of the frozen plants, and the "
     "memberships use the measured state",
-    "encoder quantization and measurement noise (bounded inputs not in the model), torque saturation, "
+    "encoder quantization and measurement noise (bounded inputs not in the model; design.json's "
+    "quantization_bound bounds the rounding's effect separately), torque saturation and the anti-windup "
+    "(the integral held while the command saturates), "
     "the feedforward's reference lag under one period of delay, plant parameters other than the model's",
 ]
 
