@@ -207,7 +207,7 @@ def _number_list(value: Any, where: str, what: str, **bounds) -> tuple:
     return tuple(check.number(v, f"{where}[{i}]", **bounds) for i, v in enumerate(value))
 
 
-def _robust(value: Any) -> tuple:
+def _robust(value: Any, n: int | None = None) -> tuple:
     """``[design].robust``: ``true`` (the defaults) or ``{margin, damping, quantization_torque, integral}``:
     the fractions of the edge bandwidth tried (a number or a list, each in (0, 1)), the dampings tried
     (numbers > 0), the share of the torque limit the encoder's rounding may cause as RMS command, in
@@ -229,6 +229,8 @@ def _robust(value: Any) -> tuple:
     if rate is not None:
         rate = (_number_list(rate, f"{where}.torque_rate", "rates", above=0) if isinstance(rate, list)
                 else (check.number(rate, f"{where}.torque_rate", above=0),))
+        if n is not None and len(rate) not in (1, n):
+            raise ModelError(f"must be one number or one per joint ({n}), got {len(rate)}", where=f"{where}.torque_rate")
     return margin, damp, share, integral, rate
 
 
@@ -312,7 +314,7 @@ _KEY_PARSERS: dict[str, Any] = {
     "implemented_rho": lambda v, n, s, dt: check.number(v, _where("implemented_rho"), above=0, maximum=1),
     "effort_weight": lambda v, n, s, dt: check.number(v, _where("effort_weight"), minimum=0),
     "refine": lambda v, n, s, dt: _refine(v, "refine"),
-    "robust": lambda v, n, s, dt: _robust(v),
+    "robust": lambda v, n, s, dt: _robust(v, n),
     "multiplier_bound": lambda v, n, s, dt: _multiplier_bound(v),
     "strictness": lambda v, n, s, dt: check.number(v, _where("strictness"), above=0),
     "central_gap": lambda v, n, s, dt: check.number(v, _where("central_gap"), above=0),

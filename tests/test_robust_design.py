@@ -36,6 +36,10 @@ def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
 
 @pytest.mark.parametrize("value, where", [({"margin": 1.0}, "robust.margin"), ({"damping": []}, "robust.damping"),
                                           ({"damping": [0.5, -1]}, "robust.damping[1]"), ({"margins": 0.5}, "robust.margins"),
+                                          ({"integral": [0.5, -1]}, "robust.integral[1]"),
+                                          ({"margin": [0.6, 1.0]}, "robust.margin[1]"),
+                                          ({"torque_rate": [1.0, 2.0, 3.0]}, "robust.torque_rate"),
+                                          ({"torque_rate": 0}, "robust.torque_rate"),
                                           ("yes", "robust")])
 def test_bad_settings_name_the_key(value, where):
     from lmi import parse_design
