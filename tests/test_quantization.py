@@ -30,14 +30,14 @@ def one_loop(two_link_model):
     return ar1, sensing, F, (Acal, Bcal, H)
 
 
-def _simulate(F, mats, noise, dt=0.001):
-    """e_q and the command rate of the loop driven by the rounding sequence ``noise`` alone."""
+def _run(F, mats, noise, dt=0.001):
+    """Per row k: e_q and the command rate of the loop driven by the rounding sequence ``noise`` alone,
+    stepped from its definition (the measured angle carries n_k; e_q is the state before step k)."""
+    from lmi.implemented import Chain
     from lmi.quantization import _noise_input
 
     Acal, Bcal, H = mats
     n = F.shape[2]
-    from lmi.implemented import Chain
-
     J, Hn = _noise_input(Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, dt),
                          2 * n, n, True)
     K = F[0][0]
@@ -48,7 +48,7 @@ def _simulate(F, mats, noise, dt=0.001):
         rate.append((u - u_prev) / dt)
         xi = (Acal - Bcal @ K @ H) @ xi + (J - Bcal @ K @ Hn) @ nk
         u_prev = u
-    return np.abs(eq).max(axis=0), np.abs(rate).max(axis=0)
+    return np.array(eq), np.array(rate)
 
 
 def test_no_rounding_sequence_exceeds_the_bound_and_the_worst_one_attains_it(one_loop):
@@ -60,7 +60,7 @@ def test_no_rounding_sequence_exceeds_the_bound_and_the_worst_one_attains_it(one
     half = math.pi / counts
     rng = np.random.default_rng(2)
     for _ in range(3):
-        e, r = _simulate(F, mats, rng.uniform(-half, half, (3000, 2)))
+        e, r = (np.abs(v).max(axis=0) for v in _run(F, mats, rng.uniform(-half, half, (3000, 2))))
         assert np.all(e <= np.array(b["e_q"])) and np.all(r <= np.array(b["torque_rate"]))
     # the worst sequence for |e_q1| at step T: n_{T-k} = half * sign(h_k) per input, h the impulse response
     T = 3000
@@ -68,28 +68,11 @@ def test_no_rounding_sequence_exceeds_the_bound_and_the_worst_one_attains_it(one
     for i in range(2):
         impulse = np.zeros((T, 2))
         impulse[0, i] = 1.0
-        eq = _trajectory(F, mats, impulse)
-        h[:, i] = eq[:, 0]
+        h[:, i] = _run(F, mats, impulse)[0][:, 0]
     worst = np.zeros((T + 1, 2))
     worst[1:T] = half * np.sign(h[T - 1:0:-1])      # n_j = (Δ/2) sign(h_{T-j}): e_q1 at T is Σ |h| Δ/2
-    eq = _trajectory(F, mats, worst)
+    eq = _run(F, mats, worst)[0]
     assert abs(eq[T, 0]) <= b["e_q"][0]
     assert abs(eq[T, 0]) >= 0.98 * b["e_q"][0]
     coarse = rounding_bound(ar1, None, sensing, F, counts // 4, polytope=False)
     np.testing.assert_allclose(coarse["e_q"], 4 * np.array(b["e_q"]), rtol=1e-12)
-
-
-def _trajectory(F, mats, noise, dt=0.001):
-    from lmi.implemented import Chain
-    from lmi.quantization import _noise_input
-
-    Acal, Bcal, H = mats
-    n = F.shape[2]
-    J, Hn = _noise_input(Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, dt),
-                         2 * n, n, True)
-    K = F[0][0]
-    xi, out = np.zeros(Acal.shape[0]), []
-    for nk in noise:
-        out.append(xi[:n].copy())
-        xi = (Acal - Bcal @ K @ H) @ xi + (J - Bcal @ K @ Hn) @ nk
-    return np.array(out)
