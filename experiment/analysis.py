@@ -50,9 +50,9 @@ def frozen_pairs(design: Mapping, gains=None) -> dict:
 def own_loop_gains(design: Mapping) -> np.ndarray:
     """The design's gains as its implemented loop runs them: ``F[i][k]`` (n×2n), or ``[F_ik, K_ik]`` (n×3n)
     with design.json's ``integral_gains`` (docs/design.md §11)."""
-    F = np.asarray(design["gains"], float)
-    K = design.get("integral_gains")
-    return F if K is None else np.concatenate([F, np.asarray(K, float)], axis=-1)
+    from lmi.implemented import loop_gains
+
+    return loop_gains(design["gains"], design.get("integral_gains"))
 
 
 def default_cz(nx: int) -> np.ndarray:

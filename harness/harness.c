@@ -334,28 +334,31 @@ static void reference(const config *c, double t, double *xr, double *dxr) {
 
 /* Controller `which` at (y, xc, dxc) and the integral state z, with the run-time gain change of a
  * baseline (see pd_delta). */
+/* The run-time gain change of a baseline at joint j, d = [dKp; dKd; dKi] (pd_delta ... ctpid_delta; dKi only
+ * with z): dKp (q_m - q_c) + dKd (v_m - dq_c) + dKi z. The PD and PID subtract it from the command, computed
+ * torque with and without integral action from the reference acceleration it is given (exact: each is
+ * affine in its gains). */
+static double gain_change(const double *d, const double *y, const double *xc, const double *z, int j) {
+    const double t = d[j] * (y[j] - xc[j]) + d[NU + j] * (y[NU + j] - xc[NU + j]);
+    return z ? t + d[2 * NU + j] * z[j] : t;
+}
+
+/* Controller `which` at (y, xc, dxc) with the integral state z, with the run-time gain change of a baseline
+ * (see pd_delta). */
 static int command(int which, const config *c, const double *y, const double *xc, const double *dxc,
                    const double *z, double *cmd) {
+    const int ct = which == CTRL_CT || which == CTRL_CTPID, pd = which == CTRL_PD || which == CTRL_PID;
+    const double *d = which == CTRL_CT ? c->ct_delta : which == CTRL_CTPID ? c->ctpid_delta
+                      : which == CTRL_PD ? c->pd_delta : c->pid_delta;
+    const double *zd = which == CTRL_CTPID || which == CTRL_PID ? z : NULL; /* the baselines with an integral */
     double dxm[NX];
     int j, status;
-    if (which == CTRL_CT || which == CTRL_CTPID) {
-        memcpy(dxm, dxc, sizeof dxm);
-        if (which == CTRL_CT) {
-            for (j = 0; j < NU; ++j) dxm[NU + j] += c->ct_delta[NU + j] * (xc[NU + j] - y[NU + j]) + c->ct_delta[j] * (xc[j] - y[j]);
-            return CONTROLLERS[which].fn(y, xc, dxm, cmd);
-        }
-        for (j = 0; j < NU; ++j)
-            dxm[NU + j] += c->ctpid_delta[NU + j] * (xc[NU + j] - y[NU + j]) + c->ctpid_delta[j] * (xc[j] - y[j])
-                           - c->ctpid_delta[2 * NU + j] * z[j];
-        return CONTROLLERS[which].fnz(y, xc, dxm, z, cmd);
-    }
-    status = CONTROLLERS[which].fn ? CONTROLLERS[which].fn(y, xc, dxc, cmd) : CONTROLLERS[which].fnz(y, xc, dxc, z, cmd);
-    if (which == CTRL_PD)
-        for (j = 0; j < NU; ++j) cmd[j] -= c->pd_delta[j] * (y[j] - xc[j]) + c->pd_delta[NU + j] * (y[NU + j] - xc[NU + j]);
-    if (which == CTRL_PID)
-        for (j = 0; j < NU; ++j)
-            cmd[j] -= c->pid_delta[j] * (y[j] - xc[j]) + c->pid_delta[NU + j] * (y[NU + j] - xc[NU + j])
-                      + c->pid_delta[2 * NU + j] * z[j];
+    memcpy(dxm, dxc, sizeof dxm);
+    if (ct)
+        for (j = 0; j < NU; ++j) dxm[NU + j] -= gain_change(d, y, xc, zd, j);
+    status = CONTROLLERS[which].fn ? CONTROLLERS[which].fn(y, xc, dxm, cmd) : CONTROLLERS[which].fnz(y, xc, dxm, z, cmd);
+    if (pd)
+        for (j = 0; j < NU; ++j) cmd[j] -= gain_change(d, y, xc, zd, j);
     return status;
 }
 

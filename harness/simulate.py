@@ -165,19 +165,19 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
         xc_dm, dxc, xc = reference(t + dt) if ahead else (xr_dm, dxr_dm, xr_t)
         zk = z
-        # command() in harness.c, operation for operation
-        if controller == "computed_torque" and d.any():
+        # command() in harness.c, operation for operation: gain_change() on the acceleration of computed
+        # torque (with and without integral action) or on the command of the PD and PID
+        if d.any():
+            change = d[:n] * (y[:n] - xc[:n]) + d[n:2 * n] * (y[n:] - xc[n:])
+            if controller in ("ct_pid", "pid"):
+                change = change + d[2 * n:] * zk
+        if controller in ("computed_torque", "ct_pid") and d.any():
             dxc = np.asarray(dxc, dtype=float).ravel()
-            dxc[n:] += d[n:] * (xc[n:] - y[n:]) + d[:n] * (xc[:n] - y[:n])
-        elif controller == "ct_pid" and d.any():
-            dxc = np.asarray(dxc, dtype=float).ravel()
-            dxc[n:] += d[n:2 * n] * (xc[n:] - y[n:]) + d[:n] * (xc[:n] - y[:n]) - d[2 * n:] * zk
+            dxc[n:] -= change
         c_dm, st = ctrl(y, xc_dm, dxc, zk) if with_z else ctrl(y, xc_dm, dxc)
         c = np.asarray(c_dm, dtype=float).ravel()
-        if controller == "pd" and d.any():
-            c = c - (d[:n] * (y[:n] - xc[:n]) + d[n:] * (y[n:] - xc[n:]))
-        elif controller == "pid" and d.any():
-            c = c - (d[:n] * (y[:n] - xc[:n]) + d[n:2 * n] * (y[n:] - xc[n:]) + d[2 * n:] * zk)
+        if controller in ("pd", "pid") and d.any():
+            c = c - change
         z = integrate(y, xc, c, lim, dt, zk)
         Z[k], C[k] = zk, c
         hi, lo = c > lim, c < -lim

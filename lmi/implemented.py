@@ -63,6 +63,32 @@ def layout(chain: Chain, N: int, n: int, integral: bool = False) -> tuple[dict[s
     return at, off
 
 
+def measurement_noise_input(chain: Chain, N: int, n: int, integral: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``(J, Hn)`` for an error n_k on the measured angles (the encoder's rounding): ``Hn n_k`` is what it adds
+    to the controller's measurement ``H ξ_k`` at the sample, ``J n_k`` what it adds to the next loop state
+    (the previous measured angle, the filter state and the integral carry it). The loop driven by it is
+    ``ξ_{k+1} = (𝒜 − ℬ F H) ξ_k + (J − ℬ F Hn) n_k``."""
+    at, size = layout(chain, N, n, integral)
+    a = chain.pole
+    dv = ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))
+    Hn = np.vstack([np.eye(n), dv] + ([np.zeros((n, n))] if integral else []))
+    J = np.zeros((size, n))
+    if chain.difference:
+        J[at["q_prev"]] = np.eye(n)
+        if a:
+            J[at["v_prev"]] = dv
+    if integral:
+        J[at["z"]] = chain.dt * np.eye(n)
+    return J, Hn
+
+
+def loop_gains(F, K) -> np.ndarray:
+    """The gains of the implemented loop: ``F[i][k]`` (n×2n), with integral action ``[F_ik, K_ik]`` (n×3n;
+    ``K`` None: none)."""
+    F = np.asarray(F, float)
+    return F if K is None else np.concatenate([F, np.asarray(K, float)], axis=-1)
+
+
 def has_integral(F, n: int) -> bool:
     """Whether gains of this shape act on ``[e_q; ê_v; z]`` (n×3n) rather than ``[e_q; ê_v]`` (n×2n)."""
     cols = np.shape(F)[-1]

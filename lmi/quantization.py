@@ -26,28 +26,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .implemented import has_integral, layout, loop_matrices
+from .implemented import has_integral, loop_matrices, measurement_noise_input
 from .set_certificate import plant_sets, set_chains
 
 HORIZON = 4000      # samples summed exactly before the tail bound (4 s at 1 kHz)
 ROUND_UP = 1e-9     # relative: room for the floating-point rounding of the sums (thousands of terms)
-
-
-def _noise_input(chain, N: int, n: int, integral: bool) -> tuple[np.ndarray, np.ndarray]:
-    """``(J, Hn)``: where the rounding of the measured angles enters the next loop state (the previous
-    measured angle, the filter state, the integral) and the controller's measurement at the sample."""
-    at, size = layout(chain, N, n, integral)
-    a = chain.pole
-    dv = ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))
-    Hn = np.vstack([np.eye(n), dv] + ([np.zeros((n, n))] if integral else []))
-    J = np.zeros((size, n))
-    if chain.difference:
-        J[at["q_prev"]] = np.eye(n)
-        if a:
-            J[at["v_prev"]] = dv
-    if integral:
-        J[at["z"]] = chain.dt * np.eye(n)
-    return J, Hn
 
 
 def _l1_bounds(Acl: np.ndarray, Nn: np.ndarray, C: np.ndarray, D0: np.ndarray, D1: np.ndarray,
@@ -112,7 +95,7 @@ def rounding_bound(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sens
         Acls, Nns, Cs, D0s, D1s = [], [], [], [], []
         for A_v, E_v in zip(A_sets, E_sets):
             for chain in chains:
-                J, Hn = _noise_input(chain, N, n, integral)
+                J, Hn = measurement_noise_input(chain, N, n, integral)
                 for i, Ai in enumerate(A_v):
                     for k, Ek in enumerate(E_v):
                         Acal, Bcal, _, H = loop_matrices(Ai, Ek, B, D, chain, integral)

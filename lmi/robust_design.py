@@ -44,7 +44,7 @@ import numpy as np
 from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, default_disturbance_frequency
 from tsfuzzy.errors import DesignError
 
-from .implemented import layout, loop_matrices
+from .implemented import loop_matrices, measurement_noise_input
 from .loop_certificate import inertia_scheduled
 from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral
 from .set_certificate import certify_over_set, plant_sets, set_chains
@@ -123,17 +123,7 @@ class _Set:
         loops = ((Acl, Bc, Hl, K, chain) for Acls, Fl, (_, Bcal, _, H, _, chains) in self.closed(omega, zeta, beta)
                  for Acl, Bc, Hl, K, chain in zip(Acls, Bcal, H, Fl, chains))
         for Acl, Bc, Hl, K, chain in loops:
-            at, N = layout(chain, self.B.shape[0], n, beta is not None)
-            a = chain.pole
-            dv = ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))
-            Hn = np.vstack([np.eye(n), dv] + ([np.zeros((n, n))] if beta is not None else []))
-            J = np.zeros((N, n))
-            if chain.difference:
-                J[at["q_prev"]] = np.eye(n)       # the previous measured angle keeps the rounding
-                if a:
-                    J[at["v_prev"]] = dv          # and so does the filter state
-            if beta is not None:
-                J[at["z"]] = chain.dt * np.eye(n)  # and the integral
+            J, Hn = measurement_noise_input(chain, self.B.shape[0], n, beta is not None)
             Nn = J - Bc @ K @ Hn
             X = sla.solve_discrete_lyapunov(Acl, var * Nn @ Nn.T)
             KH, KHn = K @ Hl, K @ Hn

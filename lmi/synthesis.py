@@ -25,6 +25,7 @@ from tsfuzzy.errors import DesignError, ModelError
 
 from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff, lmi_block
+from .implemented import loop_gains
 from .options import DesignOptions, parse_design
 from .set_certificate import certify_over_set
 from .rounding import ceil_significant, round_matrix
@@ -305,12 +306,6 @@ def integral_gains(ar: dict, opts: DesignOptions, E_key: str = "E_lmi") -> np.nd
 
     om, ze, cancel, beta = opts.scheduled_gain
     return inertia_scheduled(ar["A"], ar.get(E_key, ar["E"]), om, ze, cancel, integral=beta)[..., 2 * ar["n"]:]
-
-
-def loop_gains(F, K) -> np.ndarray:
-    """The gains of the implemented loop: ``F[i][k]`` (n×2n), with integral action ``[F_ik, K_ik]`` (n×3n)."""
-    F = np.asarray(F, float)
-    return F if K is None else np.concatenate([F, np.asarray(K, float)], axis=-1)
 
 
 CLOSED_LOOP_DIGITS = 11  # closed loops equal to this many significant digits share one Theorem 1 LMI
@@ -610,8 +605,9 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         import dataclasses
 
         one = (1.0,) * ar["n"]
-        size_guard(premise_set(model, ar, opts)[0], dataclasses.replace(opts, scheduled_gain=(one, one, True, None)))
-        opts, robust = _robust_gains(model, ar, opts)
+        premises = premise_set(model, ar, opts)
+        size_guard(premises[0], dataclasses.replace(opts, scheduled_gain=(one, one, True, None)))
+        opts, robust = _robust_gains(model, opts, premises)
         laps.lap("robust_design")
     ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)
     distinct = distinct_pairs(ar, opts, fixed)
@@ -628,17 +624,18 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     samp = _sampled_checked(ar, opts, vals, Cz)
     laps.lap("sampled_check")
     K = integral_gains(ar, opts)
-    impl = _implemented_certificate(ar, opts, loop_gains(vals["F"], K))
+    G = loop_gains(vals["F"], K)   # the gains the implemented loop runs (with the integral gains)
+    impl = _implemented_certificate(ar, opts, G)
     laps.lap("implemented_certificate")
     if robust is not None:  # the search certified these gains over the set already
         over_set = robust.pop("set_certificate")
     else:
         # the verdict and a 2-digit gamma (no analytic centre: it costs more than the proof, and its P is
         # not used downstream; certify_over_set(..., centre=True) gives the centred P)
-        over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), loop_gains(vals["F"], K),
+        over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), G,
                                     polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False)
     laps.lap("set_certificate")
-    rounding = _rounding(model, ar, opts, pset, loop_gains(vals["F"], K))
+    rounding = _rounding(model, ar, opts, pset, G)
     laps.lap("quantization_bound")
     gains = _design_gains(ar, opts, vals, pset)
     out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)
@@ -675,7 +672,7 @@ def _coarsest_encoder(model: Mapping[str, Any], opts: DesignOptions) -> int | No
     return int(counts) if counts else None
 
 
-def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tuple[DesignOptions, dict]:
+def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple[dict, dict]) -> tuple[DesignOptions, dict]:
     """``method = "robust"``: the inertia-scheduled gains :func:`lmi.robust_design.choose` picks over the set
     of ``[uncertainty]``; the options from here on are those of ``scheduled`` with them."""
     import dataclasses
@@ -684,25 +681,25 @@ def _robust_gains(model: Mapping[str, Any], ar: dict, opts: DesignOptions) -> tu
 
     from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_TORQUE_LIMIT, default_disturbance_frequency
 
-    ar2, pset = premise_set(model, ar, opts)
+    ar2, pset = premises   # premise_set's (arrays, record)
     margins, dampings, share, integrals, rate = opts.robust
     unc = model.get("uncertainty") or {}
     scenario = model.get("scenario") or {}
     preset = ((scenario.get("presets") or {}).get(opts.implemented_loop[0] or "") or {})
     counts = _coarsest_encoder(model, opts)
     limit = preset.get("torque_limit", scenario.get("torque_limit", DEFAULT_TORQUE_LIMIT))
-    limit = [float(limit)] * ar["n"] if not isinstance(limit, list) else [float(v) for v in limit]
+    limit = [float(limit)] * ar2["n"] if not isinstance(limit, list) else [float(v) for v in limit]
     # the torque disturbance the score weighs: the preset's, else [scenario]'s, else the defaults
     amp = preset.get("disturbance_amplitude", scenario.get("disturbance_amplitude", DEFAULT_DISTURBANCE_AMPLITUDE))
     freq = preset.get("disturbance_frequency", scenario.get("disturbance_frequency",
-                                                            default_disturbance_frequency(ar["n"])))
-    per = lambda v: [float(v)] * ar["n"] if not isinstance(v, list) else [float(x) for x in v]  # noqa: E731
+                                                            default_disturbance_frequency(ar2["n"])))
+    per = lambda v: [float(v)] * ar2["n"] if not isinstance(v, list) else [float(x) for x in v]  # noqa: E731
     omega, zeta, beta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
                                        polytope=pset["used"] == "polytope", margin=margins, damping=dampings,
                                        counts=counts, torque_limit=limit,
                                        quantization_torque=share, integral=integrals,
                                        disturbance=(per(amp), per(freq)),
-                                       torque_rate=None if rate is None else (rate * ar["n"] if len(rate) == 1 else rate),
+                                       torque_rate=None if rate is None else (rate * ar2["n"] if len(rate) == 1 else rate),
                                        load=static_load(model, model.get("uncertainty")),
                                        nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"), log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record

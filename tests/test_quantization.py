@@ -33,12 +33,11 @@ def one_loop(two_link_model):
 def _run(F, mats, noise, dt=0.001):
     """Per row k: e_q and the command rate of the loop driven by the rounding sequence ``noise`` alone,
     stepped from its definition (the measured angle carries n_k; e_q is the state before step k)."""
-    from lmi.implemented import Chain
-    from lmi.quantization import _noise_input
+    from lmi.implemented import Chain, measurement_noise_input
 
     Acal, Bcal, H = mats
     n = F.shape[2]
-    J, Hn = _noise_input(Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, dt),
+    J, Hn = measurement_noise_input(Chain.of({"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}, dt),
                          2 * n, n, True)
     K = F[0][0]
     xi, u_prev, eq, rate = np.zeros(Acal.shape[0]), np.zeros(n), [], []

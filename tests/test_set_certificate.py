@@ -39,9 +39,9 @@ def test_design_json_records_the_set_and_what_it_covers(shipped):
 
 
 def _loop_gains(design):
-    from lmi.synthesis import loop_gains
+    from experiment.analysis import own_loop_gains   # the gains the design's loop runs, integral ones included
 
-    return loop_gains(design["gains"], design.get("integral_gains"))
+    return own_loop_gains(design)
 
 
 def test_the_shipped_design_is_certified_over_the_whole_set(shipped):
