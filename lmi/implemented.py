@@ -99,11 +99,14 @@ def has_integral(F, n: int) -> bool:
 
 def loop_matrices(A, E, B, D, chain: Chain, integral: bool = False):
     """``(𝒜, ℬ, 𝒢, H)`` of the frozen implemented loop (see the module docstring); with ``integral``
-    the loop holds the integral of the measured angle error and H measures it too."""
+    the loop holds the integral of the measured angle error and H measures it too. ``A`` and ``E`` may
+    be stacks ``(..., N, N)`` (one loop per frozen plant, vectorised): 𝒜 and 𝒢 then carry the same
+    leading axes (ℬ too without delay, where it is the plant's Γ); H (the same for every plant) does not."""
     A, E, B, D = (np.asarray(X, float) for X in (A, E, B, D))
     N, n = B.shape
     Phi, Gam = zoh(A, B, E, chain.dt)
     _, Gw = zoh(A, D, E, chain.dt)
+    lead = Phi.shape[:-2]
     at, off = layout(chain, N, n, integral)
     Sq = np.zeros((n, off))
     Sq[:, at["e"].start:at["e"].start + n] = np.eye(n)          # e_q,k
@@ -115,22 +118,23 @@ def loop_matrices(A, E, B, D, chain: Chain, integral: bool = False):
     a = chain.pole
     ve = a * _rows(at["v_prev"], n, off) + (1.0 - a) * v if a else v   # filtered ê_v,k
     H = np.vstack([Sq, ve] + ([_rows(at["z"], n, off)] if integral else []))
-    Acal = np.zeros((off, off))
+    Acal = np.zeros(lead + (off, off))
     Bcal = np.zeros((off, n))
-    G = np.zeros((off, n))
-    Acal[at["e"], at["e"]] = Phi
-    G[at["e"]] = Gw
+    G = np.zeros(lead + (off, n))
+    Acal[..., at["e"], at["e"]] = Phi
+    G[..., at["e"], :] = Gw
     if chain.delay:
-        Acal[at["e"], at["u"]] = Gam     # the torque applied now was computed one period ago
-        Bcal[at["u"]] = np.eye(n)        # the new command waits one period
+        Acal[..., at["e"], at["u"]] = Gam     # the torque applied now was computed one period ago
+        Bcal[at["u"]] = np.eye(n)             # the new command waits one period
     else:
-        Bcal[at["e"]] = Gam
+        Bcal = np.broadcast_to(Bcal, lead + (off, n)).copy()
+        Bcal[..., at["e"], :] = Gam
     if chain.difference:
-        Acal[at["q_prev"]] = Sq
+        Acal[..., at["q_prev"], :] = Sq
     if a:
-        Acal[at["v_prev"]] = ve
+        Acal[..., at["v_prev"], :] = ve
     if integral:
-        Acal[at["z"]] = _rows(at["z"], n, off) + chain.dt * Sq   # z_{k+1} = z_k + dt e_q,k
+        Acal[..., at["z"], :] = _rows(at["z"], n, off) + chain.dt * Sq   # z_{k+1} = z_k + dt e_q,k
     return Acal, Bcal, G, H
 
 

@@ -38,6 +38,12 @@ CENTRE_ROOM = 1.1    # the certificate is centred at γ (1 + 10 %), rounded up t
 # The KKT system of many small cones coupled by every entry of P: faer's supernodal LDLᵀ is about twice
 # as fast as QDLDL here, and the numpy proof (not the solver's accuracy) is what certifies
 CLARABEL_SETTINGS = {"direct_solve_method": "faer", "iterative_refinement_enable": False}
+ACTIVE_LIMIT = 1500  # frozen loops the LMIs take at once; above it, constraint generation (see _certificate)
+ACTIVE_START = 100   # the first subset at most (_first_active)
+CUT_ADD = 60         # loops added per round: those the proof refutes, most violated first ...
+CUT_PER_GROUP = 2    # ... at most this many of one E vertex, plant and chain
+CUT_ROUNDS = 6       # rounds of constraint generation at most
+LARGEST_KEPT = 16    # loops of largest spectral radius a certificate over more than ACTIVE_LIMIT loops names
 SET_CENTRE_STEPS = 300  # Newton steps the set certificate's centring may take (its LMIs are large; see certify_set)
 ANGLE_SCALE = 1e4    # the performance output is 10⁴·e_q (0.1 mrad) so that γ² and P are of order 1
 
@@ -82,15 +88,20 @@ def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weig
     loops, Cs = [], []
     n = np.asarray(B).shape[1]
     integral = has_integral(G, n)
-    for i, Ai in enumerate(A_vertices):
-        for k, Ek in enumerate(E_vertices):
-            Acal, Bcal, Gw, H = loop_matrices(Ai, Ek, B, D, chain, integral)
-            F = G if G.ndim == 2 else G[i][k]
-            loops.append(([i, k], Acal - Bcal @ F @ H, Gw))
+    A = np.asarray(A_vertices, float)
+    per_k = []
+    for k, Ek in enumerate(E_vertices):   # every A vertex with this E vertex at once
+        Acal, Bcal, Gw, H = loop_matrices(A, Ek, B, D, chain, integral)
+        F = np.broadcast_to(G, (len(A),) + G.shape) if G.ndim == 2 else G[:, k]
+        per_k.append((Acal - Bcal @ F @ H, Gw, F, H))
+    for i in range(len(A)):
+        for k in range(len(E_vertices)):
+            Acl, Gw, F, H = per_k[k]
+            loops.append(([i, k], Acl[i], Gw[i]))
             if effort_weight:
-                Cq = np.zeros((n, Acal.shape[0]))
+                Cq = np.zeros((n, Acl.shape[-1]))
                 Cq[:, :n] = np.eye(n)
-                Cs.append(performance_rows(Cq, F, H, effort_weight))
+                Cs.append(performance_rows(Cq, F[i], H, effort_weight))
     if effort_weight:
         return loops, Cs
     C = np.zeros((n, loops[0][1].shape[0]))
@@ -203,20 +214,124 @@ def _least_normalised(S: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(S * d[:, None] * d[None, :])[0])
 
 
-def prove(P, scale, loops, C, rho: float, gamma: float | None) -> dict:
-    """The numpy proof: both inequalities at every vertex pair for the given (rounded) P, ρ and γ (the
-    decay alone when γ is ``None``)."""
+PROOF_CHUNK = 1024   # loops per batched eigenvalue call of the proof
+
+
+def _stacked_schur(P, At, Gt, Ct, rho: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`schur_inequalities` for a stack of loops (``At`` (m, N, N), ``Gt`` (m, N, n), ``Ct``
+    (m, p, N)): the stacks of both matrices, entry for entry the same numbers."""
+    m, N = At.shape[:2]
+    n, p = Gt.shape[2], Ct.shape[1]
+    PA, PG = P @ At, P @ Gt
+    PAt = np.swapaxes(PA, 1, 2)
+    Pm = np.broadcast_to(P, (m, N, N))
+    decay = np.concatenate([np.concatenate([rho ** 2 * Pm, PAt], axis=2), np.concatenate([PA, Pm], axis=2)], axis=1)
+    Z = lambda r, c: np.zeros((m, r, c))  # noqa: E731
+    gI = lambda k: np.broadcast_to(gamma * np.eye(k), (m, k, k))  # noqa: E731
+    brl = np.concatenate([
+        np.concatenate([Pm, Z(N, n), PAt, np.swapaxes(Ct, 1, 2)], axis=2),
+        np.concatenate([Z(n, N), gI(n), np.swapaxes(PG, 1, 2), Z(n, p)], axis=2),
+        np.concatenate([PA, PG, Pm, Z(N, p)], axis=2),
+        np.concatenate([Ct, Z(p, n), Z(p, N), gI(p)], axis=2)], axis=1)
+    return decay, brl
+
+
+def _least_normalised_stack(S: np.ndarray) -> np.ndarray:
+    """:func:`_least_normalised` of every matrix of a stack."""
+    S = (S + np.swapaxes(S, 1, 2)) / 2
+    d = np.sqrt(np.abs(np.diagonal(S, axis1=1, axis2=2)))
+    d = np.where(d > 0, 1.0 / d, 1.0)
+    return np.linalg.eigvalsh(S * d[:, :, None] * d[:, None, :])[:, 0]
+
+
+def _passes(S: np.ndarray) -> bool:
+    """Whether every matrix of a stack has its normalised least eigenvalue above :data:`REL_TOL`: one
+    batched Cholesky factorisation of the normalised matrices shifted by 2·REL_TOL (it exists only for
+    positive definite matrices; the factor 2 leaves room for its rounding error, far below 1e-9 at these
+    sizes), several times faster than their eigenvalues."""
+    S = (S + np.swapaxes(S, 1, 2)) / 2
+    d = np.sqrt(np.abs(np.diagonal(S, axis1=1, axis2=2)))
+    d = np.where(d > 0, 1.0 / d, 1.0)
+    try:
+        np.linalg.cholesky(S * d[:, :, None] * d[:, None, :] - 2.0 * REL_TOL * np.eye(S.shape[1]))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def violations(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
+    """Per loop, the least eigenvalue of its compact inequalities (:func:`_compact`, in the coordinates of
+    ``scale``, diagonally normalised; the decay alone when γ is ``None``) for ``P ≻ 0``: negative exactly where
+    :func:`margins` is, at a quarter of the cost (cones of half the side). For ranking the loops a P
+    refutes; the proof is :func:`prove`."""
     P = np.asarray(P, float)
-    worst, pair = math.inf, None
+    Cs = _per_loop(C, loops)
+    out = np.empty(len(loops))
+    for a in range(0, len(loops), PROOF_CHUNK):
+        part, Cts = _scaled(loops[a:a + PROOF_CHUNK], Cs[a:a + PROOF_CHUNK], scale)
+        At = np.stack([x[1] for x in part])
+        Gt = np.stack([x[2] for x in part])
+        Ct = np.stack(Cts)
+        decay, brl = _compact(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)
+        m = _least_normalised_stack(decay)
+        if gamma is not None:
+            m = np.minimum(m, _least_normalised_stack(brl))
+        out[a:a + len(part)] = m
+    return out
+
+
+def margins(P, scale, loops, C, rho: float, gamma: float | None, *, quick: bool = False) -> np.ndarray:
+    """Per loop, the least normalised eigenvalue of its inequalities (:func:`schur_inequalities`: the
+    decay alone when γ is ``None``) for ``P``: the loop is proved where it exceeds :data:`REL_TOL`.
+    Batched over the loops, :data:`PROOF_CHUNK` at a time. ``quick``: a chunk whose every inequality
+    passes :func:`_passes` gets +inf instead of its eigenvalues (proved, margin not computed)."""
+    P = np.asarray(P, float)
+    Cs = _per_loop(C, loops)
+    out = np.empty(len(loops))
+    for a in range(0, len(loops), PROOF_CHUNK):
+        part, Cts = _scaled(loops[a:a + PROOF_CHUNK], Cs[a:a + PROOF_CHUNK], scale)
+        At = np.stack([x[1] for x in part])
+        Gt = np.stack([x[2] for x in part])
+        Ct = np.stack(Cts)
+        decay, brl = _stacked_schur(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)
+        if quick and _passes(decay) and (gamma is None or _passes(brl)):
+            out[a:a + len(part)] = np.inf
+            continue
+        m = _least_normalised_stack(decay)
+        if gamma is not None:
+            m = np.minimum(m, _least_normalised_stack(brl))
+        out[a:a + len(part)] = m
+    return out
+
+
+def prove(P, scale, loops, C, rho: float, gamma: float | None, *, tight: Sequence[int] | None = None) -> dict:
+    """The numpy proof: both inequalities at every vertex pair for the given (rounded) P, ρ and γ (the
+    decay alone when γ is ``None``).
+
+    ``tight``: the indices of the loops whose margins are computed (the subset the LMIs were solved
+    on, where they are tightest); every other loop is proved by :func:`_passes` chunk by chunk, its
+    eigenvalues computed only in a chunk that does not pass. The worst margin is then the least one
+    computed, and ``"margins_of"`` says so."""
+    P = np.asarray(P, float)
     if _least_normalised(P) <= REL_TOL:
         return {"holds": False, "worst_margin": _least_normalised(P), "worst_pair": None, "reason": "P is not positive definite"}
-    scaled, Cts = _scaled(loops, C, scale)
-    for (pr, At, Gt), Ct in zip(scaled, Cts):
-        for M in schur_inequalities(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)[:1 if gamma is None else 2]:
-            m = _least_normalised(M)
-            if m < worst:
-                worst, pair = m, pr
-    return {"holds": bool(worst > REL_TOL), "worst_margin": worst, "worst_pair": pair}
+    if tight is None:
+        m = margins(P, scale, loops, C, rho, gamma)
+    else:
+        Cs = _per_loop(C, loops)
+        first = margins(P, scale, [loops[j] for j in tight], [Cs[j] for j in tight], rho, gamma)
+        if np.min(first) <= REL_TOL:   # refuted on the subset: no need to look further
+            j = int(np.argmin(first))
+            return {"holds": False, "worst_margin": float(first[j]), "worst_pair": loops[tight[j]][0]}
+        m = margins(P, scale, loops, C, rho, gamma, quick=True)
+        m[list(tight)] = first
+    j = int(np.argmin(m))
+    out = {"holds": bool(m[j] > REL_TOL), "worst_margin": float(m[j]), "worst_pair": loops[j][0]}
+    if tight is not None:
+        out["margins_of"] = (f"the {len(tight)} loops the LMIs were solved on and every chunk of "
+                             f"{PROOF_CHUNK} loops with one that fails a Cholesky test at 2e-9; the other "
+                             "loops pass that test")
+    return out
 
 
 def _compact(P, Acl, Gw, C, rho, gamma, *, lifted: bool = False) -> tuple:
@@ -230,14 +345,15 @@ def _compact(P, Acl, Gw, C, rho, gamma, *, lifted: bool = False) -> tuple:
     gI − 𝒢ᵀP'𝒢]]``: affine in (P', g), for the solve that minimises γ. ``P`` may be a stack
     (``(..., N, N)``); so are the results."""
     P = np.asarray(P, float)
-    n = Gw.shape[1]
+    n = Gw.shape[-1]
+    T = lambda X: np.swapaxes(X, -1, -2)  # noqa: E731 (the transpose of each matrix of a stack)
     PA, PG = P @ Acl, P @ Gw
-    AtPA = Acl.T @ PA
+    AtPA = T(Acl) @ PA
     decay = rho ** 2 * P - AtPA
-    CtC = C.T @ C if lifted else C.T @ C / gamma
+    CtC = T(C) @ C if lifted else T(C) @ C / gamma
     brl = np.concatenate([
-        np.concatenate([P - AtPA - CtC, -(Acl.T @ PG)], axis=-1),
-        np.concatenate([-(Gw.T @ PA), gamma * np.eye(n) - Gw.T @ PG], axis=-1)], axis=-2)
+        np.concatenate([P - AtPA - CtC, -(T(Acl) @ PG)], axis=-1),
+        np.concatenate([-(T(Gw) @ PA), gamma * np.eye(n) - T(Gw) @ PG], axis=-1)], axis=-2)
     return decay, brl
 
 
@@ -380,6 +496,47 @@ def solve_common_lyapunov(loops, C, scale, rho: float):
     return P, g, status2
 
 
+def _first_active(loops, radii: np.ndarray) -> list[int]:
+    """The first subset of constraint generation: per E vertex, and per plant and chain, the loop of largest
+    spectral radius (loops that differ only in the A corner are alike; these differ most), at most
+    :data:`ACTIVE_START` of them, largest radius first."""
+    best: dict = {}
+    for j, (pr, _, _) in enumerate(loops):
+        for key in (("E", pr[1]), ("plant", *pr[2:])):
+            if key not in best or radii[j] > radii[best[key]]:
+                best[key] = j
+    return sorted(set(best.values()), key=lambda j: (-radii[j], j))[:ACTIVE_START]
+
+
+def _most_violated(m: np.ndarray, loops, have: set) -> list[int]:
+    """At most :data:`CUT_ADD` loops refuted (``m ≤ REL_TOL``) and not in ``have``, most violated first, at
+    most :data:`CUT_PER_GROUP` of one group (its E vertex and the rest of its label but the A vertex: loops
+    that differ only in the A corner are alike, and one of them often settles the others)."""
+    out, per = [], {}
+    for j in np.argsort(m, kind="stable"):
+        j = int(j)
+        if m[j] > REL_TOL:
+            break
+        if j in have:
+            continue
+        key = tuple(loops[j][0][1:])
+        if per.get(key, 0) < CUT_PER_GROUP:
+            per[key] = per.get(key, 0) + 1
+            out.append(j)
+            if len(out) == CUT_ADD:
+                break
+    return out
+
+
+def _radii(loops) -> np.ndarray:
+    """The spectral radius of every frozen loop (batched eigenvalues, :data:`PROOF_CHUNK` at a time)."""
+    out = np.empty(len(loops))
+    for a in range(0, len(loops), PROOF_CHUNK):
+        out[a:a + PROOF_CHUNK] = np.max(np.abs(np.linalg.eigvals(np.stack([x[1] for x in loops[a:a + PROOF_CHUNK]]))),
+                                        axis=1)
+    return out
+
+
 def _pow2(v: float) -> float:
     return float(np.exp2(np.round(np.log2(v)))) if v > 0 else 1.0
 
@@ -490,14 +647,14 @@ def _loop_record(chain: Chain) -> dict:
 
 
 def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effort_weight: float, t0: float,
-                 centre_steps: int = NEWTON_MAX) -> dict:
+                 centre_steps: int = NEWTON_MAX, log=None) -> dict:
     """The certificate of a list of frozen loops (one common P): the radius check, the solve, the
     numpy proof at the rounded numbers, the analytic centre. See :func:`certify`."""
-    radii = [float(np.max(np.abs(np.linalg.eigvals(Acl)))) for _, Acl, _ in loops]
+    radii = _radii(loops)
     worst = int(np.argmax(radii))
     out = {
         "label": label, "holds": False, "rho": rho, "gamma": None,
-        "worst_radius": radii[worst], "worst_radius_pair": loops[worst][0], "pairs": len(loops),
+        "worst_radius": float(radii[worst]), "worst_radius_pair": loops[worst][0], "pairs": len(loops),
         "loop": loop,
         "performance_output": ("e_q (the angle error)" if not effort_weight else
                                f"[e_q; W u] with W = {effort_weight:g} rad/(N m), u the command computed at the sample"),
@@ -506,9 +663,13 @@ def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effo
                    "output, solved by "
                    "Clarabel (decay margin first, then the least gamma), P the analytic centre (lmi.center) at "
                    f"gamma rounded up to 2 digits, rounded to {DIGITS} significant digits, both LMIs re-proved "
-                   "with numpy at those numbers"),
+                   "with numpy at those numbers"
+                   + (f"; more than {ACTIVE_LIMIT} loops: the LMIs are solved (and centred) on a subset grown by "
+                      "the loops the proof refutes, and the proof covers every loop" if len(loops) > ACTIVE_LIMIT else "")),
         "proves": PROVES, "does_not_prove": DOES_NOT_PROVE,
     }
+    if len(loops) > ACTIVE_LIMIT:   # where a search that screened a subset of the loops should look next
+        out["largest_radius_pairs"] = [loops[int(j)][0] for j in np.argsort(-radii, kind="stable")[:LARGEST_KEPT]]
     if radii[worst] >= rho:
         out["why"] = "radius"
         out["reason"] = (f"the frozen loop at vertex pair {loops[worst][0]} has spectral radius "
@@ -517,31 +678,59 @@ def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effo
         return out
     out["coordinates"] = coords
     scale = balancing(loops[worst][1])
-    P, g, status = solve_common_lyapunov(loops, C, scale, rho * (1.0 - SOLVE_SHRINK))
-    out["solver_status"] = status
-    if P is None:
-        out["why"] = "infeasible"
-        out["reason"] = f"the LMIs have no solution at rho = {rho} (Clarabel: {status})"
-        out["time"] = time.perf_counter() - t0
-        return out
-    Pr = round_matrix((P + P.T) / 2, DIGITS)
-    Pr = (Pr + Pr.T) / 2
-    proof, gamma = prove(Pr, scale, loops, C, rho, None), None
-    if proof["holds"] and g is not None:
-        for grow in (1e-4, 1e-3, 1e-2, 0.1, 1.0):  # γ rounded up, with room for the rounding of P
-            full = prove(Pr, scale, loops, C, rho, ceil_significant(g * (1.0 + grow), 4))
-            if full["holds"]:
-                proof, gamma = full, ceil_significant(g * (1.0 + grow), 4)
-                break
+    Cs = _per_loop(C, loops)
+    # constraint generation: the LMIs of a subset (all loops when they are few), the proof over all;
+    # the loops it refutes join the subset
+    active = list(range(len(loops))) if len(loops) <= ACTIVE_LIMIT else _first_active(loops, radii)
+    for rnd in range(CUT_ROUNDS + 1):
+        sub = [loops[j] for j in active]
+        Csub = [Cs[j] for j in active] if isinstance(C, list) else C
+        t_solve = time.perf_counter()
+        P, g, status = solve_common_lyapunov(sub, Csub, scale, rho * (1.0 - SOLVE_SHRINK))
+        t_solve = time.perf_counter() - t_solve
+        out["solver_status"] = status
+        if P is None:
+            out["why"] = "infeasible"
+            out["reason"] = (f"the LMIs have no solution at rho = {rho} (Clarabel: {status}"
+                             + (f", on {len(active)} of the {len(loops)} loops" if len(active) < len(loops) else "")
+                             + ")")
+            out["time"] = time.perf_counter() - t0
+            return out
+        Pr = round_matrix((P + P.T) / 2, DIGITS)
+        Pr = (Pr + Pr.T) / 2
+        tight = None if len(active) == len(loops) else active
+        proof, gamma = prove(Pr, scale, loops, C, rho, None, tight=tight), None
+        if proof["holds"] and g is not None:
+            for grow in (1e-4, 1e-3, 1e-2, 0.1, 1.0):  # γ rounded up, with room for the rounding of P
+                full = prove(Pr, scale, loops, C, rho, ceil_significant(g * (1.0 + grow), 4), tight=tight)
+                if full["holds"]:
+                    proof, gamma = full, ceil_significant(g * (1.0 + grow), 4)
+                    break
+        if log is not None and len(active) < len(loops):
+            log(f"lmi: {label} certificate, round {rnd + 1}: LMIs on {len(active)} of {len(loops)} loops, "
+                f"proof over all {'holds' if proof['holds'] else 'refutes'}"
+                + (f" (gamma {gamma:.4g})" if gamma is not None else "")
+                + f" [solve {t_solve:.1f} s, {time.perf_counter() - t0:.1f} s in all]")
+        if len(active) == len(loops) or (proof["holds"] and (gamma is not None or g is None)) or rnd == CUT_ROUNDS:
+            break
+        m = violations(Pr, scale, loops, C, rho, None if not proof["holds"] else ceil_significant(g * 1.01, 4))
+        new = _most_violated(m, loops, set(active))
+        if not new:
+            break
+        active += new
+    if len(active) < len(loops):
+        out["constraint_generation"] = {"loops": len(loops), "solved_on": len(active), "rounds": rnd + 1}
+    sub = [loops[j] for j in active]
+    Csub = [Cs[j] for j in active] if isinstance(C, list) else C
     if proof["holds"] and not centre_steps:
         out["centring"] = "none: not asked for (the solver's P)"
     elif proof["holds"]:  # the analytic centre at a γ and a ρ with room: the same on every machine
         gamma_c = None if gamma is None else ceil_significant(gamma * CENTRE_ROOM, 2)
         try:
-            Pc = round_matrix(centred_lyapunov(Pr, scale, loops, C, rho * (1.0 - SOLVE_SHRINK), gamma_c,
+            Pc = round_matrix(centred_lyapunov(Pr, scale, sub, Csub, rho * (1.0 - SOLVE_SHRINK), gamma_c,
                                                max_steps=centre_steps), DIGITS)
             Pc = (Pc + Pc.T) / 2
-            centred = prove(Pc, scale, loops, C, rho, gamma_c)
+            centred = prove(Pc, scale, loops, C, rho, gamma_c, tight=None if len(active) == len(loops) else active)
         except (CenteringError, np.linalg.LinAlgError) as exc:
             centred = {"holds": False, "reason": str(exc)}
         out["centring"] = ("analytic centre (lmi.center) at the reported gamma" if centred["holds"] else
@@ -573,7 +762,8 @@ def certify_design(design: Mapping, sensing: Mapping | None, dt: float, gains=No
 
 
 def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequence[Chain], rho: float = 0.995,
-                *, E_schedule: Sequence, label: str = "", centre: bool = True, keep_p: bool = False) -> dict:
+                *, E_schedule: Sequence, label: str = "", centre: bool = True, keep_p: bool = False,
+                log=None) -> dict:
     """One Lyapunov matrix for the frozen implemented loops of every plant of a set and every chain.
 
     The controller (``gains``, scheduled on the nominal model's memberships) is the same for every
@@ -629,7 +819,8 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
               if scheduled else f"[e; e_q,k-1; v_k-1{z}; u_k]")
     loop = {**_loop_record(chains[0]), "velocity_filter_hz": [filter_hz(c.pole, c.dt) for c in chains],
             "velocity_filter_pole": [c.pole for c in chains], "plants": len(A_sets), "effort_weight": 0.0}
-    out = _certificate(loops, C, coords, loop, rho, label, 0.0, t0, centre_steps=SET_CENTRE_STEPS if centre else 0)
+    out = _certificate(loops, C, coords, loop, rho, label, 0.0, t0, centre_steps=SET_CENTRE_STEPS if centre else 0,
+                       log=log)
     if out["holds"] and not keep_p and not str(out.get("centring", "")).startswith("analytic centre"):
         # the solver's P: proved, but its digits depend on the machine's BLAS kernel; design.json keeps
         # the verdict and a gamma rounded up to 2 digits (proved: the bound holds a fortiori), not P

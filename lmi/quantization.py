@@ -30,6 +30,8 @@ from .implemented import has_integral, loop_matrices, measurement_noise_input
 from .set_certificate import plant_sets, set_chains
 
 HORIZON = 4000      # samples summed exactly before the tail bound (4 s at 1 kHz)
+LOOP_LIMIT = 4000    # frozen loops of the set above which the bound is computed at the pairs of largest radius only
+PAIRS_KEPT = 32      # those pairs
 ROUND_UP = 1e-9     # relative: room for the floating-point rounding of the sums (thousands of terms)
 
 
@@ -91,35 +93,58 @@ def rounding_bound(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sens
     A_sets, E_sets = plant_sets(ar, record, polytope)
     half = math.pi / counts
     per: dict[str, dict] = {}
-    for delay, chains in set_chains(sensing, record or {}).items():
+    chain_sets = set_chains(sensing, record or {})
+    nA, nE = len(A_sets[0]), len(E_sets[0])
+    every = len(A_sets) * sum(len(c) for c in chain_sets.values()) * nA * nE
+    pairs = None if every <= LOOP_LIMIT else _largest_radius_pairs(A_sets[0], E_sets[0], B, D, F, chain_sets, integral)
+    for delay, chains in chain_sets.items():
         Acls, Nns, Cs, D0s, D1s = [], [], [], [], []
         for A_v, E_v in zip(A_sets, E_sets):
             for chain in chains:
                 J, Hn = measurement_noise_input(chain, N, n, integral)
-                for i, Ai in enumerate(A_v):
-                    for k, Ek in enumerate(E_v):
-                        Acal, Bcal, _, H = loop_matrices(Ai, Ek, B, D, chain, integral)
-                        K = F if F.ndim == 2 else F[i][k]
-                        Acl = Acal - Bcal @ K @ H
-                        Nn = J - Bcal @ K @ Hn
-                        Cq = np.zeros((n, Acl.shape[0]))
-                        Cq[:, :n] = np.eye(n)
-                        # e_q: y_0 = 0, y_k = Cq 𝒜^{k−1} 𝒩. The command u_k = −K H ξ_k − K Hn n_k has
-                        # h_u[0] = −K Hn, h_u[k] = −K H 𝒜^{k−1} 𝒩, and its rate (h_u[k] − h_u[k−1]) / dt
-                        KH, KHn = K @ H, K @ Hn
-                        Cs.append(np.vstack([Cq @ Acl, -KH @ (Acl - np.eye(Acl.shape[0])) / chain.dt]))
-                        D0s.append(np.vstack([np.zeros((n, n)), -KHn / chain.dt]))
-                        D1s.append(np.vstack([Cq @ Nn, (KHn - KH @ Nn) / chain.dt]))
-                        Acls.append(Acl)
-                        Nns.append(Nn)
+                for i, k in (pairs if pairs is not None else [(i, k) for i in range(nA) for k in range(nE)]):
+                    Acal, Bcal, _, H = loop_matrices(A_v[i], E_v[k], B, D, chain, integral)
+                    K = F if F.ndim == 2 else F[i][k]
+                    Acl = Acal - Bcal @ K @ H
+                    Nn = J - Bcal @ K @ Hn
+                    Cq = np.zeros((n, Acl.shape[0]))
+                    Cq[:, :n] = np.eye(n)
+                    # e_q: y_0 = 0, y_k = Cq 𝒜^{k−1} 𝒩. The command u_k = −K H ξ_k − K Hn n_k has
+                    # h_u[0] = −K Hn, h_u[k] = −K H 𝒜^{k−1} 𝒩, and its rate (h_u[k] − h_u[k−1]) / dt
+                    KH, KHn = K @ H, K @ Hn
+                    Cs.append(np.vstack([Cq @ Acl, -KH @ (Acl - np.eye(Acl.shape[0])) / chain.dt]))
+                    D0s.append(np.vstack([np.zeros((n, n)), -KHn / chain.dt]))
+                    D1s.append(np.vstack([Cq @ Nn, (KHn - KH @ Nn) / chain.dt]))
+                    Acls.append(Acl)
+                    Nns.append(Nn)
         # rounded up by ROUND_UP: the sums run in floating point, and the bound must stay an upper one
         b = _l1_bounds(np.array(Acls), np.array(Nns), np.array(Cs), np.array(D0s), np.array(D1s), horizon) * half \
             * (1.0 + ROUND_UP)
         worst = b.max(axis=0)
         per[str(delay)] = {"e_q": worst[:n].tolist(), "torque_rate": worst[n:].tolist(), "loops": len(Acls)}
     top = {key: np.max([v[key] for v in per.values()], axis=0).tolist() for key in ("e_q", "torque_rate")}
-    return {"counts": int(counts), "step": 2.0 * half, "per_delay": per, **top, "horizon": horizon,
-            "covers": ("every rounding sequence |n_j| <= pi/counts on the measured angles, through every frozen "
-                       "implemented loop of the set (plants, filter ends, vertex pairs, each delay): the worst "
-                       "|e_q| and |command rate| it adds, per joint (l1 norm of the impulse response, summed over "
-                       "the horizon with a bounded tail); not the time-varying blend, not saturation")}
+    which = ("every frozen implemented loop of the set (plants, filter ends, vertex pairs, each delay)" if pairs is None
+             else f"the frozen implemented loops of the set (plants, filter ends, each delay) at the {len(pairs)} of "
+                  f"{nA * nE} vertex pairs of largest spectral radius (the set has {every} loops, more than "
+                  f"{LOOP_LIMIT}): NOT a bound over every loop")
+    out = {"counts": int(counts), "step": 2.0 * half, "per_delay": per, **top, "horizon": horizon,
+           "covers": ("every rounding sequence |n_j| <= pi/counts on the measured angles, through " + which
+                      + ": the worst |e_q| and |command rate| it adds, per joint (l1 norm of the impulse response, "
+                        "summed over the horizon with a bounded tail); not the time-varying blend, not saturation")}
+    if pairs is not None:
+        out["pairs"] = [list(p) for p in pairs]
+    return out
+
+
+def _largest_radius_pairs(A, E, B, D, F, chain_sets: Mapping, integral: bool) -> list[tuple[int, int]]:
+    """The :data:`PAIRS_KEPT` vertex pairs (i, k) whose frozen loops of the nominal plant on the set's slowest
+    chain (the longest delay, the lowest filter cutoff) have the largest spectral radius for the gains F."""
+    chain = max((c for cs in chain_sets.values() for c in cs), key=lambda c: (c.delay, c.pole))
+    nA, nE = len(A), len(E)
+    radius = np.zeros((nA, nE))
+    for k in range(nE):
+        Acal, Bcal, _, H = loop_matrices(np.asarray(A, float), E[k], B, D, chain, integral)
+        K = np.broadcast_to(F, (nA,) + F.shape) if F.ndim == 2 else F[:, k]
+        radius[:, k] = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ K @ H)), axis=1)
+    top = np.argsort(-radius.ravel(), kind="stable")[:PAIRS_KEPT]
+    return sorted((int(t // nE), int(t % nE)) for t in top)

@@ -51,6 +51,11 @@ from .set_certificate import certify_over_set, plant_sets, set_chains
 
 BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
 SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
+SCREEN_LIMIT = 4000  # frozen loops of the set above which the search screens a subset of vertex pairs (_Set._screen)
+SCREEN_PAIRS = 8     # the vertex pairs each probe keeps
+SCREEN_PROBES = ((0.01, None), (0.01, 1.0), (0.03, None), (0.03, 1.0))   # (ω / Nyquist rate, β) of the probes
+SCREEN_WIDEN = 2     # times the search starts again with the pairs a refusing set certificate found worst
+SCREEN_TRIES = 4     # set certificates a screened search may ask for in all (each checks every loop: minutes)
 BISECT = 16          # bisection steps on an edge (relative width 2⁻¹⁶ of the log bracket: far below the 3 kept digits)
 
 
@@ -73,6 +78,38 @@ class _Set:
         self.B, self.D = np.asarray(ar["B"], float), np.asarray(ar["D"], float)
         self.n = self.B.shape[1]
         self._mats: dict = {}
+        self.loops = len(self.A) * len(self.chains) * len(self.A[0]) * len(self.E[0])
+        self.pairs = None if self.loops <= SCREEN_LIMIT else self._screen()
+
+    def _screen(self) -> np.ndarray:
+        """The vertex pairs (i, k) the search looks at when the set has more than :data:`SCREEN_LIMIT`
+        frozen loops: per probe of :data:`SCREEN_PROBES` (ω as a fraction of the Nyquist rate, integral
+        ratio β; the family's first damping), the :data:`SCREEN_PAIRS` pairs whose loops of the nominal
+        plant on the slowest chain of the set (the longest delay, the lowest filter cutoff) have the
+        largest spectral radius; then every plant and chain at those pairs. The set certificate of the
+        chosen gains checks every loop, and the pairs it finds worst join the screen when it refuses
+        (:meth:`widen`)."""
+        chain = max(self.chains, key=lambda c: (c.delay, c.pole))
+        nA, nE = len(self.A[0]), len(self.E[0])
+        keep: set = set()
+        for fraction, beta in SCREEN_PROBES:
+            omega = fraction * math.pi / chain.dt
+            F = inertia_scheduled(self.ar["A"], self.ar["E_lmi"], omega, DEFAULTS["damping"][0], integral=beta)
+            radius = np.zeros((nA, nE))
+            for k in range(nE):
+                Acal, Bcal, _, H = loop_matrices(self.A[0], self.E[0][k], self.B, self.D, chain, beta is not None)
+                radius[:, k] = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ F[:, k] @ H)), axis=1)
+            keep |= {(int(t // nE), int(t % nE)) for t in np.argsort(-radius.ravel(), kind="stable")[:SCREEN_PAIRS]}
+        return np.array(sorted(keep))
+
+    def widen(self, pairs) -> int:
+        """Add vertex pairs to the screen (the loops are rebuilt); the number added."""
+        have = {tuple(p) for p in self.pairs.tolist()}
+        new = [tuple(int(x) for x in p) for p in pairs if tuple(int(x) for x in p) not in have]
+        if new:
+            self.pairs = np.array(sorted(have | set(new)))
+            self._mats = {}
+        return len(new)
 
     def gains(self, omega, zeta, beta=None) -> np.ndarray:
         """``F[i][k]``: n×2n, or n×3n with an integral ratio β (:func:`lmi.loop_certificate.inertia_scheduled`)."""
@@ -86,11 +123,11 @@ class _Set:
             for A, E in zip(self.A, self.E):
                 for chain in self.chains:
                     g = groups.setdefault((chain.delay, chain.difference, bool(chain.pole)), ([], [], []))
-                    for i in range(len(A)):
-                        for k in range(len(E)):
-                            g[0].append(loop_matrices(A[i], E[k], self.B, self.D, chain, integral))
-                            g[1].append((i, k))
-                            g[2].append(chain)
+                    pairs = self.pairs if self.pairs is not None else [(i, k) for i in range(len(A)) for k in range(len(E))]
+                    for i, k in pairs:
+                        g[0].append(loop_matrices(A[i], E[k], self.B, self.D, chain, integral))
+                        g[1].append((i, k))
+                        g[2].append(chain)
             self._mats[integral] = [tuple(np.stack([r[j] for r in rows]) for j in range(4))
                                     + (np.array(pairs), chains) for rows, pairs, chains in groups.values()]
         return self._mats[integral]
@@ -302,6 +339,17 @@ def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, ny
     return out
 
 
+def _screen_record(S: _Set, widened: list) -> dict | None:
+    """What the search looked at, for design.json: every loop, or the screened vertex pairs."""
+    if S.pairs is None:
+        return None
+    return {"loops_of_the_set": S.loops, "pairs_screened": len(S.pairs),
+            "pairs_of_the_set": len(S.A[0]) * len(S.E[0]), "widened": widened,
+            "rule": (f"the set has more than {SCREEN_LIMIT} frozen loops: the search looks at the vertex pairs of "
+                     "largest spectral radius for its probe gains (lmi.robust_design._Set._screen), with every plant "
+                     "and chain, and the set certificate of the chosen gains checks every loop")}
+
+
 def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *, polytope: bool,
            margin: Sequence[float] = DEFAULTS["margin"], damping: Sequence[float] = DEFAULTS["damping"],
            counts: int | None = None, torque_limit: Sequence[float] | None = None,
@@ -376,39 +424,65 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     grid = np.geomspace(1.0, nyquist, SCAN)
     margins = (margin,) if isinstance(margin, (int, float)) else tuple(margin)
     nominal = (_Set(ar, None, sensing, polytope), nominal_counts)
-    candidates = [c for z in damping for beta in integral
-                  for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
-                                       quantization_torque, disturbance, log, torque_rate, load, nominal)]
-    ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
-    if not ranked:
-        raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
-                          "frozen loop of the set decays; widen the damping list, raise [design].implemented_rho "
-                          f"(now {rho}), or narrow [uncertainty]", where="[design].method")
     empty = {"vertices": [], "parameters": {}, "tied": [], "sensing": {}}
-    for c in ranked:
-        omega, zeta = tuple(c["omega"]), (c["damping"],) * n
-        beta = None if c["integral"] == 0 else (c["integral"],) * n
-        for step in range(BACKOFF + 1):
-            cert = certify_over_set(ar, record or empty, sensing, S.gains(omega, zeta, beta), polytope=polytope,
-                                    rho=rho, label="robust", centre=False)
-            c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
-                                              "reason": cert.get("reason")})
-            if cert["holds"]:
-                log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)} 1/s, damping {zeta[0]:g}, "
-                    f"integral ratio {c['integral']:g}: certified over the set ({time.perf_counter() - t0:.1f} s)")
-                chosen = {"omega": list(omega), "damping": list(zeta), "integral": None if beta is None else list(beta)}
-                return omega, zeta, beta, {
-                    "candidates": candidates, "chosen": chosen, "chosen_candidate": c,
-                    "set_certificate": cert, "time": time.perf_counter() - t0,
-                    "rounding_torque_caps": (None if torque_limit is None else
-                                             _torque_caps(torque_limit, quantization_torque, load)),
-                    "static_load": None if load is None else [float(v) for v in load],
-                    "disturbance": {"amplitude": list(disturbance[0]), "frequency": list(disturbance[1])},
-                    "criterion": ("least predicted worst RMSE q over the set's frozen loops (the encoder's rounding "
-                                  "of the coarsest encoder as white noise, and the scenario's sinusoidal torque "
-                                  "disturbance, in steady state), among gains its certificate accepts; the torque "
-                                  "rate is not part of it")}
-            omega = tuple(_round3(0.9 * w) for w in omega)
+    widened, asked = [], 0
+    for attempt in range(SCREEN_WIDEN + 1):
+        candidates = [c for z in damping for beta in integral
+                      for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
+                                           quantization_torque, disturbance, log, torque_rate, load, nominal)]
+        ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
+        if not ranked:
+            raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
+                              "frozen loop of the set decays; widen the damping list, raise [design].implemented_rho "
+                              f"(now {rho}), or narrow [uncertainty]", where="[design].method")
+        restart = False
+        for c in ranked:
+            omega, zeta = tuple(c["omega"]), (c["damping"],) * n
+            beta = None if c["integral"] == 0 else (c["integral"],) * n
+            for step in range(BACKOFF + 1):
+                cert = certify_over_set(ar, record or empty, sensing, S.gains(omega, zeta, beta), polytope=polytope,
+                                        rho=rho, label="robust", centre=False, log=log)
+                c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
+                                                  "reason": cert.get("reason")})
+                asked += 1
+                if cert["holds"]:
+                    log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)} 1/s, damping {zeta[0]:g}, "
+                        f"integral ratio {c['integral']:g}: certified over the set ({time.perf_counter() - t0:.1f} s)")
+                    chosen = {"omega": list(omega), "damping": list(zeta), "integral": None if beta is None else list(beta)}
+                    return omega, zeta, beta, {
+                        "candidates": candidates, "chosen": chosen, "chosen_candidate": c,
+                        "set_certificate": cert, "time": time.perf_counter() - t0,
+                        "screen": _screen_record(S, widened),
+                        "rounding_torque_caps": (None if torque_limit is None else
+                                                 _torque_caps(torque_limit, quantization_torque, load)),
+                        "static_load": None if load is None else [float(v) for v in load],
+                        "disturbance": {"amplitude": list(disturbance[0]), "frequency": list(disturbance[1])},
+                        "criterion": ("least predicted worst RMSE q over the set's frozen loops (the encoder's rounding "
+                                      "of the coarsest encoder as white noise, and the scenario's sinusoidal torque "
+                                      "disturbance, in steady state), among gains its certificate accepts; the torque "
+                                      "rate is not part of it")}
+                if S.pairs is not None and attempt < SCREEN_WIDEN:
+                    worst = [p[:2] for d in (cert.get("per_delay") or {}).values() if not d["holds"]
+                             for p in d.get("largest_radius_pairs", [])]
+                    added = S.widen(worst)
+                    if added:
+                        widened.append({"after": list(omega), "added": added})
+                        log(f"lmi: robust design: the set certificate refused omega {', '.join(f'{w:g}' for w in omega)} "
+                            f"({cert.get('reason')}); {added} vertex pair(s) join the screen, the search starts again")
+                        restart = True
+                        break
+                if S.pairs is not None and asked >= SCREEN_TRIES:
+                    raise DesignError(
+                        f"method = \"robust\": the set has {S.loops} frozen loops, so the search screened "
+                        f"{len(S.pairs)} vertex pairs, and the set certificate over every loop refused the "
+                        f"{SCREEN_TRIES} gains it tried (last: omega {', '.join(f'{w:g}' for w in omega)}, damping "
+                        f"{zeta[0]:g}, integral ratio {c['integral']:g}: {cert.get('reason')}); narrow "
+                        "[uncertainty] or [domain], or raise [design].implemented_rho", where="[design].method")
+                omega = tuple(_round3(0.9 * w) for w in omega)
+            if restart:
+                break
+        if not restart:
+            break
     raise DesignError("method = \"robust\": the set certificate refused every candidate after "
                       f"{BACKOFF} back-off steps (last: {ranked[-1]['tries'][-1]['reason']}); lower "
                       "[design].robust.margin or raise [design].implemented_rho", where="[design].method")

@@ -50,7 +50,7 @@ def plant_sets(ar: Mapping[str, Any], record: Mapping[str, Any] | None, polytope
 
 def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sensing: Mapping[str, Any] | None,
                      gains, *, polytope: bool, rho: float, label: str = "design", centre: bool = True,
-                     keep_p: bool = False) -> dict | None:
+                     keep_p: bool = False, log=None) -> dict | None:
     """The certificate over the set, or ``None`` when the model declares no ``[uncertainty]``.
 
     Parameters
@@ -72,6 +72,8 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         Centre each delay's P (see :func:`lmi.loop_certificate.certify_set`); the verdict is the same.
     keep_p : bool
         Keep the solver's P where it is not centred (see :func:`lmi.loop_certificate.certify_set`).
+    log : callable, optional
+        Receives a progress line per round of a certificate over many loops (constraint generation).
 
     Returns
     -------
@@ -93,7 +95,8 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
     per = {}
     for delay, chains in set_chains(sensing, record).items():
         per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
-                                      label=label, centre=centre, keep_p=keep_p)
+                                      label=label, centre=centre, keep_p=keep_p,
+                                      log=None if log is None else (lambda m, d=delay: log(f"{m}, delay {d}")))
     out["per_delay"] = per
     out["holds"] = all(c["holds"] for c in per.values())
     if not out["holds"]:
