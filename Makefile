@@ -62,8 +62,13 @@ ST_PY  := $(if $(TSFUZZY_STAGE),$(abspath $(PY)),$(PY))
 ST_MODEL := $(if $(TSFUZZY_STAGE),$(or $(TSFUZZY_STAGE_MODEL),$(abspath $(MODEL))),$(MODEL))
 STAGE_RC = $(if $(TSFUZZY_STAGE),|| { rc=$$?; echo $$rc > .exit-code; exit $$rc; })
 
+# A URDF that the model file names ([robot] urdf = "...", relative to the model file): the model is
+# rebuilt when it changes too.
+MODEL_URDF := $(shell sed -n 's/^[[:space:]]*urdf[[:space:]]*=[[:space:]]*"\([^"]*\)".*/\1/p' $(MODEL) 2>/dev/null)
+MODEL_DEPS := $(MODEL) $(wildcard $(if $(filter /%,$(MODEL_URDF)),$(MODEL_URDF),$(if $(MODEL_URDF),$(dir $(MODEL))$(MODEL_URDF))))
+
 # Stage 1, modelgen: model file -> certified T-S descriptor model.
-$(ST)$(BUILD)/model.json: $(MODEL) $(MODELGEN_SRC) .venv/.installed
+$(ST)$(BUILD)/model.json: $(MODEL_DEPS) $(MODELGEN_SRC) .venv/.installed
 	@$(IN_ST)$(ST_PY) -m tsfuzzy validate $(ST_MODEL) $(STAGE_RC)
 	@$(IN_ST)$(ST_PY) -m modelgen build $(ST_MODEL) --out $(BUILD) $(STAGE_RC)
 

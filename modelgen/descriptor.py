@@ -68,6 +68,8 @@ def gravity_matrix(dyn: Dynamics, where: str) -> tuple[sp.Matrix, str]:
     s = sp.Dummy("s")
     for k in range(n):
         for term in sp.Add.make_args(sp.expand(dyn.G[k])):
+            if term == 0:  # a row without gravity (a yaw joint): nothing to factor
+                continue
             coeff, atom = sp.Integer(1), sp.Integer(1)
             for f in sp.Mul.make_args(term):
                 (atom, coeff) = (atom * f, coeff) if f.free_symbols & states else (atom, coeff * f)

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import sympy as sp
 
 from tsfuzzy.errors import ModelError
-from .spec import ChainRobot, ModelSpec, SymbolicRobot
+from .spec import ChainRobot, ModelSpec, SpatialRobot, SymbolicRobot
+
 
 
 def state_symbols(n: int) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
@@ -63,14 +64,20 @@ class Dynamics:
         """Parameter symbol → value, for ``expr.subs(dyn.values)``."""
         return dict(self.params)
 
-    def christoffel_C(self) -> sp.Matrix:
-        """The Christoffel-symbol factorization C(q, dq) of ``Cdq`` (Ṁ − 2C skew-symmetric)."""
+    def christoffel_C(self, dM: list[sp.Matrix] | None = None) -> sp.Matrix:
+        """The Christoffel-symbol factorization C(q, dq) of ``Cdq`` (Ṁ − 2C skew-symmetric).
+
+        ``C_kj = Σ_i ½ (∂M_kj/∂q_i + ∂M_ki/∂q_j − ∂M_ij/∂q_k) dq_i``. ``dM``, the matrices ∂M/∂q_i, may
+        be given when the caller has them cheaper than sympy's ``diff`` (a URDF chain's, exactly).
+        """
         n, q, dq, M = self.n, self.q, self.dq, self.M
+        if dM is None:
+            dM = [M.diff(qi) for qi in q]  # each entry differentiated once
         C = sp.zeros(n, n)
         for k in range(n):
             for j in range(n):
                 C[k, j] = sp.expand(sum(
-                    sp.Rational(1, 2) * (M[k, j].diff(q[i]) + M[k, i].diff(q[j]) - M[i, j].diff(q[k])) * dq[i]
+                    sp.Rational(1, 2) * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * dq[i]
                     for i in range(n)
                 ))
         return C
@@ -157,6 +164,103 @@ def chain_energies(robot: ChainRobot) -> tuple[sp.Expr, sp.Expr, tuple, tuple, t
     return T, V, q, dq, params
 
 
+def spatial_parameters(robot: SpatialRobot):
+    """The parameters of a URDF chain: per body i ``m<i>``, ``I<i>``, ``fv<i>``; then ``g``.
+
+    ``m<i>`` is body i's mass (kg); ``I<i>`` a factor on its inertia tensor about its centre of mass
+    (1: the URDF's, so that ``{ m3 = 1.3, I3 = 1.3 }`` is a payload 30 % heavier, as for a planar
+    chain); ``fv<i>`` its joint's ``<dynamics damping>`` (N m s/rad); ``g`` gravity (m/s²). The
+    centres of mass, inertia tensors and joint placements stay numbers (exact rationals of the
+    URDF's values): each M entry is then a few harmonics per parameter.
+
+    Returns
+    -------
+    params : tuple of (Symbol, Rational)
+        In the order of the generated plant's parameter vector.
+    masses, inertias, friction : tuple of Symbol
+        ``m<i>``, ``I<i>``, ``fv<i>``.
+    g : Symbol
+    """
+    params, masses, inertias, friction = [], [], [], []
+    for i, b in enumerate(robot.bodies, start=1):
+        m, I, fv = (sp.Symbol(f"m{i}", positive=True), sp.Symbol(f"I{i}", positive=True),
+                    sp.Symbol(f"fv{i}", nonnegative=True))
+        params += [(m, b.mass), (I, sp.Integer(1)), (fv, b.damping)]
+        masses.append(m)
+        inertias.append(I)
+        friction.append(fv)
+    g = sp.Symbol("g", nonnegative=True)
+    params.append((g, exact(robot.gravity)))
+    return tuple(params), tuple(masses), tuple(inertias), tuple(friction), g
+
+
+def spatial_dynamics(robot: SpatialRobot) -> Dynamics:
+    """M, C·dq and G of a serial chain of revolute joints in space (a URDF's).
+
+    Body i's rotation and position are ``R_i = R_{i-1} R_oi Rot(a_i, q_i)``, ``p_i = p_{i-1} + R_{i-1} p_oi``
+    (its joint's origin ``(R_oi, p_oi)`` and unit axis ``a_i``); its centre of mass ``c_i = p_i + R_i com_i``.
+    With the linear Jacobian ``Jv_i = ∂c_i/∂q`` and the angular one ``Jω_i`` (column j ≤ i: joint j's
+    axis in the root frame, ``R_j a_j``), ``M = Σ_i m_i Jv_iᵀ Jv_i + Jω_iᵀ R_i I_i R_iᵀ Jω_i``;
+    C·dq from M by Christoffel symbols (:meth:`Dynamics.christoffel_C`); ``V = −g Σ_i m_i dᵀc_i`` with
+    d the unit direction of gravity, and ``G = ∂V/∂q``. The kinematics are exact trigonometric
+    polynomials (:class:`modelgen.trig.Trig`), so every entry is a sum of distinct harmonics
+    ``c·cos(kᵀq)``, ``c·sin(kᵀq)`` (one premise each at most), linear in the parameters of
+    :func:`spatial_parameters`.
+    """
+    from .trig import Trig, const_matrix, matmul, transpose
+
+    n = len(robot.bodies)
+    q, dq = state_symbols(n)
+    params, masses, inertias, friction, g = spatial_parameters(robot)
+    zero = Trig(n)
+    R = const_matrix(n, sp.eye(3).tolist())
+    p = [[zero] for _ in range(3)]
+    axes: list[list[Trig]] = []  # joint j's axis in the root frame, 3 entries
+    M: dict[tuple[int, int], dict[sp.Symbol, Trig]] = {(r, s): {} for r in range(n) for s in range(r, n)}  # by parameter
+    V: dict[sp.Symbol, Trig] = {}  # V = Σ g m_i · V[m_i]
+    d = const_matrix(n, [list(robot.direction)])
+    for i, b in enumerate(robot.bodies):
+        p = [[p[r][0] + x[0]] for r, x in enumerate(matmul(R, const_matrix(n, b.origin[:3, 3].tolist())))]
+        R = matmul(matmul(R, const_matrix(n, b.origin[:3, :3].tolist())), _rotation(b.axis, i, n))
+        axes.append([x[0] for x in matmul(R, const_matrix(n, b.axis.tolist()))])
+        c = [[p[r][0] + x[0]] for r, x in enumerate(matmul(R, const_matrix(n, b.com.tolist())))]
+        Jv = [[c[r][0].diff(j) for j in range(n)] for r in range(3)]  # 3 x n
+        Jw = [[axes[j][r] if j <= i else zero for j in range(n)] for r in range(3)]
+        W = matmul(transpose(R), Jw)  # the joint axes in body i's frame: Rᵀ Jω
+        JvJv = matmul(transpose(Jv), Jv)
+        WIW = matmul(transpose(W), matmul(const_matrix(n, b.inertia.tolist()), W))
+        for (r, s), entry in M.items():
+            entry[masses[i]] = JvJv[r][s]
+            entry[inertias[i]] = WIW[r][s]
+        V[masses[i]] = matmul(d, c)[0][0].scale(-1)
+
+    def expr(terms: dict[sp.Symbol, Trig]) -> sp.Expr:
+        return sp.Add(*(t.to_sympy(q, sym) for sym, t in terms.items()))
+
+    def matrix(derivative: int | None) -> sp.Matrix:
+        pick = (lambda t: t) if derivative is None else (lambda t: t.diff(derivative))  # noqa: E731
+        return sp.Matrix(n, n, lambda r, s: expr({p: pick(t) for p, t in M[min(r, s), max(r, s)].items()}))
+
+    Mm = matrix(None)
+    dyn = Dynamics(q, dq, params, Mm, sp.zeros(n, 1), sp.zeros(n, 1), sp.diag(*friction))
+    Cdq = (dyn.christoffel_C([matrix(j) for j in range(n)]) * sp.Matrix(dq)).applyfunc(sp.expand)
+    G = sp.Matrix([expr({g * m: t.diff(j) for m, t in V.items()}) for j in range(n)])
+    return Dynamics(q, dq, params, Mm, Cdq, G, dyn.Fv)
+
+
+def _rotation(axis: sp.Matrix, j: int, n: int):
+    """Rot(axis, q_j) = I + sin q_j K + (1 − cos q_j) K² (Rodrigues) as a matrix of :class:`Trig`."""
+    from .trig import COS, SIN, Trig, fraction
+    from .urdf import skew
+
+    K = skew(axis)
+    K2 = K * K
+    c, s = Trig.harmonic(n, COS, j), Trig.harmonic(n, SIN, j)
+    one = Trig.constant(n, 1)
+    return [[Trig.constant(n, int(r == e)) + s.scale(fraction(K[r, e])) + (one + c.scale(-1)).scale(fraction(K2[r, e]))
+             for e in range(3)] for r in range(3)]
+
+
 def derive(spec: ModelSpec) -> Dynamics:
     """Lagrange's equations for the model file's robot.
 
@@ -183,6 +287,8 @@ def derive(spec: ModelSpec) -> Dynamics:
         M, Cdq, G = lagrange(T, V, q, dq)
         fv = [s for s, _ in params if s.name.startswith("fv")]
         return Dynamics(q, dq, params, M, Cdq, G, sp.diag(*fv))
+    if isinstance(robot, SpatialRobot):
+        return spatial_dynamics(robot)
     assert isinstance(robot, SymbolicRobot)
     q, dq = state_symbols(spec.n)
     rename = {**dict(zip(robot.q, q)), **dict(zip(robot.dq, dq))}

@@ -256,6 +256,7 @@ def to_json(model: TSModel) -> dict:
         "description": spec.description,
         "model_file": spec.path,
         "model_sha256": spec.sha256,
+        **({"urdf": dict(spec.urdf)} if spec.urdf else {}),
         "n": n,
         "state": [s.name for s in model.states],
         "inputs": [f"tau{j + 1}" for j in range(n)],
@@ -292,14 +293,18 @@ def file_part(spec) -> dict:
     ``name``, ``model_file``, ``n``, ``params`` (name → value), ``dynamics.params`` (their order) and the
     raw ``design`` / ``scenario`` tables, as :func:`modelgen.model.to_json` writes them: the parameters
     are those :func:`modelgen.dynamics.derive` takes, a chain's from
-    :func:`modelgen.dynamics.chain_energies` (the energies only, no Lagrange), a sympy model's as
-    written. That is every key the stages' parsers of ``[design]`` and ``[scenario]`` read.
+    :func:`modelgen.dynamics.chain_energies` (the energies only, no Lagrange), a URDF chain's from
+    :func:`modelgen.dynamics.spatial_parameters`, a sympy model's as written. That is every key the stages' parsers of ``[design]`` and ``[scenario]`` read.
     """
-    from .dynamics import chain_energies, exact
-    from .spec import ChainRobot
+    from .dynamics import chain_energies, exact, spatial_parameters
+    from .spec import ChainRobot, SpatialRobot
 
-    params = (chain_energies(spec.robot)[4] if isinstance(spec.robot, ChainRobot)
-              else tuple((s, exact(v)) for s, v in spec.robot.params))
+    if isinstance(spec.robot, ChainRobot):
+        params = chain_energies(spec.robot)[4]
+    elif isinstance(spec.robot, SpatialRobot):
+        params = spatial_parameters(spec.robot)[0]
+    else:
+        params = tuple((s, exact(v)) for s, v in spec.robot.params)
     return {"name": spec.name, "model_file": spec.path, "n": spec.n,
             "params": {s.name: float(v) for s, v in params},
             "dynamics": {"params": [s.name for s, _ in params]},

@@ -26,7 +26,9 @@ from tsfuzzy import check
 from tsfuzzy.errors import ModelError
 
 TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario", "uncertainty"}
-ROBOT_KEYS = {"gravity", "links"}
+CHAIN_KEYS = {"gravity", "links"}
+URDF_KEYS = {"gravity", "urdf", "joints", "locked", "gravity_direction"}
+ROBOT_KEYS = CHAIN_KEYS | URDF_KEYS
 LINK_KEYS = {"mass", "length", "com", "inertia", "friction"}
 DOMAIN_KEYS = {"q", "dq"}
 
@@ -48,6 +50,69 @@ class ChainRobot:
 
     gravity: float  # m/s^2
     links: tuple[Link, ...]
+
+
+@dataclass(frozen=True)
+class Limit:
+    """``<limit>`` of an actuated joint (None: not given, or a continuous joint's angles)."""
+
+    lower: float | None  # rad
+    upper: float | None  # rad
+    velocity: float | None  # rad/s
+
+
+@dataclass(frozen=True)
+class Body:
+    """One rigid body of the chain: what actuated joint ``joint`` moves, fixed and locked links folded in.
+
+    Attributes
+    ----------
+    joint : str
+        The actuated joint's name in the URDF.
+    link : str
+        Its child link, whose frame is the body's frame.
+    origin : Matrix (4 x 4)
+        Homogeneous transform from the previous body's frame (the root link's frame for the first
+        body) to this body's frame at this joint's angle 0, locked joints at their angles.
+    axis : Matrix (3 x 1)
+        Unit joint axis in the body's frame.
+    mass : Rational
+        Total mass (kg).
+    com : Matrix (3 x 1)
+        Centre of mass in the body's frame (m).
+    inertia : Matrix (3 x 3)
+        Inertia about the centre of mass in the body's frame (kg m²).
+    damping : Rational
+        ``<dynamics damping>`` of the joint (N m s/rad), 0 when not given.
+    limit : Limit
+    """
+
+    joint: str
+    link: str
+    origin: sp.Matrix
+    axis: sp.Matrix
+    mass: sp.Rational
+    com: sp.Matrix
+    inertia: sp.Matrix
+    damping: sp.Rational
+    limit: Limit
+
+
+@dataclass(frozen=True)
+class SpatialRobot:
+    """A serial chain of revolute joints read from a URDF.
+
+    ``direction`` is the unit vector of gravity in the root link's frame; ``tip`` the position, in
+    the last body's frame, of its one leaf link attached by fixed joints (a tool frame), None when it
+    has none or several; ``urdf`` and ``urdf_sha256`` are the provenance recorded in model.json.
+    """
+
+    gravity: float  # m/s^2
+    direction: tuple[sp.Rational, sp.Rational, sp.Rational]
+    bodies: tuple[Body, ...]
+    tip: sp.Matrix | None
+    urdf: str
+    urdf_sha256: str
 
 
 @dataclass(frozen=True)
@@ -82,12 +147,13 @@ class ModelSpec:
     path: str
     sha256: str
     n: int
-    robot: ChainRobot | SymbolicRobot
+    robot: ChainRobot | SymbolicRobot | SpatialRobot
     domain: Mapping[str, tuple[float, float]]
     design: Mapping[str, Any] = field(default_factory=dict)
     scenario: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     uncertainty: Mapping[str, Any] = field(default_factory=dict)  # raw [uncertainty] (modelgen.uncertainty)
+    urdf: Mapping[str, str] = field(default_factory=dict)  # {"file", "sha256"} of [robot].urdf, else empty
 
 
 # ----------------------------------------------------------------------------------------------
@@ -128,15 +194,34 @@ def _intervals(value: Any, n: int, where: str) -> list[tuple[float, float]]:
     return out
 
 
-def _parse_domain(raw: Any, n: int, file: str) -> dict[str, tuple[float, float]]:
+def _parse_domain(raw: Any, n: int, file: str, limits: SpatialRobot | None = None) -> dict[str, tuple[float, float]]:
+    """``[domain]``; with a URDF, an omitted ``q`` or ``dq`` is taken from the joints' ``<limit>``."""
     where = f"{file}: domain"
     table = check.table(raw, where)
     check.no_unknown(table, DOMAIN_KEYS, where)
-    check.require(table, ["q"], where)
-    domain = {f"q{j + 1}": iv for j, iv in enumerate(_intervals(table["q"], n, f"{where}.q"))}
+    if limits is None:
+        check.require(table, ["q"], where)
+    if "q" in table:
+        domain = {f"q{j + 1}": iv for j, iv in enumerate(_intervals(table["q"], n, f"{where}.q"))}
+    else:
+        domain = {f"q{j + 1}": iv for j, iv in enumerate(_limit_intervals(limits, "q", where))}
     if "dq" in table:
         domain.update({f"dq{j + 1}": iv for j, iv in enumerate(_intervals(table["dq"], n, f"{where}.dq"))})
+    elif limits is not None and all(b.limit.velocity is not None for b in limits.bodies):
+        domain.update({f"dq{j + 1}": iv for j, iv in enumerate(_limit_intervals(limits, "dq", where))})
     return domain
+
+
+def _limit_intervals(robot: SpatialRobot, key: str, where: str) -> list[tuple[float, float]]:
+    """The ``[domain]`` default of a URDF model: ``<limit lower upper>`` (q) or ±``velocity`` (dq)."""
+    out = []
+    for b in robot.bodies:
+        lim = b.limit
+        if key == "q" and lim.lower is None:
+            raise ModelError(f"missing key q: joint {b.joint!r} of {robot.urdf} has no <limit lower upper> "
+                             "(continuous, or not given) to take it from", where=where)
+        out.append((lim.lower, lim.upper) if key == "q" else (-lim.velocity, lim.velocity))
+    return out
 
 
 def _parse_link(raw: Any, where: str) -> Link:
@@ -157,10 +242,50 @@ def _parse_link(raw: Any, where: str) -> Link:
     return Link(**values)
 
 
-def _parse_chain(raw: Any, file: str) -> ChainRobot:
+def _parse_robot(raw: Any, path: Path) -> tuple[ChainRobot | SpatialRobot, SpatialRobot | None]:
+    """``[robot]``: a chain of ``[[robot.links]]``, or a URDF.
+
+    Returns the robot and, for a URDF, the chain as read (its joint limits give the ``[domain]``
+    defaults). A URDF that is a planar chain of the TOML route becomes that :class:`ChainRobot`
+    (:func:`modelgen.urdf.planar_chain`), so that both routes give the same model.
+    """
+    file = str(path)
     where = f"{file}: robot"
     table = check.table(raw, where)
-    check.no_unknown(table, ROBOT_KEYS, where)
+    if "urdf" not in table:
+        return _parse_chain(table, file), None
+    check.no_unknown(table, URDF_KEYS, where)
+    check.require(table, ["gravity"], where)
+    gravity = _number(table["gravity"], f"{where}.gravity")
+    if gravity < 0:
+        raise ModelError(f"must be non-negative (it acts along gravity_direction), got {gravity}",
+                         where=f"{where}.gravity")
+    name = table["urdf"]
+    if not isinstance(name, str) or not name:
+        raise ModelError(f"must be a path (relative to the model file), got {check.got(name)}", where=f"{where}.urdf")
+    joints = table.get("joints")
+    if joints is not None and (not isinstance(joints, list) or not joints
+                               or not all(isinstance(j, str) for j in joints)):
+        raise ModelError(f"must be a non-empty list of joint names, got {check.got(joints)}", where=f"{where}.joints")
+    locked = check.table(table.get("locked", {}), f"{where}.locked")
+    angles = {k: _number(v, f"{where}.locked.{k}", allow_pi=True) for k, v in locked.items()}
+    direction = table.get("gravity_direction", [0.0, 0.0, -1.0])
+    if not isinstance(direction, list) or len(direction) != 3:
+        raise ModelError(f"must be 3 numbers (a direction in the URDF's root frame), got {check.got(direction)}",
+                         where=f"{where}.gravity_direction")
+    direction = [_number(v, f"{where}.gravity_direction[{k}]") for k, v in enumerate(direction)]
+    if not any(direction):
+        raise ModelError("must not be the zero vector", where=f"{where}.gravity_direction")
+    from .urdf import planar_chain, read_urdf
+
+    spatial = read_urdf(path.parent / name, joints=joints, locked=angles, gravity=gravity,
+                        direction=direction, where=f"{where}.urdf")
+    return planar_chain(spatial) or spatial, spatial
+
+
+def _parse_chain(table: Mapping, file: str) -> ChainRobot:
+    where = f"{file}: robot"
+    check.no_unknown(table, CHAIN_KEYS, where)
     check.require(table, ["gravity", "links"], where)
     gravity = _number(table["gravity"], f"{where}.gravity")
     if gravity < 0:
@@ -239,9 +364,11 @@ def _load_toml(path: Path, data: bytes, digest: str) -> ModelSpec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"not valid TOML: {exc}", where=file) from None
     check.no_unknown(table, TOP_LEVEL_KEYS, f"{file}:")
-    check.require(table, ["robot", "domain"], f"{file}: top level")
-    robot = _parse_chain(table["robot"], file)
-    n = len(robot.links)
+    check.require(table, ["robot"], f"{file}: top level")
+    robot, urdf = _parse_robot(table["robot"], path)
+    if urdf is None:
+        check.require(table, ["domain"], f"{file}: top level")
+    n = len(robot.links) if isinstance(robot, ChainRobot) else len(robot.bodies)
     design, scenario = _sections(table, file)
     return ModelSpec(
         name=_name(table.get("name"), path, f"{file}: name"),
@@ -249,11 +376,12 @@ def _load_toml(path: Path, data: bytes, digest: str) -> ModelSpec:
         sha256=digest,
         n=n,
         robot=robot,
-        domain=_parse_domain(table["domain"], n, file),
+        domain=_parse_domain(table.get("domain", {}), n, file, urdf),
         design=design,
         scenario=scenario,
         description=str(table.get("description", "")),
         uncertainty=dict(check.table(table.get("uncertainty", {}), f"{file}: uncertainty")),
+        urdf={} if urdf is None else {"file": urdf.urdf, "sha256": urdf.urdf_sha256},
     )
 
 

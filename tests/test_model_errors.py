@@ -119,3 +119,80 @@ def test_bad_python_model(case, tmp_path, capsys):
 def test_unknown_option_is_exit_2(capsys):
     assert run(main, ["build", "models/two_link.toml", "--colour"]) == 2
     assert "--colour" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------------
+# bad URDFs (`[robot] urdf = …`): the message names the model file, the URDF and its element
+
+def _link(name: str, mass: str = "1.0", inertia: str = 'ixx="0.02" iyy="0.02" izz="0.001" ixy="0" ixz="0" iyz="0"') -> str:
+    return (f'<link name="{name}"><inertial><origin xyz="0 0 -0.25"/><mass value="{mass}"/>'
+            f'<inertia {inertia}/></inertial></link>')
+
+
+def _joint(name: str, parent: str, child: str, kind: str = "revolute", z: str = "-0.5") -> str:
+    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="0 0 {z}"/><axis xyz="0 -1 0"/>'
+            '<limit lower="-3" upper="3" velocity="4" effort="50"/></joint>')
+
+
+ARM = {"base": '<link name="base"/>', "l1": _link("l1"), "l2": _link("l2"),
+       "shoulder": _joint("shoulder", "base", "l1", z="0"), "elbow": _joint("elbow", "l1", "l2")}
+
+
+def _arm(**parts: str) -> str:
+    """The two-link URDF with some of its elements replaced (or removed: ``""``) or added."""
+    return '<robot name="arm">' + "".join({**ARM, **parts}.values()) + "</robot>"
+
+
+URDF_CASES = {
+    "prismatic joint": (_arm(elbow=_joint("elbow", "l1", "l2", kind="prismatic")), "",
+                        r"arm\.urdf: joint 'elbow': type 'prismatic' is not supported"),
+    "closed chain": (_arm(extra=_joint("strut", "base", "l2")), "",
+                     r"arm\.urdf: link 'l2' is the child of joints 'elbow' and 'strut': a closed chain"),
+    "branched chain": (_arm(l3=_link("l3"), wrist=_joint("wrist", "l1", "l3")), "",
+                       r"arm\.urdf: joint 'wrist' does not hang below joint 'elbow' .*a branched chain; name the "
+                       r"actuated serial path in \[robot\]\.joints"),
+    "missing inertial": (_arm(l2='<link name="l2"/>'), "",
+                         r"arm\.urdf: link 'l2' <inertial> missing: joint 'elbow' moves links l2"),
+    "zero mass": (_arm(l2=_link("l2", mass="0")), "",
+                  r"arm\.urdf: link 'l2' <inertial>: <mass value> must be positive, got 0\.0"),
+    "negative mass": (_arm(l1=_link("l1", mass="-1.5")), "",
+                      r"arm\.urdf: link 'l1' <inertial>: <mass value> must be positive, got -1\.5"),
+    "inertia not positive definite": (
+        _arm(l2=_link("l2", inertia='ixx="0.02" iyy="0.02" izz="0.001" ixy="0.03" ixz="0" iyz="0"')), "",
+        r"arm\.urdf: link 'l2' <inertial>: <inertia> is not positive definite"),
+    "joint not in the URDF": (_arm(), 'joints = ["shoulder", "wrist"]\n',
+                              r"robot\.joints\[1\]: joint 'wrist' is not in .*arm\.urdf \(its joints: shoulder, "
+                              r"elbow\)"),
+    "joint neither actuated nor locked": (_arm(), 'joints = ["shoulder"]\n',
+                                          r"robot: joints 'elbow' of .*arm\.urdf are neither actuated"),
+    "missing URDF file": (None, "", r"robot\.urdf: no such URDF file: .*arm\.urdf"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(URDF_CASES))
+def test_bad_urdf(case, tmp_path, capsys):
+    urdf, extra, pattern = URDF_CASES[case]
+    if urdf is not None:
+        (tmp_path / "arm.urdf").write_text(urdf)
+    model = tmp_path / "arm.toml"
+    model.write_text(f'[robot]\nurdf = "arm.urdf"\ngravity = 9.81\n{extra}')
+    out = tmp_path / "out"
+    code = run(main, ["build", str(model), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert str(model) in err and re.search(pattern, err), err
+    assert not out.exists()
+
+
+def test_a_serial_path_through_a_branched_urdf_is_accepted(tmp_path):
+    """The branched URDF of the case above, with the path named and the branch locked: a 2-joint chain."""
+    from modelgen.spec import load_model
+
+    (tmp_path / "arm.urdf").write_text(URDF_CASES["branched chain"][0])
+    model = tmp_path / "arm.toml"
+    model.write_text('[robot]\nurdf = "arm.urdf"\ngravity = 9.81\njoints = ["shoulder", "elbow"]\n'
+                     'locked = { wrist = 0.5 }\n')
+    spec = load_model(model)
+    assert spec.n == 2 and [b.joint for b in spec.robot.bodies] == ["shoulder", "elbow"]
+    assert spec.robot.bodies[0].mass == 2  # l1 with the locked l3 folded in
