@@ -1,7 +1,7 @@
 """docs/model-file.md lists exactly the keys the parsers accept, table by table.
 
 The page's tables are read as they are written (a ``## `[section]` `` heading, then rows that start
-with a backticked key); the parsers' key lists are the constants the parsers themselves check
+with a backticked key, up to the next ``## `` heading); the parsers' key lists are the constants the parsers themselves check
 against, and a probe of every documented ``[design]`` and ``[scenario]`` key through the real parser
 makes sure those constants are what the parser uses. A key a parser accepts that the page lacks, or a
 key on the page that no parser accepts, fails with its name.
@@ -28,6 +28,9 @@ def documented() -> dict[str, set[str]]:
         if head:
             section = head.group(1)
             tables[section] = set()
+            continue
+        if line.startswith("## "):  # a section of prose (e.g. "The URDF route"): its tables are not keys
+            section = None
             continue
         row = re.match(r"^\| `([^`]+)` \|", line)
         if row and section is not None:
