@@ -31,7 +31,7 @@ from tsfuzzy import fileio
 pytestmark = pytest.mark.slow  # pip install into a fresh venv and the whole pipeline: `make test`, not `make test-fast`
 
 ROOT = Path(__file__).resolve().parent.parent
-MODEL_FILES = ("*.toml", "*.py")
+MODEL_FILES = ("*.toml", "*.py", "*.urdf")  # the URDFs: models the .toml files name
 SCENARIO = ["--set-scenario", "duration=0.5", "--runs", "0"]
 
 

@@ -102,7 +102,9 @@ def test_errors_of_several_tables_are_all_reported(tmp_path, capsys, no_work):
         assert f"error: {path}: {where}" in err, err
 
 
-@pytest.mark.parametrize("model", [TWO_LINK, ENERGY, ROOT / "models" / "three_link.toml"], ids=lambda p: p.name)
+@pytest.mark.parametrize("model", [TWO_LINK, ENERGY, *(ROOT / "models" / f"{name}.toml" for name in
+                                                         ("three_link", "two_link_urdf", "spatial_arm"))],
+                         ids=lambda p: p.name)
 def test_the_shipped_models_are_valid_without_deriving_them(capsys, no_work, model):
     code, err = _validate(capsys, model)
     assert code == 0 and not err, err

@@ -35,7 +35,7 @@ from typing import Callable, Sequence
 
 from .cli import Parser, run, say
 from .errors import ModelError, ToolchainError
-from .examples import MODEL_SUFFIXES, description_of, models_dir, shipped_models
+from .examples import MODEL_SUFFIXES, companions, description_of, models_dir, shipped_models
 from .fileio import atomic_write_text
 
 DISTRIBUTION = "tsfuzzy-codegen"
@@ -118,13 +118,18 @@ def cmd_models(argv: Sequence[str]) -> int:
         print(_find_model(args.name))
         return 0
     dest = Path(args.to)
-    sources = [_find_model(n) for n in args.names]
-    for src in sources:
-        if (dest / src.name).exists() and not args.force:
-            raise ModelError("exists; not overwritten (--force to replace it)", where=str(dest / src.name))
-    for src in sources:
-        atomic_write_text(dest / src.name, src.read_text(encoding="utf-8"))
-        say(f"tsfuzzy models: wrote {dest / src.name}")
+    # each model with the files it names (a URDF), at the same place relative to it
+    files = []
+    for src in (_find_model(n) for n in args.names):
+        files += [(src, dest / src.name)] + [(extra, dest / extra.relative_to(src.parent))
+                                            for extra in companions(src)]
+    for _, target in files:
+        if target.exists() and not args.force:
+            raise ModelError("exists; not overwritten (--force to replace it)", where=str(target))
+    for src, target in files:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(target, src.read_text(encoding="utf-8"))
+        say(f"tsfuzzy models: wrote {target}")
     return 0
 
 

@@ -38,6 +38,25 @@ def shipped_models() -> dict[str, Path]:
     return {p.stem: p for p in files}
 
 
+def companions(path: Path) -> list[Path]:
+    """The files a model file needs beside it: the URDF that a TOML model's ``[robot].urdf`` names.
+
+    Only a relative path is a companion (it is copied with the model, to the same relative place);
+    an absolute one is left where it is. Unreadable files have none (``tsfuzzy validate`` says why).
+    """
+    if path.suffix != ".toml":
+        return []
+    import tomllib
+    try:
+        robot = tomllib.loads(path.read_text(encoding="utf-8")).get("robot", {})
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return []
+    urdf = robot.get("urdf") if isinstance(robot, dict) else None
+    if not isinstance(urdf, str) or Path(urdf).is_absolute():
+        return []
+    return [path.parent / urdf]
+
+
 def description_of(path: Path) -> str:
     """The model's one-line description: TOML's ``description`` key; a Python model's first comment
     or docstring line (the file is not run)."""

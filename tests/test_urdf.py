@@ -1,0 +1,185 @@
+"""The URDF route (``[robot].urdf``): its dynamics against Pinocchio, and the planar URDF = the TOML chain.
+
+Pinocchio (PyPI ``pin``, pinned in requirements.lock) reads the same URDF with its own parser and
+computes M by CRBA and C(q, v)·v + G(q) by RNEA; the sympy model must agree to 1e-12 at random states.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from modelgen.dynamics import derive, spatial_dynamics
+from modelgen.spec import ChainRobot, SpatialRobot, load_model
+from modelgen.urdf import read_urdf
+from tests.helpers import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+BRANCH = ROOT / "tests" / "fixtures" / "spatial_branch.urdf"
+BRANCH_LOCKED = {"camera_tilt": 0.4, "wrist_offset": -0.6}
+BRANCH_GRAVITY = (0.1, 0.0, -1.0)
+PROVENANCE = ("name", "description", "model_file", "model_sha256", "urdf", "timings")
+
+
+@pytest.fixture(scope="module")
+def pinocchio():
+    return pytest.importorskip("pinocchio", reason="Pinocchio (PyPI `pin`, requirements.lock) is the reference "
+                                                   "of these tests: `make setup` installs it")
+
+
+def _pinocchio_terms(pin, urdf: Path, joints, locked, gravity: np.ndarray):
+    """(M(q), C(q, v) v + G(q), G(q)) of Pinocchio's model of ``urdf``, q and v in the order of ``joints``."""
+    full = pin.buildModelFromUrdf(str(urdf))
+    q_ref = pin.neutral(full)
+    lock = []
+    for name, angle in locked.items():
+        jid = full.getJointId(name)
+        lock.append(jid)
+        q_ref[full.joints[jid].idx_q] = angle
+    model = pin.buildReducedModel(full, lock, q_ref) if lock else full
+    model.gravity.linear = gravity
+    data = model.createData()
+    joint = [model.joints[model.getJointId(name)] for name in joints]
+    assert sorted(j.idx_v for j in joint) == list(range(model.nv)) == list(range(len(joints)))
+    order = [j.idx_v for j in joint]
+
+    def config(q):
+        x = np.zeros(model.nq)
+        for j, angle in zip(joint, q):
+            if j.nq == 2:  # a continuous joint: (cos, sin)
+                x[j.idx_q:j.idx_q + 2] = np.cos(angle), np.sin(angle)
+            else:
+                x[j.idx_q] = angle
+        return x
+
+    def terms(q, v):
+        x, vel = config(q), np.zeros(model.nv)
+        vel[order] = v
+        M = pin.crba(model, data, x)
+        M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+        tau = pin.rnea(model, data, x, vel, np.zeros(model.nv)).copy()
+        G = pin.rnea(model, data, x, np.zeros(model.nv), np.zeros(model.nv)).copy()
+        return M[np.ix_(order, order)], tau[order], G[order]
+
+    return terms
+
+
+def _assert_equal_to_pinocchio(pin, dyn, urdf, joints, locked, gravity, samples=20):
+    terms = _pinocchio_terms(pin, urdf, joints, locked, np.asarray(gravity, dtype=float))
+    states = list(dyn.q + dyn.dq)
+    vals = dyn.values
+    fM, fCdq, fG = (sp.lambdify(states, X.subs(vals), modules="numpy") for X in (dyn.M, dyn.Cdq, dyn.G))
+    rng = np.random.default_rng(22)
+    n = dyn.n
+    for _ in range(samples):
+        q, v = rng.uniform(-np.pi, np.pi, n), rng.uniform(-3.0, 3.0, n)
+        M, tau, G = terms(q, v)
+        x = [*q, *v]
+        np.testing.assert_allclose(np.array(fM(*x), float), M, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.array(fCdq(*x), float).ravel() + np.array(fG(*x), float).ravel(), tau,
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.array(fG(*x), float).ravel(), G, rtol=0, atol=1e-12)
+
+
+def _urdf_chain(urdf: Path, joints=None, locked=None, direction=(0.0, 0.0, -1.0), gravity=9.81) -> SpatialRobot:
+    return read_urdf(urdf, joints=joints, locked=locked or {}, gravity=gravity, direction=direction, where="test")
+
+
+def test_planar_urdf_is_the_toml_chain():
+    """models/two_link.urdf becomes exactly the chain of models/two_link.toml."""
+    urdf, toml = load_model(ROOT / "models" / "two_link_urdf.toml"), load_model(ROOT / "models" / "two_link.toml")
+    assert isinstance(urdf.robot, ChainRobot) and urdf.robot == toml.robot
+    assert dict(urdf.domain) == dict(toml.domain)
+
+
+def test_planar_urdf_gives_the_same_model_json(two_link_model, tmp_path):
+    """`modelgen build` of models/two_link_urdf.toml writes models/two_link.toml's model.json, provenance aside."""
+    r = run_cli("-m", "modelgen", "build", "models/two_link_urdf.toml", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    ours = json.loads((tmp_path / "model.json").read_text())
+    theirs = json.loads((two_link_model / "model.json").read_text())
+    assert ours["urdf"]["file"] == "models/two_link.urdf" and len(ours["urdf"]["sha256"]) == 64
+    assert "urdf" not in theirs
+    for key in PROVENANCE:
+        ours.pop(key, None)
+        theirs.pop(key, None)
+    assert ours == theirs
+
+
+def test_two_link_urdf_against_pinocchio(pinocchio):
+    """Both the planar chain it maps to and the spatial derivation of the same URDF."""
+    urdf = ROOT / "models" / "two_link.urdf"
+    g = [0.0, 0.0, -9.81]
+    chain = derive(load_model(ROOT / "models" / "two_link_urdf.toml"))
+    _assert_equal_to_pinocchio(pinocchio, chain, urdf, ["shoulder", "elbow"], {}, g)
+    _assert_equal_to_pinocchio(pinocchio, spatial_dynamics(_urdf_chain(urdf)), urdf, ["shoulder", "elbow"], {}, g)
+
+
+def test_spatial_arm_against_pinocchio(pinocchio):
+    spec = load_model(ROOT / "models" / "spatial_arm.toml")
+    assert isinstance(spec.robot, SpatialRobot)
+    _assert_equal_to_pinocchio(pinocchio, derive(spec), ROOT / "models" / "spatial_arm.urdf",
+                               ["base_yaw", "shoulder", "elbow"], {}, [0.0, 0.0, -9.81])
+
+
+@pytest.mark.slow  # about a minute: general rotations make M a sum of ~3000 harmonics (docs/model-file.md)
+def test_irregular_spatial_chain_against_pinocchio(pinocchio):
+    """Rotated joint origins and inertial frames, skewed axes, full inertia tensors, a continuous joint,
+    a massive fixed link, a locked joint inside the chain, a locked branch, gravity off the z axis."""
+    robot = _urdf_chain(BRANCH, joints=["j1", "j2", "j3"], locked=BRANCH_LOCKED, direction=BRANCH_GRAVITY)
+    assert [b.joint for b in robot.bodies] == ["j1", "j2", "j3"]
+    d = np.array(BRANCH_GRAVITY) / np.linalg.norm(BRANCH_GRAVITY)
+    _assert_equal_to_pinocchio(pinocchio, spatial_dynamics(robot), BRANCH, ["j1", "j2", "j3"], BRANCH_LOCKED,
+                               9.81 * d, samples=8)
+
+
+def test_spatial_parameters_are_named_and_valued():
+    """m<i> (mass), I<i> (a factor on the inertia tensor, 1 = the URDF's), fv<i> (damping), g."""
+    spec = load_model(ROOT / "models" / "spatial_arm.toml")
+    dyn = derive(spec)
+    values = {s.name: float(v) for s, v in dyn.params}
+    assert values == {"m1": 1.2, "I1": 1.0, "fv1": 0.05, "m2": 1.5, "I2": 1.0, "fv2": 0.05,
+                      "m3": 1.0, "I3": 1.0, "fv3": 0.05, "g": 9.81}
+    assert list(values) == ["m1", "I1", "fv1", "m2", "I2", "fv2", "m3", "I3", "fv3", "g"]
+    assert spec.robot.bodies[1].inertia == sp.diag(*(sp.Rational(v) for v in ("0.0114", "0.0114", "0.000675")))
+    assert dyn.Fv == sp.diag(*sp.symbols("fv1 fv2 fv3", nonnegative=True))
+    # the yaw joint's inertia: the bodies' Izz at the upright pose, times their factors
+    upright = dyn.M[0, 0].subs({dyn.q[1]: 0, dyn.q[2]: 0})
+    I1, I2, I3 = sp.symbols("I1 I2 I3", positive=True)
+    assert sp.expand(upright - (sp.Rational("0.0015") * I1 + sp.Rational("0.000675") * I2
+                                + sp.Rational("0.0003125") * I3)) == 0
+
+
+def test_domain_defaults_from_the_limits(tmp_path):
+    shutil.copy(ROOT / "models" / "spatial_arm.urdf", tmp_path)
+    model = tmp_path / "arm.toml"
+    model.write_text('[robot]\nurdf = "spatial_arm.urdf"\ngravity = 9.81\n')
+    spec = load_model(model)
+    assert spec.domain == {"q1": (-np.pi, np.pi), "q2": (-np.pi / 2, np.pi / 2), "q3": (-2.0, 2.0),
+                           "dq1": (-2.0, 2.0), "dq2": (-2.0, 2.0), "dq3": (-2.0, 2.0)}
+    model.write_text('[robot]\nurdf = "spatial_arm.urdf"\ngravity = 9.81\n[domain]\ndq = [[-1, 1], [-1, 1], [-1, 1]]\n')
+    assert load_model(model).domain["dq2"] == (-1.0, 1.0) and load_model(model).domain["q3"] == (-2.0, 2.0)
+
+
+def test_fixed_links_fold_into_their_body():
+    """A fixed link's mass joins its parent body: mass sum, centre of mass, parallel-axis inertia."""
+    robot = _urdf_chain(BRANCH, joints=["j1", "j2", "j3"], locked=BRANCH_LOCKED)
+    last = robot.bodies[-1]
+    assert last.mass == sp.Rational(11, 10)  # 0.7 + 0.4 (the payload)
+    com_x = (0.7 * 0.09 + 0.4 * (0.2 + 0.01 * np.cos(0.7) - 0.02 * np.sin(0.7))) / 1.1
+    assert float(last.com[0]) == pytest.approx(com_x, rel=1e-15)
+    body2 = robot.bodies[1]  # l2 with the camera and l2b (both locked) folded in
+    assert body2.mass == sp.Rational(16, 10)
+    eig = np.linalg.eigvalsh(np.array(body2.inertia.tolist(), dtype=float))
+    assert np.all(eig > 0)
+
+
+def test_copying_a_urdf_model_copies_its_urdf(tmp_path):
+    r = run_cli("-m", "tsfuzzy", "models", "copy", "spatial_arm", "--to", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spatial_arm.toml", "spatial_arm.urdf"]
+    assert load_model(tmp_path / "spatial_arm.toml").n == 3
