@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import sympy as sp
 
 from tsfuzzy.errors import ModelError
+from .robots import exact
 from .spec import ChainRobot, ModelSpec, SpatialRobot, SymbolicRobot
 
 
@@ -81,12 +82,6 @@ class Dynamics:
                     for i in range(n)
                 ))
         return C
-
-
-def exact(value: float) -> sp.Rational:
-    """The simplest rational whose double is exactly ``value`` (so 0.1 → 1/10, 1/48 stays 1/48)."""
-    simple = sp.nsimplify(value, rational=True)
-    return simple if float(simple) == value else sp.Rational(repr(value))
 
 
 def lagrange(T: sp.Expr, V: sp.Expr, q, dq) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix]:

@@ -27,8 +27,7 @@ import numpy as np
 import sympy as sp
 
 from tsfuzzy.errors import ModelError
-from .dynamics import exact
-from .spec import Body, ChainRobot, Limit, Link, SpatialRobot
+from .robots import Body, ChainRobot, Limit, Link, SpatialRobot, exact
 
 MOVABLE = ("revolute", "continuous")
 SUPPORTED = (*MOVABLE, "fixed")
