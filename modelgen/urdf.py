@@ -230,7 +230,6 @@ def read_urdf(path: Path, *, joints: Sequence[str] | None, locked: Mapping[str, 
                              where=f"{where}: robot")
     # walk the tree from the root: every link's body (index of the actuated joint that moves it, -1: the
     # base) and its transform in that body's frame
-    order: list[str] = []
     body_of: dict[str, int] = {roots[0]: -1}
     frame: dict[str, sp.Matrix] = {roots[0]: sp.eye(4)}
     origins: dict[str, sp.Matrix] = {}
@@ -247,7 +246,6 @@ def read_urdf(path: Path, *, joints: Sequence[str] | None, locked: Mapping[str, 
                 origins[j.name] = T
                 body_of[j.child] = len(seen_actuated) - 1
                 frame[j.child] = sp.eye(4)
-                order.append(j.name)
             else:
                 angle = float(locked.get(j.name, 0.0))
                 body_of[j.child] = body_of[link]
@@ -292,7 +290,7 @@ def read_urdf(path: Path, *, joints: Sequence[str] | None, locked: Mapping[str, 
                 m, c, I = part
                 T = frame[link_name]
                 R = T[:3, :3]
-                parts.append((m, T[:3, :3] * c + T[:3, 3], R * I * R.T))
+                parts.append((m, R * c + T[:3, 3], R * I * R.T))
         if not parts:
             moved = sorted(link for link, b in body_of.items() if b == k)
             raise ModelError(f"{urdf}: link {j.child!r} <inertial> missing: joint {name!r} moves links "

@@ -183,3 +183,16 @@ def test_copying_a_urdf_model_copies_its_urdf(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["spatial_arm.toml", "spatial_arm.urdf"]
     assert load_model(tmp_path / "spatial_arm.toml").n == 3
+
+
+@pytest.mark.slow  # about 25 s: modelgen and the lmi stage on the shipped spatial arm
+def test_spatial_arm_is_certified(tmp_path):
+    """models/spatial_arm.toml through modelgen and lmi: 6 A and 2 E premises, the certificate holds."""
+    for args in (("-m", "modelgen", "build", "models/spatial_arm.toml", "--out", str(tmp_path)),
+                 ("-m", "lmi", str(tmp_path / "model.json"), "--out", str(tmp_path))):
+        r = run_cli(*args)
+        assert r.returncode == 0, r.stdout + r.stderr
+    design = json.loads((tmp_path / "design.json").read_text())
+    assert design["rules"] == {"A": 64, "E": 4, "standard_form": 8192, "standard_form_premises": 13}
+    assert design["certificate"]["holds"] is True and design["certificate"]["worst_margin"] > 0
+    assert design["urdf"]["file"] == "models/spatial_arm.urdf"
