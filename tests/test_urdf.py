@@ -196,3 +196,16 @@ def test_spatial_arm_is_certified(tmp_path):
     assert design["rules"] == {"A": 64, "E": 4, "standard_form": 8192, "standard_form_premises": 13}
     assert design["certificate"]["holds"] is True and design["certificate"]["worst_margin"] > 0
     assert design["urdf"]["file"] == "models/spatial_arm.urdf"
+
+
+def test_uncertainty_names_the_spatial_parameters():
+    """[uncertainty].parameters takes the URDF chain's names: a payload {m3, I3} gives its plant vertices."""
+    import dataclasses
+
+    from modelgen.model import build
+
+    spec = load_model(ROOT / "models" / "spatial_arm.toml")
+    payload = {"parameters": {"m3": [0.8, 1.3], "I3": [0.8, 1.3]}, "tied": [["m3", "I3"]]}
+    model = build(dataclasses.replace(spec, uncertainty=payload))
+    assert len(model.uncertainty["vertices"]) == 2  # one coordinate, two ends
+    assert (len(model.A_split.premises), len(model.E_split.premises)) == (7, 3)  # the payload moves a ratio
