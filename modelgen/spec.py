@@ -173,6 +173,9 @@ def _parse_robot(raw: Any, path: Path) -> tuple[ChainRobot | SpatialRobot, Spati
     table = check.table(raw, where)
     if "urdf" not in table:
         return _parse_chain(table, file), None
+    if "links" in table:
+        raise ModelError("the robot is either [[robot.links]] (a planar chain) or a URDF ([robot].urdf), not both",
+                         where=f"{where}.links")
     check.no_unknown(table, URDF_KEYS, where)
     check.require(table, ["gravity"], where)
     gravity = _number(table["gravity"], f"{where}.gravity")

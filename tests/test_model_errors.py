@@ -167,6 +167,9 @@ URDF_CASES = {
     "joint neither actuated nor locked": (_arm(), 'joints = ["shoulder"]\n',
                                           r"robot: joints 'elbow' of .*arm\.urdf are neither actuated"),
     "missing URDF file": (None, "", r"robot\.urdf: no such URDF file: .*arm\.urdf"),
+    "links and urdf": (_arm(), "links = []\n", r"robot\.links: the robot is either \[\[robot\.links\]\] .* not both"),
+    "zero gravity direction": (_arm(), "gravity_direction = [0, 0, 0]\n",
+                               r"robot\.gravity_direction: must not be the zero vector"),
 }
 
 

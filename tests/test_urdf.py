@@ -110,6 +110,22 @@ def test_planar_urdf_gives_the_same_model_json(two_link_model, tmp_path):
     assert ours == theirs
 
 
+@pytest.mark.parametrize("edit", [("<origin xyz=\"0 0 -0.25\" rpy=\"0 0 0\"/>\n      <mass value=\"1.0\"/>",
+                                   "<origin xyz=\"0.01 0 -0.25\" rpy=\"0 0 0\"/>\n      <mass value=\"1.0\"/>"),
+                                  ('<joint name="hand_joint"', '<joint name="hand_joint" type="fixed"><parent '
+                                   'link="forearm"/><child link="camera"/></joint><link name="camera"/>\n  <joint '
+                                   'name="hand_joint2"'),
+                                  ('<axis xyz="0 -1 0"/>', '<axis xyz="0 1 0"/>')],
+                         ids=["com off the link line", "two tip frames", "one axis reversed"])
+def test_a_urdf_that_is_not_the_chain_takes_the_spatial_route(edit, tmp_path):
+    text = (ROOT / "models" / "two_link.urdf").read_text()
+    assert edit[0] in text
+    (tmp_path / "arm.urdf").write_text(text.replace(edit[0], edit[1], 1))
+    model = tmp_path / "arm.toml"
+    model.write_text('[robot]\nurdf = "arm.urdf"\ngravity = 9.81\n')
+    assert isinstance(load_model(model).robot, SpatialRobot)
+
+
 def test_two_link_urdf_against_pinocchio(pinocchio):
     """Both the planar chain it maps to and the spatial derivation of the same URDF."""
     urdf = ROOT / "models" / "two_link.urdf"
