@@ -68,8 +68,8 @@ class Dynamics:
     def christoffel_C(self, dM: list[sp.Matrix] | None = None) -> sp.Matrix:
         """The Christoffel-symbol factorization C(q, dq) of ``Cdq`` (Ṁ − 2C skew-symmetric).
 
-        ``C_kj = Σ_i ½ (∂M_kj/∂q_i + ∂M_ki/∂q_j − ∂M_ij/∂q_k) dq_i``. ``dM``, the matrices ∂M/∂q_i, may
-        be given when the caller has them cheaper than sympy's ``diff`` (a URDF chain's, exactly).
+        ``C_kj = Σ_i ½ (∂M_kj/∂q_i + ∂M_ki/∂q_j − ∂M_ij/∂q_k) dq_i``. ``dM``, the matrices ∂M/∂q_i,
+        may be given when the caller has them cheaper than sympy's ``diff`` (a URDF chain's, exactly).
         """
         n, q, dq, M = self.n, self.q, self.dq, self.M
         if dM is None:
@@ -211,7 +211,8 @@ def spatial_dynamics(robot: SpatialRobot) -> Dynamics:
     R = const_matrix(n, sp.eye(3).tolist())
     p = [[zero] for _ in range(3)]
     axes: list[list[Trig]] = []  # joint j's axis in the root frame, 3 entries
-    M: dict[tuple[int, int], dict[sp.Symbol, Trig]] = {(r, s): {} for r in range(n) for s in range(r, n)}  # by parameter
+    # M's upper triangle, each entry by parameter: {m_i: Trig, I_i: Trig}
+    M: dict[tuple[int, int], dict[sp.Symbol, Trig]] = {(r, s): {} for r in range(n) for s in range(r, n)}
     V: dict[sp.Symbol, Trig] = {}  # V = Σ g m_i · V[m_i]
     d = const_matrix(n, [list(robot.direction)])
     for i, b in enumerate(robot.bodies):
@@ -234,7 +235,7 @@ def spatial_dynamics(robot: SpatialRobot) -> Dynamics:
 
     def matrix(derivative: int | None) -> sp.Matrix:
         pick = (lambda t: t) if derivative is None else (lambda t: t.diff(derivative))  # noqa: E731
-        return sp.Matrix(n, n, lambda r, s: expr({p: pick(t) for p, t in M[min(r, s), max(r, s)].items()}))
+        return sp.Matrix(n, n, lambda r, s: expr({sym: pick(t) for sym, t in M[min(r, s), max(r, s)].items()}))
 
     Mm = matrix(None)
     dyn = Dynamics(q, dq, params, Mm, sp.zeros(n, 1), sp.zeros(n, 1), sp.diag(*friction))

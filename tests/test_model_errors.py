@@ -124,7 +124,10 @@ def test_unknown_option_is_exit_2(capsys):
 # ------------------------------------------------------------------------------------------------
 # bad URDFs (`[robot] urdf = …`): the message names the model file, the URDF and its element
 
-def _link(name: str, mass: str = "1.0", inertia: str = 'ixx="0.02" iyy="0.02" izz="0.001" ixy="0" ixz="0" iyz="0"') -> str:
+ROD = 'ixx="0.02" iyy="0.02" izz="0.001" ixy="0" ixz="0" iyz="0"'
+
+
+def _link(name: str, mass: str = "1.0", inertia: str = ROD) -> str:
     return (f'<link name="{name}"><inertial><origin xyz="0 0 -0.25"/><mass value="{mass}"/>'
             f'<inertia {inertia}/></inertial></link>')
 
