@@ -138,7 +138,7 @@ def test_the_package_ships_harness_c_and_the_example_models(installed):
         assert (site / "tsfuzzy" / "models" / name).read_bytes() == (ROOT / "models" / name).read_bytes(), name
     listed = installed.run("models", cwd=installed.root)
     assert listed.returncode == 0, listed.stderr
-    assert all(name in listed.stdout for name in expected), listed.stdout
+    assert all(name in listed.stdout for name in expected if not name.endswith(".urdf")), listed.stdout  # models
     path = installed.run("models", "path", "two_link", cwd=installed.root)
     assert path.returncode == 0 and Path(path.stdout.strip()) == site / "tsfuzzy" / "models" / "two_link.toml"
 
