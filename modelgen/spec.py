@@ -24,30 +24,14 @@ import sympy as sp
 
 from tsfuzzy import check
 from tsfuzzy.errors import ModelError
+from .robots import Body, ChainRobot, Limit, Link, SpatialRobot  # noqa: F401  (Body, Limit: re-exported)
 
 TOP_LEVEL_KEYS = {"name", "description", "robot", "domain", "design", "scenario", "uncertainty"}
-ROBOT_KEYS = {"gravity", "links"}
+CHAIN_KEYS = {"gravity", "links"}
+URDF_KEYS = {"gravity", "urdf", "joints", "locked", "gravity_direction"}
+ROBOT_KEYS = CHAIN_KEYS | URDF_KEYS
 LINK_KEYS = {"mass", "length", "com", "inertia", "friction"}
 DOMAIN_KEYS = {"q", "dq"}
-
-
-@dataclass(frozen=True)
-class Link:
-    """One link of a planar chain (SI units)."""
-
-    mass: float  # kg
-    length: float  # m
-    com: float  # m, centre of mass along the link, from its joint
-    inertia: float  # kg m^2, about the centre of mass
-    friction: float  # N m s/rad, viscous
-
-
-@dataclass(frozen=True)
-class ChainRobot:
-    """A planar serial chain; joint angles from the downward vertical, gravity along -y."""
-
-    gravity: float  # m/s^2
-    links: tuple[Link, ...]
 
 
 @dataclass(frozen=True)
@@ -82,12 +66,13 @@ class ModelSpec:
     path: str
     sha256: str
     n: int
-    robot: ChainRobot | SymbolicRobot
+    robot: ChainRobot | SymbolicRobot | SpatialRobot
     domain: Mapping[str, tuple[float, float]]
     design: Mapping[str, Any] = field(default_factory=dict)
     scenario: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     uncertainty: Mapping[str, Any] = field(default_factory=dict)  # raw [uncertainty] (modelgen.uncertainty)
+    urdf: Mapping[str, str] = field(default_factory=dict)  # {"file", "sha256"} of [robot].urdf, else empty
 
 
 # ----------------------------------------------------------------------------------------------
@@ -128,15 +113,34 @@ def _intervals(value: Any, n: int, where: str) -> list[tuple[float, float]]:
     return out
 
 
-def _parse_domain(raw: Any, n: int, file: str) -> dict[str, tuple[float, float]]:
+def _parse_domain(raw: Any, n: int, file: str, limits: SpatialRobot | None = None) -> dict[str, tuple[float, float]]:
+    """``[domain]``; with a URDF, an omitted ``q`` or ``dq`` is taken from the joints' ``<limit>``."""
     where = f"{file}: domain"
     table = check.table(raw, where)
     check.no_unknown(table, DOMAIN_KEYS, where)
-    check.require(table, ["q"], where)
-    domain = {f"q{j + 1}": iv for j, iv in enumerate(_intervals(table["q"], n, f"{where}.q"))}
+    if limits is None:
+        check.require(table, ["q"], where)
+    if "q" in table:
+        domain = {f"q{j + 1}": iv for j, iv in enumerate(_intervals(table["q"], n, f"{where}.q"))}
+    else:
+        domain = {f"q{j + 1}": iv for j, iv in enumerate(_limit_intervals(limits, "q", where))}
     if "dq" in table:
         domain.update({f"dq{j + 1}": iv for j, iv in enumerate(_intervals(table["dq"], n, f"{where}.dq"))})
+    elif limits is not None and all(b.limit.velocity is not None for b in limits.bodies):
+        domain.update({f"dq{j + 1}": iv for j, iv in enumerate(_limit_intervals(limits, "dq", where))})
     return domain
+
+
+def _limit_intervals(robot: SpatialRobot, key: str, where: str) -> list[tuple[float, float]]:
+    """The ``[domain]`` default of a URDF model: ``<limit lower upper>`` (q) or ±``velocity`` (dq)."""
+    out = []
+    for b in robot.bodies:
+        lim = b.limit
+        if key == "q" and lim.lower is None:
+            raise ModelError(f"missing key q: joint {b.joint!r} of {robot.urdf} has no <limit lower upper> "
+                             "(continuous, or not given) to take it from", where=where)
+        out.append((lim.lower, lim.upper) if key == "q" else (-lim.velocity, lim.velocity))
+    return out
 
 
 def _parse_link(raw: Any, where: str) -> Link:
@@ -157,10 +161,53 @@ def _parse_link(raw: Any, where: str) -> Link:
     return Link(**values)
 
 
-def _parse_chain(raw: Any, file: str) -> ChainRobot:
+def _parse_robot(raw: Any, path: Path) -> tuple[ChainRobot | SpatialRobot, SpatialRobot | None]:
+    """``[robot]``: a chain of ``[[robot.links]]``, or a URDF.
+
+    Returns the robot and, for a URDF, the chain as read (its joint limits give the ``[domain]``
+    defaults). A URDF that is a planar chain of the TOML route becomes that :class:`ChainRobot`
+    (:func:`modelgen.urdf.planar_chain`), so that both routes give the same model.
+    """
+    file = str(path)
     where = f"{file}: robot"
     table = check.table(raw, where)
-    check.no_unknown(table, ROBOT_KEYS, where)
+    if "urdf" not in table:
+        return _parse_chain(table, file), None
+    if "links" in table:
+        raise ModelError("the robot is either [[robot.links]] (a planar chain) or a URDF ([robot].urdf), not both",
+                         where=f"{where}.links")
+    check.no_unknown(table, URDF_KEYS, where)
+    check.require(table, ["gravity"], where)
+    gravity = _number(table["gravity"], f"{where}.gravity")
+    if gravity < 0:
+        raise ModelError(f"must be non-negative (it acts along gravity_direction), got {gravity}",
+                         where=f"{where}.gravity")
+    name = table["urdf"]
+    if not isinstance(name, str) or not name:
+        raise ModelError(f"must be a path (relative to the model file), got {check.got(name)}", where=f"{where}.urdf")
+    joints = table.get("joints")
+    if joints is not None and (not isinstance(joints, list) or not joints
+                               or not all(isinstance(j, str) for j in joints)):
+        raise ModelError(f"must be a non-empty list of joint names, got {check.got(joints)}", where=f"{where}.joints")
+    locked = check.table(table.get("locked", {}), f"{where}.locked")
+    angles = {k: _number(v, f"{where}.locked.{k}", allow_pi=True) for k, v in locked.items()}
+    direction = table.get("gravity_direction", [0.0, 0.0, -1.0])
+    if not isinstance(direction, list) or len(direction) != 3:
+        raise ModelError(f"must be 3 numbers (a direction in the URDF's root frame), got {check.got(direction)}",
+                         where=f"{where}.gravity_direction")
+    direction = [_number(v, f"{where}.gravity_direction[{k}]") for k, v in enumerate(direction)]
+    if not any(direction):
+        raise ModelError("must not be the zero vector", where=f"{where}.gravity_direction")
+    from .urdf import planar_chain, read_urdf
+
+    spatial = read_urdf(path.parent / name, joints=joints, locked=angles, gravity=gravity,
+                        direction=direction, where=f"{where}.urdf")
+    return planar_chain(spatial) or spatial, spatial
+
+
+def _parse_chain(table: Mapping, file: str) -> ChainRobot:
+    where = f"{file}: robot"
+    check.no_unknown(table, CHAIN_KEYS, where)
     check.require(table, ["gravity", "links"], where)
     gravity = _number(table["gravity"], f"{where}.gravity")
     if gravity < 0:
@@ -239,9 +286,11 @@ def _load_toml(path: Path, data: bytes, digest: str) -> ModelSpec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"not valid TOML: {exc}", where=file) from None
     check.no_unknown(table, TOP_LEVEL_KEYS, f"{file}:")
-    check.require(table, ["robot", "domain"], f"{file}: top level")
-    robot = _parse_chain(table["robot"], file)
-    n = len(robot.links)
+    check.require(table, ["robot"], f"{file}: top level")
+    robot, urdf = _parse_robot(table["robot"], path)
+    if urdf is None:
+        check.require(table, ["domain"], f"{file}: top level")
+    n = len(robot.links) if isinstance(robot, ChainRobot) else len(robot.bodies)
     design, scenario = _sections(table, file)
     return ModelSpec(
         name=_name(table.get("name"), path, f"{file}: name"),
@@ -249,11 +298,12 @@ def _load_toml(path: Path, data: bytes, digest: str) -> ModelSpec:
         sha256=digest,
         n=n,
         robot=robot,
-        domain=_parse_domain(table["domain"], n, file),
+        domain=_parse_domain(table.get("domain", {}), n, file, urdf),
         design=design,
         scenario=scenario,
         description=str(table.get("description", "")),
         uncertainty=dict(check.table(table.get("uncertainty", {}), f"{file}: uncertainty")),
+        urdf={} if urdf is None else {"file": urdf.urdf, "sha256": urdf.urdf_sha256},
     )
 
 

@@ -31,7 +31,7 @@ from tsfuzzy import fileio
 pytestmark = pytest.mark.slow  # pip install into a fresh venv and the whole pipeline: `make test`, not `make test-fast`
 
 ROOT = Path(__file__).resolve().parent.parent
-MODEL_FILES = ("*.toml", "*.py")
+MODEL_FILES = ("*.toml", "*.py", "*.urdf")  # the URDFs: models the .toml files name
 SCENARIO = ["--set-scenario", "duration=0.5", "--runs", "0"]
 
 
@@ -138,7 +138,7 @@ def test_the_package_ships_harness_c_and_the_example_models(installed):
         assert (site / "tsfuzzy" / "models" / name).read_bytes() == (ROOT / "models" / name).read_bytes(), name
     listed = installed.run("models", cwd=installed.root)
     assert listed.returncode == 0, listed.stderr
-    assert all(name in listed.stdout for name in expected), listed.stdout
+    assert all(name in listed.stdout for name in expected if not name.endswith(".urdf")), listed.stdout  # models
     path = installed.run("models", "path", "two_link", cwd=installed.root)
     assert path.returncode == 0 and Path(path.stdout.strip()) == site / "tsfuzzy" / "models" / "two_link.toml"
 
