@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass
+from fractions import Fraction
 
 import sympy as sp
 
@@ -189,6 +190,9 @@ def spatial_parameters(robot: SpatialRobot):
     return tuple(params), tuple(masses), tuple(inertias), tuple(friction), g
 
 
+RESIDUE = Fraction(1, 10 ** 12)  # harmonics of M and V at most this fraction of their largest coefficient: rounding residue
+
+
 def spatial_dynamics(robot: SpatialRobot) -> Dynamics:
     """M, C·dq and G of a serial chain of revolute joints in space (a URDF's).
 
@@ -229,6 +233,17 @@ def spatial_dynamics(robot: SpatialRobot) -> Dynamics:
             entry[masses[i]] = JvJv[r][s]
             entry[inertias[i]] = WIW[r][s]
         V[masses[i]] = matmul(d, c)[0][0].scale(-1)
+
+    # The URDF's rotations are doubles, so their exact rationals are orthogonal only to ~1e-17: harmonics
+    # that cancel in exact arithmetic survive with such coefficients, and each would be a premise. Those at
+    # most RESIDUE of the largest coefficient of M (of V) are that residue, and are dropped.
+    top_M = max((t.largest() for e in M.values() for t in e.values()), default=Fraction(0))
+    top_V = max((t.largest() for t in V.values()), default=Fraction(0))
+    for e in M.values():
+        for sym in e:
+            e[sym] = e[sym].pruned(top_M * RESIDUE)
+    for sym in V:
+        V[sym] = V[sym].pruned(top_V * RESIDUE)
 
     def expr(terms: dict[sp.Symbol, Trig]) -> sp.Expr:
         return sp.Add(*(t.to_sympy(q, sym) for sym, t in terms.items()))

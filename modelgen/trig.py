@@ -98,6 +98,14 @@ class Trig:
     def is_zero(self) -> bool:
         return not self.terms
 
+    def largest(self) -> Fraction:
+        """The largest |coefficient| (0 for the zero polynomial)."""
+        return max((abs(c) for c in self.terms.values()), default=Fraction(0))
+
+    def pruned(self, below: Fraction) -> Trig:
+        """The polynomial without the harmonics whose |coefficient| is at most ``below``."""
+        return Trig(self.n, {key: c for key, c in self.terms.items() if abs(c) > below})
+
     def to_sympy(self, q: Sequence[sp.Symbol], factor: sp.Expr = sp.Integer(1)) -> sp.Expr:
         """``factor`` times the polynomial as a sympy expression, already expanded (one product per harmonic)."""
         parts = []

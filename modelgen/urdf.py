@@ -84,17 +84,26 @@ def _origin(pose) -> sp.Matrix:
     return transform(rpy_matrix(pose.rpy or (0, 0, 0)), _exact_vector(pose.xyz or (0, 0, 0)))
 
 
-def _parse(path: Path, where: str):
-    """The parsed URDF; XML and URDF errors (with their element path) as ModelError."""
+def _parse(data: bytes, path: Path, where: str):
+    """The parsed URDF (``data``, the bytes of ``path``); XML and URDF errors (with their element path) as
+    ModelError, and so is an unknown tag or attribute inside a joint or an inertial (a misspelt
+    ``<origin>`` would silently read as the identity); elsewhere (visuals, simulator tags) they are not ours
+    to judge."""
     from lxml import etree
     from urdf_parser_py import urdf as U
     from urdf_parser_py.xml_reflection import core
 
     warnings: list[str] = []
     saved = core.on_error
-    core.on_error = warnings.append  # unknown elements (<gazebo>, <transmission>) are not ours to judge
+    core.on_error = warnings.append
     try:
-        return U.URDF.from_xml_string(path.read_bytes())
+        robot = U.URDF.from_xml_string(data)
+        ours = [w for w in warnings if "/joint[" in w or "/inertial" in w]
+        if ours:
+            raise ModelError(f"{path}: {ours[0]} (this element is read by modelgen; check its spelling)", where=where)
+        return robot
+    except ModelError:
+        raise
     except etree.XMLSyntaxError as exc:
         raise ModelError(f"{path}: not valid XML: {exc}", where=where) from None
     except core.ParseError as exc:
@@ -175,8 +184,13 @@ def read_urdf(path: Path, *, joints: Sequence[str] | None, locked: Mapping[str, 
     if not path.is_file():
         raise ModelError(f"no such URDF file: {path}", where=where)
     data = path.read_bytes()
-    robot = _parse(path, where)
+    robot = _parse(data, path, where)
     urdf = str(path)
+    for kind, items in (("link", robot.links), ("joint", robot.joints)):
+        names = [x.name for x in items]
+        twice = sorted({x for x in names if names.count(x) > 1})
+        if twice:
+            raise ModelError(f"{urdf}: {kind} name(s) {', '.join(map(repr, twice))} defined more than once", where=where)
     links = {link.name: link for link in robot.links}
     by_name = {}
     for j in robot.joints:

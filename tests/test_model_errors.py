@@ -171,6 +171,13 @@ URDF_CASES = {
                                           r"robot: joints 'elbow' of .*arm\.urdf are neither actuated"),
     "missing URDF file": (None, "", r"robot\.urdf: no such URDF file: .*arm\.urdf"),
     "links and urdf": (_arm(), "links = []\n", r"robot\.links: the robot is either \[\[robot\.links\]\] .* not both"),
+    "misspelt joint origin": (_arm(elbow=_joint("elbow", "l1", "l2").replace("<origin", "<orign")), "",
+                              r"arm\.urdf: Unknown tag \"orign\" in .*joint\[@name='elbow'\] \(this element is read"),
+    "misspelt inertial attribute": (_arm(l2=_link("l2").replace('origin xyz', 'origin ryp="0 0 1" xyz')), "",
+                                    r"arm\.urdf: Unknown attribute \"ryp\" in .*link\[@name='l2'\]/inertial/origin"),
+    "a link defined twice": (_arm(again=_link("l2", mass="2.0")), "",
+                             r"arm\.urdf: link name\(s\) 'l2' defined more than once"),
+    "not XML": ("<robot name='arm'><link name='base'>", "", r"arm\.urdf: not valid XML"),
     "zero gravity direction": (_arm(), "gravity_direction = [0, 0, 0]\n",
                                r"robot\.gravity_direction: must not be the zero vector"),
 }

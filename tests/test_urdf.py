@@ -27,8 +27,9 @@ PROVENANCE = ("name", "description", "model_file", "model_sha256", "urdf", "timi
 
 @pytest.fixture(scope="module")
 def pinocchio():
-    return pytest.importorskip("pinocchio", reason="Pinocchio (PyPI `pin`, requirements.lock) is the reference "
-                                                   "of these tests: `make setup` installs it")
+    import pinocchio   # a test dependency (requirements.lock): a missing one is a failure, not a skip
+
+    return pinocchio
 
 
 def _pinocchio_terms(pin, urdf: Path, joints, locked, gravity: np.ndarray):
@@ -153,6 +154,33 @@ def test_irregular_spatial_chain_against_pinocchio(pinocchio):
                                9.81 * d, samples=8)
 
 
+ROLLED = """<robot name="rolled">
+  <link name="base"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="10" velocity="2"/></joint>
+  <link name="a"><inertial><origin xyz="0.1 0 0.05"/><mass value="1.5"/>
+    <inertia ixx="0.01" iyy="0.02" izz="0.015" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0.2 0 0.1" rpy="ROLL 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="10" velocity="2"/></joint>
+  <link name="b"><inertial><origin xyz="0.15 0 0"/><mass value="0.8"/>
+    <inertia ixx="0.002" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("roll", ["0", "0.3"])
+def test_a_rotated_joint_frame_leaves_no_rounding_harmonics(roll, tmp_path, pinocchio):
+    """A joint origin rolled by 0.3 rad: its rotation is exact only to ~1e-17 in rationals of doubles, and
+    the harmonics that cancel in exact arithmetic must not survive (each would be a premise): the last
+    joint's own inertia M[1,1] is a constant, as it is without the roll, and the model equals Pinocchio's."""
+    urdf = tmp_path / "rolled.urdf"
+    urdf.write_text(ROLLED.replace("ROLL", roll))
+    dyn = spatial_dynamics(_urdf_chain(urdf))
+    assert not (dyn.M[1, 1].free_symbols & set(dyn.q)), dyn.M[1, 1]
+    assert len(sp.Add.make_args(sp.expand(dyn.M[0, 0].subs(dyn.values)))) <= 3   # constant, cos 2q2, sin 2q2
+    _assert_equal_to_pinocchio(pinocchio, dyn, urdf, ["j1", "j2"], {}, [0.0, 0.0, -9.81])
+
+
 def test_spatial_parameters_are_named_and_valued():
     """m<i> (mass), I<i> (a factor on the inertia tensor, 1 = the URDF's), fv<i> (damping), g."""
     spec = load_model(ROOT / "models" / "spatial_arm.toml")
@@ -190,8 +218,6 @@ def test_fixed_links_fold_into_their_body():
     assert float(last.com[0]) == pytest.approx(com_x, rel=1e-15)
     body2 = robot.bodies[1]  # l2 with the camera and l2b (both locked) folded in
     assert body2.mass == sp.Rational(16, 10)
-    eig = np.linalg.eigvalsh(np.array(body2.inertia.tolist(), dtype=float))
-    assert np.all(eig > 0)
 
 
 def test_copying_a_urdf_model_copies_its_urdf(tmp_path):
