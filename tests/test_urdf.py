@@ -220,6 +220,16 @@ def test_fixed_links_fold_into_their_body():
     assert body2.mass == sp.Rational(16, 10)
 
 
+def test_a_urdf_outside_the_model_folder_is_not_a_companion(tmp_path):
+    from tsfuzzy.examples import companions
+
+    for name, expected in (("arm.urdf", ["arm.urdf"]), ("sub/arm.urdf", ["sub/arm.urdf"]), ("../arm.urdf", []),
+                           ("/abs/arm.urdf", [])):
+        model = tmp_path / "m.toml"
+        model.write_text(f'[robot]\nurdf = "{name}"\n')
+        assert [str(p.relative_to(tmp_path)) for p in companions(model)] == expected
+
+
 def test_copying_a_urdf_model_copies_its_urdf(tmp_path):
     r = run_cli("-m", "tsfuzzy", "models", "copy", "spatial_arm", "--to", str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr

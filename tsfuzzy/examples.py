@@ -41,8 +41,9 @@ def shipped_models() -> dict[str, Path]:
 def companions(path: Path) -> list[Path]:
     """The files a model file needs beside it: the URDF that a TOML model's ``[robot].urdf`` names.
 
-    Only a relative path is a companion (it is copied with the model, to the same relative place);
-    an absolute one is left where it is. Unreadable files have none (``tsfuzzy validate`` says why).
+    Only a relative path below the model's folder is a companion (it is copied with the model, to the
+    same relative place); an absolute one, or one that climbs out with ``..`` (a copy would land outside
+    the target folder), is left where it is. Unreadable files have none (``tsfuzzy validate`` says why).
     """
     if path.suffix != ".toml":
         return []
@@ -52,7 +53,7 @@ def companions(path: Path) -> list[Path]:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError):
         return []
     urdf = robot.get("urdf") if isinstance(robot, dict) else None
-    if not isinstance(urdf, str) or Path(urdf).is_absolute():
+    if not isinstance(urdf, str) or Path(urdf).is_absolute() or ".." in Path(urdf).parts:
         return []
     return [path.parent / urdf]
 
