@@ -167,3 +167,20 @@ def worst_radius(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain:
             if r > worst:
                 worst, pair = r, [i, k]
     return worst, pair
+
+
+def largest_radius_pairs(A_vertices, E_vertices, B, D, gains, chains: Sequence[Chain], keep: int) -> list[tuple[int, int]]:
+    """The ``keep`` vertex pairs (i, k) whose frozen loops on the slowest of ``chains`` (the longest delay,
+    the lowest filter cutoff) have the largest spectral radius for ``gains`` (``F[i][k]`` or one matrix;
+    n×3n: with integral action), largest first in ties by index; sorted by (i, k)."""
+    chain = max(chains, key=lambda c: (c.delay, c.pole))
+    A, G = np.asarray(A_vertices, float), np.asarray(gains, float)
+    nA, nE = len(A), len(E_vertices)
+    integral = has_integral(G, np.shape(B)[1])
+    radius = np.zeros((nA, nE))
+    for k in range(nE):
+        Acal, Bcal, _, H = loop_matrices(A, E_vertices[k], B, D, chain, integral)
+        F = np.broadcast_to(G, (nA,) + G.shape) if G.ndim == 2 else G[:, k]
+        radius[:, k] = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ F @ H)), axis=1)
+    top = np.argsort(-radius.ravel(), kind="stable")[:keep]
+    return sorted((int(t // nE), int(t % nE)) for t in top)

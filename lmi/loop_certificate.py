@@ -259,11 +259,11 @@ def _passes(S: np.ndarray) -> bool:
     return True
 
 
-def violations(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
-    """Per loop, the least eigenvalue of its compact inequalities (:func:`_compact`, in the coordinates of
-    ``scale``, diagonally normalised; the decay alone when γ is ``None``) for ``P ≻ 0``: negative exactly where
-    :func:`margins` is, at a quarter of the cost (cones of half the side). For ranking the loops a P
-    refutes; the proof is :func:`prove`."""
+def _per_chunk(P, scale, loops, C, rho: float, gamma: float | None, forms, quick: bool = False) -> np.ndarray:
+    """Per loop, the least normalised eigenvalue of its two inequalities as ``forms`` builds them
+    (:func:`_stacked_schur` or :func:`_compact`; the decay alone when γ is ``None``), :data:`PROOF_CHUNK`
+    loops at a time in the coordinates of ``scale``. ``quick``: a chunk whose every inequality passes
+    :func:`_passes` gets +inf instead of its eigenvalues."""
     P = np.asarray(P, float)
     Cs = _per_loop(C, loops)
     out = np.empty(len(loops))
@@ -271,29 +271,7 @@ def violations(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarra
         part, Cts = _scaled(loops[a:a + PROOF_CHUNK], Cs[a:a + PROOF_CHUNK], scale)
         At = np.stack([x[1] for x in part])
         Gt = np.stack([x[2] for x in part])
-        Ct = np.stack(Cts)
-        decay, brl = _compact(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)
-        m = _least_normalised_stack(decay)
-        if gamma is not None:
-            m = np.minimum(m, _least_normalised_stack(brl))
-        out[a:a + len(part)] = m
-    return out
-
-
-def margins(P, scale, loops, C, rho: float, gamma: float | None, *, quick: bool = False) -> np.ndarray:
-    """Per loop, the least normalised eigenvalue of its inequalities (:func:`schur_inequalities`: the
-    decay alone when γ is ``None``) for ``P``: the loop is proved where it exceeds :data:`REL_TOL`.
-    Batched over the loops, :data:`PROOF_CHUNK` at a time. ``quick``: a chunk whose every inequality
-    passes :func:`_passes` gets +inf instead of its eigenvalues (proved, margin not computed)."""
-    P = np.asarray(P, float)
-    Cs = _per_loop(C, loops)
-    out = np.empty(len(loops))
-    for a in range(0, len(loops), PROOF_CHUNK):
-        part, Cts = _scaled(loops[a:a + PROOF_CHUNK], Cs[a:a + PROOF_CHUNK], scale)
-        At = np.stack([x[1] for x in part])
-        Gt = np.stack([x[2] for x in part])
-        Ct = np.stack(Cts)
-        decay, brl = _stacked_schur(P, At, Gt, Ct, rho, 1.0 if gamma is None else gamma)
+        decay, brl = forms(P, At, Gt, np.stack(Cts), rho, 1.0 if gamma is None else gamma)
         if quick and _passes(decay) and (gamma is None or _passes(brl)):
             out[a:a + len(part)] = np.inf
             continue
@@ -302,6 +280,22 @@ def margins(P, scale, loops, C, rho: float, gamma: float | None, *, quick: bool 
             m = np.minimum(m, _least_normalised_stack(brl))
         out[a:a + len(part)] = m
     return out
+
+
+def violations(P, scale, loops, C, rho: float, gamma: float | None) -> np.ndarray:
+    """Per loop, the least eigenvalue of its compact inequalities (:func:`_compact`, in the coordinates of
+    ``scale``, diagonally normalised; the decay alone when γ is ``None``) for ``P ≻ 0``: negative exactly where
+    :func:`margins` is, at a quarter of the cost (cones of half the side). For ranking the loops a P
+    refutes; the proof is :func:`prove`."""
+    return _per_chunk(P, scale, loops, C, rho, gamma, _compact)
+
+
+def margins(P, scale, loops, C, rho: float, gamma: float | None, *, quick: bool = False) -> np.ndarray:
+    """Per loop, the least normalised eigenvalue of its inequalities (:func:`schur_inequalities`: the
+    decay alone when γ is ``None``) for ``P``: the loop is proved where it exceeds :data:`REL_TOL`.
+    Batched over the loops, :data:`PROOF_CHUNK` at a time. ``quick``: a chunk whose every inequality
+    passes :func:`_passes` gets +inf instead of its eigenvalues (proved, margin not computed)."""
+    return _per_chunk(P, scale, loops, C, rho, gamma, _stacked_schur, quick)
 
 
 def prove(P, scale, loops, C, rho: float, gamma: float | None, *, tight: Sequence[int] | None = None) -> dict:

@@ -26,7 +26,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .implemented import has_integral, loop_matrices, measurement_noise_input
+from .implemented import has_integral, largest_radius_pairs, loop_matrices, measurement_noise_input
 from .set_certificate import plant_sets, set_chains
 
 HORIZON = 4000      # samples summed exactly before the tail bound (4 s at 1 kHz)
@@ -96,7 +96,8 @@ def rounding_bound(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sens
     chain_sets = set_chains(sensing, record or {})
     nA, nE = len(A_sets[0]), len(E_sets[0])
     every = len(A_sets) * sum(len(c) for c in chain_sets.values()) * nA * nE
-    pairs = None if every <= LOOP_LIMIT else _largest_radius_pairs(A_sets[0], E_sets[0], B, D, F, chain_sets, integral)
+    pairs = (None if every <= LOOP_LIMIT else
+             largest_radius_pairs(A_sets[0], E_sets[0], B, D, F, [c for cs in chain_sets.values() for c in cs], PAIRS_KEPT))
     for delay, chains in chain_sets.items():
         Acls, Nns, Cs, D0s, D1s = [], [], [], [], []
         for A_v, E_v in zip(A_sets, E_sets):
@@ -134,17 +135,3 @@ def rounding_bound(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sens
     if pairs is not None:
         out["pairs"] = [list(p) for p in pairs]
     return out
-
-
-def _largest_radius_pairs(A, E, B, D, F, chain_sets: Mapping, integral: bool) -> list[tuple[int, int]]:
-    """The :data:`PAIRS_KEPT` vertex pairs (i, k) whose frozen loops of the nominal plant on the set's slowest
-    chain (the longest delay, the lowest filter cutoff) have the largest spectral radius for the gains F."""
-    chain = max((c for cs in chain_sets.values() for c in cs), key=lambda c: (c.delay, c.pole))
-    nA, nE = len(A), len(E)
-    radius = np.zeros((nA, nE))
-    for k in range(nE):
-        Acal, Bcal, _, H = loop_matrices(np.asarray(A, float), E[k], B, D, chain, integral)
-        K = np.broadcast_to(F, (nA,) + F.shape) if F.ndim == 2 else F[:, k]
-        radius[:, k] = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ K @ H)), axis=1)
-    top = np.argsort(-radius.ravel(), kind="stable")[:PAIRS_KEPT]
-    return sorted((int(t // nE), int(t % nE)) for t in top)

@@ -44,7 +44,7 @@ import numpy as np
 from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, default_disturbance_frequency
 from tsfuzzy.errors import DesignError
 
-from .implemented import loop_matrices, measurement_noise_input
+from .implemented import largest_radius_pairs, loop_matrices, measurement_noise_input
 from .loop_certificate import inertia_scheduled
 from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral
 from .set_certificate import certify_over_set, plant_sets, set_chains
@@ -89,17 +89,12 @@ class _Set:
         largest spectral radius; then every plant and chain at those pairs. The set certificate of the
         chosen gains checks every loop, and the pairs it finds worst join the screen when it refuses
         (:meth:`widen`)."""
-        chain = max(self.chains, key=lambda c: (c.delay, c.pole))
-        nA, nE = len(self.A[0]), len(self.E[0])
+        dt = self.chains[0].dt
         keep: set = set()
         for fraction, beta in SCREEN_PROBES:
-            omega = fraction * math.pi / chain.dt
-            F = inertia_scheduled(self.ar["A"], self.ar["E_lmi"], omega, DEFAULTS["damping"][0], integral=beta)
-            radius = np.zeros((nA, nE))
-            for k in range(nE):
-                Acal, Bcal, _, H = loop_matrices(self.A[0], self.E[0][k], self.B, self.D, chain, beta is not None)
-                radius[:, k] = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ F[:, k] @ H)), axis=1)
-            keep |= {(int(t // nE), int(t % nE)) for t in np.argsort(-radius.ravel(), kind="stable")[:SCREEN_PAIRS]}
+            F = inertia_scheduled(self.ar["A"], self.ar["E_lmi"], fraction * math.pi / dt, DEFAULTS["damping"][0],
+                                  integral=beta)
+            keep |= set(largest_radius_pairs(self.A[0], self.E[0], self.B, self.D, F, self.chains, SCREEN_PAIRS))
         return np.array(sorted(keep))
 
     def widen(self, pairs) -> int:
