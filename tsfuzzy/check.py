@@ -3,7 +3,7 @@
 Each function checks one value and returns it normalised, or raises
 :class:`~tsfuzzy.errors.ModelError` whose ``where`` is the caller's field (``<file>: [section].key``)
 and whose message reads ``must be <what>, got <value>``; an unknown key names the closest known one.
-The parsers (``modelgen.spec``, ``lmi.options``, ``harness.scenario``, ``codegen.reference``) call
+The parsers (``modelgen.spec``, ``lmi.options``, ``harness.scenario``, ``tsfuzzy.reference``) call
 these and add only the rules that are their own.
 
 Examples
