@@ -64,6 +64,9 @@ def summary(d: dict) -> str:
         lines.append(f"  encoder rounding ({qb['counts']} counts/rev, +-{qb['step'] / 2:.3g} rad): adds at most |e_q| "
                      f"{', '.join(f'{v:.3g}' for v in qb['e_q'])} rad and |command rate| "
                      f"{', '.join(f'{v:.3g}' for v in qb['torque_rate'])} N m/s over the set's frozen loops")
+    cr = d.get("certified_region")
+    if cr:
+        lines.append(region_line(cr))
     syn = d.get("implemented_synthesis")
     if syn:
         lines.append(f"  implemented-loop synthesis (method = \"refine\", from {syn['start']}): least gamma "
@@ -76,6 +79,18 @@ def summary(d: dict) -> str:
                      f"{'holds' if h['holds_at_zeta'] else 'does NOT hold'} at this zeta; "
                      f"smallest zeta proven for it: {h['smallest_zeta']}")
     return "\n".join(lines)
+
+
+def region_line(cr: dict) -> str:
+    """One line on the certified region under the torque limit."""
+    if not cr["holds"]:
+        return f"  certified region under the torque limit: none ({cr['reason']})"
+    return (f"  certified region under the torque limit (preset {cr['preset']}): initial angle errors up to "
+            f"{', '.join(f'{v:.3g}' for v in cr['max_angle_error'])} rad alone never saturate (warm start; "
+            f"feedforward <= {', '.join(f'{v:.3g}' for v in cr['feedforward'])} N m; "
+            + ("the cold start is inside" if cr["cold_start"]["admitted"] else "the cold start, no torque in the first "
+               f"period, is outside: sqrt V {cr['cold_start']['sqrt_V']:.3g} of {cr['cold_start']['sqrt_level']:.3g}")
+            + ")")
 
 
 def set_line(st: dict) -> str:

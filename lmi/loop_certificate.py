@@ -59,7 +59,8 @@ DOES_NOT_PROVE = [
     "memberships use the measured state",
     "encoder quantization and measurement noise (bounded inputs not in the model; design.json's "
     "quantization_bound bounds the rounding's effect separately), torque saturation and the anti-windup "
-    "(the integral held while the command saturates), "
+    "(the integral held while the command saturates; design.json's certified_region gives the initial errors "
+    "from which no command reaches the limit, in the same frozen-vertex sense), "
     "the feedforward's reference lag under one period of delay, plant parameters other than the model's",
 ]
 

@@ -637,6 +637,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     laps.lap("set_certificate")
     rounding = _rounding(model, ar, opts, pset, G)
     laps.lap("quantization_bound")
+    region = _region(model, ar, opts, G, impl)
+    laps.lap("certified_region")
     gains = _design_gains(ar, opts, vals, pset)
     out = _design_json(model, opts, vals, gains, cert, info, centring, samp, est, pset, laps.times, impl, refined, Cz)
     if K is not None:   # at the box corners, like gains
@@ -646,6 +648,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         out["set_certificate"] = over_set
     if rounding is not None:
         out["quantization_bound"] = rounding
+    if region is not None:
+        out["certified_region"] = region
     if robust is not None:
         out["robust_design"] = robust
     return out
@@ -661,6 +665,38 @@ def _rounding(model: Mapping[str, Any], ar: dict, opts: DesignOptions, pset: dic
     from .quantization import rounding_bound
 
     return rounding_bound(ar, model.get("uncertainty"), sensing, gains, counts, polytope=pset["used"] == "polytope")
+
+
+def _region(model: Mapping[str, Any], ar: dict, opts: DesignOptions, gains, impl: dict | None) -> dict | None:
+    """design.json's ``certified_region`` (:func:`lmi.region.certified_region`) for the implemented loop and its
+    preset's torque limit, disturbance and encoder, over the task's placements; None without an implemented
+    loop, a recorded P or a finite torque limit; ``{"holds": false, "reason"}`` when no region exists."""
+    if impl is None or "P_scaled" not in impl:
+        return None
+    from .implemented import Chain
+    from .region import certified_region, reference_samples
+
+    scenario = model.get("scenario") or {}
+    preset = (scenario.get("presets") or {}).get((opts.implemented_loop or ("",))[0] or "") or {}
+    value = lambda key, default: preset.get(key, scenario.get(key, default))  # noqa: E731
+    n = int(ar["n"])
+    per_joint = lambda v: [float(x) for x in np.broadcast_to(np.asarray(v, float), (n,))]  # noqa: E731
+    limit = per_joint(value("torque_limit", math.inf))
+    if not all(math.isfinite(v) for v in limit):
+        return None
+    sensing = opts.implemented_sensing()
+    offsets = (model.get("uncertainty") or {}).get("reference_offsets")
+    disturbance = [a + b for a, b in zip(per_joint(value("disturbance_amplitude", 0.0)),
+                                          per_joint(value("noise_amplitude", 0.0)))]
+    try:
+        out = certified_region(ar, gains, Chain.of(sensing, sensing["dt"]), impl, torque_limit=limit,
+                               references=reference_samples(model, offsets), domain=model["domain"],
+                               state=model["state"], disturbance=disturbance,
+                               counts=int((preset.get("sensing") or scenario.get("sensing") or {})
+                                          .get("encoder_counts") or 0) or None)
+    except ValueError as exc:
+        return {"holds": False, "reason": str(exc)}
+    return {"holds": True, "preset": opts.implemented_loop[0] or None, **out}
 
 
 def _coarsest_encoder(model: Mapping[str, Any], opts: DesignOptions) -> int | None:
