@@ -3,7 +3,7 @@
 :func:`generate` is a pure function from a design (and its :class:`~codegen.functions.Functions`) to
 ``{file name: text}``, byte-identical for the same design; the command line writes the folder
 atomically. The files: the plain-double API ``<name>.h``/``<name>.c``, one CasADi-generated
-``<name>_cg_<fn>.c``/``.h`` pair per function, the float API ``<name>_f.c`` of the float build,
+``<name>_cg_<fn>.c``/``.h`` pair per function (the split forms ``<name>_split_*`` included), the float API ``<name>_f.c`` of the float build,
 ``CMakeLists.txt`` and ``<name>.mk``. A name that
 gives no valid or no distinct C identifier, or a failure of CasADi's code generation, raises
 :class:`~tsfuzzy.errors.CodegenError` (exit 4).
@@ -44,9 +44,19 @@ GENERATED = (
     ("ctpid_controller", "ct_pid"),
     ("reference", "reference"),
     ("plant_step", "plant_step"),
+    # the split forms (feedforward and feedback references apart; additive, 0.x "Unreleased")
+    ("split_controller", "split_controller"),
+    ("split_pd_controller", "split_pd"),
+    ("split_ct_controller", "split_computed_torque"),
+    ("split_integral_controller", "split_integral_controller"),
+    ("split_pid_controller", "split_pid"),
+    ("split_ctpid_controller", "split_ct_pid"),
 )
 #: The controllers with the integral state z as a fourth argument (suffixes of GENERATED).
 WITH_Z = ("integral_controller", "pid_controller", "ctpid_controller")
+#: The split forms of the controllers: ``split_<suffix>`` for every suffix here (suffixes of GENERATED).
+SPLIT_OF = ("controller", "pd_controller", "ct_controller", "integral_controller", "pid_controller",
+            "ctpid_controller")
 
 _CHAIN_UNITS = (("fv", "N m s/rad"), ("m", "kg"), ("L", "m"), ("r", "m"), ("I", "kg m^2"), ("g", "m/s^2"))
 
@@ -303,6 +313,7 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         f" * Same arguments, units and status as {name}_integral_controller. */",
         f"int {name}_ctpid_controller(const double x[{N}_NX], const double xr[{N}_NX], const double dxr[{N}_NX],",
         f"    const double z[{N}_N], double u[{N}_N]);", "",
+        *_split_header(name, fns.integral),
         *_integrate_header(name),
         *_measure_header(name, _implemented_loop(design)),
     ]
@@ -344,6 +355,55 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
     return "\n".join(lines)
 
 
+def _split_signature(name: str, suffix: str, real: str = "double", sfx: str = "") -> str:
+    """The C signature of ``<name>_split_<suffix><sfx>`` (no trailing semicolon or brace)."""
+    N = name.upper()
+    z = f"\n    const {real} z[{N}_N]," if suffix in WITH_Z else ""
+    return (f"int {name}_split_{suffix}{sfx}(const {real} x[{N}_NX], const {real} x_fb[{N}_NX],\n"
+            f"    const {real} x_ff[{N}_NX], const {real} dx_ff[{N}_NX],{z} {real} u[{N}_N])")
+
+
+def _split_header(name: str, integral: bool) -> list[str]:
+    """The declarations and the documentation of the split forms in ``<name>.h``."""
+    N = name.upper()
+    law = f"{name}_integral_controller" if integral else f"{name}_controller"
+    L = [
+        "/* Split forms: every controller above with the feedforward's reference apart from the",
+        " * feedback's. Where the plain form takes one pair (xr, dxr) for both, these take",
+        " * x     [in]  measured state [q_m; v_m] (rad, rad/s), NX entries, as before: the memberships of",
+        " *             the feedforward and of the feedback are evaluated here",
+        " * x_fb  [in]  the FEEDBACK's reference [q_r; dq_r] (rad, rad/s), NX entries: the reference at",
+        " *             the sample time of x, so that x - x_fb is the measured error",
+        " * x_ff  [in]  the FEEDFORWARD's reference [q_r; dq_r] (rad, rad/s), NX entries, and",
+        " * dx_ff [in]  its time derivative [dq_r; ddq_r] (rad/s, rad/s^2), NX entries: the reference of",
+        " *             the period the command is applied in (the consistency rule of",
+        f" *             {name}_controller holds for this pair)",
+        " * z     [in]  (the _integral, _pid and _ctpid forms) integral state as before, advanced by",
+        f" *             {name}_integrate with x_fb (the sample's reference), not x_ff",
+        " * u     [out] joint torques (N m), N entries; returns the status bits as before (every input",
+        " *             is tested for NONFINITE).",
+        " * The PDC forms compute u = B2^-1 [E_v(x) dx_ff - A_h(x) x_ff]_{n+1..2n}",
+        " *   - sum_i sum_k h_i(x) v_k(x) (F_ik (x - x_fb) [+ K_ik z]); the PD and PID the same with their",
+        " * gains; computed torque takes ddq_r from dx_ff and q_r, dq_r from x_fb (x_ff is not read).",
+        " * They are generated from the same expressions as the plain forms, which are the special case",
+        " * x_fb = x_ff: split(x, xr, xr, dxr, ...) returns exactly the u and status of plain(x, xr, dxr, ...).",
+        " * Which to call: without computation delay (the command acts in the period of its sample) the",
+        " * two references are the same, the sample's, and the plain form is the one to call. With one",
+        " * period of delay (the command computed from the sample at t_k acts during [t_k+1, t_k+2)) call",
+        f" * the split form with x_fb = {name}_reference(t_k) and (x_ff, dx_ff) = {name}_reference(t_k + dt):",
+        " * the feedforward then cancels the reference of the period the torque acts in, and the feedback",
+        " * acts on the error measured at the sample. That is the loop the certificate of an implemented",
+        " * loop with delay models (docs/codegen.md, \"The split forms\"; the C harness runs it with",
+        f" * reference_ahead 2). The certified law of this design is {name}_split_"
+        f"{'integral_controller' if integral else 'controller'}",
+        f" * (the split form of {law}). */",
+    ]
+    for suffix in SPLIT_OF:
+        L.append(_split_signature(name, suffix) + ";")
+    L.append("")
+    return L
+
+
 def _header_float(name: str) -> list[str]:
     """The float API's declarations in ``<name>.h``, under ``#ifdef <NAME>_FLOAT`` (inert otherwise)."""
     N = name.upper()
@@ -369,6 +429,7 @@ def _header_float(name: str) -> list[str]:
         f"    const float z[{N}_N], float u[{N}_N]);",
         f"int {name}_ctpid_controller_f(const float x[{N}_NX], const float xr[{N}_NX], const float dxr[{N}_NX],",
         f"    const float z[{N}_N], float u[{N}_N]);",
+        *(_split_signature(name, suffix, "float", "_f") + ";" for suffix in SPLIT_OF),
         f"void {name}_integrate_f(const float y[{N}_NX], const float xr[{N}_NX], const float c[{N}_N],",
         f"    const float limit[{N}_N], float dt, float z[{N}_N]);",
         f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX]);",
@@ -449,6 +510,10 @@ def _wrappers(fns: Functions, api: str) -> list[str]:
                f"const {real} dxr[{N}_NX],\n    const {real} z[{N}_N], {real} u[{N}_N])")
         L.append(_wrapper_fn(name, f"{name}_cg_{suffix}", sig, [*ctrl_args, ("z", n)], [("u", n), (None, 1)],
                              "  return (int)out1[0];", zero, api=api))
+    for suffix in SPLIT_OF:
+        args = [("x", nx), ("x_fb", nx), ("x_ff", nx), ("dx_ff", nx)] + ([("z", n)] if suffix in WITH_Z else [])
+        L.append(_wrapper_fn(name, f"{name}_cg_split_{suffix}", _split_signature(name, suffix, real, sfx), args,
+                             [("u", n), (None, 1)], "  return (int)out1[0];", zero, api=api))
     sig = f"int {name}_reference{sfx}({real} t, {real} xr[{N}_NX], {real} dxr[{N}_NX])"
     L.append(_wrapper_fn(name, f"{name}_cg_reference", sig, [("t", 0)], [("xr", nx), ("dxr", nx)], "  return 0;",
                          zero, api=api))

@@ -5,6 +5,9 @@
 :data:`BLEND_MAX_TERMS`) on dense SI column vectors: ``controller``, ``pd``,
 ``computed_torque`` ``(x[2n], xr[2n], dxr[2n]) -> (u[n], status[1])``; ``integral_controller``,
 ``pid``, ``ct_pid`` ``(x, xr, dxr, z[n]) -> (u, status)`` with the integral state ``z`` (rad s);
+each with its split form ``split_<field>`` ``(x, xfb[2n], xff[2n], dxff[2n][, z]) -> (u, status)``
+(:data:`SPLIT`: the feedforward at ``(xff, dxff)``, the feedback at ``x − xfb``; the plain form is the
+split form at ``xfb = xff``, bit for bit);
 ``plant_rhs`` ``(x, u[n], w[n], p[np]) -> xdot``; ``plant_step`` ``(x, u, w, p, dt[1]) -> x_next`` (``substeps`` RK4 steps of
 ``dt/substeps``, default 1); ``reference`` ``(t[1]) -> (xr, dxr)``. ``status`` is 0, ``STATUS_OUTSIDE``
 (1: a state outside the domain; memberships clamped, u finite) or ``STATUS_NONFINITE`` (2: an input or
@@ -50,6 +53,11 @@ BASELINE_DEFAULTS = {"pd_kp": 1000.0, "pd_kd": 30.0, "ct_kp": 900.0, "ct_kd": 60
 #: did not compile in 4 minutes and 6 GB. Above this budget the blend is a table (:func:`_pdc_table`).
 BLEND_MAX_TERMS = 10_000
 
+#: The controller fields of :class:`Functions` that have a split form ``split_<field>``: the feedforward
+#: takes the reference of the period the command is applied in (``xff``, ``dxff``), the feedback, the
+#: integral and the memberships the sample's (``xfb``, and the measured state ``x``); docs/codegen.md.
+SPLIT = ("controller", "pd", "computed_torque", "integral_controller", "pid", "ct_pid")
+
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,15 @@ class Functions:
     #: True when design.json has nonzero ``integral_gains`` (``<NAME>_INTEGRAL`` of the header): then
     #: ``integral_controller`` is the certified law and ``controller`` (its value at z = 0) is not.
     integral: bool = False
+    #: The split forms (:data:`SPLIT`): each controller above with the feedforward's reference apart
+    #: from the feedback's, ``(x, xfb, xff, dxff[, z]) -> (u, status)``; built from the same expressions,
+    #: so that ``split_<f>(x, xr, xr, dxr[, z])`` is ``<f>(x, xr, dxr[, z])`` bit for bit.
+    split_controller: ca.Function | None = None
+    split_pd: ca.Function | None = None
+    split_computed_torque: ca.Function | None = None
+    split_integral_controller: ca.Function | None = None
+    split_pid: ca.Function | None = None
+    split_ct_pid: ca.Function | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -232,15 +249,43 @@ class _Model:
 # controller and baselines
 
 
-def _inputs(m: _Model):
-    n2 = 2 * m.n
-    return ca.SX.sym("x", n2), ca.SX.sym("xr", n2), ca.SX.sym("dxr", n2)
+@dataclass(frozen=True)
+class _Refs:
+    """The reference inputs of one controller: the feedback's ``fb`` and the feedforward's ``ff``,
+    ``dff``. The plain form has one pair, ``fb is ff`` (the inputs ``xr, dxr``); the split form three
+    symbols (``xfb, xff, dxff``). Every expression is written once in terms of these, so the plain
+    form is the split form at ``xfb = xff``, operation for operation."""
+
+    fb: object
+    ff: object
+    dff: object
+
+    @classmethod
+    def of(cls, m: _Model, split: bool, mx: bool = False) -> "_Refs":
+        sym, n2 = (ca.MX.sym if mx else ca.SX.sym), 2 * m.n
+        if split:
+            return cls(sym("xfb", n2), sym("xff", n2), sym("dxff", n2))
+        xr = sym("xr", n2)
+        return cls(xr, xr, sym("dxr", n2))
+
+    @property
+    def split(self) -> bool:
+        return self.fb is not self.ff
+
+    @property
+    def inputs(self) -> list:
+        """The function inputs after x: ``[xr, dxr]`` or ``[xfb, xff, dxff]``."""
+        return [self.fb, self.ff, self.dff] if self.split else [self.ff, self.dff]
+
+    @property
+    def names(self) -> list[str]:
+        return ["xfb", "xff", "dxff"] if self.split else ["xr", "dxr"]
 
 
-def _status(m: _Model, x, xr, dxr, u, z=None):
+def _status(m: _Model, x, refs: _Refs, u, z=None):
     """(ok, status): ok = 1 when every input (``z`` too, when given) and u are finite; status per the
     module docstring."""
-    allin = ca.vertcat(x, xr, dxr, u) if z is None else ca.vertcat(x, xr, dxr, z, u)
+    allin = ca.vertcat(x, *refs.inputs, u) if z is None else ca.vertcat(x, *refs.inputs, z, u)
     finite = 1
     for j in range(allin.shape[0]):
         finite = ca.logic_and(finite, ca.fabs(allin[j]) <= FINITE_MAX)
@@ -278,40 +323,49 @@ def _feedforward(m: _Model, tA, tE, xr, dxr):
     return ca.mtimes(_const(m.B2inv), r)
 
 
-def _finished(m: _Model, x, xr, dxr, u, z=None):
+def _finished(m: _Model, x, refs: _Refs, u, z=None):
     """(u, status): u zeroed when an input or u is not finite, the status word (:func:`_status`)."""
-    ok, status = _status(m, x, xr, dxr, u, z)
+    ok, status = _status(m, x, refs, u, z)
     return ca.if_else(ok, u, ca.SX.zeros(m.n)), status  # (c ? u : 0) + (!c ? 0 : 0): a NaN in u is dropped
 
 
-def _finish(m: _Model, fname, x, xr, dxr, u, z=None):
-    """The function ``(x, xr, dxr[, z]) -> (u, status)`` of the expression u (z: the integral state)."""
-    u, status = _finished(m, x, xr, dxr, u, z)
-    ins, names = ([x, xr, dxr], ["x", "xr", "dxr"]) if z is None else ([x, xr, dxr, z], ["x", "xr", "dxr", "z"])
+def _finish(m: _Model, fname, x, refs: _Refs, u, z=None):
+    """The function ``(x, xr, dxr[, z]) -> (u, status)`` (split: ``(x, xfb, xff, dxff[, z])``) of the
+    expression u (z: the integral state)."""
+    u, status = _finished(m, x, refs, u, z)
+    ins, names = [x, *refs.inputs], ["x", *refs.names]
+    if z is not None:
+        ins, names = ins + [z], names + ["z"]
     return ca.Function(fname, ins, [u, status], names, ["u", "status"])
 
 
-def _pdc(m: _Model, fname: str, gains: np.ndarray, integral: np.ndarray | None = None) -> ca.Function:
+def _pdc(m: _Model, fname: str, gains: np.ndarray, integral: np.ndarray | None = None,
+         split: bool = False) -> ca.Function:
     """u = u_ff − Σ_i Σ_k h_i v_k F_ik (x − x_r) with gains[i][k] (n × 2n).
 
     With ``integral`` (K[i][k], n × n) the function takes the integral state z as a fourth input and
     u = u_ff − Σ_i Σ_k h_i v_k (F_ik (x − x_r) + K_ik z): the concatenated [F_ik, K_ik] (n × 3n) is
     blended like F alone and multiplied by [x − x_r; z]. The blend is the nested multilinear form
-    (:func:`_blend`) up to :data:`BLEND_MAX_TERMS` multiply-adds, else a table (:func:`_pdc_table`)."""
-    x, xr, dxr = _inputs(m)
+    (:func:`_blend`) up to :data:`BLEND_MAX_TERMS` multiply-adds, else a table (:func:`_pdc_table`).
+
+    ``split``: the inputs are ``(x, xfb, xff, dxff[, z])``; u_ff is evaluated at (xff, dxff), the
+    feedback at x − xfb; the memberships of both stay at the measured x. The same expressions as the
+    plain form, whose xr is both xfb and xff."""
+    x = ca.SX.sym("x", 2 * m.n)
+    refs = _Refs.of(m, split)
     z = None if integral is None else ca.SX.sym("z", m.n)
     if integral is not None:
         gains = np.concatenate([gains, integral], axis=3)
-    e = x - xr if z is None else ca.vertcat(x - xr, z)
+    e = x - refs.fb if z is None else ca.vertcat(x - refs.fb, z)
     tA, tE = _memberships(m, x)
     nA, nE, _, width = gains.shape
     # pair (i, k) = digits of i (A premises) then of k (E premises): weight h_i v_k
     try:
         F = _blend(tA + tE, gains.reshape(nA * nE, m.n, width), BLEND_MAX_TERMS)
     except _BlendTooLarge:
-        return _pdc_table(m, fname, x, xr, dxr, tA, tE, _feedforward(m, tA, tE, xr, dxr), gains, z)
-    u = _feedforward(m, tA, tE, xr, dxr) - ca.mtimes(F, e)
-    return _finish(m, fname, x, xr, dxr, u, z)
+        return _pdc_table(m, fname, x, refs, tA, tE, _feedforward(m, tA, tE, refs.ff, refs.dff), gains, z)
+    u = _feedforward(m, tA, tE, refs.ff, refs.dff) - ca.mtimes(F, e)
+    return _finish(m, fname, x, refs, u, z)
 
 
 def _rule_weights(t: list) -> ca.SX:
@@ -325,7 +379,7 @@ def _rule_weights(t: list) -> ca.SX:
     return ca.vertcat(*w) if w else ca.SX(1.0)  # no premise: one rule of weight 1
 
 
-def _pdc_table(m: _Model, fname: str, x, xr, dxr, tA: list, tE: list, uff, gains: np.ndarray,
+def _pdc_table(m: _Model, fname: str, x, refs: _Refs, tA: list, tE: list, uff, gains: np.ndarray,
                z=None) -> ca.Function:
     """The PDC of :func:`_pdc` for gains whose nested form is too large for straight-line code.
 
@@ -339,23 +393,24 @@ def _pdc_table(m: _Model, fname: str, x, xr, dxr, tA: list, tE: list, uff, gains
     dense product, each output one dependent chain of 2^pA additions (about 130 µs for those 4096
     pairs, against about 0.35 µs for gains affine in the premises), and keeps
     ``2^pA + (2^pE + 1) n 2n`` numbers in its work array. Mathematically the same blend as the
-    nested form (the weights are ≥ 0 and sum to one; rounding differs by a few ulps)."""
+    nested form (the weights are ≥ 0 and sum to one; rounding differs by a few ulps). ``refs``: the
+    reference inputs (:class:`_Refs`; the split form has three)."""
     n, (nA, nE, _, w) = m.n, gains.shape
     nF = n * w
-    rules = ca.Function(f"{fname}_rules", [x, xr, dxr], [uff, _rule_weights(tA), _rule_weights(tE)])
+    rules = ca.Function(f"{fname}_rules", [x, *refs.inputs], [uff, _rule_weights(tA), _rule_weights(tE)])
     us = ca.SX.sym("u", n)
     zs = [] if z is None else [z]
-    finish = ca.Function(f"{fname}_finish", [x, xr, dxr, *zs, us], list(_finished(m, x, xr, dxr, us, z)))
-    X, XR, DXR = ca.MX.sym("x", 2 * n), ca.MX.sym("xr", 2 * n), ca.MX.sym("dxr", 2 * n)
+    finish = ca.Function(f"{fname}_finish", [x, *refs.inputs, *zs, us], list(_finished(m, x, refs, us, z)))
+    X, R = ca.MX.sym("x", 2 * n), _Refs.of(m, refs.split, mx=True)
     Z = [] if z is None else [ca.MX.sym("z", n)]
-    uffm, h, v = rules(X, XR, DXR)
+    uffm, h, v = rules(X, *R.inputs)
     table = ca.DM(np.ascontiguousarray(gains.reshape(nA, nE * nF).T))
     G = ca.reshape(ca.mtimes(table, h), nF, nE)   # column-major: G[e, k] = Σ_i h_i F_ik[e]
     F = ca.reshape(ca.mtimes(G, v), w, n).T       # Σ_k v_k G[:, k], entries row-major -> F (n × w)
-    e = X - XR if z is None else ca.vertcat(X - XR, Z[0])
-    u, status = finish(X, XR, DXR, *Z, uffm - ca.mtimes(F, e))
-    names = ["x", "xr", "dxr"] + (["z"] if Z else [])
-    return ca.Function(fname, [X, XR, DXR, *Z], [u, status], names, ["u", "status"])
+    e = X - R.fb if z is None else ca.vertcat(X - R.fb, Z[0])
+    u, status = finish(X, *R.inputs, *Z, uffm - ca.mtimes(F, e))
+    names = ["x", *R.names] + (["z"] if Z else [])
+    return ca.Function(fname, [X, *R.inputs, *Z], [u, status], names, ["u", "status"])
 
 
 @dataclass(frozen=True)
@@ -412,22 +467,25 @@ def _dynamics_sx(m: _Model, q, dq, p):
     return M, Cdq, G, Fv
 
 
-def _computed_torque(m: _Model, fname: str, kp, kd, ki=None) -> ca.Function:
+def _computed_torque(m: _Model, fname: str, kp, kd, ki=None, split: bool = False) -> ca.Function:
     """u = M(q)(q̈_r + Kd(dq_r − dq) + Kp(q_r − q)) + C·dq + G + Fv dq, nominal parameters.
 
     With ``ki`` the function takes the integral state z (rad s) as a fourth input and the commanded
-    acceleration has ``− Ki z`` as well."""
+    acceleration has ``− Ki z`` as well. ``split``: the inputs are ``(x, xfb, xff, dxff[, z])``, q̈_r
+    (the feedforward) from dxff and q_r, dq_r (the feedback) from xfb; xff is an input (the common
+    signature) that computed torque does not read."""
     n = m.n
-    x, xr, dxr = _inputs(m)
+    x = ca.SX.sym("x", 2 * n)
+    refs = _Refs.of(m, split)
     q, dq = x[:n], x[n:]
     M, Cdq, G, Fv = _dynamics_sx(m, q, dq, _const(m.p_nominal))
-    a = dxr[n:] + _const(np.diag(kd)) @ (xr[n:] - dq) + _const(np.diag(kp)) @ (xr[:n] - q)
+    a = refs.dff[n:] + _const(np.diag(kd)) @ (refs.fb[n:] - dq) + _const(np.diag(kp)) @ (refs.fb[:n] - q)
     z = None
     if ki is not None:
         z = ca.SX.sym("z", n)
         a = a - _const(np.diag(ki)) @ z
     u = ca.mtimes(M, a) + Cdq + G + ca.mtimes(Fv, dq)
-    return _finish(m, fname, x, xr, dxr, u, z)
+    return _finish(m, fname, x, refs, u, z)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -478,19 +536,33 @@ def build_functions(design: dict, *, substeps: int | None = None) -> Functions:
     n = m.n
     pd_gain = np.hstack([np.diag(base["pd_kp"]), np.diag(base["pd_kd"])])
     nA, nE = m.gains.shape[:2]
-    controller = _pdc(m, f"{m.name}_controller", m.gains)
-    pd = _pdc(m, f"{m.name}_pd_controller", np.broadcast_to(pd_gain, (nA, nE, n, 2 * n)).copy())
-    ct = _computed_torque(m, f"{m.name}_ct_controller", base["ct_kp"], base["ct_kd"])
-    integral = _pdc(m, f"{m.name}_integral_controller", m.gains, m.integral_gains)
+    pd_gains = np.broadcast_to(pd_gain, (nA, nE, n, 2 * n)).copy()
     pid_gain = np.hstack([np.diag(base["pid_kp"]), np.diag(base["pid_kd"])])
-    pid = _pdc(m, f"{m.name}_pid_controller", np.broadcast_to(pid_gain, (nA, nE, n, 2 * n)).copy(),
-               np.broadcast_to(np.diag(base["pid_ki"]), (nA, nE, n, n)).copy())
-    ct_pid = _computed_torque(m, f"{m.name}_ctpid_controller", base["ctpid_kp"], base["ctpid_kd"], base["ctpid_ki"])
+    pid_gains = np.broadcast_to(pid_gain, (nA, nE, n, 2 * n)).copy()
+    pid_ki = np.broadcast_to(np.diag(base["pid_ki"]), (nA, nE, n, n)).copy()
+
+    def laws(split: bool) -> dict:
+        """Every controller, plain or split (the same builders, hence the same expressions)."""
+        pre = "split_" if split else ""
+        return {
+            "controller": _pdc(m, f"{m.name}_{pre}controller", m.gains, split=split),
+            "pd": _pdc(m, f"{m.name}_{pre}pd_controller", pd_gains, split=split),
+            "computed_torque": _computed_torque(m, f"{m.name}_{pre}ct_controller", base["ct_kp"], base["ct_kd"],
+                                                split=split),
+            "integral_controller": _pdc(m, f"{m.name}_{pre}integral_controller", m.gains, m.integral_gains,
+                                        split=split),
+            "pid": _pdc(m, f"{m.name}_{pre}pid_controller", pid_gains, pid_ki, split=split),
+            "ct_pid": _computed_torque(m, f"{m.name}_{pre}ctpid_controller", base["ctpid_kp"], base["ctpid_kd"],
+                                       base["ctpid_ki"], split=split),
+        }
+
+    plain, split = laws(False), laws(True)
+    controller = plain["controller"]
     rhs, step = _plant(m, substeps)
     ref, info = reference_function(design, m)
-    return Functions(controller=controller, pd=pd, computed_torque=ct, integral_controller=integral, pid=pid,
-                     ct_pid=ct_pid, plant_rhs=rhs, plant_step=step,
+    return Functions(**plain, plant_rhs=rhs, plant_step=step,
                      reference=ref, p_nominal=list(m.p_nominal), name=m.name, n=n,
                      param_names=list(m.params), substeps=substeps, reference_info=info, baselines=base,
                      controller_blend="table" if controller.is_a("MXFunction") else "nested",
-                     integral=bool(np.any(m.integral_gains)))
+                     integral=bool(np.any(m.integral_gains)),
+                     **{f"split_{k}": f for k, f in split.items()})

@@ -16,6 +16,12 @@ add_library(two_link STATIC
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_pid_controller.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_plant_step.c
   ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_reference.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_split_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_split_ct_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_split_ctpid_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_split_integral_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_split_pd_controller.c
+  ${CMAKE_CURRENT_LIST_DIR}/two_link_cg_split_pid_controller.c
 )
 target_include_directories(two_link PUBLIC ${CMAKE_CURRENT_LIST_DIR})
 set_target_properties(two_link PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

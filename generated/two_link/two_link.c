@@ -10,6 +10,12 @@
 #include "two_link_cg_ctpid_controller.h"
 #include "two_link_cg_reference.h"
 #include "two_link_cg_plant_step.h"
+#include "two_link_cg_split_controller.h"
+#include "two_link_cg_split_pd_controller.h"
+#include "two_link_cg_split_ct_controller.h"
+#include "two_link_cg_split_integral_controller.h"
+#include "two_link_cg_split_pid_controller.h"
+#include "two_link_cg_split_ctpid_controller.h"
 
 #include <float.h>
 #include <math.h>
@@ -237,6 +243,249 @@ int two_link_ctpid_controller(const double x[TWO_LINK_NX], const double xr[TWO_L
   cg_res[0] = out0;
   cg_res[1] = out1;
   if (two_link_cg_ctpid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[4];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(x_fb, 4)
+      || !two_link_in_range(x_ff, 4)
+      || !two_link_in_range(dx_ff, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)x_fb[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)x_ff[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 4; ++i) in3[i] = (casadi_real)dx_ff[i];
+  cg_arg[3] = in3;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_pd_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[4];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(x_fb, 4)
+      || !two_link_in_range(x_ff, 4)
+      || !two_link_in_range(dx_ff, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)x_fb[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)x_ff[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 4; ++i) in3[i] = (casadi_real)dx_ff[i];
+  cg_arg[3] = in3;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_pd_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_ct_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[4];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(x_fb, 4)
+      || !two_link_in_range(x_ff, 4)
+      || !two_link_in_range(dx_ff, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)x_fb[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)x_ff[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 4; ++i) in3[i] = (casadi_real)dx_ff[i];
+  cg_arg[3] = in3;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_ct_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_integral_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[4];
+  casadi_real in4[2];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(x_fb, 4)
+      || !two_link_in_range(x_ff, 4)
+      || !two_link_in_range(dx_ff, 4)
+      || !two_link_in_range(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)x_fb[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)x_ff[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 4; ++i) in3[i] = (casadi_real)dx_ff[i];
+  cg_arg[3] = in3;
+  for (i = 0; i < 2; ++i) in4[i] = (casadi_real)z[i];
+  cg_arg[4] = in4;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_integral_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_pid_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[4];
+  casadi_real in4[2];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(x_fb, 4)
+      || !two_link_in_range(x_ff, 4)
+      || !two_link_in_range(dx_ff, 4)
+      || !two_link_in_range(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)x_fb[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)x_ff[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 4; ++i) in3[i] = (casadi_real)dx_ff[i];
+  cg_arg[3] = in3;
+  for (i = 0; i < 2; ++i) in4[i] = (casadi_real)z[i];
+  cg_arg[4] = in4;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_pid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = (double)out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_ctpid_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_W)];
+  casadi_real in0[4];
+  casadi_real in1[4];
+  casadi_real in2[4];
+  casadi_real in3[4];
+  casadi_real in4[2];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range(x, 4)
+      || !two_link_in_range(x_fb, 4)
+      || !two_link_in_range(x_ff, 4)
+      || !two_link_in_range(dx_ff, 4)
+      || !two_link_in_range(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 4; ++i) in0[i] = (casadi_real)x[i];
+  cg_arg[0] = in0;
+  for (i = 0; i < 4; ++i) in1[i] = (casadi_real)x_fb[i];
+  cg_arg[1] = in1;
+  for (i = 0; i < 4; ++i) in2[i] = (casadi_real)x_ff[i];
+  cg_arg[2] = in2;
+  for (i = 0; i < 4; ++i) in3[i] = (casadi_real)dx_ff[i];
+  cg_arg[3] = in3;
+  for (i = 0; i < 2; ++i) in4[i] = (casadi_real)z[i];
+  cg_arg[4] = in4;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_ctpid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
     for (i = 0; i < 2; ++i) u[i] = 0.0;
     return TWO_LINK_STATUS_NONFINITE;
   }

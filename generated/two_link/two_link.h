@@ -63,6 +63,12 @@ enum two_link_param {
 #define TWO_LINK_WORK_BYTES_CTPID_CONTROLLER 196
 #define TWO_LINK_WORK_BYTES_REFERENCE 108
 #define TWO_LINK_WORK_BYTES_PLANT_STEP 252
+#define TWO_LINK_WORK_BYTES_SPLIT_CONTROLLER 212
+#define TWO_LINK_WORK_BYTES_SPLIT_PD_CONTROLLER 212
+#define TWO_LINK_WORK_BYTES_SPLIT_CT_CONTROLLER 212
+#define TWO_LINK_WORK_BYTES_SPLIT_INTEGRAL_CONTROLLER 236
+#define TWO_LINK_WORK_BYTES_SPLIT_PID_CONTROLLER 236
+#define TWO_LINK_WORK_BYTES_SPLIT_CTPID_CONTROLLER 236
 #define TWO_LINK_WORK_BYTES 252
 
 /* Certified T-S descriptor PDC + feedforward (docs/design.md, sections 7-8):
@@ -127,6 +133,50 @@ int two_link_pid_controller(const double x[TWO_LINK_NX], const double xr[TWO_LIN
  * [scenario.baselines] ctpid_kp, ctpid_kd, ctpid_ki).
  * Same arguments, units and status as two_link_integral_controller. */
 int two_link_ctpid_controller(const double x[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double dxr[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]);
+
+/* Split forms: every controller above with the feedforward's reference apart from the
+ * feedback's. Where the plain form takes one pair (xr, dxr) for both, these take
+ * x     [in]  measured state [q_m; v_m] (rad, rad/s), NX entries, as before: the memberships of
+ *             the feedforward and of the feedback are evaluated here
+ * x_fb  [in]  the FEEDBACK's reference [q_r; dq_r] (rad, rad/s), NX entries: the reference at
+ *             the sample time of x, so that x - x_fb is the measured error
+ * x_ff  [in]  the FEEDFORWARD's reference [q_r; dq_r] (rad, rad/s), NX entries, and
+ * dx_ff [in]  its time derivative [dq_r; ddq_r] (rad/s, rad/s^2), NX entries: the reference of
+ *             the period the command is applied in (the consistency rule of
+ *             two_link_controller holds for this pair)
+ * z     [in]  (the _integral, _pid and _ctpid forms) integral state as before, advanced by
+ *             two_link_integrate with x_fb (the sample's reference), not x_ff
+ * u     [out] joint torques (N m), N entries; returns the status bits as before (every input
+ *             is tested for NONFINITE).
+ * The PDC forms compute u = B2^-1 [E_v(x) dx_ff - A_h(x) x_ff]_{n+1..2n}
+ *   - sum_i sum_k h_i(x) v_k(x) (F_ik (x - x_fb) [+ K_ik z]); the PD and PID the same with their
+ * gains; computed torque takes ddq_r from dx_ff and q_r, dq_r from x_fb (x_ff is not read).
+ * They are generated from the same expressions as the plain forms, which are the special case
+ * x_fb = x_ff: split(x, xr, xr, dxr, ...) returns exactly the u and status of plain(x, xr, dxr, ...).
+ * Which to call: without computation delay (the command acts in the period of its sample) the
+ * two references are the same, the sample's, and the plain form is the one to call. With one
+ * period of delay (the command computed from the sample at t_k acts during [t_k+1, t_k+2)) call
+ * the split form with x_fb = two_link_reference(t_k) and (x_ff, dx_ff) = two_link_reference(t_k + dt):
+ * the feedforward then cancels the reference of the period the torque acts in, and the feedback
+ * acts on the error measured at the sample. That is the loop the certificate of an implemented
+ * loop with delay models (docs/codegen.md, "The split forms"; the C harness runs it with
+ * reference_ahead 2). The certified law of this design is two_link_split_integral_controller
+ * (the split form of two_link_integral_controller). */
+int two_link_split_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX], double u[TWO_LINK_N]);
+int two_link_split_pd_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX], double u[TWO_LINK_N]);
+int two_link_split_ct_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX], double u[TWO_LINK_N]);
+int two_link_split_integral_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]);
+int two_link_split_pid_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX],
+    const double z[TWO_LINK_N], double u[TWO_LINK_N]);
+int two_link_split_ctpid_controller(const double x[TWO_LINK_NX], const double x_fb[TWO_LINK_NX],
+    const double x_ff[TWO_LINK_NX], const double dx_ff[TWO_LINK_NX],
     const double z[TWO_LINK_N], double u[TWO_LINK_N]);
 
 /* The integral state's update, conditional integration (anti-windup), once per sample after the
@@ -213,6 +263,21 @@ int two_link_integral_controller_f(const float x[TWO_LINK_NX], const float xr[TW
 int two_link_pid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
     const float z[TWO_LINK_N], float u[TWO_LINK_N]);
 int two_link_ctpid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float dxr[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]);
+int two_link_split_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX], float u[TWO_LINK_N]);
+int two_link_split_pd_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX], float u[TWO_LINK_N]);
+int two_link_split_ct_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX], float u[TWO_LINK_N]);
+int two_link_split_integral_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]);
+int two_link_split_pid_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]);
+int two_link_split_ctpid_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX],
     const float z[TWO_LINK_N], float u[TWO_LINK_N]);
 void two_link_integrate_f(const float y[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float c[TWO_LINK_N],
     const float limit[TWO_LINK_N], float dt, float z[TWO_LINK_N]);

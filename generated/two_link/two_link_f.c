@@ -13,6 +13,12 @@
 #include "two_link_cg_ctpid_controller.h"
 #include "two_link_cg_reference.h"
 #include "two_link_cg_plant_step.h"
+#include "two_link_cg_split_controller.h"
+#include "two_link_cg_split_pd_controller.h"
+#include "two_link_cg_split_ct_controller.h"
+#include "two_link_cg_split_integral_controller.h"
+#include "two_link_cg_split_pid_controller.h"
+#include "two_link_cg_split_ctpid_controller.h"
 
 #include <float.h>
 #include <math.h>
@@ -196,6 +202,195 @@ int two_link_ctpid_controller_f(const float x[TWO_LINK_NX], const float xr[TWO_L
   cg_res[0] = out0;
   cg_res[1] = out1;
   if (two_link_cg_ctpid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(x_fb, 4)
+      || !two_link_in_range_f(x_ff, 4)
+      || !two_link_in_range_f(dx_ff, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = x_fb;
+  cg_arg[2] = x_ff;
+  cg_arg[3] = dx_ff;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_pd_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_pd_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(x_fb, 4)
+      || !two_link_in_range_f(x_ff, 4)
+      || !two_link_in_range_f(dx_ff, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = x_fb;
+  cg_arg[2] = x_ff;
+  cg_arg[3] = dx_ff;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_pd_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_ct_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_ct_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(x_fb, 4)
+      || !two_link_in_range_f(x_ff, 4)
+      || !two_link_in_range_f(dx_ff, 4)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = x_fb;
+  cg_arg[2] = x_ff;
+  cg_arg[3] = dx_ff;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_ct_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_integral_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_integral_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(x_fb, 4)
+      || !two_link_in_range_f(x_ff, 4)
+      || !two_link_in_range_f(dx_ff, 4)
+      || !two_link_in_range_f(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = x_fb;
+  cg_arg[2] = x_ff;
+  cg_arg[3] = dx_ff;
+  cg_arg[4] = z;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_integral_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_pid_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_pid_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(x_fb, 4)
+      || !two_link_in_range_f(x_ff, 4)
+      || !two_link_in_range_f(dx_ff, 4)
+      || !two_link_in_range_f(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = x_fb;
+  cg_arg[2] = x_ff;
+  cg_arg[3] = dx_ff;
+  cg_arg[4] = z;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_pid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  for (i = 0; i < 2; ++i) u[i] = out0[i];
+  return (int)out1[0];
+}
+
+int two_link_split_ctpid_controller_f(const float x[TWO_LINK_NX], const float x_fb[TWO_LINK_NX],
+    const float x_ff[TWO_LINK_NX], const float dx_ff[TWO_LINK_NX],
+    const float z[TWO_LINK_N], float u[TWO_LINK_N]) {
+  const casadi_real *cg_arg[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_ARG)];
+  casadi_real *cg_res[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_RES)];
+  casadi_int cg_iw[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_IW)];
+  casadi_real cg_w[TWO_LINK_MAX1(two_link_cg_split_ctpid_controller_SZ_W)];
+  casadi_real out0[2];
+  casadi_real out1[1];
+  int i;
+  if (!two_link_in_range_f(x, 4)
+      || !two_link_in_range_f(x_fb, 4)
+      || !two_link_in_range_f(x_ff, 4)
+      || !two_link_in_range_f(dx_ff, 4)
+      || !two_link_in_range_f(z, 2)) {
+    for (i = 0; i < 2; ++i) u[i] = 0.0f;
+    return TWO_LINK_STATUS_NONFINITE;
+  }
+  cg_arg[0] = x;
+  cg_arg[1] = x_fb;
+  cg_arg[2] = x_ff;
+  cg_arg[3] = dx_ff;
+  cg_arg[4] = z;
+  cg_res[0] = out0;
+  cg_res[1] = out1;
+  if (two_link_cg_split_ctpid_controller(cg_arg, cg_res, cg_iw, cg_w, 0) != 0) {
     for (i = 0; i < 2; ++i) u[i] = 0.0f;
     return TWO_LINK_STATUS_NONFINITE;
   }
