@@ -34,8 +34,10 @@ def sensing_text(chain: Mapping) -> str:
     parts.append(v)
     if any(chain.get("noise_q") or []) or any(chain.get("noise_dq") or []):
         parts.append(f"noise sigma q {chain['noise_q']} rad, dq {chain['noise_dq']} rad/s")
-    parts.append(f"{chain.get('delay_steps', 0)} period(s) of delay"
-                 + (f" (reference at the {chain['delay_reference']} time)" if chain.get("delay_steps") else ""))
+    ref = chain.get("delay_reference")
+    ref = ("feedforward at the applied time, feedback at the sample time" if ref == "split"
+           else f"reference at the {ref} time")
+    parts.append(f"{chain.get('delay_steps', 0)} period(s) of delay" + (f" ({ref})" if chain.get("delay_steps") else ""))
     return ", ".join(parts)
 
 

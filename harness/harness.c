@@ -30,6 +30,13 @@
  *     status      = controller(y, x_c, dx_c, z, c)      evaluated once per dt; ts_pdc is
  *                                                       <name>_integral_controller, pid and ct_pid use
  *                                                       z, pd and computed_torque ignore it
+ *       reference_ahead = 2 (split) instead: x_fb = x_r, (x_ff, dx_ff) = the reference at t + dt if
+ *       delay_steps = 1, else (x_r, dx_r), and
+ *     status      = split_controller(y, x_fb, x_ff, dx_ff, z, c)   the controller's split form
+ *                                                       <name>_split_<fn> (ts_pdc:
+ *                                                       <name>_split_integral_controller): feedforward
+ *                                                       at (x_ff, dx_ff), feedback at y - x_fb; x_c below
+ *                                                       is then x_fb
  *     <name>_integrate(y, x_c, c, limit, dt, z)         z_j += dt (q_m,j - q_c,j) if |c_j| < limit_j
  *                                                       (the command before saturation), else held
  *     c_j         = min(max(c_j, -limit_j), limit_j)    saturation
@@ -69,12 +76,16 @@
  *   velocity_difference 0|1     velocity from the measured angles instead of the true dq
  *   velocity_filter_pole A      discrete pole of the first-order velocity filter, in [0, 1)
  *   delay_steps 0|1             periods between the measurement and the application of a command
- *   reference_ahead 0|1         with a delay, give the controller the reference at t + dt
+ *   reference_ahead 0|1|2       with a delay, give the controller the reference at t + dt: 0 = none
+ *                               (the sample's reference for everything), 1 = for everything, 2 = split:
+ *                               for the feedforward only (x_ff, dx_ff), the sample's for the feedback
+ *                               and the integral (x_fb), through the split forms <name>_split_*
  *   meas_noise PATH             N*NX doubles added to the measurement, row-major (step, state)
  *   settle_row K                first row counted in after_settle (default 0)
  *   pd_delta DKP1.. DKD1..      run the PD baseline with gains Kp + DKP, Kd + DKD instead of the compiled
  *                               ones: u = pd(y, x_c, dx_c) - DKP (q_m - q_c) - DKD (v_m - dq_c) (exact: the
- *                               PD is affine in its gains)
+ *                               PD is affine in its gains). With reference_ahead 2 every *_delta is a
+ *                               feedback change, taken at x_c = x_fb and added to dx_ff (computed torque)
  *   ct_delta DKP1.. DKD1..      likewise for computed torque, through its reference acceleration:
  *                               ct(y, x_c, dx_c + [0; DKD (dq_c - v_m) + DKP (q_c - q_m)])
  *   pid_delta DKP1.. DKD1.. DKI1..   the PID baseline with Kp + DKP, Kd + DKD, Ki + DKI:
@@ -128,18 +139,24 @@
 
 typedef int (*controller_fn)(const double *x, const double *xr, const double *dxr, double *u);
 typedef int (*integral_fn)(const double *x, const double *xr, const double *dxr, const double *z, double *u);
+/* the split forms: (x, x_fb, x_ff, dx_ff[, z], u) */
+typedef int (*split_fn)(const double *x, const double *xfb, const double *xff, const double *dxff, double *u);
+typedef int (*split_integral_fn)(const double *x, const double *xfb, const double *xff, const double *dxff,
+                                 const double *z, double *u);
 
 enum { CTRL_TS_PDC, CTRL_PD, CTRL_CT, CTRL_PID, CTRL_CTPID }; /* the order of CONTROLLERS */
 static const struct {
     const char *name;
-    controller_fn fn;  /* a controller without integral state, or NULL */
-    integral_fn fnz;   /* one with it (z), or NULL */
+    controller_fn fn;        /* a controller without integral state, or NULL */
+    integral_fn fnz;         /* one with it (z), or NULL */
+    split_fn split;          /* the split form of fn (reference_ahead 2), or NULL */
+    split_integral_fn splitz; /* the split form of fnz, or NULL */
 } CONTROLLERS[] = {
-    {"ts_pdc", NULL, H_FN(_integral_controller)},
-    {"pd", H_FN(_pd_controller), NULL},
-    {"computed_torque", H_FN(_ct_controller), NULL},
-    {"pid", NULL, H_FN(_pid_controller)},
-    {"ct_pid", NULL, H_FN(_ctpid_controller)},
+    {"ts_pdc", NULL, H_FN(_integral_controller), NULL, H_FN(_split_integral_controller)},
+    {"pd", H_FN(_pd_controller), NULL, H_FN(_split_pd_controller), NULL},
+    {"computed_torque", H_FN(_ct_controller), NULL, H_FN(_split_ct_controller), NULL},
+    {"pid", NULL, H_FN(_pid_controller), NULL, H_FN(_split_pid_controller)},
+    {"ct_pid", NULL, H_FN(_ctpid_controller), NULL, H_FN(_split_ctpid_controller)},
 };
 #define NCTRL ((int)(sizeof CONTROLLERS / sizeof CONTROLLERS[0]))
 
@@ -220,7 +237,7 @@ static int read_config(const char *path, config *c) {
         else if (!strcmp(key, "velocity_filter_pole"))
             bad = parse_doubles(rest, &c->filt_a, 1) || !(c->filt_a >= 0 && c->filt_a < 1);
         else if (!strcmp(key, "delay_steps")) { bad = parse_long(rest, &v) || v > 1; c->delay = (int)v; }
-        else if (!strcmp(key, "reference_ahead")) { bad = parse_long(rest, &v) || v > 1; c->ref_ahead = (int)v; }
+        else if (!strcmp(key, "reference_ahead")) { bad = parse_long(rest, &v) || v > 2; c->ref_ahead = (int)v; }
         else if (!strcmp(key, "settle_row")) bad = parse_long(rest, &c->settle_row);
         else if (!strcmp(key, "pd_delta")) bad = parse_doubles(rest, c->pd_delta, NX);
         else if (!strcmp(key, "ct_delta")) bad = parse_doubles(rest, c->ct_delta, NX);
@@ -344,9 +361,10 @@ static double gain_change(const double *d, const double *y, const double *xc, co
 }
 
 /* Controller `which` at (y, xc, dxc) with the integral state z, with the run-time gain change of a baseline
- * (see pd_delta). */
-static int command(int which, const config *c, const double *y, const double *xc, const double *dxc,
-                   const double *z, double *cmd) {
+ * (see pd_delta). With xff (reference_ahead 2) its split form: feedback at xc, feedforward at (xff, dxc);
+ * xff = NULL: the plain form at (xc, dxc). */
+static int command(int which, const config *c, const double *y, const double *xc, const double *xff,
+                   const double *dxc, const double *z, double *cmd) {
     const int ct = which == CTRL_CT || which == CTRL_CTPID, pd = which == CTRL_PD || which == CTRL_PID;
     const double *d = which == CTRL_CT ? c->ct_delta : which == CTRL_CTPID ? c->ctpid_delta
                       : which == CTRL_PD ? c->pd_delta : c->pid_delta;
@@ -356,7 +374,11 @@ static int command(int which, const config *c, const double *y, const double *xc
     memcpy(dxm, dxc, sizeof dxm);
     if (ct)
         for (j = 0; j < NU; ++j) dxm[NU + j] -= gain_change(d, y, xc, zd, j);
-    status = CONTROLLERS[which].fn ? CONTROLLERS[which].fn(y, xc, dxm, cmd) : CONTROLLERS[which].fnz(y, xc, dxm, z, cmd);
+    if (xff)
+        status = CONTROLLERS[which].split ? CONTROLLERS[which].split(y, xc, xff, dxm, cmd)
+                                          : CONTROLLERS[which].splitz(y, xc, xff, dxm, z, cmd);
+    else
+        status = CONTROLLERS[which].fn ? CONTROLLERS[which].fn(y, xc, dxm, cmd) : CONTROLLERS[which].fnz(y, xc, dxm, z, cmd);
     if (pd)
         for (j = 0; j < NU; ++j) cmd[j] -= gain_change(d, y, xc, zd, j);
     return status;
@@ -364,7 +386,7 @@ static int command(int which, const config *c, const double *y, const double *xc
 
 /* One closed-loop run; fills traj (steps x NCOL) and the stats. */
 static void run_loop(int which, const config *c, const double *W, const double *N, double *traj, stats *s) {
-    double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
+    double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], xff[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
     double st[NX], z[NU];
     const double h = c->dt / c->substeps;
     int pending_sat = 0;
@@ -384,9 +406,13 @@ static void run_loop(int which, const config *c, const double *W, const double *
         int status, sat = 0;
         reference(c, t, xr, dxr);
         measure(c, k, x, N ? N + (size_t)k * NX : NULL, st, y);
-        if (c->delay && c->ref_ahead) reference(c, t + c->dt, xc, dxc);
+        if (c->ref_ahead == 2) { /* split: xc = x_fb, the sample's; (xff, dxc) = (x_ff, dx_ff) */
+            memcpy(xc, xr, sizeof xc);
+            if (c->delay) reference(c, t + c->dt, xff, dxc);
+            else { memcpy(xff, xr, sizeof xff); memcpy(dxc, dxr, sizeof dxc); }
+        } else if (c->delay && c->ref_ahead) reference(c, t + c->dt, xc, dxc);
         else { memcpy(xc, xr, sizeof xc); memcpy(dxc, dxr, sizeof dxc); }
-        status = command(which, c, y, xc, dxc, z, cmd);
+        status = command(which, c, y, xc, c->ref_ahead == 2 ? xff : NULL, dxc, z, cmd);
         H_FN(_integrate)(y, xc, cmd, c->limit, c->dt, z); /* before saturation: anti-windup */
         for (j = 0; j < NU; ++j) {
             if (cmd[j] > c->limit[j]) { cmd[j] = c->limit[j]; sat = 1; }

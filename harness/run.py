@@ -174,7 +174,7 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
         f"velocity_difference {int(chain.velocity == 'difference')}",
         f"velocity_filter_pole {_hex(chain.filter_pole(scn.dt))}",
         f"delay_steps {chain.delay_steps}",
-        f"reference_ahead {int(chain.delay_reference == 'applied')}",
+        f"reference_ahead {chain.reference_ahead}",
         f"settle_row {scn.settle_row}",
     ]
     if npath is not None:

@@ -36,7 +36,8 @@ KEYS = (
 #: The keys of ``[scenario.sensing]``, the measurement chain between the plant and every controller.
 SENSING_KEYS = ("encoder_counts", "velocity", "velocity_filter_hz", "noise_q", "noise_dq", "noise_seed",
                 "delay_steps", "delay_reference")
-DELAY_REFERENCE = ("sample", "applied")
+#: ``[scenario.sensing].delay_reference`` -> the C harness's ``reference_ahead`` (see :class:`Sensing`).
+DELAY_REFERENCE = {"sample": 0, "applied": 1, "split": 2}
 NOISE_COMPONENTS = 8
 MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded trajectory gets silly
 
@@ -79,7 +80,9 @@ class Sensing:
 
     With ``delay_steps = 1`` the command computed from ``y_k`` is applied during [t_{k+1}, t_{k+2})
     (zero torque during the first period); the controller is given the reference at t_k
-    (``delay_reference = "sample"``) or at t_{k+1}, the period it is applied in (``"applied"``).
+    (``delay_reference = "sample"``) or at t_{k+1}, the period it is applied in (``"applied"``), or
+    runs its split form (``"split"``): the feedforward gets the reference at t_{k+1}, the feedback and
+    the integral state the one at t_k. Without a delay all three give every part the reference at t_k.
     """
 
     encoder_counts: int  # counts per revolution, 0 = exact angles
@@ -89,7 +92,7 @@ class Sensing:
     noise_dq: tuple[float, ...]  # n, rad/s
     noise_seed: int
     delay_steps: int  # 0 | 1
-    delay_reference: str  # "sample" | "applied"
+    delay_reference: str  # "sample" | "applied" | "split"
 
     @property
     def encoder_step(self) -> float:
@@ -100,6 +103,11 @@ class Sensing:
         """``a = exp(−2π f dt)`` of the velocity filter (0 = none): :func:`tsfuzzy.sensing.filter_pole`, the
         one definition the certificate (lmi), the generated constants (codegen), C and Python share."""
         return filter_pole(self.velocity_filter_hz, dt)
+
+    @property
+    def reference_ahead(self) -> int:
+        """The C harness's ``reference_ahead``: 0 (``"sample"``), 1 (``"applied"``) or 2 (``"split"``)."""
+        return DELAY_REFERENCE[self.delay_reference]
 
     @property
     def ideal(self) -> bool:
@@ -412,7 +420,7 @@ def parse_sensing(raw: Mapping[str, Any] | None, *, n: int, dt: float, file: str
     seed = check.integer(get("noise_seed"), w("noise_seed"), 0, 2**63 - 1)
     delay = _chain_value(sensing.delay_periods, w("delay_steps"), get("delay_steps"))
     ref = get("delay_reference")
-    if ref not in DELAY_REFERENCE:
+    if not isinstance(ref, str) or ref not in DELAY_REFERENCE:
         raise ModelError(f"must be one of {', '.join(map(repr, DELAY_REFERENCE))}, got {check.got(ref)}",
                          where=w("delay_reference"))
     return Sensing(encoder_counts=counts, velocity=velocity, velocity_filter_hz=f, noise_q=nq, noise_dq=ndq,

@@ -8,7 +8,9 @@ instead of the generated C:
 * ``x(0) = x_r(0) + initial_error``, the integral state ``z = 0``; at step k, ``t = k * dt``: the
   reference at t, the measurement ``y_k`` of the true state through the scenario's chain
   (:class:`harness.scenario.Sensing`), the command ``c = controller(y_k, x_c, dx_c, z)`` (ts_pdc is the
-  ``integral_controller``; pd and computed_torque take no z), then :func:`integrate` of z with that
+  ``integral_controller``; pd and computed_torque take no z), or with ``delay_reference = "split"`` its
+  split form ``c = split_controller(y_k, x_fb, x_ff, dx_ff, z)`` (``x_c = x_fb`` the reference at t, the
+  feedforward's at t + dt when delayed), then :func:`integrate` of z with x_c and that
   unsaturated c (anti-windup: a joint whose |c_j| reaches its limit holds z_j), then c saturated to
   ``±torque_limit``, applied at once or one period later (``delay_steps``) and held; the disturbance
   sample ``w[k]`` (the very array the C harness reads); then ``substeps`` calls of ``plant_step`` —
@@ -99,7 +101,9 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         The design.json the functions were built from, to validate the scenario's
         ``[scenario.baselines]`` as the harness does; the gains are applied as in harness.c either way.
     """
-    ctrl = getattr(fns, CONTROLLERS[controller][0])  # the Functions field of the report name
+    split = scn.chain.delay_reference == "split"
+    # the Functions field of the report name (its split form split_<field> with delay_reference "split")
+    ctrl = getattr(fns, ("split_" if split else "") + CONTROLLERS[controller][0])
     if design is not None:
         delta = baseline_gains(design, scn)[1]
     else:  # the scenario's table over the gains compiled into fns (validated where the harness runs)
@@ -143,11 +147,12 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     D, a = chain.encoder_step, chain.filter_pole(dt)
     N = chain.noise(steps)
     ahead = chain.delay_steps == 1 and chain.delay_reference == "applied"
+    ff_ahead = chain.delay_steps == 1 and split  # the split form's feedforward reference at t + dt
     diverged_at = None
     t0 = time.perf_counter()
     x = reference(0.0)[2] + e0
     z = np.zeros(n)
-    with_z = ctrl.n_in() == 4
+    with_z = ctrl.n_in() == (5 if split else 4)
     qm_last = np.zeros(n)
     vf = np.zeros(n)
     pending, pending_sat = np.zeros(n), False
@@ -164,6 +169,8 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         qm_last = q
         y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
         xc_dm, dxc, xc = reference(t + dt) if ahead else (xr_dm, dxr_dm, xr_t)
+        if split:  # x_c is the feedback's reference x_fb (the sample's); dx_c the feedforward's dx_ff
+            xff_dm, dxc, _ = reference(t + dt) if ff_ahead else (xr_dm, dxr_dm, xr_t)
         zk = z
         # command() in harness.c, operation for operation: gain_change() on the acceleration of computed
         # torque (with and without integral action) or on the command of the PD and PID
@@ -174,7 +181,8 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         if controller in ("computed_torque", "ct_pid") and d.any():
             dxc = np.asarray(dxc, dtype=float).ravel()
             dxc[n:] -= change
-        c_dm, st = ctrl(y, xc_dm, dxc, zk) if with_z else ctrl(y, xc_dm, dxc)
+        refs = (xc_dm, xff_dm, dxc) if split else (xc_dm, dxc)
+        c_dm, st = ctrl(y, *refs, zk) if with_z else ctrl(y, *refs)
         c = np.asarray(c_dm, dtype=float).ravel()
         if controller in ("pd", "pid") and d.any():
             c = c - change
