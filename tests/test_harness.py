@@ -99,7 +99,7 @@ REALISTIC = {"encoder_counts": 2**17, "velocity": "difference", "velocity_filter
              "noise_q": 2e-6, "noise_dq": [1e-3, 2e-3], "noise_seed": 3, "delay_steps": 1}
 
 
-@pytest.mark.parametrize("reference", ["sample", "applied"])
+@pytest.mark.parametrize("reference", ["sample", "applied", "split"])
 def test_c_matches_python_with_the_measurement_chain(built, fns, tmp_path, reference):
     """Encoder, velocity filter, noise and delay: the C loop and the Python twin still agree to 1e-9."""
     from harness.simulate import metrics, simulate
@@ -341,6 +341,7 @@ BAD = {
     "velocity noise length": ("sensing.noise_dq", "[0.1, 0.1, 0.1]", r"[scenario.sensing].noise_dq"),
     "two periods of delay": ("sensing.delay_steps", "2", r"[scenario.sensing].delay_steps"),
     "delay reference unknown": ("sensing.delay_reference", "'late'", r"[scenario.sensing].delay_reference"),
+    "delay reference not text": ("sensing.delay_reference", "['split']", r"[scenario.sensing].delay_reference"),
     "reference offset length": ("reference_offset", "[0.1, 0.2, 0.3]", r"[scenario].reference_offset"),
     "reference offset text": ("reference_offset", "'elbow'", r"[scenario].reference_offset"),
     "reference offset inf": ("reference_offset", "[0.0, inf]", r"[scenario].reference_offset[1]"),
@@ -502,6 +503,16 @@ int toy_ct_controller(const double x[2], const double xr[2], const double dxr[2]
 int toy_integral_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]);
 int toy_pid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]);
 int toy_ctpid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]);
+int toy_split_pd_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                            double u[1]);
+int toy_split_ct_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                            double u[1]);
+int toy_split_integral_controller(const double x[2], const double xfb[2], const double xff[2],
+                                  const double dxff[2], const double z[1], double u[1]);
+int toy_split_pid_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                             const double z[1], double u[1]);
+int toy_split_ctpid_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                               const double z[1], double u[1]);
 void toy_integrate(const double y[2], const double xr[2], const double c[1], const double limit[1], double dt,
                    double z[1]);
 int toy_reference(double t, double xr[2], double dxr[2]);
@@ -529,6 +540,27 @@ int toy_pid_controller(const double x[2], const double xr[2], const double dxr[2
 }
 int toy_ctpid_controller(const double x[2], const double xr[2], const double dxr[2], const double z[1], double u[1]) {
   int s = pd(x, xr, dxr, u, 25, 10); u[0] -= 20 * z[0]; return s;
+}
+/* the split forms: the feedforward dxff[1] (xff unused), the feedback at xfb */
+static int spd(const double *x, const double *xfb, const double *dxff, double *u, double kp, double kd) {
+  u[0] = dxff[1] + kp * (xfb[0] - x[0]) + kd * (xfb[1] - x[1]);
+  return fabs(x[0]) > 1.0 ? TOY_STATUS_OUTSIDE : 0;
+}
+int toy_split_pd_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                            double u[1]) { (void)xff; return spd(x, xfb, dxff, u, 50, 10); }
+int toy_split_ct_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                            double u[1]) { (void)xff; return spd(x, xfb, dxff, u, 25, 10); }
+int toy_split_integral_controller(const double x[2], const double xfb[2], const double xff[2],
+                                  const double dxff[2], const double z[1], double u[1]) {
+  (void)xff; (void)z; return spd(x, xfb, dxff, u, 100, 20);
+}
+int toy_split_pid_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                             const double z[1], double u[1]) {
+  int s = spd(x, xfb, dxff, u, 50, 10); (void)xff; u[0] -= 40 * z[0]; return s;
+}
+int toy_split_ctpid_controller(const double x[2], const double xfb[2], const double xff[2], const double dxff[2],
+                               const double z[1], double u[1]) {
+  int s = spd(x, xfb, dxff, u, 25, 10); (void)xff; u[0] -= 20 * z[0]; return s;
 }
 void toy_integrate(const double y[2], const double xr[2], const double c[1], const double limit[1], double dt,
                    double z[1]) {
