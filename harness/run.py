@@ -156,6 +156,11 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
     """The harness's configuration file (format: the comment at the top of harness.c).
 
     ``npath`` is the measurement noise file (:meth:`Sensing.noise`), when the chain has noise.
+    ``[scenario.sensing].delay_reference`` becomes ``reference_ahead`` (:attr:`Sensing.reference_ahead`):
+    ``"sample"`` 0, ``"applied"`` 1 (the reference at t + dt for the whole controller), ``"split"`` 2
+    (the controllers' split forms ``<name>_split_*``: the feedforward at t + dt, the feedback and the
+    integral at t); a preset selects it with ``sensing.delay_reference``, ``--set
+    sensing.delay_reference='"split"'`` on the command line.
     """
     n = scn.n
     chain = scn.chain
