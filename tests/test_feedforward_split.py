@@ -151,6 +151,30 @@ def test_split_computed_torque_takes_the_acceleration_from_dx_ff_and_the_error_f
         assert np.array_equal(u0, u1) and np.array_equal(u1, u2) and s0 == s1 == s2
 
 
+def test_split_forms_of_a_gain_table_are_its_plain_forms_and_the_nested_split(design, fns, monkeypatch):
+    """Above the blend budget (forced: BLEND_MAX_TERMS = 0) the split forms are MX functions over the
+    same gain table: at x_fb = x_ff equal to the table's plain forms bit for bit, otherwise to the nested
+    split forms to 1e-10 (1 + |u|) (the table and the nested blend round differently)."""
+    import codegen.functions as cf
+
+    monkeypatch.setattr(cf, "BLEND_MAX_TERMS", 0)
+    tab = cf.build_functions(design)
+    X, XFB, XFF, DX, Z = _points(design, 71)
+    for field in ("controller", "integral_controller"):
+        plain, split = getattr(tab, field), getattr(tab, f"split_{field}")
+        assert plain.is_a("MXFunction") and split.is_a("MXFunction")
+        nested = getattr(fns, f"split_{field}")
+        assert nested.is_a("SXFunction")
+        for x, xfb, xff, dx, z in zip(X[::4], XFB[::4], XFF[::4], DX[::4], Z[::4]):
+            zs = [z] if field == "integral_controller" else []
+            u0, s0 = _vm(plain, x, xfb, dx, *zs)
+            u1, s1 = _vm(split, x, xfb, xfb, dx, *zs)
+            assert np.array_equal(u0, u1) and s0 == s1, (field, x)
+            u, s = _vm(split, x, xfb, xff, dx, *zs)
+            un, sn = _vm(nested, x, xfb, xff, dx, *zs)
+            assert s == sn and np.all(np.abs(u - un) <= 1e-10 * (1 + np.abs(un))), (field, u, un)
+
+
 class SplitLib:
     """ctypes view of the generated split forms and their plain forms."""
 
