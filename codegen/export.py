@@ -356,7 +356,22 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
 
 
 def _split_signature(name: str, suffix: str, real: str = "double", sfx: str = "") -> str:
-    """The C signature of ``<name>_split_<suffix><sfx>`` (no trailing semicolon or brace)."""
+    """The C signature of one split form.
+
+    Parameters
+    ----------
+    name : str
+        The model name (the C prefix).
+    suffix : str
+        The plain controller's suffix (:data:`SPLIT_OF`); those of :data:`WITH_Z` take ``z``.
+    real, sfx : str
+        ``"double", ""`` (the double API) or ``"float", "_f"`` (the float API).
+
+    Returns
+    -------
+    str
+        ``int <name>_split_<suffix><sfx>(x, x_fb, x_ff, dx_ff[, z], u)``, without ``;`` or body.
+    """
     N = name.upper()
     z = f"\n    const {real} z[{N}_N]," if suffix in WITH_Z else ""
     return (f"int {name}_split_{suffix}{sfx}(const {real} x[{N}_NX], const {real} x_fb[{N}_NX],\n"
@@ -364,7 +379,21 @@ def _split_signature(name: str, suffix: str, real: str = "double", sfx: str = ""
 
 
 def _split_header(name: str, integral: bool) -> list[str]:
-    """The declarations and the documentation of the split forms in ``<name>.h``."""
+    """The split forms' block of ``<name>.h``.
+
+    Parameters
+    ----------
+    name : str
+        The model name.
+    integral : bool
+        Whether the design has integral gains (names the certified law's split form).
+
+    Returns
+    -------
+    list of str
+        The comment (which argument carries which reference, units, when to call which form) and the
+        six declarations, then an empty line.
+    """
     N = name.upper()
     law = f"{name}_integral_controller" if integral else f"{name}_controller"
     L = [

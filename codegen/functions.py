@@ -262,6 +262,21 @@ class _Refs:
 
     @classmethod
     def of(cls, m: _Model, split: bool, mx: bool = False) -> "_Refs":
+        """New reference symbols for one controller.
+
+        Parameters
+        ----------
+        m : _Model
+            The parsed design (for n).
+        split : bool
+            True: three symbols ``xfb, xff, dxff``; False: ``xr, dxr``, with ``xr`` both ``fb`` and ``ff``.
+        mx : bool
+            MX symbols (the gain table's outer function) instead of SX.
+
+        Returns
+        -------
+        _Refs
+        """
         sym, n2 = (ca.MX.sym if mx else ca.SX.sym), 2 * m.n
         if split:
             return cls(sym("xfb", n2), sym("xff", n2), sym("dxff", n2))
@@ -270,6 +285,7 @@ class _Refs:
 
     @property
     def split(self) -> bool:
+        """True for the split form (the feedback's and the feedforward's references are distinct)."""
         return self.fb is not self.ff
 
     @property
@@ -279,6 +295,7 @@ class _Refs:
 
     @property
     def names(self) -> list[str]:
+        """The input names matching :attr:`inputs`."""
         return ["xfb", "xff", "dxff"] if self.split else ["xr", "dxr"]
 
 
