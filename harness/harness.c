@@ -18,7 +18,10 @@
  * ---------------------------------------------------------------------------------
  *   every reference below is <name>_reference(t) with reference_offset added to its angles q_r
  *   (dq_r, ddq_r unchanged): the same task at another placement of the arm
- *   x(0) = x_r(0) + initial_error;  u_pending = 0 (no command before the first one);  z = 0
+ *   x(0) = x_r(0) + initial_error;  z = 0;  u_pending = 0 (no command before the first one), or with
+ *   first_command = 1 the command at the reference itself, saturated: controller(x_r(0), x_r(0),
+ *   dx_r(0), 0, u_pending) (split form: x_fb = x_ff = x_r(0)), the feedforward of the start (a drive
+ *   that already holds the arm)
  *   for k = 0 .. steps-1, t = k * dt:
  *     (x_r, dx_r) = the reference at t                  recorded, and the RMSE's reference
  *     measurement y = [q_m; v_m] of the true x (see harness/scenario.py, class Sensing):
@@ -82,6 +85,8 @@
  *                               and the integral (x_fb), through the split forms <name>_split_*
  *   meas_noise PATH             N*NX doubles added to the measurement, row-major (step, state)
  *   settle_row K                first row counted in after_settle (default 0)
+ *   first_command 0|1           with a delay, what acts in the first period: 0 nothing, 1 the command
+ *                               at the reference (the start's feedforward); default 0
  *   pd_delta DKP1.. DKD1..      run the PD baseline with gains Kp + DKP, Kd + DKD instead of the compiled
  *                               ones: u = pd(y, x_c, dx_c) - DKP (q_m - q_c) - DKD (v_m - dq_c) (exact: the
  *                               PD is affine in its gains). With reference_ahead 2 every *_delta is a
@@ -163,7 +168,7 @@ static const struct {
 typedef struct {
     long steps, settle_row;
     double dt, enc_step, filt_a;
-    int substeps, repeats, csv, vel_diff, delay, ref_ahead;
+    int substeps, repeats, csv, vel_diff, delay, ref_ahead, first_cmd;
     double limit[NU], e0[NX], p[NP], pd_delta[NX], ct_delta[NX]; /* [dKp; dKd] per joint */
     double pid_delta[3 * NU], ctpid_delta[3 * NU];               /* [dKp; dKd; dKi] per joint */
     double q_offset[NU];                                         /* reference_offset, rad */
@@ -238,6 +243,7 @@ static int read_config(const char *path, config *c) {
             bad = parse_doubles(rest, &c->filt_a, 1) || !(c->filt_a >= 0 && c->filt_a < 1);
         else if (!strcmp(key, "delay_steps")) { bad = parse_long(rest, &v) || v > 1; c->delay = (int)v; }
         else if (!strcmp(key, "reference_ahead")) { bad = parse_long(rest, &v) || v > 2; c->ref_ahead = (int)v; }
+        else if (!strcmp(key, "first_command")) { bad = parse_long(rest, &v) || v > 1; c->first_cmd = (int)v; }
         else if (!strcmp(key, "settle_row")) bad = parse_long(rest, &c->settle_row);
         else if (!strcmp(key, "pd_delta")) bad = parse_doubles(rest, c->pd_delta, NX);
         else if (!strcmp(key, "ct_delta")) bad = parse_doubles(rest, c->ct_delta, NX);
@@ -399,6 +405,13 @@ static void run_loop(int which, const config *c, const double *W, const double *
     memset(z, 0, sizeof z);
     reference(c, 0.0, xr, dxr);
     for (i = 0; i < NX; ++i) x[i] = xr[i] + c->e0[i];
+    if (c->delay && c->first_cmd) { /* the command at the reference itself: the start's feedforward */
+        (void)command(which, c, xr, xr, c->ref_ahead == 2 ? xr : NULL, dxr, z, pending);
+        for (j = 0; j < NU; ++j) {
+            if (pending[j] > c->limit[j]) { pending[j] = c->limit[j]; pending_sat = 1; }
+            else if (pending[j] < -c->limit[j]) { pending[j] = -c->limit[j]; pending_sat = 1; }
+        }
+    }
     for (k = 0; k < c->steps; ++k) {
         const double t = (double)k * c->dt;
         const double *w = W + (size_t)k * NU;

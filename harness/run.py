@@ -27,7 +27,7 @@ from tsfuzzy.errors import CodegenError, ModelError
 from tsfuzzy.fileio import dumps_json, staged_files
 
 from .build import DEFAULT_CFLAGS, compile_harness, compiler_id
-from .scenario import Scenario, scenario_of
+from .scenario import FIRST_COMMAND, Scenario, scenario_of
 
 #: Report name -> (Functions field, C function suffix, description). ts_pdc runs the designed law with
 #: its integral state (the same u as ``<name>_controller`` when the design has no integral gains).
@@ -180,6 +180,7 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
         f"velocity_filter_pole {_hex(chain.filter_pole(scn.dt))}",
         f"delay_steps {chain.delay_steps}",
         f"reference_ahead {chain.reference_ahead}",
+        *([f"first_command {FIRST_COMMAND[chain.first_command]}"] if chain.first_command != "none" else []),
         f"settle_row {scn.settle_row}",
     ]
     if npath is not None:

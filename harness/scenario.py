@@ -35,9 +35,11 @@ KEYS = (
 )
 #: The keys of ``[scenario.sensing]``, the measurement chain between the plant and every controller.
 SENSING_KEYS = ("encoder_counts", "velocity", "velocity_filter_hz", "noise_q", "noise_dq", "noise_seed",
-                "delay_steps", "delay_reference")
+                "delay_steps", "delay_reference", "first_command")
 #: ``[scenario.sensing].delay_reference`` -> the C harness's ``reference_ahead`` (see :class:`Sensing`).
 DELAY_REFERENCE = {"sample": 0, "applied": 1, "split": 2}
+#: ``[scenario.sensing].first_command`` -> the C harness's ``first_command``: what acts in the first period of a delay.
+FIRST_COMMAND = {"none": 0, "feedforward": 1}
 NOISE_COMPONENTS = 8
 MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded trajectory gets silly
 
@@ -56,7 +58,7 @@ DEFAULTS: dict[str, Any] = {
 }
 SENSING_DEFAULTS: dict[str, Any] = {
     "encoder_counts": 0, "velocity": "exact", "velocity_filter_hz": 0.0, "noise_q": 0.0, "noise_dq": 0.0,
-    "noise_seed": 0, "delay_steps": 0, "delay_reference": "sample",
+    "noise_seed": 0, "delay_steps": 0, "delay_reference": "sample", "first_command": "none",
 }
 
 
@@ -83,6 +85,9 @@ class Sensing:
     (``delay_reference = "sample"``) or at t_{k+1}, the period it is applied in (``"applied"``), or
     runs its split form (``"split"``): the feedforward gets the reference at t_{k+1}, the feedback and
     the integral state the one at t_k. Without a delay all three give every part the reference at t_k.
+    ``first_command`` is what acts during the first period of a delay: nothing (``"none"``) or the
+    controller's command at the reference itself, the start's feedforward (``"feedforward"``: a drive
+    that already holds the arm; the warm start of design.json's ``certified_region``).
     """
 
     encoder_counts: int  # counts per revolution, 0 = exact angles
@@ -93,6 +98,7 @@ class Sensing:
     noise_seed: int
     delay_steps: int  # 0 | 1
     delay_reference: str  # "sample" | "applied" | "split"
+    first_command: str = "none"  # "none" | "feedforward"
 
     @property
     def encoder_step(self) -> float:
@@ -128,7 +134,8 @@ class Sensing:
                 "velocity": self.velocity, "velocity_filter_hz": self.velocity_filter_hz,
                 "velocity_filter_pole": self.filter_pole(dt), "noise_q": list(self.noise_q),
                 "noise_dq": list(self.noise_dq), "noise_seed": self.noise_seed,
-                "delay_steps": self.delay_steps, "delay_reference": self.delay_reference}
+                "delay_steps": self.delay_steps, "delay_reference": self.delay_reference,
+                **({"first_command": self.first_command} if self.first_command != "none" else {})}
 
 
 @dataclass(frozen=True)
@@ -423,8 +430,12 @@ def parse_sensing(raw: Mapping[str, Any] | None, *, n: int, dt: float, file: str
     if not isinstance(ref, str) or ref not in DELAY_REFERENCE:
         raise ModelError(f"must be one of {', '.join(map(repr, DELAY_REFERENCE))}, got {check.got(ref)}",
                          where=w("delay_reference"))
+    first = get("first_command")
+    if not isinstance(first, str) or first not in FIRST_COMMAND:
+        raise ModelError(f"must be one of {', '.join(map(repr, FIRST_COMMAND))}, got {check.got(first)}",
+                         where=w("first_command"))
     return Sensing(encoder_counts=counts, velocity=velocity, velocity_filter_hz=f, noise_q=nq, noise_dq=ndq,
-                   noise_seed=seed, delay_steps=delay, delay_reference=ref)
+                   noise_seed=seed, delay_steps=delay, delay_reference=ref, first_command=first)
 
 
 def _chain_value(check, where: str, *args):

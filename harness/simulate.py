@@ -156,6 +156,12 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     qm_last = np.zeros(n)
     vf = np.zeros(n)
     pending, pending_sat = np.zeros(n), False
+    if chain.delay_steps and chain.first_command == "feedforward":   # the command at the reference itself
+        xr0_dm, dxr0_dm, xr0 = reference(0.0)
+        refs0 = (xr0_dm, xr0_dm, dxr0_dm) if split else (xr0_dm, dxr0_dm)
+        c0 = np.asarray((ctrl(xr0, *refs0, z) if with_z else ctrl(xr0, *refs0))[0], dtype=float).ravel()
+        pending = np.clip(c0, -lim, lim)
+        pending_sat = bool(np.any(np.abs(c0) > lim))
     rows = 0
     for k in range(steps):
         t = k * dt

@@ -99,16 +99,25 @@ REALISTIC = {"encoder_counts": 2**17, "velocity": "difference", "velocity_filter
              "noise_q": 2e-6, "noise_dq": [1e-3, 2e-3], "noise_seed": 3, "delay_steps": 1}
 
 
-@pytest.mark.parametrize("reference", ["sample", "applied", "split"])
-def test_c_matches_python_with_the_measurement_chain(built, fns, tmp_path, reference):
+@pytest.mark.parametrize("reference, first", [("sample", "none"), ("applied", "none"), ("split", "none"),
+                                              ("sample", "feedforward"), ("split", "feedforward")])
+def test_c_matches_python_with_the_measurement_chain(built, fns, tmp_path, reference, first):
     """Encoder, velocity filter, noise and delay: the C loop and the Python twin still agree to 1e-9."""
     from harness.simulate import metrics, simulate
     over = {"initial_error": [0.05, -0.05, 0.0, 0.0], "settle_time": 1.0,
-            "sensing": {**REALISTIC, "delay_reference": reference}}
+            "sensing": {**REALISTIC, "delay_reference": reference, "first_command": first}}
     scn, res = _run(built, tmp_path, over)
     for controller in CONTROLLERS:
         c = read_trajectory(tmp_path / f"trajectory_{controller}.csv")
         py = simulate(fns, scn, controller)
+        if first == "feedforward":   # the first period carries the command at the reference, not zero
+            xr0, dxr0 = (np.asarray(v, float).ravel() for v in fns.reference(0.0))
+            ctrl = getattr(fns, CONTROLLERS[controller][0])
+            args = (xr0, xr0, dxr0) + ((np.zeros(2),) if ctrl.n_in() == 4 else ())
+            want = np.clip(np.asarray(ctrl(*args)[0], float).ravel(), -scn.torque_limit[0], scn.torque_limit[0])
+            assert np.any(want != 0) and np.array_equal(c["u"][0], want), (controller, c["u"][0], want)
+        else:
+            assert not np.any(c["u"][0])
         for key in ("x", "xr", "u"):
             err = float(np.abs(c[key] - getattr(py, key)).max())
             assert err <= TOL, f"{controller}: {key} differs by {err:.3e}"
@@ -342,6 +351,7 @@ BAD = {
     "two periods of delay": ("sensing.delay_steps", "2", r"[scenario.sensing].delay_steps"),
     "delay reference unknown": ("sensing.delay_reference", "'late'", r"[scenario.sensing].delay_reference"),
     "delay reference not text": ("sensing.delay_reference", "['split']", r"[scenario.sensing].delay_reference"),
+    "first command unknown": ("sensing.first_command", "'gravity'", r"[scenario.sensing].first_command"),
     "reference offset length": ("reference_offset", "[0.1, 0.2, 0.3]", r"[scenario].reference_offset"),
     "reference offset text": ("reference_offset", "'elbow'", r"[scenario].reference_offset"),
     "reference offset inf": ("reference_offset", "[0.0, inf]", r"[scenario].reference_offset[1]"),
