@@ -683,6 +683,67 @@ def _timings_section(design: Mapping, exp: Mapping) -> list[str]:
     return L
 
 
+def _region_section(design: Mapping, exp: Mapping) -> list[str]:
+    """design.json's ``certified_region`` (the torque limit) and the harness's check of it."""
+    cr = design.get("certified_region")
+    if not cr:
+        return []
+    L = ["## Certified region under the torque limit", ""]
+    if not cr["holds"]:
+        return L + [f"No region: {cr['reason']}.", ""]
+    n = len(cr["max_angle_error"])
+    wi, ult, cold = cr["with_inputs"], cr["ultimate_e_q"], cr["cold_start"]
+    L.append(f"From any initial tracking error ε₀ = [e_q; e_dq] with ε₀ᵀ R ε₀ ≤ 1 (design.json `certified_region`, "
+             f"preset `{cr['preset']}`), the frozen vertex loops of the implemented-loop certificate never command "
+             f"more than the torque limit, stay in `[domain]` and converge (√V by ρ = {cr['rho']:.4g} per sample), "
+             f"with no disturbance, exact angles and the feedforward acting in the first period. The feedforward "
+             f"takes at most {', '.join(f'{v:.3g}' for v in cr['feedforward'])} N m over the task's placements; "
+             f"the feedback has the rest. Largest initial angle error it admits, per joint alone: "
+             f"{', '.join(f'{v:.3g}' for v in cr['max_angle_error'])} rad.")
+    L.append("")
+    L.append(f"- **Cold start** (the harness's default: no torque before the first command): the missing first "
+             f"feedforward alone is worth √V = {cold['sqrt_V']:.3g} against the region's {cold['sqrt_level']:.3g}: "
+             + ("inside." if cold["admitted"] else "**outside** — the region argument does not cover that start."))
+    L.append(f"- **With the preset's inputs** (disturbance ±{', '.join(f'{v:g}' for v in wi['disturbance'])} N m, "
+             f"{wi['encoder_counts']} counts/rev): they add up to {wi['per_sample']['disturbance']:.3g} + "
+             f"{wi['per_sample']['rounding']:.3g} to √V per sample, against the {wi['room']:.3g} the decay leaves: "
+             + ("the region stays invariant." if wi["invariant"] else "**not** proved invariant with them.")
+             + f" Ultimate bound of |e_q| (any blend of the vertex loops): "
+               f"{', '.join(f'{v:.3g}' for v in ult['rounding'])} rad from the rounding alone, "
+               f"{', '.join(f'{v:.3g}' for v in ult['rounding_and_disturbance'])} rad with the disturbance"
+             + (_quantization_beside(design, exp, n)))
+    ex = exp.get("certified_region")
+    if ex:
+        L.append("")
+        L.append(_row(["initial errors", "runs", "saturated", "left the domain", "converged", "most saturated steps",
+                       "worst RMSE q after settling (rad)"]))
+        L.append(_row(["---"] * 7))
+        for g, v in ex["groups"].items():
+            L.append(_row([g, v["runs"], v["saturated"], v["domain_exits"], v["converged"], v["worst_saturated_steps"],
+                           " / ".join(_e(x) for x in v["worst_late_rmse_q"])]))
+        L.append("")
+        st = ex.get("start")
+        L.append("*boundary*: on ε₀ᵀ R ε₀ = 1 (± each axis and random directions), the loop the region certifies; "
+                 "*as run*: the same points with the preset's disturbance, encoder and cold start; *outside xk*: the "
+                 "axis points times k; converged = RMSE q after settling below "
+                 f"{', '.join(_e(v) for v in ex['converged_below'])} rad."
+                 + (f" The preset's initial error {st['initial_error'][:n]} rad has ε₀ᵀ R ε₀ = {st['eRe']:.3g}: "
+                    + ("inside." if st["inside"] else "outside the region.") if st else ""))
+    L.append("")
+    L.append("Not proven: " + "; ".join(cr["assumes"]) + ".")
+    L.append("")
+    return L
+
+
+def _quantization_beside(design: Mapping, exp: Mapping, n: int) -> str:
+    """The per-loop rounding bound of design.json beside the region's, when there is one."""
+    qb = design.get("quantization_bound")
+    if not qb:
+        return "."
+    return (f"; the per-frozen-loop l1 bound of `quantization_bound` ({qb['counts']} counts/rev) is "
+            f"{', '.join(f'{v:.3g}' for v in qb['e_q'])} rad, far tighter but only for each frozen loop.")
+
+
 #: The sections of REPORT.md, in order; each renders its lines from (design.json, experiment.json).
 def _set_section(design: Mapping, exp: Mapping) -> list[str]:
     """The certificate over the set of ``[uncertainty]`` and the Monte Carlo over its members (nothing
@@ -804,7 +865,7 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
 
 
 SECTIONS = (_header_section, _presets_section, _tab1_section, _figures_section, _hinf_section, _robustness_section,
-            _monte_carlo_section, _set_section, _design_section, _timings_section)
+            _monte_carlo_section, _set_section, _region_section, _design_section, _timings_section)
 
 
 def render_report(design: Mapping, exp: Mapping) -> str:

@@ -310,6 +310,7 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
         rres = _robustness(run)
         mres, msum = _monte_carlo(run, runs, seed)
         over_set = _set_monte_carlo(run, presets, tuning, runs, seed)
+        region = _region_check(run)
         with staged_files(run.out_dir, last="REPORT.md") as stage:  # the make target moves last
             figs = _figures(run, stage, trajs, va, nom.report["scenario"], realistic)
             if over_set is not None:
@@ -333,6 +334,8 @@ def _experiment(design_path, *, out_dir, gen_dir, overrides, runs, seed, workers
                                    (runs, seed, msum, mres), figs)
             if over_set is not None:
                 exp["over_set"] = over_set
+            if region is not None:
+                exp["certified_region"] = region
             (stage / "experiment.json").write_text(dumps_json(_jsonable(exp)), encoding="utf-8")
             (stage / "REPORT.md").write_text(render_report(run.design, exp), encoding="utf-8")
     say(f"  wrote {run.out_dir}/REPORT.md, experiment.json, {len(figs)} figures  "
@@ -455,6 +458,28 @@ def _hinf_check(run: _Run, trajs: Mapping) -> tuple[dict, dict]:
             "frozen_path": pa,
             "cases": hres}
     return hinf, va
+
+
+def _region_check(run: _Run) -> dict | None:
+    """Step 3b: design.json's ``certified_region`` checked in the harness (:mod:`experiment.region`): initial
+    errors on its boundary, as the preset runs them, outside it, and the preset's start; None without a region."""
+    from .region import region_cases, region_summary
+
+    cr = run.design.get("certified_region") or {}
+    if not cr.get("holds"):
+        return None
+    t0 = time.perf_counter()
+    over = merged(preset(run.design, cr["preset"]), run.overrides) if cr.get("preset") else dict(run.overrides)
+    cases = region_cases(run.design, over)
+    res = run_cases(run.design, cases, gen_dir=run.gen_dir, binary=run.binary, base={}, workers=run.workers,
+                    label="certified region", scheduler=run.scheduler)
+    out = region_summary(run.design, cases, res, cr.get("preset"), over.get("initial_error"))
+    run.timings["certified_region"] = time.perf_counter() - t0
+    b = out["groups"]["boundary"]
+    say(f"  certified region {run.timings['certified_region']:6.2f} s  {b['runs']} initial errors on its boundary: "
+        f"{b['saturated']} saturated, {b['converged']} converged; the preset's start is "
+        + ("inside" if (out["start"] or {}).get("inside") else "outside"))
+    return out
 
 
 def _robustness(run: _Run) -> list:
