@@ -330,44 +330,73 @@ def gain_split(s: Structure, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return K, R.reshape(G.shape)
 
 
+def _products(s: Structure, lo: np.ndarray, hi: np.ndarray):
+    """``sup(k, p, Ys)``: for matrices ``Y(z)`` given at the corners of the cell [lo, hi] (``Ys``, each
+    multilinear in z), a block-norm bound (a row over the column blocks) of ``sup ‖X_k(z) Y(z)‖`` over the
+    cell, ``X_k = (M⁻¹ M_p)^k M⁻¹`` (p an E premise index, or None for k = 0). Mean-value form: ``‖X_k(c)Y(z)‖``
+    (convex in z, so largest at a corner; X_k(c) at the cell's centre c) plus ``Σ_q r_q sup‖∂_q X_k‖ ‖Y(z)‖``,
+    ``sup‖∂_q X_k‖ ≤ (k + 1) m^{k+2} ‖M_p‖^k ‖M_q‖`` (each of the k + 1 factors M⁻¹ differentiates to
+    ``−M⁻¹M_qM⁻¹``), m the cell's bound of ‖M⁻¹‖; or, where smaller, ``m^{k+1}‖M_p‖^k ‖Y(z)‖``. Returns
+    ``(sup, m)``."""
+    n = s.n
+    pA = len(s.A_box)
+    m = _sup_inv_M(s, np.stack([lo, hi], axis=1)[pA:])
+    cE, rE = (lo[pA:] + hi[pA:]) / 2.0, (hi[pA:] - lo[pA:]) / 2.0
+    Mi = np.linalg.inv(s.E(cE)[n:, n:])
+    dM = [_norm(c[n:, n:]) for c in s.E_coeff]
+
+    def sup(k: int, p: int | None, Ys) -> np.ndarray:
+        X = Mi
+        for _ in range(k):
+            X = Mi @ s.E_coeff[p][n:, n:] @ X
+        lip = sum(float(rE[q]) * (k + 1) * m ** (k + 2) * (dM[p] ** k if k else 1.0) * dM[q] for q in range(len(rE)))
+        crude = m ** (k + 1) * (dM[p] ** k if k else 1.0)      # ‖X_k‖ ≤ m^{k+1} ‖M_p‖^k: the other bound
+        return np.max(np.array([np.minimum(_blocks(X @ Y, n)[0] + _up(lip) * _blocks(Y, n)[0],
+                                           _up(crude) * _blocks(Y, n)[0]) for Y in Ys]), axis=0)
+
+    return sup, m
+
+
 def _cell_bound(s: Structure, R: np.ndarray, lp: _Loop, lo: np.ndarray, hi: np.ndarray,
                 h: np.ndarray) -> np.ndarray:
     """Per premise p, the block majorant of ``sup ‖∂²f/∂t_p²‖`` over the cell [lo, hi] (loop blocks), with
     ``t_p = (z_p − z_p,lo)/h_p`` the premise normalised to the hull sub-box of width ``h_p`` that holds the cell.
-    Returns ``(p, nb, nb)``."""
+
+    The plant rows: ``exp(dt Y)``, ``Y = [[N, B], [0, 0]]``, ``N = E⁻¹A``: ``N_t = h M⁻¹A_p`` and ``N_tt = 0``
+    for an A premise; ``N_t = −h M⁻¹M_pN``, ``N_tt = 2h²(M⁻¹M_p)²N`` for an E premise; then
+    :func:`_second_derivative_exp`. The command row ``−(K̂ + M⁻¹R)H`` (:func:`gain_split`): zero for an A
+    premise (affine), ``∂²(M⁻¹R) = 2h²(M⁻¹M_p)²M⁻¹R − 2h M⁻¹M_pM⁻¹R_t`` for an E premise (R_t per unit t).
+    Products by :func:`_products`. Returns ``(p, nb, nb)``."""
     n, dt = s.n, lp.chain.dt
     pA = len(s.A_box)
-    box = np.stack([lo, hi], axis=1)
-    corners = _corners(box)
-    m = _sup_inv_M(s, box[pA:])
-    nAJ = _sup_over_corners(lambda c: _blocks(s.A(c[:pA])[n:], n)[0], corners)        # ‖A_vJ‖, J = q, v
-    nN = m * nAJ                                                                         # ‖N_vJ‖
+    corners = _corners(np.stack([lo, hi], axis=1))
+    sup, m = _products(s, lo, hi)
+    Av = [s.A(c[:pA])[n:] for c in corners]                                              # acceleration rows of A
+    nN = sup(0, None, Av)                                                                # ‖N_vJ‖, J = q, v
     a = dt * np.array([[0.0, 1.0, 0.0], [nN[0], nN[1], 1.0], [0.0, 0.0, 0.0]])
-    Rz = blended_gains(s, R, corners)                                                    # R multilinear
-    nR = np.max(np.array([_blocks(F, n)[0] for F in Rz]), axis=0)
+    Rc = blended_gains(s, R, corners)                                                    # R multilinear
     nH = _blocks(lp.H, n)                                                                # (cols of F, nb)
     out = np.zeros((len(lo), lp.nb, lp.nb))
     for p in range(len(lo)):
-        if p < pA:   # N_t = h M⁻¹ A_p (acceleration rows), N_tt = 0; M⁻¹F is affine in an A premise
-            Nt = h[p] * m * _blocks(s.A_coeff[p][n:], n)[0]
+        if p < pA:
+            Nt = h[p] * sup(0, None, [s.A_coeff[p][n:]])
             Ntt = np.zeros(2)
-            dM = 0.0
-        else:        # N_t = −h M⁻¹ M_p N, N_tt = −2 h M⁻¹ M_p N_t
-            dM = _norm(s.E_coeff[p - pA][n:, n:])
-            Nt = h[p] * m * dM * nN
-            Ntt = 2.0 * h[p] * m * dM * Nt
+        else:
+            q = p - pA
+            Nt = h[p] * sup(1, q, Av)
+            Ntt = 2.0 * h[p] ** 2 * sup(2, q, Av)
         b = dt * np.array([[0.0, 0.0, 0.0], [Nt[0], Nt[1], 0.0], [0.0, 0.0, 0.0]])
         c = dt * np.array([[0.0, 0.0, 0.0], [Ntt[0], Ntt[1], 0.0], [0.0, 0.0, 0.0]])
         d2 = _second_derivative_exp(a, b, c)          # rows/cols q, v, a of exp(dt [[N, B], [0, 0]])
         for ii, I in enumerate(lp.e_blocks):
             for jj, J in enumerate(lp.e_blocks + (lp.a_block,)):
                 out[p, I, J] = d2[ii, jj]
-        if dM:       # the command row −(K̂ + M⁻¹R) H: ∂²(M⁻¹R) = 2 M⁻¹M_tM⁻¹M_tM⁻¹ R − 2 M⁻¹M_tM⁻¹ R_t
+        if p >= pA:
+            q = p - pA
             c_lo, c_hi = corners.copy(), corners.copy()
             c_lo[:, p], c_hi[:, p] = lo[p], hi[p]
             Rt = (blended_gains(s, R, c_hi) - blended_gains(s, R, c_lo)) * (h[p] / (hi[p] - lo[p]))
-            nRt = np.max(np.array([_blocks(F, n)[0] for F in Rt]), axis=0)
-            g = 2.0 * m ** 3 * (h[p] * dM) ** 2 * nR + 2.0 * m ** 2 * h[p] * dM * nRt
+            g = 2.0 * h[p] ** 2 * sup(2, q, Rc) + 2.0 * h[p] * sup(1, q, Rt)
             out[p, lp.a_block] = _up(g @ nH)
     return _up(out)
 
@@ -605,6 +634,31 @@ def _grid(box: np.ndarray, split: Sequence[int]) -> np.ndarray:
     return np.array(list(itertools.product(*axes)))
 
 
+def sampled_distance(s: Structure, design: Mapping, chain: Chain, split: Sequence[int], hull_s: np.ndarray,
+                     scale: np.ndarray, Lt: np.ndarray, points: int = 256, seed: int = 0) -> dict:
+    """``max ‖f(z) − I f(z)‖`` at ``points`` premise values (a fixed seed) and at the sub-box centres, in both
+    norms: a *lower* bound of the sup the rigorous bound covers (not a bound of it), to tell a loose bound
+    from a certificate that no bound of this form can give."""
+    rng = np.random.default_rng(seed)
+    box = s.box
+    split = np.asarray(split)
+    width = (box[:, 1] - box[:, 0]) / split
+    z = box[:, 0] + rng.random((points, len(box))) * (box[:, 1] - box[:, 0])
+    f = frozen_loops(s, design, chain, z)
+    cell = np.minimum((z - box[:, 0]) // width, split - 1).astype(int)
+    lo = box[:, 0] + cell * width
+    sub = np.stack([lo, lo + width], axis=-1)                                     # (m, p, 2)
+    corners = np.array([_corners(b) for b in sub])                                 # (m, 2^p, p)
+    fc = frozen_loops(s, design, chain, corners.reshape(-1, len(box))).reshape(corners.shape[:2] + f.shape[1:])
+    w = np.array([np.einsum("i,k->ik", memberships(b[:len(s.A_box)], zz[:len(s.A_box)])[0],
+                            memberships(b[len(s.A_box):], zz[len(s.A_box):])[0]).ravel() for b, zz in zip(sub, z)])
+    diff = f - np.einsum("mj,mjab->mab", w, fc)
+    ds = diff * scale[None, None, :] / scale[None, :, None]
+    Lti = np.linalg.inv(Lt)
+    return {"points": points, "scaled": float(np.max(np.linalg.norm(ds, 2, axis=(1, 2)))),
+            "P": float(np.max(np.linalg.norm(Lt[None] @ ds @ Lti[None], 2, axis=(1, 2))))}
+
+
 def _check_design(design: Mapping) -> tuple[dict, Chain]:
     cert = design.get("implemented_certificate") if isinstance(design, Mapping) else None
     if not cert or not cert.get("holds") or "P_scaled" not in cert:
@@ -715,6 +769,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
             else:
                 t = tolerance(P, v["W"], hull_s, rho)
             tol[key].append({"rho": rho, "delta": t["delta"], "mu": t["mu"]})
+    seen = sampled_distance(s, design, chain, split, hull_s, scale, Lt)
     t3 = time.perf_counter()
     holds, best_ratio, verdict = False, math.inf, None
     for key in norms:
@@ -745,6 +800,9 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
         "delta_total": {k: up3(v["total"]) for k, v in norms.items()},
         "tolerance": {k: [{"rho": t["rho"], "delta": down3(t["delta"])} for t in v] for k, v in tol.items()},
         "ratio": up3(best_ratio),
+        "sampled_distance": {"note": "max ||f(z) - I f(z)|| at random premise values: a lower bound of the "
+                                     "interpolation error (not an upper bound; not part of the proof)",
+                             "points": seen["points"], "scaled": up3(seen["scaled"]), "P": up3(seen["P"])},
         "norms": {"scaled": "Euclidean norm in the certificate's scaled coordinates (P_scaled, scale): the "
                             "S-procedure [[rho^2 P - mu delta^2 I, 0, A'P], [0, mu I, P], [P A, P, P]] > 0",
                   "P": "the norm of P itself (|L' x|, P = L L'): the S-procedure with W = P, lossless there "
