@@ -531,10 +531,10 @@ def rate_bound(s: Structure, design: Mapping, chain: Chain, rates: Sequence[floa
 # ---------------------------------------------------------------------------------------------------
 
 def s_procedure(P, W, loops: Sequence[np.ndarray], rho: float, delta: float, mu: float) -> np.ndarray:
-    """The matrices ``[[ρ²P − μδ²W, 0, ĀᵀP], [0, μW, P], [PĀ, P, P]]`` of every loop Ā. Each positive
-    definite means ``(Ā + Δ)ᵀP(Ā + Δ) ≺ ρ²P`` for every Δ with ``ΔᵀWΔ ⪯ δ²W``... more precisely for
-    every Δ with ``|W^{1/2}Δξ| ≤ δ|W^{1/2}ξ|``: with d = Δξ, ``ρ²ξᵀPξ − (Āξ + d)ᵀP(Āξ + d) −
-    μ(δ²ξᵀWξ − dᵀWd) > 0`` is the Schur complement of this matrix. Returns a stack."""
+    """The matrices ``[[ρ²P − μδ²W, 0, ĀᵀP], [0, μW, P], [PĀ, P, P]]`` of every loop Ā (a stack). Each
+    positive definite (μ ≥ 0) means ``(Ā + Δ)ᵀP(Ā + Δ) ≺ ρ²P`` for every Δ with ``|W^{1/2}Δξ| ≤
+    δ|W^{1/2}ξ|``: with d = Δξ, ``ρ²ξᵀPξ − (Āξ + d)ᵀP(Āξ + d) − μ(δ²ξᵀWξ − dᵀWd) > 0`` for (ξ, d) ≠ 0 is
+    the Schur complement of the last block (P ≻ 0). Affine in Ā, so the vertices prove the hull."""
     P, W = np.asarray(P, float), np.asarray(W, float)
     N = len(P)
     Z = np.zeros((N, N))
@@ -667,8 +667,6 @@ def _check_design(design: Mapping) -> tuple[dict, Chain]:
     if (design.get("premise_set") or {}).get("used", "box") != "box":
         raise DesignError("the blend bound covers box designs only (this one uses the E polytope)",
                           where="design.json: premise_set")
-    if cert.get("loop", {}).get("effort_weight"):
-        pass   # the decay inequality does not depend on the performance output
     lp = cert["loop"]
     chain = Chain(dt=float(lp["dt"]), difference=lp["velocity"] == "difference",
                   pole=float(lp["velocity_filter_pole"]), delay=int(lp["delay_steps"]))
