@@ -64,6 +64,14 @@ def summary(d: dict) -> str:
         lines.append(f"  encoder rounding ({qb['counts']} counts/rev, +-{qb['step'] / 2:.3g} rad): adds at most |e_q| "
                      f"{', '.join(f'{v:.3g}' for v in qb['e_q'])} rad and |command rate| "
                      f"{', '.join(f'{v:.3g}' for v in qb['torque_rate'])} N m/s over the set's frozen loops")
+    sb = d.get("sampled_blend")
+    if sb:
+        lines.append("  sampled blend (the premises moving): " + (
+            f"not bounded ({sb['reason']})" if "reason" in sb else
+            ("the certificate's P holds for it" if sb["holds"] else
+             f"the certificate's P does NOT hold for it: |Delta| <= {sb['delta_total']['P']:.3g} in the norm of P, "
+             f"tolerated {max(t['delta'] for t in sb['tolerance']['P']):.3g} (ratio {sb['ratio']:.3g})")
+            + f" ({sum((sb.get('time') or {}).values()):.1f} s)" if isinstance(sb.get("time"), dict) else ""))
     cr = d.get("certified_region")
     if cr:
         lines.append(region_line(cr))

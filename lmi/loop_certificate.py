@@ -53,15 +53,22 @@ PROVES = [
     "waiting in the delay) decreases by the factor rho^2 per sample at every frozen "
     "vertex loop, and the l2 gain of every frozen vertex loop from the held torque disturbance to the "
     "performance output (the angle error; [e_q; W u] with an effort weight W) is below gamma",
+    "for the error loop of a feedforward that cancels the reference during the period its command acts; of the "
+    "controller's forms under one period of delay, the split one ([scenario.sensing].delay_reference = "
+    "\"split\": feedforward at the reference of t + dt, feedback and integral at the sample's) is that loop up "
+    "to the reference's motion within the period and the memberships taken at the sample (disturbances outside "
+    "the proof)",
 ]
 DOES_NOT_PROVE = [
     "the time-varying blend: the ZOH vertex plants are not an exact polytope of the frozen plants, and the "
-    "memberships use the measured state",
+    "memberships use the measured state (design.json's sampled_blend bounds the first and says whether this P "
+    "tolerates it)",
     "encoder quantization and measurement noise (bounded inputs not in the model; design.json's "
     "quantization_bound bounds the rounding's effect separately), torque saturation and the anti-windup "
     "(the integral held while the command saturates; design.json's certified_region gives the initial errors "
     "from which no command reaches the limit, in the same frozen-vertex sense), "
-    "the feedforward's reference lag under one period of delay, plant parameters other than the model's",
+    "the feedforward's one-period lag when, under a delay, it takes the sample's reference "
+    "(delay_reference = \"sample\" or \"applied\": a disturbance), plant parameters other than the model's",
 ]
 
 

@@ -652,7 +652,53 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         out["certified_region"] = region
     if robust is not None:
         out["robust_design"] = robust
+    if impl is not None and "P_scaled" in impl:
+        out["sampled_blend"] = _sampled_blend(model, out)
+        laps.lap("sampled_blend")
+    out["not_proven"] = not_proven(out)
     return out
+
+
+def not_proven(d: Mapping[str, Any]) -> list[str]:
+    """design.json's ``not_proven``: what no certificate of this design covers, in words, with the verdicts of
+    the records that bound a part of it (README and docs/lmi.md say the same)."""
+    out = []
+    if d.get("implemented_certificate") is None:
+        out.append("the loop as implemented (sampling, velocity estimate, delay): only the continuous-time loop "
+                   "with exact state and the frozen ZOH vertex loops are checked")
+    sb = d.get("sampled_blend")
+    if sb is None or not sb.get("holds"):
+        why = ("" if sb is None else f" ({sb['reason']})" if "reason" in sb else
+               f" (sampled_blend: the bound of the distance from the hull is {sb['ratio']:.3g} times what P tolerates)")
+        out.append("the time-varying blend: one Lyapunov matrix for the frozen vertex loops, not for the loop whose "
+                   "premises move" + why)
+    out.append("memberships and feedforward computed from the measured (rounded, filtered, delayed) state instead "
+               "of the true one")
+    cr = d.get("certified_region")
+    out.append("torque saturation " + ("everywhere: no certified region" if not cr or not cr.get("holds") else
+               "outside certified_region (a warm start without disturbance or rounding)"
+               + ("" if cr["cold_start"]["admitted"] else "; the harness's cold start is outside it")
+               + ("" if cr["with_inputs"]["invariant"] else "; with the preset's disturbance and rounding the "
+                  "region is not proved invariant")))
+    out.append("the encoder's rounding beyond quantization_bound (each frozen loop) and certified_region's "
+               "ultimate_e_q (any blend, loose)" if cr and cr.get("holds") else
+               "the encoder's rounding beyond quantization_bound (each frozen loop)")
+    out.append("plants other than the nominal one" if not d.get("set_certificate") else
+               "plants inside the parameter box other than its vertices and the nominal one")
+    out.append("the feedforward's one-period lag under a delay with the sample's reference (the split form removes "
+               "it), and the reference's motion within a period")
+    return out
+
+
+def _sampled_blend(model: Mapping[str, Any], design: dict) -> dict:
+    """design.json's ``sampled_blend``: :func:`lmi.blend.blend_bound` of the implemented-loop certificate, or
+    ``{"holds": false, "reason"}`` for a design it does not cover (E polytope, no inertia-following gains)."""
+    from .blend import blend_bound
+
+    try:
+        return blend_bound(model, design)
+    except (ModelError, DesignError) as exc:
+        return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
 def _rounding(model: Mapping[str, Any], ar: dict, opts: DesignOptions, pset: dict, gains) -> dict | None:

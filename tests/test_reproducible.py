@@ -76,6 +76,9 @@ def test_design_and_c_identical_for_every_blas_kernel(tmp_path):
             for key in ("scale", "gamma"):
                 assert json.dumps(d["implemented_certificate"][key]) == json.dumps(ref_d["implemented_certificate"][key]), \
                     f"implemented_certificate.{key} differs under {kernel or 'default'}"
+        if "certified_region" in ref_d:   # from that P, reported to 3 digits rounded down
+            assert d["certified_region"]["max_angle_error"] == ref_d["certified_region"]["max_angle_error"], \
+                f"certified_region differs under {kernel or 'default'}"
     # the certificate was proved on exactly the written numbers: they are the rounded ones (synthesis) or
     # the model file's own gains (analysis: computed from the vertices elementwise, so already the same)
     from lmi.rounding import round_matrix
