@@ -85,6 +85,9 @@ def region_summary(design: Mapping[str, Any], cases, results, preset: str, start
         g["worst_saturated_steps"] = max(g["worst_saturated_steps"], int(c.get("saturated_steps") or 0))
         if late is not None:
             g["worst_late_rmse_q"] = [max(a, b) for a, b in zip(g["worst_late_rmse_q"], late)]
+        peak = (c.get("after_settle") or {}).get("max_abs_e_q")
+        if peak is not None and None not in peak:
+            g["worst_late_max_e_q"] = [max(a, b) for a, b in zip(g.get("worst_late_max_e_q", [0.0] * len(tol)), peak)]
     e0 = None if start is None else np.asarray(start, float)
     return {"preset": preset, "groups": groups, "converged_below": tol.tolist(),
             "start": None if e0 is None else {"initial_error": e0.tolist(), "eRe": float(e0 @ R @ e0),

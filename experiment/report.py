@@ -716,11 +716,12 @@ def _region_section(design: Mapping, exp: Mapping) -> list[str]:
     if ex:
         L.append("")
         L.append(_row(["initial errors", "runs", "saturated", "left the domain", "converged", "most saturated steps",
-                       "worst RMSE q after settling (rad)"]))
-        L.append(_row(["---"] * 7))
+                       "worst RMSE q after settling (rad)", "worst max abs e_q after settling (rad)"]))
+        L.append(_row(["---"] * 8))
         for g, v in ex["groups"].items():
             L.append(_row([g, v["runs"], v["saturated"], v["domain_exits"], v["converged"], v["worst_saturated_steps"],
-                           " / ".join(_e(x) for x in v["worst_late_rmse_q"])]))
+                           " / ".join(_e(x) for x in v["worst_late_rmse_q"]),
+                           " / ".join(_e(x) for x in v.get("worst_late_max_e_q") or []) or "—"]))
         L.append("")
         st = ex.get("start")
         L.append("*boundary*: on ε₀ᵀ R ε₀ = 1 (± each axis and random directions), the loop the region certifies; "
@@ -740,8 +741,14 @@ def _quantization_beside(design: Mapping, exp: Mapping, n: int) -> str:
     qb = design.get("quantization_bound")
     if not qb:
         return "."
-    return (f"; the per-frozen-loop l1 bound of `quantization_bound` ({qb['counts']} counts/rev) is "
-            f"{', '.join(f'{v:.3g}' for v in qb['e_q'])} rad, far tighter but only for each frozen loop.")
+    out = (f"; the per-frozen-loop l1 bound of `quantization_bound` ({qb['counts']} counts/rev) is "
+           f"{', '.join(f'{v:.3g}' for v in qb['e_q'])} rad, far tighter but only for each frozen loop")
+    pr = ((exp.get("realistic") or {}).get((design.get("certified_region") or {}).get("preset") or "") or {})
+    peak = ((((pr.get("entries") or {}).get("ts_pdc") or {}).get("after_settle")) or {}).get("max_abs_e_q")
+    if peak and None not in peak:
+        out += (f"; measured on the preset after settling (disturbance and rounding together): max |e_q| "
+                f"{', '.join(f'{v:.3g}' for v in peak)} rad")
+    return out + "."
 
 
 #: The sections of REPORT.md, in order; each renders its lines from (design.json, experiment.json).

@@ -102,7 +102,8 @@
  * OUTDIR/report.json: {"name": ..., "controllers": [entry, ...]} with, per entry, the keys of
  * docs/design.md section 14 (controller, dt, duration, steps, rmse_q, rmse_dq, max_abs_u, domain_exits, wall_s) and
  * saturated_steps, nonfinite_steps, diverged, diverged_at, repeats, wall_s_min, rms_torque_rate and
- * after_settle {settle_time, rows, rmse_q, rmse_dq, max_abs_u, saturated_steps, rms_torque_rate}.
+ * after_settle {settle_time, rows, rmse_q, rmse_dq, max_abs_u, saturated_steps, rms_torque_rate, max_abs_e_q
+ * (rad per joint: the largest |q_j - q_r,j| of those rows)}.
  * OUTDIR/trajectory_<controller>.csv: header t,q1..,dq1..,q1_r..,dq1_r..,u1..,status; one row per
  * step, numbers printed with 17 significant digits (they read back as the same doubles).
  *
@@ -178,7 +179,7 @@ typedef struct {
 
 /* Sums over one set of rows (the whole run, or the rows after settling). */
 typedef struct {
-    double sq_q[NU], sq_dq[NU], max_u[NU], sq_du[NU];
+    double sq_q[NU], sq_dq[NU], max_u[NU], sq_du[NU], max_eq[NU];
     long rows, rate_rows, saturated;
 } sums;
 
@@ -317,6 +318,7 @@ static void add_row(sums *m, long k, const double *x, const double *xr, const do
         m->sq_q[j] += eq * eq;
         m->sq_dq[j] += edq * edq;
         if (au > m->max_u[j] || isnan(au)) m->max_u[j] = au;
+        if (fabs(eq) > m->max_eq[j] || isnan(eq)) m->max_eq[j] = fabs(eq);
         if (k > 0) {
             const double du = (u[j] - u_last[j]) / dt;
             m->sq_du[j] += du * du;
@@ -496,11 +498,14 @@ static void rms_of(const sums *m, int diverged, double *rq, double *rdq, double 
 }
 
 static void json_entry(FILE *f, const char *name, const config *c, const stats *s) {
-    double rq[NU], rdq[NU], rdu[NU], sq[NU], sdq[NU], sdu[NU], smax[NU];
+    double rq[NU], rdq[NU], rdu[NU], sq[NU], sdq[NU], sdu[NU], smax[NU], seq[NU];
     int j;
     rms_of(&s->all, s->diverged, rq, rdq, rdu);
     rms_of(&s->settled, s->diverged, sq, sdq, sdu);
-    for (j = 0; j < NU; ++j) smax[j] = s->settled.rows ? s->settled.max_u[j] : NAN;
+    for (j = 0; j < NU; ++j) {
+        smax[j] = s->settled.rows ? s->settled.max_u[j] : NAN;
+        seq[j] = s->settled.rows && !s->diverged ? s->settled.max_eq[j] : NAN;
+    }
     fprintf(f, "  {\"controller\": \"%s\", \"dt\": ", name);
     json_num(f, c->dt);
     fprintf(f, ", \"duration\": ");
@@ -531,6 +536,8 @@ static void json_entry(FILE *f, const char *name, const config *c, const stats *
     json_vec(f, smax, NU);
     fprintf(f, ", \"saturated_steps\": %ld, \"rms_torque_rate\": ", s->settled.saturated);
     json_vec(f, sdu, NU);
+    fprintf(f, ", \"max_abs_e_q\": ");
+    json_vec(f, seq, NU);
     fputs("}}", f);
 }
 

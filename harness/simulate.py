@@ -240,7 +240,8 @@ def _sums(tr: Trajectory, first: int) -> dict:
     rdu = none if div or len(du) == 0 else [float(math.sqrt(v)) for v in (du ** 2).sum(axis=0) / len(du)]
     return {"rows": rows, "rmse_q": rq, "rmse_dq": rdq,
             "max_abs_u": [float(v) for v in np.abs(u).max(axis=0)] if rows else none,
-            "saturated_steps": int(np.count_nonzero(tr.saturated[first:])), "rms_torque_rate": rdu}
+            "saturated_steps": int(np.count_nonzero(tr.saturated[first:])), "rms_torque_rate": rdu,
+            "max_abs_e_q": none if div or rows == 0 else [float(v) for v in np.abs(e[:, :n]).max(axis=0)]}
 
 
 def metrics(tr: Trajectory) -> dict:

@@ -71,7 +71,7 @@ def summary(d: dict) -> str:
             ("the certificate's P holds for it" if sb["holds"] else
              f"the certificate's P does NOT hold for it: |Delta| <= {sb['delta_total']['P']:.3g} in the norm of P, "
              f"tolerated {max(t['delta'] for t in sb['tolerance']['P']):.3g} (ratio {sb['ratio']:.3g})")
-            + f" ({sum((sb.get('time') or {}).values()):.1f} s)" if isinstance(sb.get("time"), dict) else ""))
+            + (f" ({sb['time']['total']:.1f} s)" if isinstance(sb.get("time"), dict) else "")))
     cr = d.get("certified_region")
     if cr:
         lines.append(region_line(cr))

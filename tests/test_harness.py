@@ -124,7 +124,7 @@ def test_c_matches_python_with_the_measurement_chain(built, fns, tmp_path, refer
         ce, pe = _entry(res.report, controller), metrics(py)
         for key in ("rmse_q", "rmse_dq", "max_abs_u", "rms_torque_rate"):
             np.testing.assert_allclose(ce[key], pe[key], rtol=1e-9, atol=1e-12, err_msg=key)
-        for key in ("rmse_q", "rmse_dq", "max_abs_u", "rms_torque_rate"):
+        for key in ("rmse_q", "rmse_dq", "max_abs_u", "rms_torque_rate", "max_abs_e_q"):
             np.testing.assert_allclose(ce["after_settle"][key], pe["after_settle"][key], rtol=1e-9, atol=1e-12,
                                        err_msg=f"after_settle.{key}")
         assert ce["after_settle"]["rows"] == pe["after_settle"]["rows"] == 1000
