@@ -195,3 +195,16 @@ def test_the_harness_from_the_boundary_never_saturates_and_converges(region, two
     # outside the region, the run saturates: the check can fail
     assert out["groups"]["outside x5"]["saturated"] > 0, out["groups"]["outside x5"]
     json.dumps(out)
+
+
+def test_design_json_lists_what_is_not_proven(region):
+    """``not_proven`` names the blend exactly when sampled_blend does not hold, and saturation outside the region."""
+    from lmi.synthesis import not_proven
+
+    design, cr = region
+    listed = design["not_proven"]
+    assert listed == not_proven(design)
+    assert any("time-varying blend" in s for s in listed) == (not design["sampled_blend"]["holds"])
+    assert any(s.startswith("torque saturation outside certified_region") for s in listed)
+    no_region = {**design, "certified_region": {"holds": False, "reason": "x"}}
+    assert any(s == "torque saturation everywhere: no certified region" for s in not_proven(no_region))
