@@ -697,7 +697,7 @@ def _sampled_blend(model: Mapping[str, Any], design: dict) -> dict:
 
     try:
         return blend_bound(model, design)
-    except (ModelError, DesignError) as exc:
+    except (ModelError, DesignError, ValueError, np.linalg.LinAlgError) as exc:
         return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
