@@ -19,8 +19,10 @@ import numpy as np
 from .cases import Case
 
 RANDOM = 8           # random boundary directions besides the ± axes
+ONSET_RANGE = (1.0, 256.0)  # the scale of an axis point at which saturation first shows is looked for in here
+ONSET_STEPS = 8      # bisection rounds (on the log of the scale: a factor 2^(8/2^8) ≈ 1.02 at the end)
 SEED = 20261222      # their generator's seed (fixed: the same points on every machine)
-OUTSIDE = (2.0, 5.0)  # the axis points scaled by these: outside the region
+OUTSIDE = (2.0, 5.0, 20.0)  # the axis points scaled by these: outside the region
 DURATION = 3.0       # s of each run
 SETTLE = 2.0         # s: RMSE q after this is the "converged" measure
 CONVERGED = 0.01     # ... which must be below this fraction of max_angle_error, per joint
@@ -39,12 +41,7 @@ def boundary_points(R) -> list[tuple[str, np.ndarray]]:
 def region_cases(design: Mapping[str, Any], preset_overrides: Mapping[str, Any]) -> list[Case]:
     """The harness runs of the check (see the module docstring), designed controller only."""
     cr = design["certified_region"]
-    sensing = dict(preset_overrides.get("sensing") or {})
-    n = int(design["n"])
-    certified = {"duration": DURATION, "settle_time": SETTLE, "disturbance_amplitude": [0.0] * n,
-                 "noise_amplitude": [0.0] * n, "mismatch": {},
-                 "sensing": {**sensing, "encoder_counts": 0, "noise_q": [0.0] * n, "noise_dq": [0.0] * n,
-                             "first_command": "feedforward"}}
+    certified = _certified(preset_overrides, int(design["n"]))
     as_run = {**dict(preset_overrides), "duration": DURATION, "settle_time": SETTLE}
     pts = boundary_points(cr["R"])
     cases = []
@@ -65,6 +62,42 @@ def region_cases(design: Mapping[str, Any], preset_overrides: Mapping[str, Any])
     return cases
 
 
+def _certified(preset_overrides: Mapping[str, Any], n: int) -> dict:
+    """The overrides of the loop the region certifies: no disturbance, exact angles, the warm start."""
+    sensing = dict(preset_overrides.get("sensing") or {})
+    return {"duration": DURATION, "settle_time": SETTLE, "disturbance_amplitude": [0.0] * n,
+            "noise_amplitude": [0.0] * n, "mismatch": {},
+            "sensing": {**sensing, "encoder_counts": 0, "noise_q": [0.0] * n, "noise_dq": [0.0] * n,
+                        "first_command": "feedforward"}}
+
+
+def saturation_onset(design: Mapping[str, Any], preset_overrides: Mapping[str, Any], run) -> list[dict]:
+    """Per ± axis point of R's boundary, the least scale (within :data:`ONSET_RANGE`, to about 2 %) at which
+    the certified loop's run saturates: how far the region is from the measured edge. ``run(cases)`` returns
+    the compact results (experiment.cases.run_cases); every round runs all the directions at once."""
+    cr = design["certified_region"]
+    base = _certified(preset_overrides, int(design["n"]))
+    axes = boundary_points(cr["R"])[:2 * len(cr["R"])]
+    lo = np.full(len(axes), np.log(ONSET_RANGE[0]))
+    hi = np.full(len(axes), np.log(ONSET_RANGE[1]))
+
+    def saturates(scales):
+        cases = [Case(f"onset {label} x{k:.4g}", label, {**base, "initial_error": (k * e0).tolist()}, "onset",
+                      ("ts_pdc",)) for (label, e0), k in zip(axes, scales)]
+        return [bool((r["controllers"]["ts_pdc"].get("saturated_steps") or 0) > 0) for r in run(cases)]
+
+    top = saturates(np.exp(hi))
+    for _ in range(ONSET_STEPS):
+        mid = 0.5 * (lo + hi)
+        for j, sat in enumerate(saturates(np.exp(mid))):
+            if sat:
+                hi[j] = mid
+            else:
+                lo[j] = mid
+    return [{"direction": label, "scale": float(np.exp(h)) if t else None, "angle_error": (np.exp(h) * e0).tolist()
+             if t else None} for (label, e0), h, t in zip(axes, hi, top)]
+
+
 def region_summary(design: Mapping[str, Any], cases, results, preset: str, start) -> dict:
     """experiment.json's ``certified_region``: per group the runs, how many saturated (after saturation
     steps counted from the first row), how many stayed in the domain and how many converged."""
@@ -76,12 +109,14 @@ def region_summary(design: Mapping[str, Any], cases, results, preset: str, start
         c = res["controllers"]["ts_pdc"]
         late = (c.get("after_settle") or {}).get("rmse_q")
         ok = bool(not c.get("diverged") and late is not None and all(v <= t for v, t in zip(late, tol)))
+        if case.group == "as run":   # with the disturbance the error does not go to zero: not this measure
+            ok = None
         g = groups.setdefault(case.group, {"runs": 0, "saturated": 0, "domain_exits": 0, "converged": 0,
                                            "worst_saturated_steps": 0, "worst_late_rmse_q": [0.0] * len(tol)})
         g["runs"] += 1
         g["saturated"] += int((c.get("saturated_steps") or 0) > 0)
         g["domain_exits"] += int((c.get("domain_exits") or 0) > 0)
-        g["converged"] += int(ok)
+        g["converged"] = None if ok is None else g["converged"] + int(ok)
         g["worst_saturated_steps"] = max(g["worst_saturated_steps"], int(c.get("saturated_steps") or 0))
         if late is not None:
             g["worst_late_rmse_q"] = [max(a, b) for a, b in zip(g["worst_late_rmse_q"], late)]

@@ -719,7 +719,8 @@ def _region_section(design: Mapping, exp: Mapping) -> list[str]:
                        "worst RMSE q after settling (rad)", "worst max abs e_q after settling (rad)"]))
         L.append(_row(["---"] * 8))
         for g, v in ex["groups"].items():
-            L.append(_row([g, v["runs"], v["saturated"], v["domain_exits"], v["converged"], v["worst_saturated_steps"],
+            L.append(_row([g, v["runs"], v["saturated"], v["domain_exits"],
+                           "—" if v["converged"] is None else v["converged"], v["worst_saturated_steps"],
                            " / ".join(_e(x) for x in v["worst_late_rmse_q"]),
                            " / ".join(_e(x) for x in v.get("worst_late_max_e_q") or []) or "—"]))
         L.append("")
@@ -730,6 +731,15 @@ def _region_section(design: Mapping, exp: Mapping) -> list[str]:
                  f"{', '.join(_e(v) for v in ex['converged_below'])} rad."
                  + (f" The preset's initial error {st['initial_error'][:n]} rad has ε₀ᵀ R ε₀ = {st['eRe']:.3g}: "
                     + ("inside." if st["inside"] else "outside the region.") if st else ""))
+        on = ex.get("saturation_onset") or []
+        if on:
+            found = [o for o in on if o["scale"]]
+            L.append("")
+            L.append("Where saturation really begins (the certified loop, bisection on the scale of each ± axis point of "
+                     "the boundary): " + "; ".join(f"{o['direction']} at {o['scale']:.3g}×" if o["scale"] else
+                                                  f"{o['direction']} beyond the range searched" for o in on)
+                     + (f". The region is conservative by a factor {min(o['scale'] for o in found):.3g} or more in "
+                        "these directions." if found else "."))
     L.append("")
     L.append("Not proven: " + "; ".join(cr["assumes"]) + ".")
     L.append("")

@@ -463,7 +463,7 @@ def _hinf_check(run: _Run, trajs: Mapping) -> tuple[dict, dict]:
 def _region_check(run: _Run) -> dict | None:
     """Step 3b: design.json's ``certified_region`` checked in the harness (:mod:`experiment.region`): initial
     errors on its boundary, as the preset runs them, outside it, and the preset's start; None without a region."""
-    from .region import region_cases, region_summary
+    from .region import region_cases, region_summary, saturation_onset
 
     cr = run.design.get("certified_region") or {}
     if not cr.get("holds"):
@@ -474,10 +474,15 @@ def _region_check(run: _Run) -> dict | None:
     res = run_cases(run.design, cases, gen_dir=run.gen_dir, binary=run.binary, base={}, workers=run.workers,
                     label="certified region", scheduler=run.scheduler)
     out = region_summary(run.design, cases, res, cr.get("preset"), over.get("initial_error"))
+    out["saturation_onset"] = saturation_onset(
+        run.design, over, lambda cs: run_cases(run.design, cs, gen_dir=run.gen_dir, binary=run.binary, base={},
+                                               workers=run.workers, label="saturation onset", scheduler=run.scheduler))
     run.timings["certified_region"] = time.perf_counter() - t0
     b = out["groups"]["boundary"]
     say(f"  certified region {run.timings['certified_region']:6.2f} s  {b['runs']} initial errors on its boundary: "
-        f"{b['saturated']} saturated, {b['converged']} converged; the preset's start is "
+        f"{b['saturated']} saturated, {b['converged']} converged; saturation first at "
+        f"{min((o['scale'] for o in out['saturation_onset'] if o['scale']), default=float('nan')):.3g}x the boundary "
+        "along an axis; the preset's start is "
         + ("inside" if (out["start"] or {}).get("inside") else "outside"))
     return out
 

@@ -185,15 +185,15 @@ def test_the_harness_from_the_boundary_never_saturates_and_converges(region, two
     design, design_path, gen = two_link_build
     binary = compile_harness(design["name"], gen, tmp_path / "harness")
     over = preset(design, design["certified_region"]["preset"])
-    cases = [c for c in region_cases(design, over) if c.group in ("boundary", "outside x5")]
+    cases = [c for c in region_cases(design, over) if c.group in ("boundary", "preset start")]
     res = run_cases(design, cases, gen_dir=gen, binary=binary, base={}, workers=1)
     out = region_summary(design, cases, res, "realistic", over.get("initial_error"))
     b = out["groups"]["boundary"]
     assert b["runs"] == len([c for c in cases if c.group == "boundary"]) >= 16
     assert b["saturated"] == 0 and b["domain_exits"] == 0 and b["converged"] == b["runs"], b
     assert out["start"]["inside"] is False      # 0.05 rad is far outside, and says so
-    # outside the region, the run saturates: the check can fail
-    assert out["groups"]["outside x5"]["saturated"] > 0, out["groups"]["outside x5"]
+    # far outside the region (the preset's 0.05 rad), the same loop saturates: the check can fail
+    assert out["groups"]["preset start"]["saturated"] == 1, out["groups"]["preset start"]
     json.dumps(out)
 
 
