@@ -91,9 +91,9 @@ def saturation_onset(design: Mapping[str, Any], preset_overrides: Mapping[str, A
         mid = 0.5 * (lo + hi)
         for j, sat in enumerate(saturates(np.exp(mid))):
             if sat:
-                hi[j] = mid
+                hi[j] = mid[j]
             else:
-                lo[j] = mid
+                lo[j] = mid[j]
     return [{"direction": label, "scale": float(np.exp(h)) if t else None, "angle_error": (np.exp(h) * e0).tolist()
              if t else None} for (label, e0), h, t in zip(axes, hi, top)]
 
