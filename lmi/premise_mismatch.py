@@ -253,20 +253,22 @@ def gain_mismatch_bound(s, G, dz: Sequence[float], H: np.ndarray, scale: np.ndar
 def feedforward_mismatch(s, B, references, dz: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """``(bound, per_premise)``: per joint, an upper bound (N·m) of ``|u_ff(ẑ) − u_ff(z)|`` over every sample of
     ``references`` for ``|ẑ_p − z_p| ≤ dz_p``: ``u_ff = B₂⁻¹[E(ẑ) ẋ_r − A(ẑ) x_r]_{n+1..2n}`` is affine in ẑ,
-    so the error is ``Σ_p (ẑ_p − z_p) B₂⁻¹ [C_p r]``, r = ẋ_r for an E premise and −x_r for an A premise;
-    ``per_premise`` ``(p, n)`` is ``max_t |B₂⁻¹ [C_p r(t)]|`` per unit premise error."""
+    so the error is ``Σ_p (ẑ_p − z_p) B₂⁻¹ [C_p r]``, r = ẋ_r for an E premise and −x_r for an A premise, at
+    most ``max_t Σ_p dz_p |B₂⁻¹ [C_p r(t)]|`` (reached at the worst sample with the worst signs when the box
+    leaves room); ``per_premise`` ``(p, n)`` is ``max_t |B₂⁻¹ [C_p r(t)]|`` per unit premise error."""
     B = np.asarray(B, float)
+    dz = np.asarray(dz, float)
     n = s.n
     B2inv = np.linalg.inv(B[n:])
     pA = len(s.A_box)
     coeffs = list(s.A_coeff) + list(s.E_coeff)
     per = np.zeros((len(coeffs), n))
+    bound = np.zeros(n)
     for xr, dxr in references:
-        for p, C in enumerate(coeffs):
-            r = -(C @ xr) if p < pA else C @ dxr
-            per[p] = np.maximum(per[p], np.max(np.abs(B2inv @ r[n:]), axis=1))
-    per = _up(per)
-    return _up(np.asarray(dz, float) @ per), per
+        c = np.array([np.abs(B2inv @ (-(C @ xr) if p < pA else C @ dxr)[n:]) for p, C in enumerate(coeffs)])
+        per = np.maximum(per, np.max(c, axis=2))
+        bound = np.maximum(bound, np.max(np.einsum("p,pjt->jt", dz, c), axis=1))
+    return _up(_up(bound)), _up(per)
 
 
 # ---------------------------------------------------------------------------------------------------
