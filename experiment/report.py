@@ -741,9 +741,18 @@ def _region_section(design: Mapping, exp: Mapping) -> list[str]:
                      + (f". The region is conservative by a factor {min(o['scale'] for o in found):.3g} or more in "
                         "these directions." if found else "."))
     L.append("")
-    L.append("Not proven: " + "; ".join(cr["assumes"]) + ".")
+    L.append("The region assumes: " + "; ".join(cr["assumes"]) + ".")
     L.append("")
     return L
+
+
+def _not_proven_section(design: Mapping, exp: Mapping) -> list[str]:
+    """design.json's ``not_proven``: what no certificate of this design covers, with the bounds' verdicts."""
+    items = design.get("not_proven")
+    if not items:
+        return []
+    return ["## What is not proven", "", "No certificate of this design covers (design.json `not_proven`):", ""] \
+        + [f"- {s}" for s in items] + [""]
 
 
 def _quantization_beside(design: Mapping, exp: Mapping, n: int) -> str:
@@ -882,7 +891,8 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
 
 
 SECTIONS = (_header_section, _presets_section, _tab1_section, _figures_section, _hinf_section, _robustness_section,
-            _monte_carlo_section, _set_section, _region_section, _design_section, _timings_section)
+            _monte_carlo_section, _set_section, _region_section, _not_proven_section, _design_section,
+            _timings_section)
 
 
 def render_report(design: Mapping, exp: Mapping) -> str:

@@ -72,6 +72,14 @@ def summary(d: dict) -> str:
              f"the certificate's P does NOT hold for it: |Delta| <= {sb['delta_total']['P']:.3g} in the norm of P, "
              f"tolerated {max(t['delta'] for t in sb['tolerance']['P']):.3g} (ratio {sb['ratio']:.3g})")
             + (f" ({sb['time']['total']:.1f} s)" if isinstance(sb.get("time"), dict) else "")))
+    mp = d.get("measured_premises")
+    if mp:
+        lines.append("  measured premises (memberships of the measured state): " + (
+            f"not bounded ({mp['reason']})" if "reason" in mp else
+            ("the certificate's P holds for the gain mismatch" if mp["holds"] else
+             f"the certificate's P does NOT hold for the gain mismatch (ratio {mp['ratio']:.3g}; the rounding alone "
+             f"{mp['rounding_only']['ratio']:.3g})")
+            + f"; feedforward error <= {', '.join(f'{v:.3g}' for v in mp['feedforward_mismatch']['while_acting'])} N m"))
     cr = d.get("certified_region")
     if cr:
         lines.append(region_line(cr))

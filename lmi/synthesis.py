@@ -655,8 +655,21 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     if impl is not None and "P_scaled" in impl:
         out["sampled_blend"] = _sampled_blend(model, out)
         laps.lap("sampled_blend")
+        out["measured_premises"] = _measured_premises(model, out)
+        laps.lap("measured_premises")
     out["not_proven"] = not_proven(out)
     return out
+
+
+def _measured_premises(model: Mapping[str, Any], design: dict) -> dict:
+    """design.json's ``measured_premises``: :func:`lmi.premise_mismatch.premise_mismatch` of the implemented-loop
+    certificate, or ``{"holds": false, "reason"}`` for a design it does not cover."""
+    from .premise_mismatch import premise_mismatch
+
+    try:
+        return premise_mismatch(model, design)
+    except (ModelError, DesignError, ValueError, np.linalg.LinAlgError) as exc:
+        return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
 def not_proven(d: Mapping[str, Any]) -> list[str]:
@@ -672,8 +685,14 @@ def not_proven(d: Mapping[str, Any]) -> list[str]:
                f" (sampled_blend: the bound of the distance from the hull is {sb['ratio']:.3g} times what P tolerates)")
         out.append("the time-varying blend: one Lyapunov matrix for the frozen vertex loops, not for the loop whose "
                    "premises move" + why)
-    out.append("memberships and feedforward computed from the measured (rounded, filtered, delayed) state instead "
-               "of the true one")
+    mp = d.get("measured_premises")
+    if mp is None or not mp.get("holds"):
+        why = ("" if mp is None else f" ({mp['reason']})" if "reason" in mp else
+               f" (measured_premises: the gain mismatch is {mp['ratio']:.3g} times what P tolerates, "
+               f"{mp['rounding_only']['ratio']:.3g} times from the rounding alone; the feedforward's error is up to "
+               f"{', '.join(f'{v:.3g}' for v in mp['feedforward_mismatch']['while_acting'])} N m)")
+        out.append("memberships and feedforward computed from the measured (rounded, filtered, delayed) state instead "
+                   "of the true one" + why)
     cr = d.get("certified_region")
     out.append("torque saturation " + ("everywhere: no certified region" if not cr or not cr.get("holds") else
                "outside certified_region (a warm start without disturbance or rounding)"

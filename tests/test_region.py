@@ -206,5 +206,7 @@ def test_design_json_lists_what_is_not_proven(region):
     assert listed == not_proven(design)
     assert any("time-varying blend" in s for s in listed) == (not design["sampled_blend"]["holds"])
     assert any(s.startswith("torque saturation outside certified_region") for s in listed)
+    assert any(s.startswith("memberships and feedforward computed from the measured") for s in listed) == \
+        (not design["measured_premises"]["holds"])
     no_region = {**design, "certified_region": {"holds": False, "reason": "x"}}
     assert any(s == "torque saturation everywhere: no certified region" for s in not_proven(no_region))
