@@ -3,7 +3,8 @@
 :func:`region_cases` puts initial tracking errors ``ε₀`` on the boundary ``ε₀ᵀ R ε₀ = 1`` (the ± axes of
 every state and fixed-seed random directions) and runs the designed controller from each on the
 loop the region certifies (the implemented loop's preset, no disturbance, exact angles, the
-feedforward acting in the first period: ``[scenario.sensing].first_command = "feedforward"``); then
+feedforward acting in the first period: ``[scenario.sensing].first_command = "feedforward"``, and
+under a delay the split form, ``delay_reference = "split"``); then
 the same points as the preset runs them (disturbance, encoder, no torque in the first period), the
 axis points scaled by :data:`OUTSIDE` (outside the region), and the preset's own initial error.
 :func:`region_summary` says, per group, how many runs saturated and whether the certified ones
@@ -68,7 +69,8 @@ def _certified(preset_overrides: Mapping[str, Any], n: int) -> dict:
     return {"duration": DURATION, "settle_time": SETTLE, "disturbance_amplitude": [0.0] * n,
             "noise_amplitude": [0.0] * n, "mismatch": {},
             "sensing": {**sensing, "encoder_counts": 0, "noise_q": [0.0] * n, "noise_dq": [0.0] * n,
-                        "first_command": "feedforward"}}
+                        "first_command": "feedforward",
+                        **({"delay_reference": "split"} if sensing.get("delay_steps") else {})}}
 
 
 def saturation_onset(design: Mapping[str, Any], preset_overrides: Mapping[str, Any], run) -> list[dict]:
@@ -94,8 +96,9 @@ def saturation_onset(design: Mapping[str, Any], preset_overrides: Mapping[str, A
                 hi[j] = mid[j]
             else:
                 lo[j] = mid[j]
-    return [{"direction": label, "scale": float(np.exp(h)) if t else None, "angle_error": (np.exp(h) * e0).tolist()
-             if t else None} for (label, e0), h, t in zip(axes, hi, top)]
+    n = int(design["n"])
+    return [{"direction": label, "scale": float(np.exp(h)) if t else None,
+             "angle_error": (np.exp(h) * e0[:n]).tolist() if t else None} for (label, e0), h, t in zip(axes, hi, top)]
 
 
 def region_summary(design: Mapping[str, Any], cases, results, preset: str, start) -> dict:

@@ -702,15 +702,17 @@ def _region_section(design: Mapping, exp: Mapping) -> list[str]:
              f"{', '.join(f'{v:.3g}' for v in cr['max_angle_error'])} rad.")
     L.append("")
     L.append(f"- **Cold start** (the harness's default: no torque before the first command): the missing first "
-             f"feedforward alone is worth √V = {cold['sqrt_V']:.3g} against the region's {cold['sqrt_level']:.3g}: "
-             + ("inside." if cold["admitted"] else "**outside** — the region argument does not cover that start."))
+             f"feedforward is worth √V = {cold['sqrt_V']:.3g} against the region's {cold['sqrt_level']:.3g}: "
+             + ("a smaller ellipse is left to it (`cold_start.R`)." if cold["admitted"] else
+                "**outside** — the region argument covers no cold start."))
     L.append(f"- **With the preset's inputs** (disturbance ±{', '.join(f'{v:g}' for v in wi['disturbance'])} N m, "
              f"{wi['encoder_counts']} counts/rev): they add up to {wi['per_sample']['disturbance']:.3g} + "
              f"{wi['per_sample']['rounding']:.3g} to √V per sample, against the {wi['room']:.3g} the decay leaves: "
-             + ("the region stays invariant." if wi["invariant"] else "**not** proved invariant with them.")
-             + f" Ultimate bound of |e_q| (any blend of the vertex loops): "
-               f"{', '.join(f'{v:.3g}' for v in ult['rounding'])} rad from the rounding alone, "
-               f"{', '.join(f'{v:.3g}' for v in ult['rounding_and_disturbance'])} rad with the disturbance"
+             + ("a level set stays invariant with them, and the ultimate bound of |e_q| (any blend of the vertex "
+                f"loops) is {', '.join(f'{v:.3g}' for v in ult['rounding'])} rad from the rounding alone, "
+                f"{', '.join(f'{v:.3g}' for v in ult['rounding_and_disturbance'])} rad with the disturbance"
+                if wi["invariant"] else "**no** level set is proved invariant with them, so no ultimate bound of "
+                "|e_q| is proved for the time-varying loop")
              + (_quantization_beside(design, exp, n)))
     ex = exp.get("certified_region")
     if ex:

@@ -20,7 +20,7 @@ import numpy as np
 
 from tsfuzzy import check
 from tsfuzzy.errors import ModelError
-from tsfuzzy.defaults import (DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_DT, DEFAULT_TORQUE_LIMIT,
+from tsfuzzy.defaults import (DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_DT, DEFAULT_DURATION, DEFAULT_TORQUE_LIMIT,
                               default_disturbance_frequency)
 from tsfuzzy import sensing
 from tsfuzzy.sensing import filter_pole
@@ -44,7 +44,7 @@ NOISE_COMPONENTS = 8
 MAX_STEPS = 10_000_000  # 20 s at 1 kHz is 20,000; beyond this the recorded trajectory gets silly
 
 DEFAULTS: dict[str, Any] = {
-    "duration": 20.0,
+    "duration": DEFAULT_DURATION,
     "dt": DEFAULT_DT,  # 0.001 s; tsfuzzy.defaults holds the one value
     "substeps": 1,
     "initial_error": 0.0,

@@ -104,8 +104,9 @@ def region_line(cr: dict) -> str:
     return (f"  certified region under the torque limit (preset {cr['preset']}): initial angle errors up to "
             f"{', '.join(f'{v:.3g}' for v in cr['max_angle_error'])} rad alone never saturate (warm start; "
             f"feedforward <= {', '.join(f'{v:.3g}' for v in cr['feedforward'])} N m; "
-            + ("the cold start is inside" if cr["cold_start"]["admitted"] else "the cold start, no torque in the first "
-               f"period, is outside: sqrt V {cr['cold_start']['sqrt_V']:.3g} of {cr['cold_start']['sqrt_level']:.3g}")
+            + ("the cold start, no torque in the first period, leaves a smaller ellipse" if cr["cold_start"]["admitted"]
+               else "the cold start, no torque in the first period, is outside: sqrt V "
+                    f"{cr['cold_start']['sqrt_V']:.3g} of {cr['cold_start']['sqrt_level']:.3g}")
             + ")")
 
 

@@ -17,26 +17,34 @@ finds the largest level set ``{V ≤ c}`` on which no command can reach it:
 * ``{V ≤ c}`` is then invariant (V decreases on it and no command saturates), and the loop converges
   in it: ρ per sample in √V.
 
-The initial tracking error ``ε₀ = [e_q; e_dq]`` enters the loop state ``ξ₀ = S ε₀ + s₀``: the previous
-measured angle equals the first one, the filter and the integral start at zero, and with one period of
-delay the harness applies no torque before the first command, so the delayed slot holds ``−u_ff(0)``
-(``s₀``, bounded like the feedforward). By the triangle inequality in √V, ε₀ is admitted when
-``√(ε₀ᵀ SᵀPS ε₀) ≤ √c − max √V(s₀)``: the ellipse ``{ε : εᵀ R ε ≤ 1}`` of design.json's
+The initial tracking error ``ε₀ = [e_q; e_dq]`` enters the loop state ``ξ₀ = S ε₀ + s_r``: the harness
+measures a zero velocity at the first sample, so the measured velocity error starts at ``−dq_r(0)``
+(``s_r``, zero for a task that starts at rest), the integral starts at zero and, in the *warm start*
+(``[scenario.sensing].first_command = "feedforward"``), the command before the first one is the
+feedforward, so the delayed slot starts at zero. By the triangle inequality in √V, ε₀ is admitted when
+``√(ε₀ᵀ SᵀPS ε₀) ≤ √c − max √V(s_r)``: the ellipse ``{ε : εᵀ R ε ≤ 1}`` of design.json's
 ``certified_region``, with the largest angle error per joint it admits alone (the others zero),
-``1/√R_jj``.
+``1/√R_jj``. In the *cold start* (the harness's default) no torque acts before the first command and
+the delayed slot holds ``−u_ff(0)`` too (``s₀``, bounded like the feedforward); ``cold_start`` says
+whether any start is left, and gives its ellipse ``R`` when one is.
 
 Bounded inputs: a torque disturbance ``|w_j| ≤ w̄_j`` and the encoder's rounding ``|n_j| ≤ Δ/2`` add at
 most ``g_w = max ‖P^½ 𝒢 w‖`` and ``g_n = max ‖P^½ 𝒩 n‖`` to √V per sample (maxima over the vertex
-loops and the corners of the input box: convex). So ``√V_{k+1} ≤ ρ √V_k + g``: the level set stays
-invariant with the inputs when ``g ≤ (1 − ρ)√c``, and √V ends below ``g/(1 − ρ)``, which bounds
-``|e_q,j|`` by ``g/(1 − ρ)·√(P⁻¹)_jj`` (the ultimate bound: an input-to-state bound of the rounding,
-valid for any blend of the vertex loops, unlike :mod:`lmi.quantization`'s per-loop ℓ1 bound). ρ is the
-least decay this P proves (bisection, proved by :func:`lmi.loop_certificate.prove`).
+loops and the corners of the input box: convex). The rounding also reaches the command directly
+(``−F H_n n``), which takes ``r_j = max Σ|F H_n|_j Δ/2`` off each joint's budget: the level ``c_in`` of
+those smaller budgets. So ``√V_{k+1} ≤ ρ √V_k + g`` and, when ``g ≤ (1 − ρ)√c_in``, the level set
+``{V ≤ c_in}`` stays invariant with the inputs and no command saturates; √V then ends below
+``g/(1 − ρ)``, which bounds ``|e_q,j|`` by ``g/(1 − ρ)·√(P⁻¹)_jj`` (the ultimate bound, an
+input-to-state bound valid for any blend of the vertex loops, unlike :mod:`lmi.quantization`'s per-loop
+ℓ1 bound). Without that invariance nothing keeps the state in the level set, and no ultimate bound is
+proved (``ultimate_e_q`` is null). ρ is the least decay this P proves (bisection, proved by
+:func:`lmi.loop_certificate.prove`).
 
-What it does not cover: the same frozen-vertex reading as the certificate (the sampled blend is
-outside the hull of the vertex loops by a margin this module does not bound), the nominal plant only
-(another member's feedforward mismatch is a further disturbance), and the feedforward's one-period
-lag under delay (a disturbance too). :data:`ASSUMES` says it in design.json.
+What it does not cover: the same frozen-vertex reading as the certificate (design.json's
+``sampled_blend`` finds the sampled loop outside the hull of the vertex loops by far more than P
+tolerates), the nominal plant only (another member's feedforward mismatch is a further disturbance),
+the memberships of the measured state, and the feedforward's lag under delay (a disturbance too).
+:data:`ASSUMES` says it in design.json.
 """
 from __future__ import annotations
 
@@ -54,7 +62,10 @@ DIGITS = 3           # significant digits of the reported bounds (rounded the sa
 
 ASSUMES = [
     "the frozen vertex loops of the implemented-loop certificate (the time-varying blend is not proven to stay "
-    "in their hull)",
+    "in their hull: see sampled_blend)",
+    "the memberships of the feedback and the feedforward at the true state (the controller takes them at the "
+    "measured one, a period early under delay: see measured_premises); the warm start's first command is taken "
+    "at the reference x_r(0), not at x(0)",
     "the nominal plant (a member of [uncertainty] adds its feedforward mismatch as a disturbance)",
     "the feedforward cancels the reference in the period the command acts (under one period of delay with the "
     "sample's reference it lags one period: a disturbance, not in the region)",
@@ -77,8 +88,10 @@ def reference_samples(model: Mapping[str, Any], offsets: Sequence[Sequence[float
     ``[scenario].duration``, once per placement (``offsets`` added to the angles; default: none)."""
     from tsfuzzy.reference import reference_function
 
-    sc = model["scenario"]
-    dt, T = float(sc["dt"]), float(sc["duration"])
+    from tsfuzzy.defaults import DEFAULT_DT, DEFAULT_DURATION
+
+    sc = model.get("scenario") or {}
+    dt, T = float(sc.get("dt", DEFAULT_DT)), float(sc.get("duration", DEFAULT_DURATION))
     ts = np.arange(int(round(T / dt)) + 1) * dt
     f, _ = reference_function(model)
     xr, dxr = (np.asarray(v, float) for v in f.map(len(ts))(ts.reshape(1, -1)))
@@ -121,7 +134,10 @@ def least_decay(P, scale, loops, hi: float) -> float:
         else:
             lo = mid
     r = ceil_significant(hi, 4)
-    return r if prove(P, scale, loops, C, r, None)["holds"] else hi
+    for rate in (r, hi):
+        if prove(P, scale, loops, C, rate, None)["holds"]:
+            return rate
+    raise ValueError(f"the certificate's P does not prove decay at rho = {hi:.6g}")
 
 
 def _corners(n: int) -> np.ndarray:
@@ -205,7 +221,7 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         return acceleration_similarity(E_v[k], size, n) if accel else (np.eye(size), np.eye(size))
 
     # the feedback's rows per vertex pair, and the inputs' matrices, in the certificate's coordinates
-    worst_row = np.zeros(n)
+    worst_row, direct = np.zeros(n), np.zeros(n)
     w_inputs, n_inputs = [], []
     J, Hn = measurement_noise_input(chain, N2, n, integral)
     for i in range(len(A_v)):
@@ -217,6 +233,7 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
             worst_row = np.maximum(worst_row, np.einsum("ji,ik,jk->j", rows, Q, rows))
             w_inputs.append(T @ Gw)
             n_inputs.append(T @ (J - Bcal @ K @ Hn))
+            direct = np.maximum(direct, np.abs(K @ Hn).sum(axis=1))   # the rounding's share of the command
     limit = np.broadcast_to(np.asarray(torque_limit, float), (n,))
     ff_task, ff_first = feedforward_bound(A_v, E_v, B, references)
     budget = limit - ff_task
@@ -236,56 +253,77 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         raise ValueError("the reference leaves [domain]")
     diagQ = np.diag(Q)[:N2]
     c = min(c, float(np.min(margin ** 2 / diagQ)))
-    # the initial state: ξ₀ = S ε₀ + s₀
+    # the initial state: ξ₀ = S ε₀ + s_r (+ s₀ in the cold start)
     S = np.zeros((size, N2))
     S[at["e"]] = np.eye(N2)
+    s_r = np.zeros(size)
     if chain.difference:
         S[at["q_prev"], :n] = np.eye(n)
-    kick = 0.0
-    if chain.delay:
-        for k in range(len(E_v)):
-            T, _ = similarity(k)
+        dq0 = references[0][0][n:, 0]          # the harness measures v = 0 at k = 0: the error is -dq_r(0)
+        s_r[at["q_prev"]] = chain.dt * dq0
+        if chain.pole:
+            s_r[at["v_prev"]] = -dq0
+    warm = cold = 0.0
+    for k in range(len(E_v)):
+        T, _ = similarity(k)
+        warm = max(warm, float(np.linalg.norm(Psq @ (T @ s_r))))
+        if chain.delay:
             for corner in _corners(n):
-                s0 = np.zeros(size)
+                s0 = s_r.copy()
                 s0[at["u"]] = -corner * ff_first
-                kick = max(kick, float(np.linalg.norm(Psq @ (T @ s0))))
+                cold = max(cold, float(np.linalg.norm(Psq @ (T @ s0))))
     radius = math.sqrt(c)
-    R = S.T @ Pt @ S / radius ** 2
-    # bounded inputs
+    if warm >= radius:
+        raise ValueError(f"the task's initial velocity alone leaves the region (sqrt V {warm:.4g} of {radius:.4g})")
+    slice_ = S.T @ Pt @ S
+    R = slice_ / (radius - warm) ** 2
+    # bounded inputs: the level set of the budgets less the rounding's direct share of the command
     step = 2.0 * math.pi / counts if counts else 0.0
-    g_w = _input_gain(Psq, w_inputs, np.broadcast_to(np.asarray(disturbance or [0.0] * n, float), (n,)))
+    amp = np.broadcast_to(np.asarray(disturbance or [0.0] * n, float), (n,))
+    g_w = _input_gain(Psq, w_inputs, amp)
     g_n = _input_gain(Psq, n_inputs, np.full(n, step / 2.0))
-    room = (1.0 - rho) * math.sqrt(c)
+    left = budget - direct * step / 2.0
+    c_in = float(min(np.min(np.where(left > 0, left, 0.0) ** 2 / worst_row), np.min(margin ** 2 / diagQ)))
+    room = (1.0 - rho) * math.sqrt(c_in)
+    invariant = bool(g_w + g_n <= room)
     sd = np.sqrt(np.diag(Q)[:n])
-    ultimate = {"rounding": [ceil_significant(float(v), DIGITS) for v in g_n / (1.0 - rho) * sd],
-                "rounding_and_disturbance": [ceil_significant(float(v), DIGITS) for v in (g_n + g_w) / (1.0 - rho) * sd]}
+    up = lambda v: [ceil_significant(float(x), DIGITS) for x in v]  # noqa: E731
+    ultimate = ({"rounding": up(g_n / (1.0 - rho) * sd), "rounding_and_disturbance": up((g_n + g_w) / (1.0 - rho) * sd)}
+                if invariant else None)
     return {
         "R": R.tolist(),
         "max_angle_error": [_floor_significant(1.0 / math.sqrt(R[j, j])) for j in range(n)],
         "level": c,
-        "cold_start": {"sqrt_V": kick, "sqrt_level": radius, "admitted": bool(kick < radius),
-                       "meaning": ("the harness applies no torque before the first command: the delayed slot then "
-                                   "holds -u_ff(0) (its vertex bound), worth sqrt_V of the sqrt_level the region has; "
-                                   "R is for the warm start, the command before the first one being the feedforward")},
-        "feedforward": [ceil_significant(float(v), DIGITS) for v in ff_task],
+        "initial_velocity": {"sqrt_V": warm, "meaning": "the first sample's measured velocity error -dq_r(0) (the "
+                                                          "harness measures zero velocity at k = 0), taken off the level"},
+        "cold_start": {"sqrt_V": cold, "sqrt_level": radius, "admitted": bool(chain.delay and cold < radius),
+                       **({"R": (slice_ / (radius - cold) ** 2).tolist()} if chain.delay and cold < radius else {}),
+                       "meaning": ("the harness's default start, no torque before the first command: the delayed slot "
+                                   "holds -u_ff(0) (its vertex bound) besides the initial velocity, worth sqrt_V of the "
+                                   "region's sqrt_level; when admitted, R is the ellipse of initial errors left to it")},
+        "feedforward": up(ff_task),
         "feedback_budget": budget.tolist(),
         "rho": rho,
-        "decay_proved": True,
-        "with_inputs": {"disturbance": [float(v) for v in np.broadcast_to(np.asarray(disturbance or [0.0] * n, float), (n,))],
-                        "encoder_counts": int(counts or 0),
-                        "per_sample": {"disturbance": g_w, "rounding": g_n}, "room": room,
-                        "invariant": bool(g_w + g_n <= room)},
+        "with_inputs": {"disturbance": [float(v) for v in amp], "encoder_counts": int(counts or 0),
+                        "per_sample": {"disturbance": g_w, "rounding": g_n},
+                        "rounding_command": (direct * step / 2.0).tolist(), "level": c_in, "room": room,
+                        "invariant": invariant,
+                        "meaning": ("the inputs' share of sqrt V per sample against the room (1 - rho) sqrt(level) the "
+                                    "decay leaves on the level set of the budgets less the rounding's direct share of the "
+                                    "command: invariant means that level set holds the state and no command saturates "
+                                    "with the inputs")},
         "ultimate_e_q": ultimate,
+        "ultimate_note": (None if invariant else "not proved: the level set is not invariant with the inputs, so "
+                          "nothing keeps the state where the linear bound applies"),
         "loop": {"delay_steps": chain.delay, "velocity": "difference" if chain.difference else "exact",
                  "velocity_filter_pole": chain.pole, "dt": chain.dt},
-        "covers": ("initial tracking errors [e_q; e_dq] with e' R e <= 1 on the task's placements, the previous "
-                   "measured angle equal to the first, the filter and the integral at zero and (with delay) no "
-                   "torque in the first period: the loop never saturates, stays in [domain] and converges "
-                   f"(sqrt V by rho = {rho:.4g} per sample) without disturbance or rounding; with them, "
-                   "with_inputs says whether the level set stays invariant, and ultimate_e_q bounds |e_q| after the "
-                   "transient"),
+        "covers": ("initial tracking errors [e_q; e_dq] with e' R e <= 1 on the task's placements, in the warm start "
+                   "([scenario.sensing].first_command = \"feedforward\"), the integral at zero: the frozen vertex loops "
+                   "never command more than the torque limit, stay in [domain] and converge (sqrt V by rho = "
+                   f"{rho:.4g} per sample) without disturbance or rounding; with them, with_inputs says whether a level "
+                   "set stays invariant, and ultimate_e_q bounds |e_q| after the transient only when it does"),
         "assumes": ASSUMES,
         "method": ("largest level set of the implemented-loop certificate's V on which no vertex gain's command can "
-                   "reach the torque limit minus the feedforward's vertex bound over the task (and inside "
-                   "[domain]), less the first period's missing feedforward (triangle inequality in sqrt V)"),
+                   "reach the torque limit minus the feedforward's vertex bound over the task (and inside [domain]), "
+                   "less the first sample's velocity error (triangle inequality in sqrt V)"),
     }

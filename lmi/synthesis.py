@@ -668,7 +668,7 @@ def _measured_premises(model: Mapping[str, Any], design: dict) -> dict:
 
     try:
         return premise_mismatch(model, design)
-    except (ModelError, DesignError, ValueError, np.linalg.LinAlgError) as exc:
+    except (ModelError, DesignError, ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
         return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
@@ -716,7 +716,7 @@ def _sampled_blend(model: Mapping[str, Any], design: dict) -> dict:
 
     try:
         return blend_bound(model, design)
-    except (ModelError, DesignError, ValueError, np.linalg.LinAlgError) as exc:
+    except (ModelError, DesignError, ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
         return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
@@ -741,26 +741,28 @@ def _region(model: Mapping[str, Any], ar: dict, opts: DesignOptions, gains, impl
     from .implemented import Chain
     from .region import certified_region, reference_samples
 
+    from tsfuzzy.defaults import DEFAULT_DISTURBANCE_AMPLITUDE, DEFAULT_TORQUE_LIMIT
+
     scenario = model.get("scenario") or {}
     preset = (scenario.get("presets") or {}).get((opts.implemented_loop or ("",))[0] or "") or {}
     value = lambda key, default: preset.get(key, scenario.get(key, default))  # noqa: E731
     n = int(ar["n"])
     per_joint = lambda v: [float(x) for x in np.broadcast_to(np.asarray(v, float), (n,))]  # noqa: E731
-    limit = per_joint(value("torque_limit", math.inf))
+    limit = per_joint(value("torque_limit", DEFAULT_TORQUE_LIMIT))   # the harness's defaults
     if not all(math.isfinite(v) for v in limit):
         return None
     sensing = opts.implemented_sensing()
     offsets = (model.get("uncertainty") or {}).get("reference_offsets")
-    disturbance = [a + b for a, b in zip(per_joint(value("disturbance_amplitude", 0.0)),
+    disturbance = [a + b for a, b in zip(per_joint(value("disturbance_amplitude", DEFAULT_DISTURBANCE_AMPLITUDE)),
                                           per_joint(value("noise_amplitude", 0.0)))]
+    chain = {**(scenario.get("sensing") or {}), **(preset.get("sensing") or {})}   # merged key by key, as the harness
     try:
         out = certified_region(ar, gains, Chain.of(sensing, sensing["dt"]), impl, torque_limit=limit,
                                references=reference_samples(model, offsets), domain=model["domain"],
                                state=model["state"], disturbance=disturbance,
-                               counts=int((preset.get("sensing") or scenario.get("sensing") or {})
-                                          .get("encoder_counts") or 0) or None)
-    except ValueError as exc:
-        return {"holds": False, "reason": str(exc)}
+                               counts=int(chain.get("encoder_counts") or 0) or None)
+    except (ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
+        return {"holds": False, "reason": f"{type(exc).__name__}: {exc}" if isinstance(exc, KeyError) else str(exc)}
     return {"holds": True, "preset": opts.implemented_loop[0] or None, **out}
 
 

@@ -121,6 +121,8 @@ def test_R_is_the_slice_of_the_level_set_at_the_warm_start(region):
 
 
 def test_a_loop_switching_between_vertex_loops_from_the_boundary_stays_below_the_limit_and_converges(region):
+    """The frozen-vertex reading the region is proved in: switching among the certificate's vertex loops,
+    each in its own coordinates (the delayed command in units of that vertex's inertia)."""
     design, cr = region
     G, chain, P = _setup(design)
     n = design["n"]
@@ -149,6 +151,34 @@ def test_a_loop_switching_between_vertex_loops_from_the_boundary_stays_below_the
             xi = Acl @ xi
             assert xi @ P @ xi <= cr["rho"] ** 2 * Vb * (1 + 1e-9)
         assert xi @ P @ xi < 1e-6 * V0
+
+
+def test_an_ultimate_bound_is_given_exactly_when_a_level_set_stays_invariant_with_the_inputs(region):
+    design, cr = region
+    G, chain, _ = _setup(design)
+    refs = reference_samples(design, design["uncertainty"]["reference_offsets"])
+    kw = dict(torque_limit=[50.0, 50.0], references=refs, domain=design["domain"], state=design["state"])
+    tiny = certified_region(_arrays(design), G, chain, design["implemented_certificate"], disturbance=[1e-9, 1e-9],
+                            counts=None, **kw)
+    assert tiny["with_inputs"]["invariant"] and tiny["ultimate_e_q"] is not None
+    big = certified_region(_arrays(design), G, chain, design["implemented_certificate"], disturbance=[0.5, 0.5],
+                           counts=2 ** 17, **kw)
+    wi = big["with_inputs"]
+    assert wi["invariant"] == (wi["per_sample"]["disturbance"] + wi["per_sample"]["rounding"] <= wi["room"])
+    assert (big["ultimate_e_q"] is None) == (not wi["invariant"])
+    # the rounding's direct share of the command: no rounding sequence of the box gives more, at any vertex pair
+    n = design["n"]
+    from lmi.implemented import measurement_noise_input
+    _, Hn = measurement_noise_input(chain, 2 * n, n, True)
+    half = np.pi / 2 ** 17
+    rng = np.random.default_rng(4)
+    most = np.zeros(n)
+    for i in range(len(design["A_vertices"])):
+        for k in range(len(design["E_vertices"])):
+            for _ in range(50):
+                most = np.maximum(most, np.abs(G[i][k] @ Hn @ (half * np.sign(rng.standard_normal(n)))))
+    assert np.all(most <= np.asarray(wi["rounding_command"]) * (1 + 1e-12))
+    assert wi["level"] < big["level"]     # less budget, a smaller level set
 
 
 def test_a_region_is_refused_when_the_feedforward_alone_reaches_the_limit(region):
