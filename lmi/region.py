@@ -263,10 +263,11 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         s_r[at["q_prev"]] = chain.dt * dq0
         if chain.pole:
             s_r[at["v_prev"]] = -dq0
-    warm = cold = 0.0
+    warm = cold = 0.0   # without a delay the cold start is the warm one
     for k in range(len(E_v)):
         T, _ = similarity(k)
         warm = max(warm, float(np.linalg.norm(Psq @ (T @ s_r))))
+        cold = max(cold, warm)
         if chain.delay:
             for corner in _corners(n):
                 s0 = s_r.copy()
@@ -296,8 +297,8 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         "level": c,
         "initial_velocity": {"sqrt_V": warm, "meaning": "the first sample's measured velocity error -dq_r(0) (the "
                                                           "harness measures zero velocity at k = 0), taken off the level"},
-        "cold_start": {"sqrt_V": cold, "sqrt_level": radius, "admitted": bool(chain.delay and cold < radius),
-                       **({"R": (slice_ / (radius - cold) ** 2).tolist()} if chain.delay and cold < radius else {}),
+        "cold_start": {"sqrt_V": cold, "sqrt_level": radius, "admitted": bool(cold < radius),
+                       **({"R": (slice_ / (radius - cold) ** 2).tolist()} if cold < radius else {}),
                        "meaning": ("the harness's default start, no torque before the first command: the delayed slot "
                                    "holds -u_ff(0) (its vertex bound) besides the initial velocity, worth sqrt_V of the "
                                    "region's sqrt_level; when admitted, R is the ellipse of initial errors left to it")},
