@@ -32,7 +32,7 @@ import numpy as np
 from tsfuzzy.errors import DesignError, ModelError
 
 from .implemented import Chain, has_integral, layout, loop_gains, loop_matrices
-from .loop_certificate import REL_TOL, _follows_inertia, certified_loops
+from .loop_certificate import REL_TOL, follows_inertia, certified_loops
 from .rounding import ceil_significant
 
 PAD = 1e-9          # relative upward padding of every floating-point norm, eigenvalue bound and exponential
@@ -216,20 +216,21 @@ def frozen_loops(s: Structure, design: Mapping, chain: Chain, z, gains=None) -> 
 # majorants
 # ---------------------------------------------------------------------------------------------------
 
-def _up(x):
+def pad_up(x):
+    """``x`` raised by the relative pad :data:`PAD` (a floating-point upper bound of a computed magnitude)."""
     return np.asarray(x, float) * (1.0 + PAD)
 
 
-def _norm(X) -> float:
+def norm_up(X) -> float:
     """An upper bound of ‖X‖₂ (numpy's value padded)."""
     X = np.asarray(X, float)
-    return float(_up(np.linalg.norm(X, 2))) if X.size else 0.0
+    return float(pad_up(np.linalg.norm(X, 2))) if X.size else 0.0
 
 
 def _blocks(X: np.ndarray, n: int) -> np.ndarray:
     """Block-norm majorant of X in n×n blocks."""
     r, c = X.shape[0] // n, X.shape[1] // n
-    return np.array([[_norm(X[i * n:(i + 1) * n, j * n:(j + 1) * n]) for j in range(c)] for i in range(r)])
+    return np.array([[norm_up(X[i * n:(i + 1) * n, j * n:(j + 1) * n]) for j in range(c)] for i in range(r)])
 
 
 def majorant_expm(X: np.ndarray) -> np.ndarray:
@@ -249,9 +250,9 @@ def majorant_expm(X: np.ndarray) -> np.ndarray:
         R = R + term
     y = norm / 2.0 ** s
     tail = y ** (TAYLOR + 1) / math.factorial(TAYLOR + 1) / (1.0 - y)   # ‖Σ_{j>TAYLOR} Y^j/j!‖∞
-    R = _up(R + tail)
+    R = pad_up(R + tail)
     for _ in range(s):
-        R = _up(R @ R)
+        R = pad_up(R @ R)
     return R
 
 
@@ -262,7 +263,7 @@ def _second_derivative_exp(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.nd
     k = len(a)
     Z = np.zeros((k, k))
     big = np.block([[a, b, c / 2.0], [Z, a, b], [Z, Z, a]])
-    return _up(2.0 * majorant_expm(big)[:k, 2 * k:])
+    return pad_up(2.0 * majorant_expm(big)[:k, 2 * k:])
 
 
 def _variation_exp(ybar: np.ndarray, r: np.ndarray, dt: float) -> np.ndarray:
@@ -296,7 +297,7 @@ def _loop_layout(s: Structure, chain: Chain, G) -> _Loop:
     return _Loop(chain, size // s.n, (0, 1), at["u"].start // s.n, H, integral)
 
 
-def _sup_inv_M(s: Structure, Ebox: np.ndarray) -> float:
+def sup_inv_M(s: Structure, Ebox: np.ndarray) -> float:
     """An upper bound of ‖M(z)⁻¹‖₂ over an E box: 1/λ_min(M), λ_min concave in z so least at a corner,
     each corner's value lowered by PAD·‖M‖ (and by 1e-15 absolutely) for the eigenvalue's rounding."""
     n = s.n
@@ -307,7 +308,7 @@ def _sup_inv_M(s: Structure, Ebox: np.ndarray) -> float:
     low = min(lam)
     if not low > 0:
         raise ModelError("the inertia M(z) is not positive definite on the premise box", where="premises")
-    return float(_up(1.0 / low))
+    return float(pad_up(1.0 / low))
 
 
 def _sup_over_corners(fn, corners) -> np.ndarray:
@@ -340,10 +341,10 @@ def _products(s: Structure, lo: np.ndarray, hi: np.ndarray):
     ``(sup, m)``."""
     n = s.n
     pA = len(s.A_box)
-    m = _sup_inv_M(s, np.stack([lo, hi], axis=1)[pA:])
+    m = sup_inv_M(s, np.stack([lo, hi], axis=1)[pA:])
     cE, rE = (lo[pA:] + hi[pA:]) / 2.0, (hi[pA:] - lo[pA:]) / 2.0
     Mi = np.linalg.inv(s.E(cE)[n:, n:])
-    dM = [_norm(c[n:, n:]) for c in s.E_coeff]
+    dM = [norm_up(c[n:, n:]) for c in s.E_coeff]
 
     def sup(k: int, p: int | None, Ys) -> np.ndarray:
         X = Mi
@@ -351,8 +352,8 @@ def _products(s: Structure, lo: np.ndarray, hi: np.ndarray):
             X = Mi @ s.E_coeff[p][n:, n:] @ X
         lip = sum(float(rE[q]) * (k + 1) * m ** (k + 2) * (dM[p] ** k if k else 1.0) * dM[q] for q in range(len(rE)))
         crude = m ** (k + 1) * (dM[p] ** k if k else 1.0)      # ‖X_k‖ ≤ m^{k+1} ‖M_p‖^k: the other bound
-        return np.max(np.array([np.minimum(_blocks(X @ Y, n)[0] + _up(lip) * _blocks(Y, n)[0],
-                                           _up(crude) * _blocks(Y, n)[0]) for Y in Ys]), axis=0)
+        return np.max(np.array([np.minimum(_blocks(X @ Y, n)[0] + pad_up(lip) * _blocks(Y, n)[0],
+                                           pad_up(crude) * _blocks(Y, n)[0]) for Y in Ys]), axis=0)
 
     return sup, m
 
@@ -397,8 +398,8 @@ def _cell_bound(s: Structure, R: np.ndarray, lp: _Loop, lo: np.ndarray, hi: np.n
             c_lo[:, p], c_hi[:, p] = lo[p], hi[p]
             Rt = (blended_gains(s, R, c_hi) - blended_gains(s, R, c_lo)) * (h[p] / (hi[p] - lo[p]))
             g = 2.0 * h[p] ** 2 * sup(2, q, Rc) + 2.0 * h[p] * sup(1, q, Rt)
-            out[p, lp.a_block] = _up(g @ nH)
-    return _up(out)
+            out[p, lp.a_block] = pad_up(g @ nH)
+    return pad_up(out)
 
 
 def interpolation_bound(s: Structure, design: Mapping, chain: Chain, split: Sequence[int],
@@ -422,7 +423,7 @@ def interpolation_bound(s: Structure, design: Mapping, chain: Chain, split: Sequ
         lo = np.array([edges[p][i] for p, i in enumerate(idx)])
         hi = np.array([edges[p][i + 1] for p, i in enumerate(idx)])
         sup = np.maximum(sup, _cell_bound(s, R, lp, lo, hi, width))
-    return _up(np.sum(sup, axis=0) / 8.0)
+    return pad_up(np.sum(sup, axis=0) / 8.0)
 
 
 def second_derivative_bound(s: Structure, design: Mapping, chain: Chain, lo, hi) -> np.ndarray:
@@ -474,15 +475,15 @@ def premise_rates(model: Mapping, s: Structure) -> dict:
     for i in range(n):
         terms = [dyn["Cdq"][i], dyn["G"][i]] + [f"({Fv[i][j]})*({state[n + j]})" for j in range(n)]
         rhs[i] = tau + float(wamp[i]) + sum(mag(t) for t in terms)
-    m = _sup_inv_M(s, s.E_box)
-    acc = _up(m * math.sqrt(float(np.sum(_up(rhs) ** 2))))                     # |ddq_j| ≤ ‖ddq‖₂
+    m = sup_inv_M(s, s.E_box)
+    acc = pad_up(m * math.sqrt(float(np.sum(pad_up(rhs) ** 2))))                     # |ddq_j| ≤ ‖ddq‖₂
     rate_x = np.concatenate([np.maximum(np.abs(lo[0, n:]), np.abs(hi[0, n:])), np.full(n, acc)])
     rates = []
     for expr in s.A_exprs + s.E_exprs:
         f = compile_interval(sp.sympify(expr, locals=loc), syms)
         _, _, glo, ghi = f.with_gradient(lo, hi)
         g = np.maximum(np.abs(glo[0]), np.abs(ghi[0]))
-        rates.append(float(_up(np.sum(g * rate_x))))
+        rates.append(float(pad_up(np.sum(g * rate_x))))
     return {"premise_rate": rates, "acceleration_bound": float(acc), "velocity_bound": rate_x[:n].tolist()}
 
 
@@ -496,8 +497,8 @@ def rate_bound(s: Structure, design: Mapping, chain: Chain, rates: Sequence[floa
     n, dt = s.n, chain.dt
     pA = len(s.A_box)
     corners = _corners(s.box)
-    m = _sup_inv_M(s, s.E_box)
-    Mbar = max(_norm(s.E(c)[n:, n:]) for c in _corners(s.E_box))
+    m = sup_inv_M(s, s.E_box)
+    Mbar = max(norm_up(s.E(c)[n:, n:]) for c in _corners(s.E_box))
     nAJ = _sup_over_corners(lambda c: _blocks(s.A(c[:pA])[n:], n)[0], corners)
     nN = m * nAJ
     ybar = np.array([[0.0, 1.0, 0.0], [nN[0], nN[1], m * Mbar], [0.0, 0.0, 0.0]])
@@ -508,13 +509,13 @@ def rate_bound(s: Structure, design: Mapping, chain: Chain, rates: Sequence[floa
             Np = m * _blocks(s.A_coeff[p][n:], n)[0]
             dB = 0.0
         else:
-            dM = _norm(s.E_coeff[p - pA][n:, n:])
+            dM = norm_up(s.E_coeff[p - pA][n:, n:])
             Np = m * dM * nN
             dB = m * m * dM * Mbar                         # ∂(M⁻¹M_k) = −M⁻¹M_pM⁻¹M_k
             dMsum += rate * dM
         r[1, :2] += rate * Np
         r[1, 2] += rate * dB
-    dev = _variation_exp(ybar, _up(r), dt)
+    dev = _variation_exp(ybar, pad_up(r), dt)
     out = np.zeros((lp.nb, lp.nb))
     for ii, I in enumerate(lp.e_blocks):
         for jj, J in enumerate(lp.e_blocks + (lp.a_block,)):
@@ -522,8 +523,8 @@ def rate_bound(s: Structure, design: Mapping, chain: Chain, rates: Sequence[floa
     eps = m * dMsum * dt                                   # ‖M_{k+1}⁻¹M_k − I‖ ≤ ‖M⁻¹‖ ‖M_k − M_{k+1}‖ (ũ = M⁻¹u)
     K, R = gain_split(s, G)   # the frozen command row is −(K̂ + M⁻¹R) H, R multilinear: sup at the corners
     nQ = _blocks(K, n)[0] + m * np.max(np.array([_blocks(F, n)[0] for F in R.reshape((-1,) + R.shape[-2:])]), axis=0)
-    out[lp.a_block] = _up(eps * (nQ @ _blocks(lp.H, n)))
-    return _up(out)
+    out[lp.a_block] = pad_up(eps * (nQ @ _blocks(lp.H, n)))
+    return pad_up(out)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -558,7 +559,7 @@ def proves(P, W, loops, rho: float, delta: float, mu: float) -> bool:
     return _least(s_procedure(P, W, loops, rho, delta, mu)) > REL_TOL
 
 
-def _best_mu(P, W, loops, rho, delta) -> tuple[float, float]:
+def best_mu(P, W, loops, rho, delta) -> tuple[float, float]:
     """The multiplier with the largest least normalised eigenvalue (golden section on log μ, :data:`GOLDEN`
     steps over 24 e-folds either side of trace P / trace W)."""
     centre = math.log(float(np.trace(P) / np.trace(W)))
@@ -582,18 +583,18 @@ def _best_mu(P, W, loops, rho, delta) -> tuple[float, float]:
 def tolerance(P, W, loops, rho: float, upper: float = 1.0) -> dict:
     """The largest δ for which the S-procedure proves decay ρ for every ``Ā + Δ``, Ā in the hull of
     ``loops`` and ``|W^{1/2}Δξ| ≤ δ|W^{1/2}ξ|``: bisection on log δ in [1e-12 upper, upper] to 0.1 %
-    (each δ with its best μ, :func:`_best_mu`, and proved by :func:`proves`). Returns ``{"delta", "mu"}``
+    (each δ with its best μ, :func:`best_mu`, and proved by :func:`proves`). Returns ``{"delta", "mu"}``
     of the largest δ proved; δ = 0 and μ None when not even 1e-12 · upper is."""
     lo, hi = 1e-12 * upper, upper
-    mu_lo = _best_mu(P, W, loops, rho, lo)[0]
+    mu_lo = best_mu(P, W, loops, rho, lo)[0]
     if not proves(P, W, loops, rho, lo, mu_lo):
         return {"delta": 0.0, "mu": None}
-    mu = _best_mu(P, W, loops, rho, hi)[0]
+    mu = best_mu(P, W, loops, rho, hi)[0]
     if proves(P, W, loops, rho, hi, mu):
         return {"delta": hi, "mu": mu}
     while hi / lo > 1.001:
         mid = math.sqrt(lo * hi)
-        mu = _best_mu(P, W, loops, rho, mid)[0]
+        mu = best_mu(P, W, loops, rho, mid)[0]
         if proves(P, W, loops, rho, mid, mu):
             lo, mu_lo = mid, mu
         else:
@@ -606,7 +607,7 @@ def p_norm_tolerance(P, loops, rho: float) -> float:
     ``|Lᵀ Δ ξ| ≤ δ |Lᵀ ξ|`` (the S-procedure with W = P is lossless: ``‖Â + Δ̂‖ ≤ ‖Â‖ + δ``, attained)."""
     Lt = np.linalg.cholesky(P).T
     Lti = np.linalg.inv(Lt)
-    worst = max(_norm(Lt @ A @ Lti) for A in loops)
+    worst = max(norm_up(Lt @ A @ Lti) for A in loops)
     return rho - worst
 
 
@@ -621,7 +622,7 @@ def norm_in(beta: np.ndarray, scale: np.ndarray, n: int, Lt: np.ndarray | None =
     bs = beta * sb[None, :] / sb[:, None]          # exact: powers of two
     if Lt is not None:
         bs = _blocks(Lt, n) @ bs @ _blocks(np.linalg.inv(Lt), n)
-    return _norm(bs)
+    return norm_up(bs)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -659,7 +660,9 @@ def sampled_distance(s: Structure, design: Mapping, chain: Chain, split: Sequenc
             "P": float(np.max(np.linalg.norm(Lt[None] @ ds @ Lti[None], 2, axis=(1, 2))))}
 
 
-def _check_design(design: Mapping) -> tuple[dict, Chain]:
+def check_design(design: Mapping) -> tuple[dict, Chain]:
+    """``(implemented_certificate, its Chain)`` of a design.json value whose certificate holds with its P over
+    the E box; a :class:`~tsfuzzy.errors.DesignError` naming what is missing otherwise."""
     cert = design.get("implemented_certificate") if isinstance(design, Mapping) else None
     if not cert or not cert.get("holds") or "P_scaled" not in cert:
         raise DesignError("has no implemented-loop certificate that holds with its P (implemented_certificate)",
@@ -717,7 +720,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
     """
     t0 = time.perf_counter()
     s = structure(model)
-    cert, chain = _check_design(design)
+    cert, chain = check_design(design)
     p = len(s.names)
     split = tuple([1] * p if split is None else (int(k) for k in split))
     if len(split) != p or min(split) < 1:
@@ -726,7 +729,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
     if not rhos or not all(0 < r <= 1 for r in rhos):
         raise ValueError(f"every rho must lie in (0, 1], got {rhos}")
     G = loop_gains(design["gains"], design.get("integral_gains"))
-    if not (chain.delay == 1 and _follows_inertia(G, chain, len(design["E_vertices"]))):
+    if not (chain.delay == 1 and follows_inertia(G, chain, len(design["E_vertices"]))):
         raise DesignError("the blend bound needs the certificate's acceleration coordinates (one period of delay, "
                           "gains that follow the inertia)", where="implemented_certificate")
     if not (np.allclose(design["A_vertices"], model["A_vertices"]) and np.allclose(design["E_vertices"], model["E_vertices"])):
@@ -777,7 +780,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
                 best_ratio = ratio
             if norms[key]["total"] < t["delta"] and not holds:
                 # re-prove at the bound itself (not only below the bisection's end)
-                mu, _ = _best_mu(P, norms[key]["W"], hull_s, t["rho"], norms[key]["total"])
+                mu, _ = best_mu(P, norms[key]["W"], hull_s, t["rho"], norms[key]["total"])
                 if proves(P, norms[key]["W"], hull_s, t["rho"], norms[key]["total"], mu):
                     holds, verdict = True, {"norm": key, "rho": t["rho"], "mu": mu}
 
@@ -785,7 +788,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
         return ceil_significant(x, 3) if math.isfinite(x) and x > 0 else float(x)
 
     def down3(x):
-        return -ceil_significant(-x, 3) if x < 0 else (0.0 if x == 0 else _floor3(x))
+        return -ceil_significant(-x, 3) if x < 0 else (0.0 if x == 0 else floor3(x))
 
     out = {
         "holds": holds,
@@ -822,7 +825,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
     return out
 
 
-def _floor3(x: float) -> float:
+def floor3(x: float) -> float:
     """``x > 0`` rounded down to 3 significant digits (a tolerance is reported no larger than proved)."""
     import decimal
 

@@ -117,7 +117,7 @@ def _vertex_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_weig
     return loops, C
 
 
-def _follows_inertia(gains, chain: Chain, n_e: int) -> bool:
+def follows_inertia(gains, chain: Chain, n_e: int) -> bool:
     """Whether the loops are written with the delayed command as an acceleration (one period of delay
     and gains that change with the E vertex: :func:`certified_loops`)."""
     G = np.asarray(gains, float)
@@ -141,7 +141,7 @@ def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_we
     B, D = np.asarray(B, float), np.asarray(D, float)
     loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
     z = "; z_k" if has_integral(gains, B.shape[1]) else ""
-    if _follows_inertia(gains, chain, len(E_vertices)):
+    if follows_inertia(gains, chain, len(E_vertices)):
         loops, C = _to_acceleration(loops, E_vertices, B.shape[1], C)
         return (loops, C, f"[e; e_q,k-1; v_k-1{z}; M_k^-1 u_k] (the delayed torque in acceleration units of the "
                           "frozen inertia)")
@@ -808,7 +808,7 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
         raise ValueError("one delay and one velocity estimate per set certificate")
     t0 = time.perf_counter()
     B, D = np.asarray(B, float), np.asarray(D, float)
-    scheduled = _follows_inertia(gains, chains[0], len(E_schedule))
+    scheduled = follows_inertia(gains, chains[0], len(E_schedule))
     loops, C = [], None
     for v, (A_v, E_v) in enumerate(zip(A_sets, E_sets)):
         for c, chain in enumerate(chains):

@@ -37,11 +37,11 @@ import numpy as np
 
 from tsfuzzy.errors import DesignError, ModelError
 
-from .blend import (PAD, _check_design, _floor3, _norm, _sup_inv_M, _up, interpolation_bound, norm_in,
+from .blend import (PAD, check_design, floor3, norm_up, sup_inv_M, pad_up, interpolation_bound, norm_in,
                     p_norm_tolerance, premise_rates, proves, rate_bound, structure, tolerance)
-from .blend import _best_mu
+from .blend import best_mu
 from .implemented import Chain, has_integral, layout, loop_gains, loop_matrices
-from .loop_certificate import REL_TOL, _follows_inertia, certified_loops
+from .loop_certificate import REL_TOL, follows_inertia, certified_loops
 from .rounding import ceil_significant
 
 START_SAMPLES = 10   # the bound holds from this sample on (the filter's start v_f,0 = 0 has decayed to a^k v̄)
@@ -119,8 +119,8 @@ def velocity_error_bound(chain: Chain, step: float, acceleration: float, velocit
         st = a ** start * velocity
     else:
         lag, rnd, st = acceleration * dt * a / (1.0 - a), 0.0, 0.0
-    out = {"lag": float(_up(lag)), "rounding": float(_up(rnd)), "start": float(_up(st))}
-    out["total"] = float(_up(out["lag"] + out["rounding"] + out["start"]))
+    out = {"lag": float(pad_up(lag)), "rounding": float(pad_up(rnd)), "start": float(pad_up(st))}
+    out["total"] = float(pad_up(out["lag"] + out["rounding"] + out["start"]))
     return out
 
 
@@ -145,7 +145,7 @@ def _gradients(model: Mapping, s, widen: np.ndarray) -> np.ndarray:
         e = sp.sympify(expr, locals=loc)
         f = compile_interval(e, syms)
         _, _, glo, ghi = f.with_gradient(lo, hi)
-        g = _up(np.maximum(np.abs(glo[0]), np.abs(ghi[0])))
+        g = pad_up(np.maximum(np.abs(glo[0]), np.abs(ghi[0])))
         out.append(np.where([x in e.free_symbols for x in syms], g, 0.0))   # exactly 0 where z_p does not depend
     return np.array(out)
 
@@ -179,18 +179,18 @@ def premise_error_bounds(model: Mapping, s, chain: Chain, counts: int | None,
         prate = np.asarray(rates["premise_rate"], float)
     else:   # the premise rates of lmi.blend.premise_rates with this acceleration bound
         acc = float(acceleration)
-        prate = _up(grad_dom @ np.concatenate([vmax, np.full(n, acc)]))
+        prate = pad_up(grad_dom @ np.concatenate([vmax, np.full(n, acc)]))
     vel = [velocity_error_bound(chain, step, acc, vmax[j], start) for j in range(n)]
-    eq = float(_up(step / 2.0))
+    eq = float(pad_up(step / 2.0))
     ev = np.array([v["total"] for v in vel])
     grad = _gradients(model, s, np.concatenate([np.full(n, eq), ev]))
     gq, gv = grad[:, :n], grad[:, n:]
-    rnd = _up(gq @ np.full(n, eq) + gv @ np.array([v["rounding"] for v in vel]))
-    est = _up(gv @ np.array([v["lag"] + v["start"] for v in vel]))
-    dly = _up(prate * (1 + chain.delay) * chain.dt)
+    rnd = pad_up(gq @ np.full(n, eq) + gv @ np.array([v["rounding"] for v in vel]))
+    est = pad_up(gv @ np.array([v["lag"] + v["start"] for v in vel]))
+    dly = pad_up(prate * (1 + chain.delay) * chain.dt)
     width = s.box[:, 1] - s.box[:, 0]
-    at = np.minimum(_up(rnd + est), width)
-    acting = np.minimum(_up(rnd + est + dly), width)
+    at = np.minimum(pad_up(rnd + est), width)
+    acting = np.minimum(pad_up(rnd + est + dly), width)
     return {"state": {"angle": [eq] * n, "velocity": ev.tolist(), "velocity_parts": vel, "encoder_step": step},
             "acceleration_bound": acc, "velocity_bound": vmax, "rates": [float(r) for r in prate],
             "rounding": rnd.tolist(), "velocity_estimate": est.tolist(), "delay": dly.tolist(),
@@ -235,16 +235,16 @@ def gain_mismatch_bound(s, G, dz: Sequence[float], H: np.ndarray, scale: np.ndar
         raise DesignError("the certificate's scale is not constant on the command's block", where="implemented_certificate")
     Lt = np.linalg.cholesky(P).T
     Lti = np.linalg.inv(Lt)
-    m = _sup_inv_M(s, s.E_box)
+    m = sup_inv_M(s, s.E_box)
     per = {"gain": [], "scaled": [], "P": []}
     for Dp in D:
-        per["gain"].append(max(_norm(X) for X in Dp))
-        per["scaled"].append(max(_norm(X @ H @ Sd) for X in Dp))
-        per["P"].append(max(_norm(X @ H @ Sd @ Lti) for X in Dp))
-    col = _norm(Lt[:, u_block])
-    out = {"gain": float(_up(np.dot(dz, per["gain"]))),
-           "scaled": float(_up(m / su * np.dot(dz, per["scaled"]))),
-           "P": float(_up(col * m / su * np.dot(dz, per["P"]))),
+        per["gain"].append(max(norm_up(X) for X in Dp))
+        per["scaled"].append(max(norm_up(X @ H @ Sd) for X in Dp))
+        per["P"].append(max(norm_up(X @ H @ Sd @ Lti) for X in Dp))
+    col = norm_up(Lt[:, u_block])
+    out = {"gain": float(pad_up(np.dot(dz, per["gain"]))),
+           "scaled": float(pad_up(m / su * np.dot(dz, per["scaled"]))),
+           "P": float(pad_up(col * m / su * np.dot(dz, per["P"]))),
            "per_premise_sup": {k: [float(v) for v in vals] for k, vals in per.items()},
            "inverse_inertia_bound": m}
     return out
@@ -268,7 +268,7 @@ def feedforward_mismatch(s, B, references, dz: Sequence[float]) -> tuple[np.ndar
         c = np.array([np.abs(B2inv @ (-(C @ xr) if p < pA else C @ dxr)[n:]) for p, C in enumerate(coeffs)])
         per = np.maximum(per, np.max(c, axis=2))
         bound = np.maximum(bound, np.max(np.einsum("p,pjt->jt", dz, c), axis=1))
-    return _up(_up(bound)), _up(per)
+    return pad_up(pad_up(bound)), pad_up(per)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -292,7 +292,7 @@ def _up3(x: float) -> float:
 
 
 def _down3(x: float) -> float:
-    return -ceil_significant(-x, 3) if x < 0 else (0.0 if x == 0 else _floor3(x))
+    return -ceil_significant(-x, 3) if x < 0 else (0.0 if x == 0 else floor3(x))
 
 
 def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = None,
@@ -344,9 +344,9 @@ def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = No
     """
     t0 = time.perf_counter()
     s = structure(model)
-    cert, chain = _check_design(design)
+    cert, chain = check_design(design)
     G = loop_gains(design["gains"], design.get("integral_gains"))
-    if not (chain.delay == 1 and _follows_inertia(G, chain, len(design["E_vertices"]))):
+    if not (chain.delay == 1 and follows_inertia(G, chain, len(design["E_vertices"]))):
         raise DesignError("the premise mismatch needs the certificate's acceleration coordinates (one period of "
                           "delay, gains that follow the inertia)", where="implemented_certificate")
     if not (np.allclose(design["A_vertices"], model["A_vertices"]) and np.allclose(design["E_vertices"], model["E_vertices"])):
@@ -399,7 +399,7 @@ def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = No
             if key == "P":   # lossless there: the closed form, lowered by 0.1 % and proved (else bisection)
                 top = p_norm_tolerance(P, hull_s, rho)
                 d = top * (1.0 - 1e-3)
-                if top > 0 and proves(P, P, hull_s, rho, d, _best_mu(P, P, hull_s, rho, d)[0]):
+                if top > 0 and proves(P, P, hull_s, rho, d, best_mu(P, P, hull_s, rho, d)[0]):
                     t = {"delta": d}
                 else:
                     t = tolerance(P, W[key], hull_s, rho, upper=top) if top > 0 else {"delta": 0.0, "mu": None}
@@ -413,13 +413,13 @@ def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = No
             for t in tol[key]:
                 best = min(best, bounds[key] / t["delta"] if t["delta"] > 0 else math.inf)
                 if not holds and bounds[key] < t["delta"]:
-                    mu, _ = _best_mu(P, W[key], hull_s, t["rho"], bounds[key])
+                    mu, _ = best_mu(P, W[key], hull_s, t["rho"], bounds[key])
                     if proves(P, W[key], hull_s, t["rho"], bounds[key], mu):
                         holds, how = True, {"norm": key, "rho": t["rho"]}
         return holds, best, how
 
     def proved(bounds: Mapping[str, float], key: str, rho: float) -> bool:
-        mu, _ = _best_mu(P, W[key], hull_s, rho, bounds[key])
+        mu, _ = best_mu(P, W[key], hull_s, rho, bounds[key])
         return proves(P, W[key], hull_s, rho, bounds[key], mu)
 
     # the break-even acceleration: the at-sample bound is affine in it up to the gradients' widening and the
@@ -436,16 +436,16 @@ def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = No
             slope = g1[key] - g0[key]
             if t["delta"] <= g0[key] or slope <= 0:
                 continue
-            cand = float(_floor3((t["delta"] - g0[key]) / slope))
+            cand = float(floor3((t["delta"] - g0[key]) / slope))
             for _ in range(8):
                 if cand > (even or {}).get("value", 0.0) and proved(at_sample(cand), key, t["rho"]) \
                         and at_sample(cand)[key] < t["delta"]:
                     even = {"value": cand, "norm": key, "rho": t["rho"], "proved": True}
                     break
-                cand = float(_floor3(0.9 * cand))
+                cand = float(floor3(0.9 * cand))
     alone = verdict(gm["at_sample"])
     acting = verdict(gm["while_acting"])
-    both = {k: float(_up(gm["at_sample"][k] + blend[k])) for k in W}
+    both = {k: float(pad_up(gm["at_sample"][k] + blend[k])) for k in W}
     with_blend = verdict(both)
     t3 = time.perf_counter()
     # 4. the feedforward's mismatch

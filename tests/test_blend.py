@@ -22,7 +22,7 @@ def shipped(two_link_model, two_link_build):
     model = json.loads((two_link_model / "model.json").read_text())
     design = two_link_build[0]
     s = bl.structure(model)
-    cert, chain = bl._check_design(design)
+    cert, chain = bl.check_design(design)
     return model, design, s, cert, chain
 
 
@@ -144,9 +144,9 @@ def test_s_procedure_agrees_with_a_direct_check(shipped, record):
         rho = record["tolerance"][key][0]["rho"]
         delta = record["tolerance"][key][0]["delta"]
         assert delta > 0
-        mu, _ = bl._best_mu(P, W, hull, rho, delta)
+        mu, _ = bl.best_mu(P, W, hull, rho, delta)
         assert bl.proves(P, W, hull, rho, delta, mu)
-        assert not bl.proves(P, W, hull, rho, 2.0 * delta, bl._best_mu(P, W, hull, rho, 2.0 * delta)[0])
+        assert not bl.proves(P, W, hull, rho, 2.0 * delta, bl.best_mu(P, W, hull, rho, 2.0 * delta)[0])
         for _ in range(200):
             w = rng.dirichlet(np.ones(len(hull)) * 0.3)
             A = np.einsum("j,jab->ab", w, hull)

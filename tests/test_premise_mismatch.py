@@ -28,7 +28,7 @@ def shipped(two_link_model, two_link_build):
     model = json.loads((two_link_model / "model.json").read_text())
     design = two_link_build[0]
     s = bl.structure(model)
-    cert, chain = bl._check_design(design)
+    cert, chain = bl.check_design(design)
     return model, design, s, cert, chain
 
 
@@ -293,7 +293,7 @@ def test_s_procedure_verdict_agrees_with_a_direct_check(shipped, record):
         for t in record["tolerance"][key]:
             rho, delta = t["rho"], t["delta"]
             assert delta > 0
-            assert bl.proves(P, W, hull, rho, delta, bl._best_mu(P, W, hull, rho, delta)[0])
+            assert bl.proves(P, W, hull, rho, delta, bl.best_mu(P, W, hull, rho, delta)[0])
             for _ in range(50):
                 w = rng.dirichlet(np.ones(len(hull)) * 0.3)
                 A = np.einsum("j,jab->ab", w, hull)
@@ -305,7 +305,7 @@ def test_s_procedure_verdict_agrees_with_a_direct_check(shipped, record):
             if not record["holds"]:
                 b = gm[key]
                 assert b >= delta
-                assert not bl.proves(P, W, hull, rho, b, bl._best_mu(P, W, hull, rho, b)[0])
+                assert not bl.proves(P, W, hull, rho, b, bl.best_mu(P, W, hull, rho, b)[0])
     if not record["holds"]:
         rho = record["tolerance"]["P"][-1]["rho"]
         norms = [np.linalg.norm(Lt @ A @ Lti, 2) for A in hull]
