@@ -793,7 +793,10 @@ def _set_section(design: Mapping, exp: Mapping) -> list[str]:
             L.append(f"- **Certificate over the set: not made** ({st.get('reason')}).")
         for d, c in (st.get("per_delay") or {}).items():
             f = c["loop"]["velocity_filter_hz"]
-            verdict = (f"**certified** (one Lyapunov matrix, decay {c['rho']:g} per sample"
+            matrices = ("one Lyapunov matrix" if not c.get("parts") else
+                        f"{c['lyapunov_matrices']} Lyapunov matrices, one per "
+                        + ("plant and " if (st.get("lyapunov") or {}).get("per_plant") else "") + "piece of the filter range")
+            verdict = (f"**certified** ({matrices}, decay {c['rho']:g} per sample"
                        + (f", ℓ2 gain from w to e_q ≤ {c['gamma']:.4g} rad/(N·m)" if c.get("gamma") else "") + ")"
                        if c["holds"] else f"**not certified**: {c.get('reason')}")
             L.append(f"- Delay {d}, filter {min(f):g}–{max(f):g} Hz, {len(st['plants'])} plants (nominal and the "

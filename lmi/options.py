@@ -58,6 +58,8 @@ class DesignOptions:
     implemented_loop: tuple | None = None  # (preset name or "", sorted (key, value) of the chain) to certify
     implemented_rho: float = 0.995
     effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
+    set_lyapunov: tuple = (False, 1)   # (per_plant, filter_segments): the Lyapunov matrices of the set
+    #                                    certificate (lmi.set_certificate; SET_LYAPUNOV_DEFAULTS's order)
     implemented_synthesis: tuple | None = None  # (rounds, tolerance): refine the start gains for that loop
     robust: tuple | None = None        # (margins, dampings, quantization_torque, integrals, torque_rate): method =
     #                                    "robust"'s search (lmi.robust_design; ROBUST_DEFAULTS's order)
@@ -95,6 +97,7 @@ class DesignOptions:
             out["implemented_loop"] = {"preset": self.implemented_loop[0] or None, **dict(self.implemented_loop[1])}
         if self.implemented_synthesis is not None:
             out["implemented_synthesis"] = dict(zip(SYNTHESIS_DEFAULTS, self.implemented_synthesis))
+        out["set_lyapunov"] = dict(zip(SET_LYAPUNOV_DEFAULTS, self.set_lyapunov))
         if self.robust is not None:
             out["robust"] = {k: list(v) if isinstance(v, tuple) else v for k, v in zip(ROBUST_DEFAULTS, self.robust)}
         return out
@@ -199,6 +202,23 @@ def _refine(value: Any, key: str) -> tuple:
 # lmi.robust_design's settings, in the order of DesignOptions.robust
 ROBUST_DEFAULTS = {"margin": (0.8, 0.6, 0.45), "damping": (0.2, 0.3, 0.5, 0.7), "quantization_torque": 0.3,
                    "integral": (0.0, 0.5, 1.0, 2.0), "torque_rate": None}
+
+
+SET_LYAPUNOV_DEFAULTS = {"per_plant": False, "filter_segments": 1}
+MAX_FILTER_SEGMENTS = 16
+
+
+def _set_lyapunov(value: Any) -> tuple:
+    """``[design].set_lyapunov = {per_plant, filter_segments}``: one Lyapunov matrix of the set
+    certificate per plant of the set (``per_plant``) and per piece of the filter-cutoff range
+    (``filter_segments`` equal pieces in Hz, 1 to :data:`MAX_FILTER_SEGMENTS`); the defaults are one
+    matrix for the whole set (:mod:`lmi.set_certificate`)."""
+    where = _where("set_lyapunov")
+    check.table(value, where, f"a table of {', '.join(SET_LYAPUNOV_DEFAULTS)}")
+    check.no_unknown(value, SET_LYAPUNOV_DEFAULTS, where)
+    per_plant = check.boolean(value.get("per_plant", False), f"{where}.per_plant")
+    segments = check.integer(value.get("filter_segments", 1), f"{where}.filter_segments", 1, MAX_FILTER_SEGMENTS)
+    return per_plant, segments
 
 
 def _number_list(value: Any, where: str, what: str, **bounds) -> tuple:
@@ -313,6 +333,7 @@ _KEY_PARSERS: dict[str, Any] = {
     "implemented_loop": lambda v, n, s, dt: _implemented(v, s, dt),
     "implemented_rho": lambda v, n, s, dt: check.number(v, _where("implemented_rho"), above=0, maximum=1),
     "effort_weight": lambda v, n, s, dt: check.number(v, _where("effort_weight"), minimum=0),
+    "set_lyapunov": lambda v, n, s, dt: _set_lyapunov(v),
     "refine": lambda v, n, s, dt: _refine(v, "refine"),
     "robust": lambda v, n, s, dt: _robust(v, n),
     "multiplier_bound": lambda v, n, s, dt: _multiplier_bound(v),
@@ -329,7 +350,7 @@ _FIELD = {"refine": "implemented_synthesis", "solver": "solvers"}
 # The keys every method reads, then each method's own (docs/model-file.md lists them with their meaning).
 SHARED_KEYS = ("variant", "alpha", "zeta", "C_z", "zoh_rho_max", "sampled_hinf", "multiplier_bound",
                "strictness", "central_gap", "gain_digits", "solver", "premise_set", "max_rule_pairs",
-               "max_lmi_rows", "implemented_loop", "implemented_rho", "effort_weight")
+               "max_lmi_rows", "implemented_loop", "implemented_rho", "effort_weight", "set_lyapunov")
 
 
 @dataclass(frozen=True)
@@ -438,7 +459,7 @@ def _toml_list(items) -> str:
 # The sub-keys of the [design] keys that are tables.
 SUBKEYS = {"scheduled_gain": ("omega", "damping", "cancel_matched", "integral"), "fixed_gain": ("kp", "kd"),
            "refine": tuple(SYNTHESIS_DEFAULTS), "implemented_synthesis": tuple(SYNTHESIS_DEFAULTS),
-           "robust": tuple(ROBUST_DEFAULTS),
+           "robust": tuple(ROBUST_DEFAULTS), "set_lyapunov": tuple(SET_LYAPUNOV_DEFAULTS),
            "implemented_loop": CHAIN_KEYS}
 
 
@@ -493,7 +514,7 @@ def _cross_rules(opts: DesignOptions, given: set, n: int, notes: list[str], lega
         if "implemented_loop" not in given:
             raise ModelError("integral action is certified on the loop as implemented only (Theorem 1's loop has "
                              "no integral state): set [design].implemented_loop too", where=_where("scheduled_gain.integral"))
-    for key in ("implemented_rho", "effort_weight"):
+    for key in ("implemented_rho", "effort_weight", "set_lyapunov"):
         if key in given and "implemented_loop" not in given:
             if legacy:  # 0.5 ignored it silently
                 notes.append(f"{_where(key)}: ignored without [design].implemented_loop; refused from "

@@ -351,7 +351,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
            quantization_torque: float = DEFAULTS["quantization_torque"],
            integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
            torque_rate: Sequence[float] | None = None, load: Sequence[float] | None = None,
-           nominal_counts: int | None = None, log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
+           nominal_counts: int | None = None, lyapunov: tuple = (False, 1),
+           log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
 
@@ -394,6 +395,9 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         With ``counts``: per joint, the largest predicted RMS command rate (N·m/s) the rounding may cause;
         each joint's ω is lowered until it holds (the white-noise prediction over-states the measured
         rate 2–3× on the shipped arms, so this cap is conservative). None: no cap.
+    lyapunov : tuple
+        ``(per_plant, filter_segments)``: the Lyapunov matrices of the set certificate
+        (:func:`lmi.set_certificate.certify_over_set`).
     log : callable
         Receives one progress line per candidate.
 
@@ -436,7 +440,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
             beta = None if c["integral"] == 0 else (c["integral"],) * n
             for step in range(BACKOFF + 1):
                 cert = certify_over_set(ar, record or empty, sensing, S.gains(omega, zeta, beta), polytope=polytope,
-                                        rho=rho, label="robust", centre=False, log=log)
+                                        rho=rho, label="robust", centre=False, lyapunov=lyapunov, log=log)
                 c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
                                                   "reason": cert.get("reason")})
                 asked += 1

@@ -7,10 +7,20 @@ implemented loop's own): one Lyapunov matrix for the frozen implemented loops at
 vertices modelgen wrote in the nominal premises (model.json ``uncertainty.vertices``) — and both ends
 of the filter-cutoff range. The controller is the design's, on the nominal model; only the plant
 and the chain change. What it covers and does not: :data:`COVERS`, :data:`DOES_NOT_COVER`.
+
+With ``[design].set_lyapunov`` the one matrix per delay becomes one per plant of the set
+(``per_plant``) and per piece of the filter range (``filter_segments`` equal pieces in Hz, each
+covered by its two ends): a Lyapunov function that depends on parameters that are constant while the
+arm moves. Each piece is an independent certificate (:func:`lmi.loop_certificate.certify_set`); the
+delay's record merges them (:func:`merged`). It proves the same frozen loops for a payload and a
+filter that stay what they are, and no longer a payload or a cutoff that changes during the motion
+(:data:`PER_PART_DOES_NOT_COVER`).
 """
 from __future__ import annotations
 
 from typing import Any, Mapping
+
+from tsfuzzy.sensing import filter_hz
 
 from .implemented import Chain
 from .loop_certificate import certify_set
@@ -27,15 +37,24 @@ DOES_NOT_COVER = (
     "(the time-varying blend, saturation)"
 )
 
+PER_PART_DOES_NOT_COVER = (
+    "a plant parameter or a filter cutoff that changes while the arm moves (one Lyapunov matrix per plant "
+    "and per piece of the filter range: each proves its own constant member)"
+)
 
-def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any]) -> dict[int, list[Chain]]:
+
+def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any], segments: int = 1) -> dict[int, list[Chain]]:
     """``{delay: [Chain at each end of the filter range]}``: the implemented loop's chain (``sensing``,
-    with its ``dt``) with the set's filter range and delays (its own where the set gives none)."""
+    with its ``dt``) with the set's filter range and delays (its own where the set gives none). With
+    ``segments`` > 1, the ends of that many equal pieces of the range (in Hz), in increasing order."""
     sens = record.get("sensing") or {}
     dt = float(sensing["dt"])
     cutoffs = sens.get("velocity_filter_hz") or [float(sensing.get("velocity_filter_hz") or 0.0)]
     delays = sens.get("delay_steps") or [int(sensing.get("delay_steps") or 0)]
     ends = sorted(set(float(f) for f in cutoffs))
+    if segments > 1 and len(ends) == 2 and ends[0] > 0:
+        lo, hi = ends
+        ends = [lo] + [lo + (hi - lo) * j / segments for j in range(1, segments)] + [hi]
     return {int(d): [Chain.of({**sensing, "velocity_filter_hz": f, "delay_steps": int(d)}, dt) for f in ends]
             for d in delays}
 
@@ -50,7 +69,7 @@ def plant_sets(ar: Mapping[str, Any], record: Mapping[str, Any] | None, polytope
 
 def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sensing: Mapping[str, Any] | None,
                      gains, *, polytope: bool, rho: float, label: str = "design", centre: bool = True,
-                     keep_p: bool = False, log=None) -> dict | None:
+                     keep_p: bool = False, lyapunov: tuple = (False, 1), log=None) -> dict | None:
     """The certificate over the set, or ``None`` when the model declares no ``[uncertainty]``.
 
     Parameters
@@ -72,6 +91,10 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         Centre each delay's P (see :func:`lmi.loop_certificate.certify_set`); the verdict is the same.
     keep_p : bool
         Keep the solver's P where it is not centred (see :func:`lmi.loop_certificate.certify_set`).
+    lyapunov : tuple
+        ``(per_plant, filter_segments)`` of ``[design].set_lyapunov``: ``(False, 1)`` is one matrix per
+        delay; otherwise one per plant (when ``per_plant``) and per piece of the filter range, each
+        delay's record merged by :func:`merged` (``parts`` lists the pieces).
     log : callable, optional
         Receives a progress line per round of a certificate over many loops (constraint generation).
 
@@ -85,18 +108,45 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
     if not record:
         return None
     plants = [{}] + [v["factors"] for v in record["vertices"]]
+    per_plant, segments = bool(lyapunov[0]), int(lyapunov[1])
+    split = per_plant or segments > 1
     out: dict[str, Any] = {"set": {k: record[k] for k in ("parameters", "tied", "sensing")}, "plants": plants,
-                           "covers": COVERS, "does_not_cover": DOES_NOT_COVER, "rho": rho}
+                           "covers": COVERS, "does_not_cover": DOES_NOT_COVER, "rho": rho,
+                           "lyapunov": {"per_plant": per_plant, "filter_segments": segments}}
+    if split:
+        out["covers"] = COVERS.replace("one common Lyapunov matrix per delay",
+                                       "one Lyapunov matrix per delay, " + ("plant and " if per_plant else "")
+                                       + (f"piece of the filter range ({segments} pieces)" if segments > 1
+                                          else "the whole filter range"))
+        out["does_not_cover"] = f"{DOES_NOT_COVER}; {PER_PART_DOES_NOT_COVER}"
     if sensing is None:
         out.update(holds=False, why="no loop",
                    reason="the set extends the loop of [design].implemented_loop, which the design does not set")
         return out
     A_sets, E_sets = plant_sets(ar, record, polytope)
     per = {}
-    for delay, chains in set_chains(sensing, record).items():
-        per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
-                                      label=label, centre=centre, keep_p=keep_p,
-                                      log=None if log is None else (lambda m, d=delay: log(f"{m}, delay {d}")))
+    for delay, chains in set_chains(sensing, record, segments).items():
+        say = None if log is None else (lambda m, d=delay: log(f"{m}, delay {d}"))
+        if not split:
+            per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
+                                          label=label, centre=centre, keep_p=keep_p, log=say)
+            continue
+        groups = [[v] for v in range(len(A_sets))] if per_plant else [list(range(len(A_sets)))]
+        parts = []
+        for vs in groups:
+            for c in range(len(chains) - 1 if len(chains) > 1 else 1):
+                cs = chains[c:c + 2] if len(chains) > 1 else chains
+                piece = (f"plant {vs[0]}, " if per_plant else "") + f"filter {filter_hz(cs[0].pole, cs[0].dt):g}" + (
+                    f"-{filter_hz(cs[-1].pole, cs[-1].dt):g} Hz" if len(cs) > 1 else " Hz")
+                part = certify_set([A_sets[v] for v in vs], [E_sets[v] for v in vs], ar["B"], ar["D"], gains, cs, rho,
+                                   E_schedule=ar["E_lmi"], label=label, centre=centre, keep_p=keep_p,
+                                   log=None if say is None else (lambda m, p=piece: say(f"{m}, {p}")))
+                parts.append((vs, list(range(c, c + len(cs))), part))
+                if not part["holds"]:
+                    break   # a refused piece refuses the delay: the rest would not change the verdict
+            if parts and not parts[-1][2]["holds"]:
+                break
+        per[str(delay)] = merged(parts, [filter_hz(c.pole, c.dt) for c in chains], len(A_sets))
     out["per_delay"] = per
     out["holds"] = all(c["holds"] for c in per.values())
     if not out["holds"]:
@@ -106,4 +156,46 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         out["why"] = c["why"]
         out["reason"] = (f"delay {d}: {c['reason']}; worst loop: plant {plants[v] or 'nominal'}, filter "
                          f"{c['loop']['velocity_filter_hz'][ch]:g} Hz, vertex pair [{i}, {k}]")
+    return out
+
+
+def _remap(pair, vs: list, cs: list):
+    """A part's ``[i, k, v, c]`` in the set's plant and chain indices."""
+    if not pair or len(pair) < 4:
+        return pair
+    i, k, v, c = pair
+    return [i, k, vs[v], cs[c]]
+
+
+PART_KEYS = ("holds", "why", "reason", "gamma", "worst_radius", "pairs", "time")
+
+
+def merged(parts: list, cutoffs: list, plants: int) -> dict:
+    """One delay's record from its pieces ``(plant indices, chain indices, certificate)``: it holds when every
+    piece does (the pieces after a refused one are not computed), γ is the largest, the worst loops and the
+    reason are the set's (plant and chain indices of the whole set); ``parts`` keeps each piece's verdict,
+    γ, radius and time, and no P (there is one per piece)."""
+    first = parts[0][2]
+    bad = next((p for p in parts if not p[2]["holds"]), None)
+    worst = max(parts, key=lambda p: p[2]["worst_radius"])
+    out = {k: first[k] for k in ("label", "rho", "coordinates", "method") if k in first}
+    out.update({
+        "holds": bad is None,
+        "gamma": (max(p[2]["gamma"] for p in parts) if bad is None and all(p[2].get("gamma") is not None for p in parts)
+                  else None),
+        "worst_radius": worst[2]["worst_radius"],
+        "worst_radius_pair": _remap(worst[2]["worst_radius_pair"], worst[0], worst[1]),
+        "pairs": sum(p[2]["pairs"] for p in parts),
+        "time": sum(p[2].get("time", 0.0) for p in parts),
+        "loop": {**first["loop"], "velocity_filter_hz": list(cutoffs), "plants": plants},
+        "largest_radius_pairs": [_remap(q, vs, cs) for vs, cs, c in parts for q in c.get("largest_radius_pairs", [])],
+        "parts": [{"plants": vs, "velocity_filter_hz": [cutoffs[j] for j in cs], **{k: c.get(k) for k in PART_KEYS}}
+                  for vs, cs, c in parts],
+        "lyapunov_matrices": len(parts),
+    })
+    if bad is not None:
+        vs, cs, c = bad
+        out["why"], out["reason"] = c.get("why"), c.get("reason")
+        if c.get("worst_pair"):
+            out["worst_pair"] = _remap(c["worst_pair"], vs, cs)
     return out

@@ -633,7 +633,8 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         # the verdict and a 2-digit gamma (no analytic centre: it costs more than the proof, and its P is
         # not used downstream; certify_over_set(..., centre=True) gives the centred P)
         over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), G,
-                                    polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False)
+                                    polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False,
+                                    lyapunov=opts.set_lyapunov)
     laps.lap("set_certificate")
     rounding = _rounding(model, ar, opts, pset, G)
     laps.lap("quantization_bound")
@@ -803,7 +804,7 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
                                        quantization_torque=share, integral=integrals,
                                        disturbance=(per(amp), per(freq)),
                                        torque_rate=None if rate is None else (rate * ar2["n"] if len(rate) == 1 else rate),
-                                       load=static_load(model, model.get("uncertainty")),
+                                       load=static_load(model, model.get("uncertainty")), lyapunov=opts.set_lyapunov,
                                        nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"), log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record
 

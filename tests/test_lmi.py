@@ -206,6 +206,7 @@ def test_analysis_mode_certifies_the_pd_baseline(model):
     ("refine", "yes"), ("refine", {"iterations": 0}), ("refine", {"tolerance": 1.5}), ("refine", {"rounds": 2}),
     ("method", "synthesis"), ("solver", "clarabel2"), ("solver", []), ("solver", ["clarabel", "clarabel"]),
     ("multiplier_bound", False), ("implemented_rho", 0.99), ("effort_weight", 1e-3),
+    ("set_lyapunov", {"per_plant": True}), ("set_lyapunov", True),
 ])
 def test_bad_options_name_the_key(key, value):
     """Each bad value (refine's under method = "refine", which reads it) is exit 2 naming the key."""
@@ -708,3 +709,22 @@ def test_scheduled_gain_is_certified_in_analysis_mode(model):
             M = np.array(d["E_vertices"][k])[2:, 2:]
             want = np.hstack([M * 1e4, M * 140.0]) + (A[i] - Ac)[2:, :]
             assert np.allclose(F, want, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("value, sub", [
+    ({"per_plant": "yes"}, "per_plant"), ({"filter_segments": 0}, "filter_segments"),
+    ({"filter_segments": 17}, "filter_segments"), ({"filter_segments": 2.0}, "filter_segments"),
+    ({"plants": True}, ""),
+])
+def test_set_lyapunov_is_checked_and_recorded(value, sub):
+    """A bad [design].set_lyapunov names its sub-key (exit 2); a good one is complete in design_options."""
+    from lmi import parse_design
+
+    loop = {"method": "certify", "fixed_gain": PD, "implemented_loop": {"delay_steps": 1}}
+    with pytest.raises(ModelError) as exc:
+        parse_design({**loop, "set_lyapunov": value}, {"dt": 0.001}, 2)
+    assert exc.value.exit_code == 2 and "[design].set_lyapunov" + (f".{sub}" if sub else "") in str(exc.value)
+    opts = parse_design({**loop, "set_lyapunov": {"filter_segments": 3}}, {"dt": 0.001}, 2)
+    assert opts.set_lyapunov == (False, 3)
+    assert opts.as_dict()["set_lyapunov"] == {"per_plant": False, "filter_segments": 3}
+    assert parse_design(loop, {"dt": 0.001}, 2).as_dict()["set_lyapunov"] == {"per_plant": False, "filter_segments": 1}

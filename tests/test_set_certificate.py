@@ -114,3 +114,77 @@ def test_a_model_without_uncertainty_has_no_set_certificate():
     from lmi.set_certificate import certify_over_set
 
     assert certify_over_set({}, None, None, [], polytope=False, rho=0.995) is None
+
+
+def test_one_lyapunov_matrix_per_plant_and_filter_piece(shipped):
+    """[design].set_lyapunov: with one matrix per plant and per half of the filter range, the shipped gains
+    hold (a common P is one of the solutions); every piece's own P decreases along its plant's frozen
+    loops at its two ends and at a cutoff inside its half, which this test rebuilds; the record merges the
+    pieces and says what it no longer covers."""
+    from lmi.set_certificate import PER_PART_DOES_NOT_COVER, certify_over_set
+    from lmi.loop_certificate import acceleration_similarity, certify_set
+    from lmi.set_certificate import plant_sets, set_chains
+
+    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
+    loop = shipped["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [1]}}
+    G = _loop_gains(shipped)
+    st = certify_over_set(ar, record, sensing, G, polytope=False, rho=0.995, centre=False, lyapunov=(True, 2))
+    c = st["per_delay"]["1"]
+    assert st["holds"] and c["holds"] and c["lyapunov_matrices"] == 3 * 2 == len(c["parts"])
+    assert st["lyapunov"] == {"per_plant": True, "filter_segments": 2}
+    assert PER_PART_DOES_NOT_COVER in st["does_not_cover"] and "per delay, plant and piece" in st["covers"]
+    lo, hi = shipped["uncertainty"]["sensing"]["velocity_filter_hz"]
+    assert c["loop"]["velocity_filter_hz"] == pytest.approx([lo, 0.5 * (lo + hi), hi], rel=1e-12)
+    assert c["pairs"] == 3 * 2 * 2 * 16 * 2                 # plants x pieces x their ends x A rules x E rules
+    assert c["gamma"] == max(p["gamma"] for p in c["parts"])
+    assert sorted((p["plants"][0], tuple(p["velocity_filter_hz"])) for p in c["parts"])[0][0] == 0
+    # each piece's own P, recomputed with keep_p, against loops built here
+    A_sets, E_sets = plant_sets(ar, record, False)
+    ends = set_chains(sensing, record, 2)[1]
+    rho, worst = 0.995, -np.inf
+    for v, (A, E) in enumerate(_plants(shipped)):
+        for s in range(2):
+            piece = certify_set([A_sets[v]], [E_sets[v]], ar["B"], ar["D"], G, ends[s:s + 2], rho,
+                                E_schedule=ar["E_lmi"], centre=False, keep_p=True)
+            assert piece["holds"] and "P_scaled" in piece
+            Si = np.diag(1.0 / np.array(piece["scale"]))
+            Pw = Si @ np.array(piece["P_scaled"]) @ Si
+            a, b = piece["loop"]["velocity_filter_hz"]
+            for cutoff in (a, b, 0.5 * (a + b)):
+                chain = _chain(shipped, 1, cutoff)
+                for i in range(len(A)):
+                    for k in range(len(E)):
+                        Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], G[i][k], chain)
+                        # with one period of delay the certificate's state carries the delayed command as
+                        # the acceleration of the nominal inertia M_k: the similarity of that vertex
+                        T, Ti = acceleration_similarity(shipped["E_vertices"][k], Acl.shape[0], 2)
+                        Acl = T @ Acl @ Ti
+                        M = Acl.T @ Pw @ Acl - rho ** 2 * Pw
+                        worst = max(worst, max(np.linalg.eigvalsh((M + M.T) / 2)) / max(np.linalg.eigvalsh(Pw)))
+    assert worst < 0, worst
+
+
+def test_a_refused_piece_refuses_the_delay_and_names_a_loop_of_the_whole_set(shipped):
+    """The gains 0.6 shipped, per plant: the first plant whose piece refuses (a frozen loop with spectral
+    radius at least rho, recomputed here) refuses the delay, named by the plant and chain indices of the
+    whole set; the pieces after it are not computed."""
+    from lmi.loop_certificate import inertia_scheduled
+    from lmi.set_certificate import certify_over_set
+
+    old = inertia_scheduled(shipped["A_vertices"], shipped["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
+    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
+    loop = shipped["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [1]}}
+    st = certify_over_set(ar, record, sensing, old, polytope=False, rho=0.995, centre=False, lyapunov=(True, 1))
+    c = st["per_delay"]["1"]
+    assert not st["holds"] and not c["holds"] and c["why"] == "radius"
+    assert [p["holds"] for p in c["parts"]][-1] is False and all(p["holds"] for p in c["parts"][:-1])
+    i, k, v, ch = c["worst_radius_pair"]
+    assert c["parts"][-1]["plants"] == [v]
+    A, E = _plants(shipped)[v]
+    Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], old[i][k],
+                      _chain(shipped, 1, c["loop"]["velocity_filter_hz"][ch]))
+    assert max(abs(np.linalg.eigvals(Acl))) >= c["rho"]
