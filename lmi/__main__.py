@@ -121,7 +121,9 @@ def set_line(st: dict) -> str:
         parts.append(f"delay {delay}, filter {min(f):g}-{max(f):g} Hz: "
                      + (f"certified, l2 gain <= {c['gamma']:.4g}" if c["holds"] and c["gamma"] is not None else
                         "decay certified" if c["holds"] else f"NOT certified (worst frozen radius {c['worst_radius']:.4f})")
-                     + f" ({c['pairs']} loops, {c['time']:.1f} s)")
+                     + f" ({c['pairs']} loops"
+                     + (f", {c['lyapunov_matrices']} Lyapunov matrices" if c.get("parts") else "")
+                     + f", {c['time']:.1f} s)")
     verdict = "" if st["holds"] else f"; {st['reason']}"
     return f"{head}) " + "; ".join(parts) + verdict
 
