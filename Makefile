@@ -1,6 +1,6 @@
 # The visible pipeline: one target per stage, file to file, rebuilt only when its inputs change.
 #   make pipeline [MODEL=models/<name>.toml]   model file -> generated C + build/<name>/ report
-#   make test                                   the whole test suite (what CI runs; about 13 min on 2 cores)
+#   make test                                   the whole test suite (what CI runs; about 17 min on 2 cores)
 #   make test-fast                              the edit-test loop: the suite without the tests marked slow
 #   make check [MODEL=...]                      symbolic derivation checks for a model
 #   make bench                                  speed figures (not asserted anywhere)
