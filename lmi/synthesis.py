@@ -634,7 +634,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         # not used downstream; certify_over_set(..., centre=True) gives the centred P)
         over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), G,
                                     polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False,
-                                    lyapunov=opts.set_lyapunov)
+                                    lyapunov=opts.set_lyapunov, log=say)
     laps.lap("set_certificate")
     rounding = _rounding(model, ar, opts, pset, G)
     laps.lap("quantization_bound")
