@@ -152,7 +152,7 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
     if not out["holds"]:
         bad = [(d, c) for d, c in per.items() if not c["holds"]]
         d, c = bad[0]
-        i, k, v, ch = c.get("worst_pair") if c.get("why") == "proof" else c["worst_radius_pair"]
+        i, k, v, ch = c.get("refused_pair") or (c.get("worst_pair") if c.get("why") == "proof" else c["worst_radius_pair"])
         out["why"] = c["why"]
         out["reason"] = (f"delay {d}: {c['reason']}; worst loop: plant {plants[v] or 'nominal'}, filter "
                          f"{c['loop']['velocity_filter_hz'][ch]:g} Hz, vertex pair [{i}, {k}]")
@@ -198,4 +198,6 @@ def merged(parts: list, cutoffs: list, plants: int) -> dict:
         out["why"], out["reason"] = c.get("why"), c.get("reason")
         if c.get("worst_pair"):
             out["worst_pair"] = _remap(c["worst_pair"], vs, cs)
+        # the loop the refusal names: the refused piece's, not the worst radius of the pieces computed
+        out["refused_pair"] = _remap(c.get("worst_pair") if c.get("why") == "proof" else c["worst_radius_pair"], vs, cs)
     return out

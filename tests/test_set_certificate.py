@@ -182,8 +182,8 @@ def test_a_refused_piece_refuses_the_delay_and_names_a_loop_of_the_whole_set(shi
     c = st["per_delay"]["1"]
     assert not st["holds"] and not c["holds"] and c["why"] == "radius"
     assert [p["holds"] for p in c["parts"]][-1] is False and all(p["holds"] for p in c["parts"][:-1])
-    i, k, v, ch = c["worst_radius_pair"]
-    assert c["parts"][-1]["plants"] == [v]
+    i, k, v, ch = c["refused_pair"]
+    assert c["parts"][-1]["plants"] == [v] and f"plant {st['plants'][v] or 'nominal'}" in st["reason"]
     A, E = _plants(shipped)[v]
     Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], old[i][k],
                       _chain(shipped, 1, c["loop"]["velocity_filter_hz"][ch]))
