@@ -552,7 +552,8 @@ def _cross_rules(opts: DesignOptions, given: set, n: int, notes: list[str], lega
 
 
 def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] | None,
-                 n: int, *, file: str = "", has_set: bool = False) -> DesignOptions:
+                 n: int, *, file: str = "", has_set: bool = False,
+                 set_filter_hz: Any = None) -> DesignOptions:
     """Validate the raw ``[design]`` table (and ``[scenario].dt``) of a model with ``n`` joints.
 
     Parameters
@@ -568,6 +569,9 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
     has_set : bool, optional
         The model file declares ``[uncertainty]``: then a ``[design]`` without ``method`` and without
         gains means ``method = "robust"`` (the pipeline designs), else ``"theorem1"``.
+    set_filter_hz : optional
+        ``[uncertainty.sensing].velocity_filter_hz`` when the file gives it (the set's cutoff range):
+        ``set_lyapunov.filter_segments`` > 1 needs a range of two different positive cutoffs to cut.
 
     Returns
     -------
@@ -587,9 +591,31 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
     ('certify', 'analysis', (1000.0, 0.0, 30.0, 0.0))
     """
     try:
-        return _parse_design(design, scenario, n, has_set)
+        opts = _parse_design(design, scenario, n, has_set)
+        _segments_need_a_range(opts, set_filter_hz)
+        return opts
     except ModelError as exc:
         raise in_file(exc, file) from None
+
+
+def set_filter_hz(model: Mapping[str, Any]) -> Any:
+    """``[uncertainty.sensing].velocity_filter_hz`` of model.json (or of the file's part of it), or None."""
+    sensing = (model.get("uncertainty") or {}).get("sensing")
+    return sensing.get("velocity_filter_hz") if isinstance(sensing, Mapping) else None
+
+
+def _segments_need_a_range(opts: DesignOptions, set_filter_hz: Any) -> None:
+    """``set_lyapunov.filter_segments`` > 1 cuts the set's filter-cutoff range: refuse it where there is
+    none to cut (it would be ignored)."""
+    segments = opts.set_lyapunov[1]
+    if segments == 1:
+        return
+    ends = sorted(set(set_filter_hz)) if isinstance(set_filter_hz, (list, tuple)) else []
+    if len(ends) != 2 or not all(isinstance(f, (int, float)) and f > 0 for f in ends):
+        raise ModelError(f"{segments} pieces of the filter-cutoff range need [uncertainty.sensing]."
+                         f"velocity_filter_hz = [lo, hi] with 0 < lo < hi (got "
+                         f"{'none' if set_filter_hz is None else repr(set_filter_hz)}): give the range, or "
+                         f"filter_segments = 1", where=f"{_where('set_lyapunov')}.filter_segments")
 
 
 GAIN_KEYS = ("fixed_gain", "scheduled_gain", "refine")  # keys that give (or refine) gains: no automatic design

@@ -46,13 +46,16 @@ PER_PART_DOES_NOT_COVER = (
 def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any], segments: int = 1) -> dict[int, list[Chain]]:
     """``{delay: [Chain at each end of the filter range]}``: the implemented loop's chain (``sensing``,
     with its ``dt``) with the set's filter range and delays (its own where the set gives none). With
-    ``segments`` > 1, the ends of that many equal pieces of the range (in Hz), in increasing order."""
+    ``segments`` > 1, the ends of that many equal pieces of the range (in Hz), in increasing order
+    (ValueError without a range of two positive cutoffs)."""
     sens = record.get("sensing") or {}
     dt = float(sensing["dt"])
     cutoffs = sens.get("velocity_filter_hz") or [float(sensing.get("velocity_filter_hz") or 0.0)]
     delays = sens.get("delay_steps") or [int(sensing.get("delay_steps") or 0)]
     ends = sorted(set(float(f) for f in cutoffs))
-    if segments > 1 and len(ends) == 2 and ends[0] > 0:
+    if segments > 1:
+        if len(ends) != 2 or ends[0] <= 0:  # lmi.options refuses such a design before any work
+            raise ValueError(f"{segments} pieces of the filter range need a range of two positive cutoffs, got {ends}")
         lo, hi = ends
         ends = [lo] + [lo + (hi - lo) * j / segments for j in range(1, segments)] + [hi]
     return {int(d): [Chain.of({**sensing, "velocity_filter_hz": f, "delay_steps": int(d)}, dt) for f in ends]

@@ -26,7 +26,7 @@ from tsfuzzy.errors import DesignError, ModelError
 from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff, lmi_block
 from .implemented import loop_gains
-from .options import DesignOptions, parse_design
+from .options import DesignOptions, parse_design, set_filter_hz
 from .set_certificate import certify_over_set
 from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
@@ -814,7 +814,8 @@ def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | Non
     ar = _arrays(model)
     raw = dict(model.get("design") or {})
     raw.update(overrides or {})
-    opts = parse_design(raw, model.get("scenario"), ar["n"], has_set=bool(model.get("uncertainty")))
+    opts = parse_design(raw, model.get("scenario"), ar["n"], has_set=bool(model.get("uncertainty")),
+                        set_filter_hz=set_filter_hz(model))
     return ar, opts
 
 

@@ -724,7 +724,24 @@ def test_set_lyapunov_is_checked_and_recorded(value, sub):
     with pytest.raises(ModelError) as exc:
         parse_design({**loop, "set_lyapunov": value}, {"dt": 0.001}, 2)
     assert exc.value.exit_code == 2 and "[design].set_lyapunov" + (f".{sub}" if sub else "") in str(exc.value)
-    opts = parse_design({**loop, "set_lyapunov": {"filter_segments": 3}}, {"dt": 0.001}, 2)
+    opts = parse_design({**loop, "set_lyapunov": {"filter_segments": 3}}, {"dt": 0.001}, 2,
+                        set_filter_hz=[150.0, 300.0])
     assert opts.set_lyapunov == (False, 3)
     assert opts.as_dict()["set_lyapunov"] == {"per_plant": False, "filter_segments": 3}
     assert parse_design(loop, {"dt": 0.001}, 2).as_dict()["set_lyapunov"] == {"per_plant": False, "filter_segments": 1}
+
+
+@pytest.mark.parametrize("cutoffs", [None, [200.0], [200.0, 200.0], [0.0, 300.0]])
+def test_filter_segments_need_a_filter_range(cutoffs):
+    """Pieces of the filter range where the set gives no range of two positive cutoffs are refused
+    (exit 2, naming the sub-key and [uncertainty.sensing]), not ignored; one piece needs no range."""
+    from lmi import parse_design
+
+    loop = {"method": "certify", "fixed_gain": PD, "implemented_loop": {"delay_steps": 1}}
+    with pytest.raises(ModelError) as exc:
+        parse_design({**loop, "set_lyapunov": {"filter_segments": 2}}, {"dt": 0.001}, 2, set_filter_hz=cutoffs)
+    msg = str(exc.value)
+    assert exc.value.exit_code == 2 and "[design].set_lyapunov.filter_segments" in msg
+    assert "[uncertainty.sensing].velocity_filter_hz" in msg
+    opts = parse_design({**loop, "set_lyapunov": {"per_plant": True}}, {"dt": 0.001}, 2, set_filter_hz=cutoffs)
+    assert opts.set_lyapunov == (True, 1)
