@@ -134,21 +134,16 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
             per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
                                           label=label, centre=centre, keep_p=keep_p, log=say)
             continue
-        groups = [[v] for v in range(len(A_sets))] if per_plant else [list(range(len(A_sets)))]
         parts = []
-        for vs in groups:
-            for c in range(len(chains) - 1 if len(chains) > 1 else 1):
-                cs = chains[c:c + 2] if len(chains) > 1 else chains
-                piece = (f"plant {vs[0]}, " if per_plant else "") + f"filter {filter_hz(cs[0].pole, cs[0].dt):g}" + (
-                    f"-{filter_hz(cs[-1].pole, cs[-1].dt):g} Hz" if len(cs) > 1 else " Hz")
-                part = certify_set([A_sets[v] for v in vs], [E_sets[v] for v in vs], ar["B"], ar["D"], gains, cs, rho,
-                                   E_schedule=ar["E_lmi"], label=label, centre=centre, keep_p=keep_p,
-                                   log=None if say is None else (lambda m, p=piece: say(f"{m}, {p}")))
-                parts.append((vs, list(range(c, c + len(cs))), part))
-                if not part["holds"]:
-                    break   # a refused piece refuses the delay: the rest would not change the verdict
-            if parts and not parts[-1][2]["holds"]:
-                break
+        for vs, cs in _pieces(len(A_sets), len(chains), per_plant):
+            piece = (f"plant {vs[0]}, " if per_plant else "") + f"filter {filter_hz(chains[cs[0]].pole, chains[cs[0]].dt):g}" + (
+                f"-{filter_hz(chains[cs[-1]].pole, chains[cs[-1]].dt):g} Hz" if len(cs) > 1 else " Hz")
+            part = certify_set([A_sets[v] for v in vs], [E_sets[v] for v in vs], ar["B"], ar["D"], gains,
+                               [chains[j] for j in cs], rho, E_schedule=ar["E_lmi"], label=label, centre=centre,
+                               keep_p=keep_p, log=None if say is None else (lambda m, p=piece: say(f"{m}, {p}")))
+            parts.append((vs, cs, part))
+            if not part["holds"]:
+                break   # a refused piece refuses the delay: the rest would not change the verdict
         per[str(delay)] = merged(parts, [filter_hz(c.pole, c.dt) for c in chains], len(A_sets))
     out["per_delay"] = per
     out["holds"] = all(c["holds"] for c in per.values())
@@ -160,6 +155,15 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         out["reason"] = (f"delay {d}: {c['reason']}; worst loop: plant {plants[v] or 'nominal'}, filter "
                          f"{c['loop']['velocity_filter_hz'][ch]:g} Hz, vertex pair [{i}, {k}]")
     return out
+
+
+def _pieces(plants: int, chains: int, per_plant: bool) -> list[tuple[list[int], list[int]]]:
+    """The pieces of a split certificate, in order: ``(plant indices, chain indices)``, one per plant (or
+    all plants together) and per pair of neighbouring chains (a piece of the filter range, covered by
+    its two ends; the one chain itself when the set has one)."""
+    groups = [[v] for v in range(plants)] if per_plant else [list(range(plants))]
+    spans = [[c, c + 1] for c in range(chains - 1)] if chains > 1 else [[0]]
+    return [(vs, cs) for vs in groups for cs in spans]
 
 
 def _remap(pair, vs: list, cs: list):
