@@ -130,10 +130,10 @@ def set_line(st: dict) -> str:
 
 def warn_deprecated(model: dict, overrides: dict, model_file: str) -> None:
     """One ``warning: <file>: [design].<key>: …`` line on stderr per deprecated key of the design."""
-    from .options import parse_design, set_filter_hz
+    from .options import parse_design, set_arguments
     raw = {**(model.get("design") or {}), **overrides}
     opts = parse_design(raw, model.get("scenario"), len(model.get("state") or ()) // 2,
-                        has_set=bool(model.get("uncertainty")), set_filter_hz=set_filter_hz(model))
+                        **set_arguments(model))
     for note in opts.deprecations:
         print(f"warning: {model_file}: {note}", file=sys.stderr)
 

@@ -598,10 +598,13 @@ def parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] |
         raise in_file(exc, file) from None
 
 
-def set_filter_hz(model: Mapping[str, Any]) -> Any:
-    """``[uncertainty.sensing].velocity_filter_hz`` of model.json (or of the file's part of it), or None."""
-    sensing = (model.get("uncertainty") or {}).get("sensing")
-    return sensing.get("velocity_filter_hz") if isinstance(sensing, Mapping) else None
+def set_arguments(model: Mapping[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of :func:`parse_design` that model.json's ``uncertainty`` (or the file's part of
+    it) decides: ``has_set`` and ``set_filter_hz``."""
+    record = model.get("uncertainty")
+    sensing = (record or {}).get("sensing") if isinstance(record, Mapping) else None
+    return {"has_set": bool(record),
+            "set_filter_hz": sensing.get("velocity_filter_hz") if isinstance(sensing, Mapping) else None}
 
 
 def _segments_need_a_range(opts: DesignOptions, set_filter_hz: Any) -> None:
@@ -610,8 +613,7 @@ def _segments_need_a_range(opts: DesignOptions, set_filter_hz: Any) -> None:
     segments = opts.set_lyapunov[1]
     if segments == 1:
         return
-    ends = sorted(set(set_filter_hz)) if isinstance(set_filter_hz, (list, tuple)) else []
-    if len(ends) != 2 or not all(isinstance(f, (int, float)) and f > 0 for f in ends):
+    if sensing.filter_range(set_filter_hz) is None:
         raise ModelError(f"{segments} pieces of the filter-cutoff range need [uncertainty.sensing]."
                          f"velocity_filter_hz = [lo, hi] with 0 < lo < hi (got "
                          f"{'none' if set_filter_hz is None else repr(set_filter_hz)}): give the range, or "

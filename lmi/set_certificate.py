@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from tsfuzzy.sensing import filter_hz
+from tsfuzzy.sensing import filter_hz, filter_range
 
 from .implemented import Chain
 from .loop_certificate import certify_set
@@ -54,9 +54,10 @@ def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any], segments: 
     delays = sens.get("delay_steps") or [int(sensing.get("delay_steps") or 0)]
     ends = sorted(set(float(f) for f in cutoffs))
     if segments > 1:
-        if len(ends) != 2 or ends[0] <= 0:  # lmi.options refuses such a design before any work
+        cut = filter_range(ends)
+        if cut is None:  # lmi.options refuses such a design before any work
             raise ValueError(f"{segments} pieces of the filter range need a range of two positive cutoffs, got {ends}")
-        lo, hi = ends
+        lo, hi = cut
         ends = [lo] + [lo + (hi - lo) * j / segments for j in range(1, segments)] + [hi]
     return {int(d): [Chain.of({**sensing, "velocity_filter_hz": f, "delay_steps": int(d)}, dt) for f in ends]
             for d in delays}

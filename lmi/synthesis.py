@@ -26,7 +26,7 @@ from tsfuzzy.errors import DesignError, ModelError
 from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff, lmi_block
 from .implemented import loop_gains
-from .options import DesignOptions, parse_design, set_filter_hz
+from .options import DesignOptions, parse_design, set_arguments
 from .set_certificate import certify_over_set
 from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
@@ -662,6 +662,11 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
     return out
 
 
+# What the checks of the implemented-loop certificate (blend, measured premises, region) raise on a design
+# they do not cover: it is recorded in design.json as not bounded, and the design itself stands.
+NOT_COVERED = (ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError)
+
+
 def _measured_premises(model: Mapping[str, Any], design: dict) -> dict:
     """design.json's ``measured_premises``: :func:`lmi.premise_mismatch.premise_mismatch` of the implemented-loop
     certificate, or ``{"holds": false, "reason"}`` for a design it does not cover."""
@@ -669,7 +674,7 @@ def _measured_premises(model: Mapping[str, Any], design: dict) -> dict:
 
     try:
         return premise_mismatch(model, design)
-    except (ModelError, DesignError, ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
+    except (ModelError, DesignError) + NOT_COVERED as exc:
         return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
@@ -717,7 +722,7 @@ def _sampled_blend(model: Mapping[str, Any], design: dict) -> dict:
 
     try:
         return blend_bound(model, design)
-    except (ModelError, DesignError, ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
+    except (ModelError, DesignError) + NOT_COVERED as exc:
         return {"holds": False, "reason": f"not bounded: {exc}"}
 
 
@@ -762,7 +767,7 @@ def _region(model: Mapping[str, Any], ar: dict, opts: DesignOptions, gains, impl
                                references=reference_samples(model, offsets), domain=model["domain"],
                                state=model["state"], disturbance=disturbance,
                                counts=int(chain.get("encoder_counts") or 0) or None)
-    except (ValueError, KeyError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
+    except NOT_COVERED as exc:
         return {"holds": False, "reason": f"{type(exc).__name__}: {exc}" if isinstance(exc, KeyError) else str(exc)}
     return {"holds": True, "preset": opts.implemented_loop[0] or None, **out}
 
@@ -814,8 +819,7 @@ def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | Non
     ar = _arrays(model)
     raw = dict(model.get("design") or {})
     raw.update(overrides or {})
-    opts = parse_design(raw, model.get("scenario"), ar["n"], has_set=bool(model.get("uncertainty")),
-                        set_filter_hz=set_filter_hz(model))
+    opts = parse_design(raw, model.get("scenario"), ar["n"], **set_arguments(model))
     return ar, opts
 
 

@@ -148,7 +148,7 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
     from codegen.functions import baseline_options
     from codegen.reference import reference_function
     from harness.run import preset, scenario_with
-    from lmi.options import parse_design, set_filter_hz
+    from lmi.options import parse_design, set_arguments
     from tsfuzzy.cli import merge
 
     file = str(design["model_file"])
@@ -183,7 +183,7 @@ def _stage_checks(design: dict, set_design: dict, set_scenario: dict) -> list[tu
 
     def design_keys():  # [design]: the method, its keys and every rule between them (lmi.options)
         opts = parse_design({**(design.get("design") or {}), **set_design}, scenario, int(design["n"]), file=file,
-                            has_set=bool(design.get("uncertainty")), set_filter_hz=set_filter_hz(design))
+                            **set_arguments(design))
         for note in opts.deprecations:
             print(f"warning: {file}: {note}", file=sys.stderr, flush=True)
 

@@ -17,6 +17,16 @@ def filter_hz(pole: float, dt: float) -> float:
     return -math.log(pole) / (2.0 * math.pi * dt) if pole else 0.0
 
 
+def filter_range(cutoffs) -> tuple[float, float] | None:
+    """``(lo, hi)`` when ``cutoffs`` (``[uncertainty.sensing].velocity_filter_hz``) is a range that can be
+    cut into pieces, two numbers with ``0 < lo < hi`` in either order; None for anything else."""
+    if not isinstance(cutoffs, (list, tuple)) or len(cutoffs) != 2 or not all(
+            isinstance(f, (int, float)) and not isinstance(f, bool) for f in cutoffs):
+        return None
+    lo, hi = sorted(float(f) for f in cutoffs)
+    return (lo, hi) if 0 < lo < hi else None
+
+
 VELOCITY = ("exact", "difference")  # what the controller gets as the joint speed
 
 
