@@ -315,6 +315,7 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         f"    const double z[{N}_N], double u[{N}_N]);", "",
         *_split_header(name, fns.integral),
         *_integrate_header(name),
+        *_lowpass_header(name),
         *_measure_header(name, _implemented_loop(design)),
     ]
     ri = fns.reference_info
@@ -461,6 +462,7 @@ def _header_float(name: str) -> list[str]:
         *(_split_signature(name, suffix, "float", "_f") + ";" for suffix in SPLIT_OF),
         f"void {name}_integrate_f(const float y[{N}_NX], const float xr[{N}_NX], const float c[{N}_N],",
         f"    const float limit[{N}_N], float dt, float z[{N}_N]);",
+        f"void {name}_velocity_lowpass_f(float a, float w[{N}_N], float y[{N}_NX]);",
         f"int {name}_reference_f(float t, float xr[{N}_NX], float dxr[{N}_NX]);",
         f"int {name}_plant_step_f(const float x[{N}_NX], const float u[{N}_N], const float w[{N}_N],",
         f"    const float p[{N}_NP], float dt, float x_next[{N}_NX]);",
@@ -579,6 +581,7 @@ def _source(fns: Functions, design: dict) -> str:
           "}", ""]
     L += _wrappers(fns, "double")
     L += _integrate_source(name, "double")
+    L += _lowpass_source(name, "double")
     L += _measure_source(name, _implemented_loop(design))
     return "\n".join(L)
 
@@ -619,6 +622,39 @@ def _integrate_source(name: str, api: str) -> list[str]:
     ]
 
 
+def _lowpass_header(name: str) -> list[str]:
+    """The declaration of the controller's velocity low-pass (hand-written, :func:`_lowpass_source`)."""
+    N = name.upper()
+    return [
+        "/* The controller's own first-order low-pass on the velocity it is given, one sample, in place:",
+        " * for every joint j",
+        f" *   w[j] = a w[j] + (1 - a) y[{N}_N + j],   y[{N}_N + j] = w[j].",
+        " * Call it on the measurement before the controller, once per sample, when the design has one",
+        f" * ({N}_VELOCITY_LOWPASS_POLE > 0: the certificate's loop includes it, after the velocity estimate).",
+        " * a [in]     pole exp(-2 pi f dt) (0: y unchanged)",
+        " * w [in,out] the low-pass's state (rad/s), N entries, held by the caller; at the first sample set",
+        " *            it to that sample's velocity estimate (0 after the measure_init below)",
+        " * y [in,out] the measurement [q_m; v_m] (rad, rad/s), NX entries; its velocity becomes w. */",
+        f"void {name}_velocity_lowpass(double a, double w[{N}_N], double y[{N}_NX]);", "",
+    ]
+
+
+def _lowpass_source(name: str, api: str) -> list[str]:
+    """``<name>_velocity_lowpass`` (double) or ``<name>_velocity_lowpass_f`` (float): one plain loop,
+    operation for operation as the low-pass of ``harness.simulate``."""
+    N = name.upper()
+    real, sfx, one = ("double", "", "1.0") if api == "double" else ("float", "_f", "1.0f")
+    return [
+        f"void {name}_velocity_lowpass{sfx}({real} a, {real} w[{N}_N], {real} y[{N}_NX]) {{",
+        "  int j;",
+        f"  for (j = 0; j < {N}_N; ++j) {{",
+        f"    w[j] = a * w[j] + ({one} - a) * y[{N}_N + j];",
+        f"    y[{N}_N + j] = w[j];",
+        "  }",
+        "}", "",
+    ]
+
+
 def _implemented_loop(design: dict) -> dict | None:
     """design.json's certified implemented loop when it estimates the velocity by difference, else None."""
     loop = (design.get("certified_loop") or {}).get("implemented")
@@ -653,16 +689,23 @@ def _measure_header(name: str, loop: dict | None) -> list[str]:
             f" * {name}_measure(q, state, y) = {name}_velocity_estimate(q, {N}_MEASURE_POLE, {N}_MEASURE_DT, state, y). */",
             f"#define {N}_MEASURE_DT {_c_double(loop['dt'])}",
             f"#define {N}_MEASURE_POLE {_c_double(_pole(loop))}",
+            f"/* The controller's own low-pass of the certified loop (0 = none): after {name}_measure, call",
+            f" * {name}_velocity_lowpass({N}_VELOCITY_LOWPASS_POLE, w, y)"
+            + (f" ({loop['velocity_lowpass_hz']:g} Hz)." if loop.get("velocity_lowpass_hz") else "; this design has none.")
+            + " */",
+            f"#define {N}_VELOCITY_LOWPASS_POLE {_c_double(_pole(loop, lowpass=True))}",
             f"void {name}_measure(const double q[{N}_N], double state[{N}_NX], double y[{N}_NX]);", "",
         ]
     return L
 
 
-def _pole(loop: dict) -> float:
-    """The filter pole of the certified loop, as the certificate itself computed it (lmi.implemented.Chain)."""
+def _pole(loop: dict, lowpass: bool = False) -> float:
+    """The filter pole of the certified loop (with ``lowpass``: of the controller's own low-pass), as the
+    certificate itself computed it (lmi.implemented.Chain)."""
     from lmi.implemented import Chain
 
-    return Chain.of(loop, float(loop["dt"])).pole
+    chain = Chain.of(loop, float(loop["dt"]))
+    return chain.lowpass if lowpass else chain.pole
 
 
 def _measure_source(name: str, loop: dict | None) -> list[str]:
@@ -716,6 +759,7 @@ def _source_f(fns: Functions) -> str:
           "}", ""]
     L += _wrappers(fns, "float")
     L += _integrate_source(name, "float")
+    L += _lowpass_source(name, "float")
     L += ["#else", f"typedef int {name}_f_needs_{N}_FLOAT; /* ISO C: a file declares something */",
           f"#endif /* {N}_FLOAT */", ""]
     return "\n".join(L)

@@ -29,6 +29,8 @@
  *       v   = dq (exact) or (q_m - q_m,prev) / dt (difference; 0 at k = 0)
  *       v_f = a * v_f + (1 - a) * v  (a = velocity_filter_pole; v_f = v at k = 0)
  *       v_m = v_f + noise[k, n..2n-1]
+ *     the controller's own low-pass (velocity_lowpass_pole b > 0, the design's; every controller gets it):
+ *       w = v_m at k = 0, else <name>_velocity_lowpass(b, w, y): w = b w + (1 - b) v_m;  v_m = w
  *     (x_c, dx_c) = the reference at t + dt if delay_steps = 1 and reference_ahead = 1, else (x_r, dx_r)
  *     status      = controller(y, x_c, dx_c, z, c)      evaluated once per dt; ts_pdc is
  *                                                       <name>_integral_controller, pid and ct_pid use
@@ -78,6 +80,7 @@
  *   encoder_step D              rad per count (0 = exact angles)
  *   velocity_difference 0|1     velocity from the measured angles instead of the true dq
  *   velocity_filter_pole A      discrete pole of the first-order velocity filter, in [0, 1)
+ *   velocity_lowpass_pole B     discrete pole of the controller's own low-pass after it, in [0, 1) (0 = none)
  *   delay_steps 0|1             periods between the measurement and the application of a command
  *   reference_ahead 0|1|2       with a delay, give the controller the reference at t + dt: 0 = none
  *                               (the sample's reference for everything), 1 = for everything, 2 = split:
@@ -168,7 +171,7 @@ static const struct {
 
 typedef struct {
     long steps, settle_row;
-    double dt, enc_step, filt_a;
+    double dt, enc_step, filt_a, lowpass_b;
     int substeps, repeats, csv, vel_diff, delay, ref_ahead, first_cmd;
     double limit[NU], e0[NX], p[NP], pd_delta[NX], ct_delta[NX]; /* [dKp; dKd] per joint */
     double pid_delta[3 * NU], ctpid_delta[3 * NU];               /* [dKp; dKd; dKi] per joint */
@@ -242,6 +245,8 @@ static int read_config(const char *path, config *c) {
         else if (!strcmp(key, "velocity_difference")) { bad = parse_long(rest, &v) || v > 1; c->vel_diff = (int)v; }
         else if (!strcmp(key, "velocity_filter_pole"))
             bad = parse_doubles(rest, &c->filt_a, 1) || !(c->filt_a >= 0 && c->filt_a < 1);
+        else if (!strcmp(key, "velocity_lowpass_pole"))
+            bad = parse_doubles(rest, &c->lowpass_b, 1) || !(c->lowpass_b >= 0 && c->lowpass_b < 1);
         else if (!strcmp(key, "delay_steps")) { bad = parse_long(rest, &v) || v > 1; c->delay = (int)v; }
         else if (!strcmp(key, "reference_ahead")) { bad = parse_long(rest, &v) || v > 2; c->ref_ahead = (int)v; }
         else if (!strcmp(key, "first_command")) { bad = parse_long(rest, &v) || v > 1; c->first_cmd = (int)v; }
@@ -395,7 +400,7 @@ static int command(int which, const config *c, const double *y, const double *xc
 /* One closed-loop run; fills traj (steps x NCOL) and the stats. */
 static void run_loop(int which, const config *c, const double *W, const double *N, double *traj, stats *s) {
     double x[NX], xr[NX], dxr[NX], xc[NX], dxc[NX], xff[NX], y[NX], cmd[NU], u[NU], pending[NU], u_last[NU], xn[NX];
-    double st[NX], z[NU];
+    double st[NX], z[NU], lp[NU];
     const double h = c->dt / c->substeps;
     int pending_sat = 0;
     long k;
@@ -405,6 +410,7 @@ static void run_loop(int which, const config *c, const double *W, const double *
     memset(u_last, 0, sizeof u_last);
     memset(st, 0, sizeof st);
     memset(z, 0, sizeof z);
+    memset(lp, 0, sizeof lp);
     reference(c, 0.0, xr, dxr);
     for (i = 0; i < NX; ++i) x[i] = xr[i] + c->e0[i];
     if (c->delay && c->first_cmd) { /* the command at the reference itself: the start's feedforward */
@@ -421,6 +427,10 @@ static void run_loop(int which, const config *c, const double *W, const double *
         int status, sat = 0;
         reference(c, t, xr, dxr);
         measure(c, k, x, N ? N + (size_t)k * NX : NULL, st, y);
+        if (c->lowpass_b > 0) { /* the controller's own low-pass, starting at the first estimate */
+            if (k == 0) memcpy(lp, y + NU, sizeof lp);
+            else H_FN(_velocity_lowpass)(c->lowpass_b, lp, y);
+        }
         if (c->ref_ahead == 2) { /* split: xc = x_fb, the sample's; (xff, dxc) = (x_ff, dx_ff) */
             memcpy(xc, xr, sizeof xc);
             if (c->delay) reference(c, t + c->dt, xff, dxc);

@@ -178,6 +178,7 @@ def write_config(path: Path, scn: Scenario, p_plant: Sequence[float], wpath: Pat
         f"encoder_step {_hex(chain.encoder_step)}",
         f"velocity_difference {int(chain.velocity == 'difference')}",
         f"velocity_filter_pole {_hex(chain.filter_pole(scn.dt))}",
+        *([f"velocity_lowpass_pole {_hex(chain.lowpass_pole(scn.dt))}"] if chain.velocity_lowpass_hz else []),
         f"delay_steps {chain.delay_steps}",
         f"reference_ahead {chain.reference_ahead}",
         *([f"first_command {FIRST_COMMAND[chain.first_command]}"] if chain.first_command != "none" else []),

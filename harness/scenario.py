@@ -12,8 +12,9 @@ Every key with its unit, meaning and default, and how the noise is made: docs/ha
 """
 from __future__ import annotations
 
+
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -78,7 +79,10 @@ class Sensing:
     * ``v`` = ``dq`` (``velocity = "exact"``) or ``(q_m,k − q_m,k−1) / dt`` (``"difference"``, 0 at k = 0),
       filtered by ``v_f,k = a v_f,k−1 + (1 − a) v_k`` with ``a = exp(−2π velocity_filter_hz dt)``
       (``v_f,0 = v_0``; a = 0 when the filter is off), then ``v_m = v_f + noise_dq · ξ``;
-    * ξ are standard normal samples from ``numpy.random.default_rng(noise_seed)``, drawn here once.
+    * ξ are standard normal samples from ``numpy.random.default_rng(noise_seed)``, drawn here once;
+    * with the design's own low-pass (``velocity_lowpass_hz``, design.json's certified implemented loop:
+      not a scenario key, every controller gets it) ``w_k = b w_k−1 + (1 − b) v_m,k`` (``w_0 = v_m,0``,
+      ``b = exp(−2π velocity_lowpass_hz dt)``) replaces v_m.
 
     With ``delay_steps = 1`` the command computed from ``y_k`` is applied during [t_{k+1}, t_{k+2})
     (zero torque during the first period); the controller is given the reference at t_k
@@ -99,6 +103,7 @@ class Sensing:
     delay_steps: int  # 0 | 1
     delay_reference: str  # "sample" | "applied" | "split"
     first_command: str = "none"  # "none" | "feedforward"
+    velocity_lowpass_hz: float = 0.0  # Hz: the controller's own low-pass after v_m (the design's; 0 = none)
 
     @property
     def encoder_step(self) -> float:
@@ -109,6 +114,10 @@ class Sensing:
         """``a = exp(−2π f dt)`` of the velocity filter (0 = none): :func:`tsfuzzy.sensing.filter_pole`, the
         one definition the certificate (lmi), the generated constants (codegen), C and Python share."""
         return filter_pole(self.velocity_filter_hz, dt)
+
+    def lowpass_pole(self, dt: float) -> float:
+        """``b = exp(−2π f dt)`` of the controller's own low-pass (0 = none), by the same definition."""
+        return filter_pole(self.velocity_lowpass_hz, dt)
 
     @property
     def reference_ahead(self) -> int:
@@ -135,7 +144,9 @@ class Sensing:
                 "velocity_filter_pole": self.filter_pole(dt), "noise_q": list(self.noise_q),
                 "noise_dq": list(self.noise_dq), "noise_seed": self.noise_seed,
                 "delay_steps": self.delay_steps, "delay_reference": self.delay_reference,
-                **({"first_command": self.first_command} if self.first_command != "none" else {})}
+                **({"first_command": self.first_command} if self.first_command != "none" else {}),
+                **({"velocity_lowpass_hz": self.velocity_lowpass_hz, "velocity_lowpass_pole": self.lowpass_pole(dt)}
+                   if self.velocity_lowpass_hz else {})}
 
 
 @dataclass(frozen=True)
@@ -450,5 +461,14 @@ def scenario_of(design: Mapping[str, Any], overrides: Mapping[str, Any] | None =
     """The scenario of a design (``design["scenario"]``), with optional key overrides (e.g. ``--set``)."""
     raw = dict(design.get("scenario") or {})
     raw.update(overrides or {})
-    return parse_scenario(raw, n=int(design["n"]), params=list(design["dynamics"]["params"]),
-                          file=str(design.get("model_file", "")))
+    scn = parse_scenario(raw, n=int(design["n"]), params=list(design["dynamics"]["params"]),
+                         file=str(design.get("model_file", "")))
+    lowpass = design_lowpass(design)
+    return replace(scn, sensing=replace(scn.chain, velocity_lowpass_hz=lowpass)) if lowpass else scn
+
+
+def design_lowpass(design: Mapping[str, Any]) -> float:
+    """The cutoff (Hz) of the controller's own velocity low-pass in design.json's certified implemented
+    loop (0 = none): part of the controller, so every run of the design's C has it."""
+    loop = (design.get("certified_loop") or {}).get("implemented") or {}
+    return float(loop.get("velocity_lowpass_hz") or 0.0)

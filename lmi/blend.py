@@ -672,7 +672,8 @@ def check_design(design: Mapping) -> tuple[dict, Chain]:
                           where="design.json: premise_set")
     lp = cert["loop"]
     chain = Chain(dt=float(lp["dt"]), difference=lp["velocity"] == "difference",
-                  pole=float(lp["velocity_filter_pole"]), delay=int(lp["delay_steps"]))
+                  pole=float(lp["velocity_filter_pole"]), delay=int(lp["delay_steps"]),
+                  lowpass=float(lp.get("velocity_lowpass_pole") or 0.0))
     for key in ("gains", "A_vertices", "E_vertices", "B", "D"):
         if key not in design:
             raise DesignError(f"missing field {key!r}", where="design.json")

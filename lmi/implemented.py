@@ -6,9 +6,12 @@ chain (velocity by difference or exact, the first-order filter's pole ``a``, 0 o
 and gains ``F`` (n×2n) acting on the *measured* error ``[e_q; ê_v]``. Output: the matrices of
 
     ξ_{k+1} = (𝒜 − ℬ F H) ξ_k + 𝒢 w_k,
-    ξ_k = [e_k; e_q,k−1 (difference); ê_v,k−1 (filter); z_k (integral action); u_k (delay)],
+    ξ_k = [e_k; e_q,k−1 (difference); ê_v,k−1 (filter); w_k−1 (low-pass); z_k (integral action); u_k (delay)],
 
-where ``H ξ_k`` is what the controller measures and ``u_k`` the torque applied during period k. With
+where ``H ξ_k`` is what the controller measures and ``u_k`` the torque applied during period k. The
+chain's filter (the robot's: its cutoff may be uncertain) gives ê_v; the controller's own first-order
+low-pass (``[design].velocity_lowpass_hz``, pole ``a_c``) then gives ``w_k = a_c w_k−1 + (1 − a_c) ê_v,k``,
+and it is w that the gains see in place of ê_v. With
 integral action (``integral=True``: gains n×3n, ``F = [F_q, F_v, K]``) the controller also holds
 ``z_{k+1} = z_k + dt e_q,k``, the integral of the measured angle error (rad·s), and ``H ξ_k =
 [e_q,k; ê_v,k; z_k]``; the anti-windup of the C code (hold z while the command saturates) acts only
@@ -37,24 +40,26 @@ class Chain:
     difference: bool       # velocity from the measured angles (else the true velocity)
     pole: float            # a = exp(−2π f dt) of the velocity filter, 0 = none
     delay: int             # periods between the sample and the command acting: 0 or 1
+    lowpass: float = 0.0   # a_c = exp(−2π f_c dt) of the controller's own low-pass on ê_v, 0 = none
 
     @staticmethod
     def of(sensing: Mapping | None, dt: float) -> "Chain":
         s = sensing or {}
         return Chain(dt=float(dt), difference=s.get("velocity") == "difference",
-                     pole=filter_pole(s.get("velocity_filter_hz") or 0.0, dt), delay=int(s.get("delay_steps") or 0))
+                     pole=filter_pole(s.get("velocity_filter_hz") or 0.0, dt), delay=int(s.get("delay_steps") or 0),
+                     lowpass=filter_pole(s.get("velocity_lowpass_hz") or 0.0, dt))
 
     @property
     def ideal(self) -> bool:
-        return not self.difference and not self.pole and not self.delay
+        return not self.difference and not self.pole and not self.delay and not self.lowpass
 
 
 def layout(chain: Chain, N: int, n: int, integral: bool = False) -> tuple[dict[str, slice], int]:
     """``({block: slice}, size)`` of the loop state ξ (see the module docstring): blocks ``e`` (N),
-    ``q_prev``, ``v_prev``, ``z``, ``u`` (n each) where the chain and ``integral`` have them, in that order
-    (the delayed command last)."""
+    ``q_prev``, ``v_prev``, ``w_prev``, ``z``, ``u`` (n each) where the chain and ``integral`` have them, in
+    that order (the delayed command last)."""
     blocks = ["e"] + (["q_prev"] if chain.difference else []) + (["v_prev"] if chain.pole else []) \
-        + (["z"] if integral else []) + (["u"] if chain.delay else [])
+        + (["w_prev"] if chain.lowpass else []) + (["z"] if integral else []) + (["u"] if chain.delay else [])
     at, off = {}, 0
     for b in blocks:
         size = N if b == "e" else n
@@ -69,14 +74,17 @@ def measurement_noise_input(chain: Chain, N: int, n: int, integral: bool = False
     (the previous measured angle, the filter state and the integral carry it). The loop driven by it is
     ``ξ_{k+1} = (𝒜 − ℬ F H) ξ_k + (J − ℬ F Hn) n_k``."""
     at, size = layout(chain, N, n, integral)
-    a = chain.pole
-    dv = ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))
-    Hn = np.vstack([np.eye(n), dv] + ([np.zeros((n, n))] if integral else []))
+    a, ac = chain.pole, chain.lowpass
+    dv = ((1.0 - a) / chain.dt) * np.eye(n) if chain.difference else np.zeros((n, n))   # in ê_v,k
+    dw = (1.0 - ac) * dv                                                                 # in w_k
+    Hn = np.vstack([np.eye(n), dw if ac else dv] + ([np.zeros((n, n))] if integral else []))
     J = np.zeros((size, n))
     if chain.difference:
         J[at["q_prev"]] = np.eye(n)
         if a:
             J[at["v_prev"]] = dv
+        if ac:
+            J[at["w_prev"]] = dw
     if integral:
         J[at["z"]] = chain.dt * np.eye(n)
     return J, Hn
@@ -117,7 +125,9 @@ def loop_matrices(A, E, B, D, chain: Chain, integral: bool = False):
         v[:, at["e"].start + n:at["e"].stop] = np.eye(n)         # e_dq,k
     a = chain.pole
     ve = a * _rows(at["v_prev"], n, off) + (1.0 - a) * v if a else v   # filtered ê_v,k
-    H = np.vstack([Sq, ve] + ([_rows(at["z"], n, off)] if integral else []))
+    ac = chain.lowpass
+    vw = ac * _rows(at["w_prev"], n, off) + (1.0 - ac) * ve if ac else ve   # the controller's low-pass w_k
+    H = np.vstack([Sq, vw] + ([_rows(at["z"], n, off)] if integral else []))
     Acal = np.zeros(lead + (off, off))
     Bcal = np.zeros((off, n))
     G = np.zeros(lead + (off, n))
@@ -133,6 +143,8 @@ def loop_matrices(A, E, B, D, chain: Chain, integral: bool = False):
         Acal[..., at["q_prev"], :] = Sq
     if a:
         Acal[..., at["v_prev"], :] = ve
+    if ac:
+        Acal[..., at["w_prev"], :] = vw
     if integral:
         Acal[..., at["z"], :] = _rows(at["z"], n, off) + chain.dt * Sq   # z_{k+1} = z_k + dt e_q,k
     return Acal, Bcal, G, H
@@ -173,7 +185,7 @@ def largest_radius_pairs(A_vertices, E_vertices, B, D, gains, chains: Sequence[C
     """The ``keep`` vertex pairs (i, k) whose frozen loops on the slowest of ``chains`` (the longest delay,
     the lowest filter cutoff) have the largest spectral radius for ``gains`` (``F[i][k]`` or one matrix;
     n×3n: with integral action), largest first in ties by index; sorted by (i, k)."""
-    chain = max(chains, key=lambda c: (c.delay, c.pole))
+    chain = max(chains, key=lambda c: (c.delay, c.pole, c.lowpass))
     A, G = np.asarray(A_vertices, float), np.asarray(gains, float)
     nA, nE = len(A), len(E_vertices)
     integral = has_integral(G, np.shape(B)[1])

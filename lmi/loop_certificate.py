@@ -140,7 +140,7 @@ def certified_loops(A_vertices, E_vertices, B, D, gains, chain: Chain, effort_we
     """
     B, D = np.asarray(B, float), np.asarray(D, float)
     loops, C = _vertex_loops(A_vertices, E_vertices, B, D, gains, chain, effort_weight)
-    z = "; z_k" if has_integral(gains, B.shape[1]) else ""
+    z = ("; w_k-1" if chain.lowpass else "") + ("; z_k" if has_integral(gains, B.shape[1]) else "")
     if follows_inertia(gains, chain, len(E_vertices)):
         loops, C = _to_acceleration(loops, E_vertices, B.shape[1], C)
         return (loops, C, f"[e; e_q,k-1; v_k-1{z}; M_k^-1 u_k] (the delayed torque in acceleration units of the "
@@ -645,7 +645,8 @@ def certify(A_vertices: Sequence, E_vertices: Sequence, B, D, gains, chain: Chai
 def _loop_record(chain: Chain) -> dict:
     return {"dt": chain.dt, "hold": "zero-order", "delay_steps": chain.delay,
             "velocity": "difference" if chain.difference else "exact", "velocity_filter_pole": chain.pole,
-            "velocity_filter_hz": filter_hz(chain.pole, chain.dt)}
+            "velocity_filter_hz": filter_hz(chain.pole, chain.dt),
+            "velocity_lowpass_pole": chain.lowpass, "velocity_lowpass_hz": filter_hz(chain.lowpass, chain.dt)}
 
 
 def _certificate(loops, C, coords: str, loop: dict, rho: float, label: str, effort_weight: float, t0: float,
@@ -816,7 +817,7 @@ def certify_set(A_sets: Sequence, E_sets: Sequence, B, D, gains, chains: Sequenc
             if scheduled:
                 part, C = _to_acceleration(part, E_schedule, B.shape[1], C)
             loops += [(pr + [v, c], Acl, Gw) for pr, Acl, Gw in part]
-    z = "; z_k" if has_integral(gains, B.shape[1]) else ""
+    z = ("; w_k-1" if chains[0].lowpass else "") + ("; z_k" if has_integral(gains, B.shape[1]) else "")
     coords = (f"[e; e_q,k-1; v_k-1{z}; M_k^-1 u_k] (the delayed torque in acceleration units of the nominal inertia)"
               if scheduled else f"[e; e_q,k-1; v_k-1{z}; u_k]")
     loop = {**_loop_record(chains[0]), "velocity_filter_hz": [filter_hz(c.pole, c.dt) for c in chains],

@@ -58,6 +58,8 @@ class DesignOptions:
     implemented_loop: tuple | None = None  # (preset name or "", sorted (key, value) of the chain) to certify
     implemented_rho: float = 0.995
     effort_weight: float = 0.0         # rad/(N m): the implemented-loop certificate bounds [e_q; W u]
+    velocity_lowpass: tuple = (0.0,)   # Hz: the controller's own low-pass on the velocity estimate (0 = none);
+    #                                    method = "robust" chooses among several
     set_lyapunov: tuple = (False, 1)   # (per_plant, filter_segments): the Lyapunov matrices of the set
     #                                    certificate (lmi.set_certificate; SET_LYAPUNOV_DEFAULTS's order)
     implemented_synthesis: tuple | None = None  # (rounds, tolerance): refine the start gains for that loop
@@ -95,6 +97,7 @@ class DesignOptions:
                                      "integral": None if beta is None else list(beta)}
         if self.implemented_loop is not None:
             out["implemented_loop"] = {"preset": self.implemented_loop[0] or None, **dict(self.implemented_loop[1])}
+        out["velocity_lowpass"] = list(self.velocity_lowpass)
         if self.implemented_synthesis is not None:
             out["implemented_synthesis"] = dict(zip(SYNTHESIS_DEFAULTS, self.implemented_synthesis))
         out["set_lyapunov"] = dict(zip(SET_LYAPUNOV_DEFAULTS, self.set_lyapunov))
@@ -103,8 +106,15 @@ class DesignOptions:
         return out
 
     def implemented_sensing(self) -> dict | None:
-        """The ``[scenario.sensing]`` keys of the loop to certify (``implemented_loop``), or ``None``."""
-        return None if self.implemented_loop is None else dict(self.implemented_loop[1])
+        """The ``[scenario.sensing]`` keys of the loop to certify (``implemented_loop``) with the
+        controller's low-pass (``velocity_lowpass_hz``; absent while ``method = "robust"`` still has several
+        to choose from), or ``None``."""
+        if self.implemented_loop is None:
+            return None
+        out = dict(self.implemented_loop[1])
+        if len(self.velocity_lowpass) == 1:
+            out["velocity_lowpass_hz"] = float(self.velocity_lowpass[0])
+        return out
 
 
 def _where(key: str) -> str:
@@ -221,6 +231,15 @@ def _set_lyapunov(value: Any) -> tuple:
     return per_plant, segments
 
 
+def _lowpass(value: Any) -> tuple:
+    """``[design].velocity_lowpass_hz``: one cutoff (Hz, ≥ 0, 0 = none) or a list of them for
+    ``method = "robust"`` to choose from (the Nyquist bound is a cross rule: it needs the loop's dt)."""
+    where = _where("velocity_lowpass_hz")
+    if isinstance(value, list):
+        return _number_list(value, where, "cutoffs in Hz (0 = no low-pass)", minimum=0)
+    return (check.number(value, where, minimum=0),)
+
+
 def _number_list(value: Any, where: str, what: str, **bounds) -> tuple:
     if not isinstance(value, list) or not value:
         raise ModelError(f"must be a non-empty list of {what}, got {check.got(value)}", where=where)
@@ -334,6 +353,7 @@ _KEY_PARSERS: dict[str, Any] = {
     "implemented_rho": lambda v, n, s, dt: check.number(v, _where("implemented_rho"), above=0, maximum=1),
     "effort_weight": lambda v, n, s, dt: check.number(v, _where("effort_weight"), minimum=0),
     "set_lyapunov": lambda v, n, s, dt: _set_lyapunov(v),
+    "velocity_lowpass_hz": lambda v, n, s, dt: _lowpass(v),
     "refine": lambda v, n, s, dt: _refine(v, "refine"),
     "robust": lambda v, n, s, dt: _robust(v, n),
     "multiplier_bound": lambda v, n, s, dt: _multiplier_bound(v),
@@ -345,12 +365,13 @@ _KEY_PARSERS: dict[str, Any] = {
     "max_rule_pairs": lambda v, n, s, dt: check.integer(v, _where("max_rule_pairs"), 1),
     "max_lmi_rows": lambda v, n, s, dt: check.integer(v, _where("max_lmi_rows"), 1),
 }
-_FIELD = {"refine": "implemented_synthesis", "solver": "solvers"}
+_FIELD = {"refine": "implemented_synthesis", "solver": "solvers", "velocity_lowpass_hz": "velocity_lowpass"}
 
 # The keys every method reads, then each method's own (docs/model-file.md lists them with their meaning).
 SHARED_KEYS = ("variant", "alpha", "zeta", "C_z", "zoh_rho_max", "sampled_hinf", "multiplier_bound",
                "strictness", "central_gap", "gain_digits", "solver", "premise_set", "max_rule_pairs",
-               "max_lmi_rows", "implemented_loop", "implemented_rho", "effort_weight", "set_lyapunov")
+               "max_lmi_rows", "implemented_loop", "implemented_rho", "effort_weight", "set_lyapunov",
+               "velocity_lowpass_hz")
 
 
 @dataclass(frozen=True)
@@ -514,7 +535,18 @@ def _cross_rules(opts: DesignOptions, given: set, n: int, notes: list[str], lega
         if "implemented_loop" not in given:
             raise ModelError("integral action is certified on the loop as implemented only (Theorem 1's loop has "
                              "no integral state): set [design].implemented_loop too", where=_where("scheduled_gain.integral"))
-    for key in ("implemented_rho", "effort_weight", "set_lyapunov"):
+    if "velocity_lowpass_hz" in given and opts.implemented_loop is not None:
+        where, dt = _where("velocity_lowpass_hz"), float(dict(opts.implemented_loop[1])["dt"])
+        if len(opts.velocity_lowpass) > 1 and m.name != "robust":
+            raise ModelError(f"a list of cutoffs is for method = \"robust\" to choose from; method = \"{m.name}\" "
+                             "runs one: give one number", where=where)
+        for i, f in enumerate(opts.velocity_lowpass):
+            try:   # the rule of every velocity filter (tsfuzzy.sensing), at the implemented loop's dt
+                sensing.filter_cutoff(f, dt)
+            except sensing.SensingValueError as exc:
+                raise ModelError(f"{exc} (the implemented loop's dt is {dt:g} s)",
+                                 where=where if len(opts.velocity_lowpass) == 1 else f"{where}[{i}]") from None
+    for key in ("implemented_rho", "effort_weight", "set_lyapunov", "velocity_lowpass_hz"):
         if key in given and "implemented_loop" not in given:
             if legacy:  # 0.5 ignored it silently
                 notes.append(f"{_where(key)}: ignored without [design].implemented_loop; refused from "

@@ -263,6 +263,8 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         s_r[at["q_prev"]] = chain.dt * dq0
         if chain.pole:
             s_r[at["v_prev"]] = -dq0
+        if chain.lowpass:   # the controller's low-pass starts at the first estimate, as the filter does
+            s_r[at["w_prev"]] = -dq0
     warm = cold = 0.0   # without a delay the cold start is the warm one
     for k in range(len(E_v)):
         T, _ = similarity(k)
@@ -317,7 +319,7 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         "ultimate_note": (None if invariant else "not proved: the level set is not invariant with the inputs, so "
                           "nothing keeps the state where the linear bound applies"),
         "loop": {"delay_steps": chain.delay, "velocity": "difference" if chain.difference else "exact",
-                 "velocity_filter_pole": chain.pole, "dt": chain.dt},
+                 "velocity_filter_pole": chain.pole, "velocity_lowpass_pole": chain.lowpass, "dt": chain.dt},
         "covers": ("initial tracking errors [e_q; e_dq] with e' R e <= 1 on the task's placements, in the warm start "
                    "([scenario.sensing].first_command = \"feedforward\"), the integral at zero: the frozen vertex loops "
                    "never command more than the torque limit, stay in [domain] and converge (sqrt V by rho = "

@@ -117,7 +117,8 @@ class _Set:
             groups: dict = {}
             for A, E in zip(self.A, self.E):
                 for chain in self.chains:
-                    g = groups.setdefault((chain.delay, chain.difference, bool(chain.pole)), ([], [], []))
+                    g = groups.setdefault((chain.delay, chain.difference, bool(chain.pole), bool(chain.lowpass)),
+                                          ([], [], []))
                     pairs = self.pairs if self.pairs is not None else [(i, k) for i in range(len(A)) for k in range(len(E))]
                     for i, k in pairs:
                         g[0].append(loop_matrices(A[i], E[k], self.B, self.D, chain, integral))
@@ -351,7 +352,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
            quantization_torque: float = DEFAULTS["quantization_torque"],
            integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
            torque_rate: Sequence[float] | None = None, load: Sequence[float] | None = None,
-           nominal_counts: int | None = None, lyapunov: tuple = (False, 1),
+           nominal_counts: int | None = None, lyapunov: tuple = (False, 1), lowpass: Sequence[float] = (0.0,),
            log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
@@ -398,6 +399,9 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     lyapunov : tuple
         ``(per_plant, filter_segments)``: the Lyapunov matrices of the set certificate
         (:func:`lmi.set_certificate.certify_over_set`).
+    lowpass : sequence of float
+        The cutoffs (Hz, 0 = none) of the controller's own low-pass on the velocity estimate tried
+        (``[design].velocity_lowpass_hz``): every candidate is searched on each, the loop with that low-pass.
     log : callable
         Receives one progress line per candidate.
 
@@ -415,20 +419,24 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         refuses every candidate after the back-off (exit 3).
     """
     t0 = time.perf_counter()
-    S = _Set(ar, record, sensing, polytope)
-    n = S.n
+    chains = {float(f): {**sensing, "velocity_lowpass_hz": float(f)} for f in lowpass}
+    sets = {f: _Set(ar, record, chain, polytope) for f, chain in chains.items()}
+    nominals = {f: (_Set(ar, None, chain, polytope), nominal_counts) for f, chain in chains.items()}
+    n = next(iter(sets.values())).n
     if disturbance is None:
         disturbance = ([DEFAULT_DISTURBANCE_AMPLITUDE] * n, default_disturbance_frequency(n))
     nyquist = math.pi / float(sensing["dt"])
     grid = np.geomspace(1.0, nyquist, SCAN)
     margins = (margin,) if isinstance(margin, (int, float)) else tuple(margin)
-    nominal = (_Set(ar, None, sensing, polytope), nominal_counts)
     empty = {"vertices": [], "parameters": {}, "tied": [], "sensing": {}}
     widened, asked = [], 0
     for attempt in range(SCREEN_WIDEN + 1):
-        candidates = [c for z in damping for beta in integral
+        candidates = [{**c, "velocity_lowpass_hz": f} for f, S in sets.items() for z in damping for beta in integral
                       for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
-                                           quantization_torque, disturbance, log, torque_rate, load, nominal)]
+                                           quantization_torque, disturbance,
+                                           lambda line, f=f: log(line if len(sets) == 1 else
+                                                                 line.replace("robust design, ", f"robust design, low-pass {f:g} Hz, ", 1)),
+                                           torque_rate, load, nominals[f])]
         ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
         if not ranked:
             raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
@@ -438,16 +446,20 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         for c in ranked:
             omega, zeta = tuple(c["omega"]), (c["damping"],) * n
             beta = None if c["integral"] == 0 else (c["integral"],) * n
+            S, chain = sets[c["velocity_lowpass_hz"]], chains[c["velocity_lowpass_hz"]]
             for step in range(BACKOFF + 1):
-                cert = certify_over_set(ar, record or empty, sensing, S.gains(omega, zeta, beta), polytope=polytope,
+                cert = certify_over_set(ar, record or empty, chain, S.gains(omega, zeta, beta), polytope=polytope,
                                         rho=rho, label="robust", centre=False, lyapunov=lyapunov, log=log)
                 c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
                                                   "reason": cert.get("reason")})
                 asked += 1
                 if cert["holds"]:
                     log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)} 1/s, damping {zeta[0]:g}, "
-                        f"integral ratio {c['integral']:g}: certified over the set ({time.perf_counter() - t0:.1f} s)")
-                    chosen = {"omega": list(omega), "damping": list(zeta), "integral": None if beta is None else list(beta)}
+                        f"integral ratio {c['integral']:g}"
+                        + (f", velocity low-pass {c['velocity_lowpass_hz']:g} Hz" if c["velocity_lowpass_hz"] else "")
+                        + f": certified over the set ({time.perf_counter() - t0:.1f} s)")
+                    chosen = {"omega": list(omega), "damping": list(zeta), "integral": None if beta is None else list(beta),
+                              "velocity_lowpass_hz": c["velocity_lowpass_hz"]}
                     return omega, zeta, beta, {
                         "candidates": candidates, "chosen": chosen, "chosen_candidate": c,
                         "set_certificate": cert, "time": time.perf_counter() - t0,

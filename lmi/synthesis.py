@@ -810,8 +810,10 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
                                        disturbance=(per(amp), per(freq)),
                                        torque_rate=None if rate is None else (rate * ar2["n"] if len(rate) == 1 else rate),
                                        load=static_load(model, model.get("uncertainty")), lyapunov=opts.set_lyapunov,
-                                       nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"), log=say)
-    return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta)), record
+                                       nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"),
+                                       lowpass=opts.velocity_lowpass, log=say)
+    return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta),
+                               velocity_lowpass=(record["chosen"]["velocity_lowpass_hz"],)), record
 
 
 def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> tuple[dict, DesignOptions]:

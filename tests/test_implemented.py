@@ -29,10 +29,11 @@ K = np.diag([4000.0, 2500.0])   # on the integral of the measured angle error
 @pytest.mark.parametrize("f_hz", [0.0, 150.0])
 @pytest.mark.parametrize("delay", [0, 1])
 @pytest.mark.parametrize("integral", [False, True])
-def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay, integral):
+@pytest.mark.parametrize("lowpass_hz", [0.0, 60.0])
+def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay, integral, lowpass_hz):
     dt = 1e-3
     chain = Chain.of({"velocity": "difference" if difference else "exact", "velocity_filter_hz": f_hz,
-                      "delay_steps": delay}, dt)
+                      "delay_steps": delay, "velocity_lowpass_hz": lowpass_hz}, dt)
     Acal, Bcal, G, H = loop_matrices(A, E, B, D, chain, integral)
     FK = np.hstack([F, K]) if integral else F
     Acl = Acal - Bcal @ FK @ H
@@ -40,6 +41,7 @@ def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay, integral)
     Phi, Gam = zoh(A, B, E, dt)
     _, Gw = zoh(A, D, E, dt)
     a = math.exp(-2 * math.pi * f_hz * dt) if f_hz else 0.0
+    ac = math.exp(-2 * math.pi * lowpass_hz * dt) if lowpass_hz else 0.0   # the controller's own low-pass
     e = RNG.normal(size=2 * n) * 1e-2
     w = RNG.normal(size=(30, n))
     q_prev, v_f, pending = e[:n].copy(), None, np.zeros(n)
@@ -50,6 +52,9 @@ def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay, integral)
     v0 = (e[:n] - q_prev) / dt if difference else e[n:]
     if a:
         xi.append(v0)
+    w_c = RNG.normal(size=n) * 1e-2     # the low-pass's previous output: any value
+    if ac:
+        xi.append(w_c)
     z = RNG.normal(size=n) * 1e-4
     if integral:
         xi.append(z)
@@ -60,7 +65,8 @@ def test_the_matrix_runs_the_documented_chain(difference, f_hz, delay, integral)
     for k in range(30):
         v = (e[:n] - q_prev) / dt if difference else e[n:]
         v_f = a * v_f + (1 - a) * v if a else v
-        c = -F @ np.concatenate([e[:n], v_f]) - (K @ z if integral else 0.0)
+        w_c = ac * w_c + (1 - ac) * v_f if ac else v_f
+        c = -F @ np.concatenate([e[:n], w_c]) - (K @ z if integral else 0.0)
         z = z + dt * e[:n]                 # the integral of the measured angle error, after the command
         u = pending if delay else c
         pending = c
@@ -101,3 +107,34 @@ def test_a_period_of_delay_costs_margin():
     r1 = np.max(np.abs(np.linalg.eigvals(closed_loop(A, E, B, D, F, Chain.of({"delay_steps": 1}, dt)))))
     assert closed_loop(A, E, B, D, F, Chain.of({"delay_steps": 1}, dt)).shape == (3 * n, 3 * n)
     assert r1 > r0
+
+
+@pytest.mark.parametrize("lowpass_hz", [0.0, 60.0])
+def test_the_rounding_enters_where_the_chain_reads_the_angle(lowpass_hz):
+    """``measurement_noise_input``: an error n_k on the measured angles, stepped through the documented
+    chain (difference, filter, the controller's low-pass, integral, delay), moves the true error as the
+    matrix loop ``ξ⁺ = (𝒜 − ℬFH) ξ + (J − ℬFHn) n`` does."""
+    from lmi.implemented import measurement_noise_input
+
+    dt = 1e-3
+    chain = Chain.of({"velocity": "difference", "velocity_filter_hz": 150.0, "delay_steps": 1,
+                      "velocity_lowpass_hz": lowpass_hz}, dt)
+    Acal, Bcal, _, H = loop_matrices(A, E, B, D, chain, True)
+    FK = np.hstack([F, K])
+    J, Hn = measurement_noise_input(chain, 2 * n, n, True)
+    Acl, Nn = Acal - Bcal @ FK @ H, J - Bcal @ FK @ Hn
+    Phi, Gam = zoh(A, B, E, dt)
+    a, ac = chain.pole, chain.lowpass
+    noise = RNG.uniform(-1e-4, 1e-4, size=(40, n))
+    e, q_prev, v_f, w_c, z, pending = np.zeros(2 * n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    xi = np.zeros(Acl.shape[0])
+    for k in range(40):
+        qm = e[:n] + noise[k]
+        v_f = a * v_f + (1 - a) * (qm - q_prev) / dt
+        w_c = ac * w_c + (1 - ac) * v_f if ac else v_f
+        c = -FK @ np.concatenate([qm, w_c, z])
+        z = z + dt * qm
+        u, pending, q_prev = pending, c, qm
+        e = Phi @ e + Gam @ u
+        xi = Acl @ xi + Nn @ noise[k]
+        np.testing.assert_allclose(xi[:2 * n], e, rtol=1e-9, atol=1e-15, err_msg=f"step {k}")

@@ -745,3 +745,25 @@ def test_filter_segments_need_a_filter_range(cutoffs):
     assert "[uncertainty.sensing].velocity_filter_hz" in msg
     opts = parse_design({**loop, "set_lyapunov": {"per_plant": True}}, {"dt": 0.001}, 2, set_filter_hz=cutoffs)
     assert opts.set_lyapunov == (True, 1)
+
+
+@pytest.mark.parametrize("value, where, words", [
+    ([50.0, 100.0], "[design].velocity_lowpass_hz", "method = \"robust\""),
+    (500.0, "[design].velocity_lowpass_hz", "Nyquist"),
+    (-1.0, "[design].velocity_lowpass_hz", "≥ 0"),
+    ("fast", "[design].velocity_lowpass_hz", "number"),
+])
+def test_the_controller_lowpass_is_checked_where_it_is_written(value, where, words):
+    """[design].velocity_lowpass_hz: one cutoff in [0, Nyquist) for a method that runs one, refused with
+    exit 2 naming the key otherwise; without implemented_loop it belongs nowhere."""
+    from lmi import parse_design
+
+    loop = {"method": "certify", "fixed_gain": PD, "implemented_loop": {"delay_steps": 1}}
+    with pytest.raises(ModelError) as exc:
+        parse_design({**loop, "velocity_lowpass_hz": value}, {"dt": 0.001}, 2)
+    assert exc.value.exit_code == 2 and where in str(exc.value) and words in str(exc.value), str(exc.value)
+    with pytest.raises(ModelError, match="implemented_loop"):
+        parse_design({"method": "certify", "fixed_gain": PD, "velocity_lowpass_hz": 60.0}, {"dt": 0.001}, 2)
+    opts = parse_design({**loop, "velocity_lowpass_hz": 60.0}, {"dt": 0.001}, 2)
+    assert opts.velocity_lowpass == (60.0,) and opts.implemented_sensing()["velocity_lowpass_hz"] == 60.0
+    assert parse_design(loop, {"dt": 0.001}, 2).implemented_sensing()["velocity_lowpass_hz"] == 0.0
