@@ -186,21 +186,23 @@ def loop_certificates(design: Mapping, chain, gains: Mapping[str, Any]) -> dict:
                   np.asarray(design["D"], float))
     pairs = len(first["pairs"])
     out = {}
+    # the design's own low-pass is part of its controller: the baselines' loops are the chain without it
+    chains = {key: chain if F is None else dataclasses.replace(chain, lowpass=0.0) for key, F in gains.items()}
     if pairs <= MAX_CERTIFY_PAIRS:
         for key, fp in sets.items():
-            c = certify(A, E, B, D, fp["gains"], chain, LOOP_RHO, label=key)
+            c = certify(A, E, B, D, fp["gains"], chains[key], LOOP_RHO, label=key)
             out[key] = {"radius": c["worst_radius"], "pair": c["worst_radius_pair"],
                         "certificate": {k: c.get(k) for k in keys}}
         return out
-    mats: dict[bool, tuple] = {}   # the loop matrices, once per flavour (with or without the integral state)
+    mats: dict[tuple, tuple] = {}  # the loop matrices, once per flavour (integral state or not) and chain
     n = B.shape[1]
     own = design.get("implemented_certificate") or {}
     for key, fp in sets.items():
-        integral = has_integral(fp["F"], n)
-        if integral not in mats:
-            ms = [loop_matrices(A[i], E[k], B, D, chain, integral) for i, k in first["pairs"]]
-            mats[integral] = (np.array([m[0] for m in ms]), np.array([m[1] for m in ms]), ms[0][3])
-        Acal, Bcal, H = mats[integral]
+        integral, ch = has_integral(fp["F"], n), chains[key]
+        if (integral, ch) not in mats:
+            ms = [loop_matrices(A[i], E[k], B, D, ch, integral) for i, k in first["pairs"]]
+            mats[integral, ch] = (np.array([m[0] for m in ms]), np.array([m[1] for m in ms]), ms[0][3])
+        Acal, Bcal, H = mats[integral, ch]
         radii = np.max(np.abs(np.linalg.eigvals(Acal - Bcal @ fp["F"] @ H)), axis=1)
         worst = int(np.argmax(radii))
         radius, pair = float(radii[worst]), [int(v) for v in first["pairs"][worst]]
@@ -223,7 +225,9 @@ def _same_loop(loop: Mapping, chain) -> bool:
     try:
         return (math.isclose(float(loop["dt"]), chain.dt, rel_tol=1e-12) and int(loop["delay_steps"]) == chain.delay
                 and (loop["velocity"] == "difference") == chain.difference
-                and math.isclose(float(loop["velocity_filter_pole"]), chain.pole, rel_tol=1e-12, abs_tol=1e-15))
+                and math.isclose(float(loop["velocity_filter_pole"]), chain.pole, rel_tol=1e-12, abs_tol=1e-15)
+                and math.isclose(float(loop.get("velocity_lowpass_pole") or 0.0), chain.lowpass, rel_tol=1e-12,
+                                 abs_tol=1e-15))
     except (KeyError, TypeError, ValueError):
         return False
 

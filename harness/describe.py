@@ -31,6 +31,8 @@ def sensing_text(chain: Mapping) -> str:
     v = "velocity by difference" if chain.get("velocity") == "difference" else "exact velocity"
     if chain.get("velocity_filter_hz"):
         v += f" through a {chain['velocity_filter_hz']:g} Hz low-pass"
+    if chain.get("velocity_lowpass_hz"):
+        v += f", then the controller's own {chain['velocity_lowpass_hz']:g} Hz low-pass"
     parts.append(v)
     if any(chain.get("noise_q") or []) or any(chain.get("noise_dq") or []):
         parts.append(f"noise sigma q {chain['noise_q']} rad, dq {chain['noise_dq']} rad/s")

@@ -29,7 +29,7 @@
  *       v   = dq (exact) or (q_m - q_m,prev) / dt (difference; 0 at k = 0)
  *       v_f = a * v_f + (1 - a) * v  (a = velocity_filter_pole; v_f = v at k = 0)
  *       v_m = v_f + noise[k, n..2n-1]
- *     the controller's own low-pass (velocity_lowpass_pole b > 0, the design's; every controller gets it):
+ *     ts_pdc only, the design's own low-pass (velocity_lowpass_pole b > 0; the baselines do not have it):
  *       w = v_m at k = 0, else <name>_velocity_lowpass(b, w, y): w = b w + (1 - b) v_m;  v_m = w
  *     (x_c, dx_c) = the reference at t + dt if delay_steps = 1 and reference_ahead = 1, else (x_r, dx_r)
  *     status      = controller(y, x_c, dx_c, z, c)      evaluated once per dt; ts_pdc is
@@ -80,7 +80,8 @@
  *   encoder_step D              rad per count (0 = exact angles)
  *   velocity_difference 0|1     velocity from the measured angles instead of the true dq
  *   velocity_filter_pole A      discrete pole of the first-order velocity filter, in [0, 1)
- *   velocity_lowpass_pole B     discrete pole of the controller's own low-pass after it, in [0, 1) (0 = none)
+ *   velocity_lowpass_pole B     discrete pole of the designed controller's own low-pass after it (ts_pdc
+ *                               only), in [0, 1) (0 = none)
  *   delay_steps 0|1             periods between the measurement and the application of a command
  *   reference_ahead 0|1|2       with a delay, give the controller the reference at t + dt: 0 = none
  *                               (the sample's reference for everything), 1 = for everything, 2 = split:
@@ -427,7 +428,7 @@ static void run_loop(int which, const config *c, const double *W, const double *
         int status, sat = 0;
         reference(c, t, xr, dxr);
         measure(c, k, x, N ? N + (size_t)k * NX : NULL, st, y);
-        if (c->lowpass_b > 0) { /* the controller's own low-pass, starting at the first estimate */
+        if (which == CTRL_TS_PDC && c->lowpass_b > 0) { /* the design's own low-pass, from the first estimate */
             if (k == 0) memcpy(lp, y + NU, sizeof lp);
             else H_FN(_velocity_lowpass)(c->lowpass_b, lp, y);
         }

@@ -81,8 +81,9 @@ class Sensing:
       (``v_f,0 = v_0``; a = 0 when the filter is off), then ``v_m = v_f + noise_dq · ξ``;
     * ξ are standard normal samples from ``numpy.random.default_rng(noise_seed)``, drawn here once;
     * with the design's own low-pass (``velocity_lowpass_hz``, design.json's certified implemented loop:
-      not a scenario key, every controller gets it) ``w_k = b w_k−1 + (1 − b) v_m,k`` (``w_0 = v_m,0``,
-      ``b = exp(−2π velocity_lowpass_hz dt)``) replaces v_m.
+      not a scenario key; part of the designed controller, ts_pdc, not of the baselines)
+      ``w_k = b w_k−1 + (1 − b) v_m,k`` (``w_0 = v_m,0``, ``b = exp(−2π velocity_lowpass_hz dt)``)
+      replaces v_m.
 
     With ``delay_steps = 1`` the command computed from ``y_k`` is applied during [t_{k+1}, t_{k+2})
     (zero torque during the first period); the controller is given the reference at t_k
@@ -103,7 +104,7 @@ class Sensing:
     delay_steps: int  # 0 | 1
     delay_reference: str  # "sample" | "applied" | "split"
     first_command: str = "none"  # "none" | "feedforward"
-    velocity_lowpass_hz: float = 0.0  # Hz: the controller's own low-pass after v_m (the design's; 0 = none)
+    velocity_lowpass_hz: float = 0.0  # Hz: the designed controller's own low-pass after v_m (0 = none)
 
     @property
     def encoder_step(self) -> float:
@@ -469,6 +470,6 @@ def scenario_of(design: Mapping[str, Any], overrides: Mapping[str, Any] | None =
 
 def design_lowpass(design: Mapping[str, Any]) -> float:
     """The cutoff (Hz) of the controller's own velocity low-pass in design.json's certified implemented
-    loop (0 = none): part of the controller, so every run of the design's C has it."""
+    loop (0 = none): part of the designed controller (ts_pdc), so every run of it has it."""
     loop = (design.get("certified_loop") or {}).get("implemented") or {}
     return float(loop.get("velocity_lowpass_hz") or 0.0)

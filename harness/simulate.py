@@ -144,7 +144,8 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
     SAT = np.zeros(steps, dtype=bool)
     step = fns.plant_step
     chain = scn.chain
-    D, a, b = chain.encoder_step, chain.filter_pole(dt), chain.lowpass_pole(dt)
+    D, a = chain.encoder_step, chain.filter_pole(dt)
+    b = chain.lowpass_pole(dt) if controller == "ts_pdc" else 0.0   # the design's own low-pass: its controller only
     N = chain.noise(steps)
     ahead = chain.delay_steps == 1 and chain.delay_reference == "applied"
     ff_ahead = chain.delay_steps == 1 and split  # the split form's feedforward reference at t + dt
@@ -174,7 +175,7 @@ def simulate(fns, scn: Scenario, controller: str = "ts_pdc", *, p_plant: Sequenc
         vf = a * vf + (1.0 - a) * v if k > 0 else v
         qm_last = q
         y = np.concatenate([q, vf + N[k, n:] if N is not None else vf])
-        if b > 0:   # the controller's own low-pass, as in harness.c (<name>_velocity_lowpass)
+        if b > 0:   # the design's own low-pass, as in harness.c (<name>_velocity_lowpass)
             lp = y[n:].copy() if k == 0 else b * lp + (1.0 - b) * y[n:]
             y[n:] = lp
         xc_dm, dxc, xc = reference(t + dt) if ahead else (xr_dm, dxr_dm, xr_t)

@@ -179,38 +179,40 @@ def _with_lowpass(design, hz):
 
 
 def test_the_controller_lowpass_runs_as_documented_in_c_and_python(built, fns, tmp_path):
-    """The design's own velocity low-pass: every controller gets it after the chain; the C loop, the
-    Python twin and the recurrence written out here (w_0 = v_m,0, w = b w + (1 − b) v_m) agree."""
+    """The design's own velocity low-pass, the designed controller's only: the C loop, the Python twin and
+    the recurrence written out here (w_0 = v_m,0, w = b w + (1 − b) v_m, then the integral controller and
+    the conditional integration) agree; the baselines run as without it."""
     from harness.simulate import simulate
     design, _, gen, binary = built
     lowpassed = _with_lowpass(design, 60.0)
     sens = {"encoder_counts": 2**14, "velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1}
-    scn = scenario_with(lowpassed, {"duration": 0.5, "initial_error": [0.02, -0.01, 0.0, 0.0], "sensing": sens})
+    over = {"duration": 0.5, "initial_error": [0.02, -0.01, 0.0, 0.0], "sensing": sens}
+    scn = scenario_with(lowpassed, over)
     b = scn.chain.lowpass_pole(scn.dt)
     assert b == pytest.approx(math.exp(-2 * math.pi * 60.0 * scn.dt), rel=1e-15)
     res = run_harness(lowpassed, scn, out_dir=tmp_path / "lp", gen_dir=gen, binary=binary)
     assert res.report["scenario"]["sensing"]["velocity_lowpass_hz"] == 60.0
-    plain = run_harness(design, scenario_with(design, {"duration": 0.5, "initial_error": [0.02, -0.01, 0.0, 0.0],
-                                                       "sensing": sens}),
-                        out_dir=tmp_path / "plain", gen_dir=gen, binary=binary, controllers=["pd"])
+    plain = run_harness(design, scenario_with(design, over), out_dir=tmp_path / "plain", gen_dir=gen, binary=binary)
     assert "velocity_lowpass_hz" not in plain.report["scenario"]["sensing"]
-    n, lim = scn.n, np.asarray(scn.torque_limit)
+    n, dt, lim = scn.n, scn.dt, np.asarray(scn.torque_limit)
     for controller in CONTROLLERS:
         c = read_trajectory(tmp_path / "lp" / f"trajectory_{controller}.csv")
         py = simulate(fns, scn, controller)
         for key in ("x", "u"):
             err = float(np.abs(c[key] - getattr(py, key)).max())
             assert err <= TOL, f"{controller}: {key} differs by {err:.3e}"
-    tr = read_trajectory(tmp_path / "lp" / "trajectory_pd.csv")
-    y = _measured(tr["x"], n, scn.dt, 2**14, scn.chain.filter_pole(scn.dt))
+        same = np.array_equal(c["u"], read_trajectory(tmp_path / "plain" / f"trajectory_{controller}.csv")["u"])
+        assert same == (controller != "ts_pdc"), controller   # the baselines do not have it; it is not a no-op
+    tr = read_trajectory(tmp_path / "lp" / "trajectory_ts_pdc.csv")
+    y = _measured(tr["x"], n, dt, 2**14, scn.chain.filter_pole(dt))
     for k in range(1, len(y)):
         y[k, n:] = b * y[k - 1, n:] + (1.0 - b) * y[k, n:]
-    for k in range(0, len(tr["t"]) - 1, 7):
-        xr, dxr = fns.reference(tr["t"][k])
-        cmd = np.clip(np.asarray(fns.pd(y[k], xr, dxr)[0], float).ravel(), -lim, lim)
-        np.testing.assert_allclose(tr["u"][k + 1], cmd, rtol=1e-9, atol=1e-9, err_msg=f"row {k}")
-    pd_plain = read_trajectory(tmp_path / "plain" / "trajectory_pd.csv")
-    assert np.abs(pd_plain["u"] - tr["u"]).max() > 1e-3   # the low-pass is not a no-op
+    z = np.zeros(n)
+    for k in range(len(tr["t"]) - 1):
+        xr, dxr = (np.asarray(v, float).ravel() for v in fns.reference(tr["t"][k]))
+        cmd = np.asarray(fns.integral_controller(y[k], xr, dxr, z)[0], float).ravel()
+        np.testing.assert_allclose(tr["u"][k + 1], np.clip(cmd, -lim, lim), rtol=1e-9, atol=1e-9, err_msg=f"row {k}")
+        z = np.where(np.abs(cmd) < lim, z + dt * (y[k, :n] - xr[:n]), z)
 
 
 def test_measurement_noise_is_seeded_gaussian():
