@@ -214,6 +214,10 @@ ROBUST_DEFAULTS = {"margin": (0.8, 0.6, 0.45), "damping": (0.2, 0.3, 0.5, 0.7), 
                    "integral": (0.0, 0.5, 1.0, 2.0), "torque_rate": None}
 
 
+# method = "robust" without [design].velocity_lowpass_hz tries these cutoffs, as fractions of the Nyquist
+# frequency of the implemented loop (0: none; dt = 1 ms gives 0, 50 and 100 Hz)
+ROBUST_LOWPASS = (0.0, 0.1, 0.2)
+
 SET_LYAPUNOV_DEFAULTS = {"per_plant": False, "filter_segments": 1}
 MAX_FILTER_SEGMENTS = 16
 
@@ -684,6 +688,9 @@ def _parse_design(design: Mapping[str, Any] | None, scenario: Mapping[str, Any] 
         kw["implemented_synthesis"] = tuple(SYNTHESIS_DEFAULTS.values())
     if method.name == "robust" and "robust" not in kw:
         kw["robust"] = _robust(True)
+    if method.name == "robust" and "velocity_lowpass" not in kw:   # the search tries a low-pass of its own
+        nyquist = 0.5 / float(dict(kw["implemented_loop"][1])["dt"])
+        kw["velocity_lowpass"] = tuple(float(f"{share * nyquist:.6g}") for share in ROBUST_LOWPASS)
     opts = DesignOptions(**kw)
     _cross_rules(opts, set(design) - {"method"}, n, notes, legacy)
     return replace(opts, deprecations=tuple(notes))

@@ -15,7 +15,7 @@ for all. For every ζ of ``robust.damping`` and β of ``robust.integral``:
    then, with an encoder in the set, each joint's ω lowered until the RMS command that the coarsest
    encoder's rounding causes (white noise of variance Δ²/12 on the measured angles, through the frozen
    loops of the set: :meth:`_Set.noise_rms`) is at most ``robust.quantization_torque`` of that joint's
-   torque limit and at most half of what the static load leaves of it (:func:`static_load`) — a stiffer
+   torque limit and at most a quarter (1 / PEAK) of what the static load leaves of it (:func:`static_load`) — a stiffer
    loop amplifies the rounding into torque spikes that saturate; with ``robust.torque_rate``, until the
    RMS command rate it causes is at most that. Rounded to 3 significant digits (the same gains on
    every machine).
@@ -24,6 +24,11 @@ for all. For every ζ of ``robust.damping`` and β of ``robust.integral``:
    the set's frozen loops; the worse joint's. With integral action a constant disturbance and the
    feedforward's payload mismatch leave no steady error, so what is left to rank is the rounding and
    the moving disturbance.
+
+With several cutoffs of the controller's own velocity low-pass (``[design].velocity_lowpass_hz``, a list),
+steps 1–3 run on the loops with each, and the candidates of all of them are ranked together: a low-pass
+lowers the rounding's command (so the rounding caps of step 2 bind later) at the price of phase, which
+lowers the edge.
 
 The candidate with the least score whose gains the set certificate accepts (tried in order of score; the
 ω is lowered by 10 % up to :data:`BACKOFF` times when the LMIs refuse it) is the design. Without
@@ -147,25 +152,29 @@ class _Set:
         variance Δ²/12 (Δ = 2π/counts) on every measured angle, through the loop (the difference, the
         filter, the integral and the controller see it; the previous measured angle, the filter state
         and the integral carry it). With ``angle``, also the RMS error of the true angle it causes
-        (rad per joint), worst over the loops, as a third array."""
-        import scipy.linalg as sla
-
+        (rad per joint), worst over the loops, as a third array. Every loop of a group at once
+        (:func:`stationary_covariance`)."""
         n, step = self.n, 2.0 * math.pi / counts
         var = step * step / 12.0
         worst_u, worst_r, worst_q = np.zeros(n), np.zeros(n), np.zeros(n)
-        loops = ((Acl, Bc, Hl, K, chain) for Acls, Fl, (_, Bcal, _, H, _, chains) in self.closed(omega, zeta, beta)
-                 for Acl, Bc, Hl, K, chain in zip(Acls, Bcal, H, Fl, chains))
-        for Acl, Bc, Hl, K, chain in loops:
-            J, Hn = measurement_noise_input(chain, self.B.shape[0], n, beta is not None)
-            Nn = J - Bc @ K @ Hn
-            X = sla.solve_discrete_lyapunov(Acl, var * Nn @ Nn.T)
-            KH, KHn = K @ Hl, K @ Hn
-            Su = KH @ X @ KH.T + var * KHn @ KHn.T
-            C1 = KH @ Acl @ X @ KH.T + var * KH @ Nn @ KHn.T
-            Sr = (2.0 * Su - C1 - C1.T) / chain.dt ** 2
-            worst_u = np.maximum(worst_u, np.sqrt(np.maximum(np.diag(Su), 0.0)))
-            worst_r = np.maximum(worst_r, np.sqrt(np.maximum(np.diag(Sr), 0.0)))
-            worst_q = np.maximum(worst_q, np.sqrt(np.maximum(np.diag(X)[:n], 0.0)))
+        noise_inputs: dict = {}
+        for Acl, K, (_, Bcal, _, H, _, chains) in self.closed(omega, zeta, beta):
+            for chain in chains:
+                if chain not in noise_inputs:
+                    noise_inputs[chain] = measurement_noise_input(chain, self.B.shape[0], n, beta is not None)
+            J = np.stack([noise_inputs[c][0] for c in chains])
+            Hn = np.stack([noise_inputs[c][1] for c in chains])
+            Nn = J - Bcal @ K @ Hn
+            X = stationary_covariance(Acl, var * Nn @ np.swapaxes(Nn, -1, -2))
+            KH, KHn = K @ H, K @ Hn
+            KHt, KHnt = np.swapaxes(KH, -1, -2), np.swapaxes(KHn, -1, -2)
+            Su = KH @ X @ KHt + var * KHn @ KHnt
+            C1 = KH @ Acl @ X @ KHt + var * KH @ Nn @ KHnt
+            Sr = (2.0 * Su - C1 - np.swapaxes(C1, -1, -2)) / chains[0].dt ** 2
+            diag = lambda M: np.nan_to_num(np.sqrt(np.maximum(np.diagonal(M, axis1=-2, axis2=-1), 0.0)),  # noqa: E731
+                                           nan=np.inf).max(axis=0)   # a loop that does not decay: no bound
+            worst_u, worst_r = np.maximum(worst_u, diag(Su)), np.maximum(worst_r, diag(Sr))
+            worst_q = np.maximum(worst_q, diag(X[:, :n, :n]))
         return (worst_u, worst_r, worst_q) if angle else (worst_u, worst_r)
 
     def predicted_rmse(self, omega, zeta, beta, counts: int | None, disturbance: tuple) -> dict:
@@ -198,6 +207,25 @@ class _Set:
                 power += 0.5 * float(amplitude[k]) ** 2 * np.abs(T[:, :n, 0]) ** 2
             worst = np.maximum(worst, np.sqrt(power.max(axis=0)))
         return worst
+
+
+DOUBLINGS = 40   # squarings of the loop matrix: the sum covers 2^40 samples (a loop decays far sooner)
+
+
+def stationary_covariance(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """X = Σ_k A^k Q (A^k)ᵀ, the solution of X = A X Aᵀ + Q, for a stack of stable loops ``A`` (…, N, N)
+    and covariances ``Q`` (…, N, N), by doubling: X ← X + A X Aᵀ, A ← A² (after j steps X holds the
+    first 2^j terms). A sum of positive semidefinite terms, so it stays symmetric and semidefinite; it
+    stops when no loop's X changes any more (at most :data:`DOUBLINGS` steps)."""
+    X, P = np.array(Q, dtype=float), np.array(A, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):   # a loop that does not decay ends at inf: not quiet
+        for _ in range(DOUBLINGS):
+            add = P @ X @ np.swapaxes(P, -1, -2)
+            X = X + add
+            if not np.any(np.abs(add) > 1e-16 * np.abs(X)):
+                break
+            P = P @ P
+        return 0.5 * (X + np.swapaxes(X, -1, -2))
 
 
 GRAVITY_GRID = 25   # points per joint angle of the grid the static load is bounded on
@@ -258,10 +286,15 @@ def _edge_of(S: _Set, zeta: tuple, b: tuple | None, rho: float, grid: np.ndarray
     return edge
 
 
+QUIET_STEP, QUIET_STEPS = 0.7, 20   # the downward steps of ω (to 0.7²⁰ ≈ 8e-4 of it) before the bisection
+
+
 def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, caps: Sequence[float],
-             which: int = 0) -> tuple[list, list]:
+             which: int = 0) -> tuple[list | None, list]:
     """ω with each joint lowered until the RMS command (``which`` = 0, N·m) or the RMS command rate (1, N·m/s)
-    that the encoder's rounding causes is at most that joint's cap, and the joints that were lowered."""
+    that the encoder's rounding causes is at most that joint's cap, and the joints that were lowered; ω is
+    None when no ω down to :data:`QUIET_STEP` ** :data:`QUIET_STEPS` of it is quiet enough (with every
+    loop of the set decaying)."""
     omega, capped = list(omega), []
     for j in range(S.n):
         cap = float(caps[j])
@@ -271,13 +304,22 @@ def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, ca
             om[j] = f * omega[j]
             return S.noise_rms(tuple(om), zeta, counts, b)[which][j] <= cap
         if not quiet(1.0):
-            f = _edge(quiet, 1e-3, 1.0) if quiet(1e-3) else 1e-3
-            omega[j] *= f
+            # the rounding's command grows with ω where the loops decay, and a loop that does not decay (ω too
+            # low for an arm that gravity destabilizes) has none: step down to the first quiet ω, then bisect up
+            lo, hi = None, 1.0
+            for k in range(1, QUIET_STEPS + 1):
+                if quiet(QUIET_STEP ** k):
+                    lo = QUIET_STEP ** k
+                    break
+                hi = QUIET_STEP ** k
+            if lo is None:
+                return None, capped + [j + 1]
+            omega[j] *= _edge(quiet, lo, hi)
             capped.append(j + 1)
     return omega, capped
 
 
-PEAK = 2.0   # the rounding's command peaks at about this many times its predicted RMS (the prediction over-states)
+PEAK = 4.0   # the rounding's command peaks at up to this many times its RMS (measured 3.4 on a new arm's worst member)
 
 
 def _torque_caps(torque_limit: Sequence[float], share: float, load: Sequence[float] | None) -> list[float]:
@@ -309,11 +351,18 @@ def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, ny
         omega, capped = [m * w for w in edge], []
         if counts and torque_limit is not None:
             omega, capped = _quieted(S, omega, zeta, b, counts, _torque_caps(torque_limit, share, load))
-        if counts and torque_rate is not None:
+        if omega is not None and counts and torque_rate is not None:
             omega, slowed = _quieted(S, omega, zeta, b, counts, torque_rate, which=1)
             capped = sorted(set(capped) | set(slowed))
-        omega = [_round3(w) for w in omega]
-        pr = S.predicted_rmse(tuple(omega), zeta, b, counts, disturbance)
+        if omega is not None:
+            omega = [_round3(w) for w in omega]
+            pr = S.predicted_rmse(tuple(omega), zeta, b, counts, disturbance)
+        if omega is None or not np.all(np.isfinite(pr["rmse_q"])):
+            out.append({"damping": float(z), "integral": float(beta), "margin": float(m),
+                        "edge_omega": [float(w) for w in edge], "capped_joints": capped,
+                        "verdict": (f"no omega of joint(s) {', '.join(map(str, capped))} keeps the encoder's rounding "
+                                    "within its cap with every loop of the set decaying")})
+            continue
         rec = {"damping": float(z), "integral": float(beta), "margin": float(m),
                "edge_omega": [float(w) for w in edge], "omega": omega,
                "worst_radius": S.radius(tuple(omega), zeta, b), "score": float(pr["rmse_q"].max()),
@@ -326,7 +375,11 @@ def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, ny
             rec["predicted_nominal_rmse_q"] = S_nom.predicted_rmse(tuple(omega), zeta, b, nominal_counts,
                                                                    disturbance)["rmse_q"].tolist()
         out.append(rec)
-    best = min(out, key=lambda c: c["score"])
+    if not any("omega" in c for c in out):
+        log(f"lmi: robust design, {name}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s; no margin keeps the "
+            "encoder's rounding within its caps")
+        return out
+    best = min((c for c in out if "omega" in c), key=lambda c: c["score"])
     log(f"lmi: robust design, {name}: edge omega {', '.join(f'{w:.4g}' for w in edge)} 1/s; best at margin "
         f"{best['margin']:g}: omega {', '.join(f'{w:g}' for w in best['omega'])}"
         + (f" (joint(s) {', '.join(map(str, best['quantization']['capped_joints']))} lowered for the {counts} "

@@ -123,3 +123,22 @@ def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model, bet
         if k >= 5000:
             us.append(u)
     np.testing.assert_allclose(np.sqrt(np.mean(np.square(us), axis=0)), u_rms, rtol=0.03)
+
+
+def test_the_stationary_covariance_solves_the_lyapunov_equation():
+    """lmi.robust_design.stationary_covariance (batched doubling): X = A X Aᵀ + Q for a stack of stable
+    loops, slow ones included (radius 0.9999), equal to scipy's solver; symmetric, semidefinite."""
+    import scipy.linalg as sla
+
+    from lmi.robust_design import stationary_covariance
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 9, 9))
+    A *= (np.array([0.3, 0.9, 0.99, 0.999, 0.9999, 0.5]) / np.max(np.abs(np.linalg.eigvals(A)), axis=1))[:, None, None]
+    N = rng.normal(size=(6, 9, 2))
+    Q = N @ np.swapaxes(N, -1, -2)
+    X = stationary_covariance(A, Q)
+    for a, q, x in zip(A, Q, X):
+        np.testing.assert_allclose(x, a @ x @ a.T + q, rtol=0, atol=1e-9 * np.abs(x).max())
+        np.testing.assert_allclose(x, sla.solve_discrete_lyapunov(a, q), rtol=0, atol=1e-7 * np.abs(x).max())
+        assert np.array_equal(x, x.T) and np.linalg.eigvalsh(x).min() >= -1e-9 * np.abs(x).max()

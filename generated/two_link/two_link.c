@@ -569,6 +569,14 @@ void two_link_integrate(const double y[TWO_LINK_NX], const double xr[TWO_LINK_NX
     if (fabs(c[j]) < limit[j]) z[j] += dt * (y[j] - xr[j]);
 }
 
+void two_link_velocity_lowpass(double a, double w[TWO_LINK_N], double y[TWO_LINK_NX]) {
+  int j;
+  for (j = 0; j < TWO_LINK_N; ++j) {
+    w[j] = a * w[j] + (1.0 - a) * y[TWO_LINK_N + j];
+    y[TWO_LINK_N + j] = w[j];
+  }
+}
+
 void two_link_velocity_estimate(const double q[TWO_LINK_N], double a, double dt, double state[TWO_LINK_NX],
     double y[TWO_LINK_NX]) {
   int j;

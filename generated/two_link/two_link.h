@@ -194,6 +194,17 @@ int two_link_split_ctpid_controller(const double x[TWO_LINK_NX], const double x_
 void two_link_integrate(const double y[TWO_LINK_NX], const double xr[TWO_LINK_NX], const double c[TWO_LINK_N],
     const double limit[TWO_LINK_N], double dt, double z[TWO_LINK_N]);
 
+/* The controller's own first-order low-pass on the velocity it is given, one sample, in place:
+ * for every joint j
+ *   w[j] = a w[j] + (1 - a) y[TWO_LINK_N + j],   y[TWO_LINK_N + j] = w[j].
+ * Call it on the measurement before the controller, once per sample, when the design has one
+ * (TWO_LINK_VELOCITY_LOWPASS_POLE > 0: the certificate's loop includes it, after the velocity estimate).
+ * a [in]     pole exp(-2 pi f dt) (0: y unchanged)
+ * w [in,out] the low-pass's state (rad/s), N entries, held by the caller; at the first sample set
+ *            it to that sample's velocity estimate (0 after the measure_init below)
+ * y [in,out] the measurement [q_m; v_m] (rad, rad/s), NX entries; its velocity becomes w. */
+void two_link_velocity_lowpass(double a, double w[TWO_LINK_N], double y[TWO_LINK_NX]);
+
 /* Velocity estimate by backward difference through a first-order low-pass, one sample:
  *   v = (q - q_prev) / dt,   vf = a vf_prev + (1 - a) v,   y = [q; vf]
  * q     [in]     measured angles (rad), N entries (the encoder reading)
@@ -215,6 +226,9 @@ void two_link_measure_init(const double q[TWO_LINK_N], double state[TWO_LINK_NX]
  * two_link_measure(q, state, y) = two_link_velocity_estimate(q, TWO_LINK_MEASURE_POLE, TWO_LINK_MEASURE_DT, state, y). */
 #define TWO_LINK_MEASURE_DT 0.001
 #define TWO_LINK_MEASURE_POLE 0.2846095433360293
+/* The controller's own low-pass of the certified loop (0 = none): after two_link_measure, call
+ * two_link_velocity_lowpass(TWO_LINK_VELOCITY_LOWPASS_POLE, w, y); this design has none. */
+#define TWO_LINK_VELOCITY_LOWPASS_POLE 0.0
 void two_link_measure(const double q[TWO_LINK_N], double state[TWO_LINK_NX], double y[TWO_LINK_NX]);
 
 /* Reference trajectory ([scenario.reference]):
@@ -281,6 +295,7 @@ int two_link_split_ctpid_controller_f(const float x[TWO_LINK_NX], const float x_
     const float z[TWO_LINK_N], float u[TWO_LINK_N]);
 void two_link_integrate_f(const float y[TWO_LINK_NX], const float xr[TWO_LINK_NX], const float c[TWO_LINK_N],
     const float limit[TWO_LINK_N], float dt, float z[TWO_LINK_N]);
+void two_link_velocity_lowpass_f(float a, float w[TWO_LINK_N], float y[TWO_LINK_NX]);
 int two_link_reference_f(float t, float xr[TWO_LINK_NX], float dxr[TWO_LINK_NX]);
 int two_link_plant_step_f(const float x[TWO_LINK_NX], const float u[TWO_LINK_N], const float w[TWO_LINK_N],
     const float p[TWO_LINK_NP], float dt, float x_next[TWO_LINK_NX]);

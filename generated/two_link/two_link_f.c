@@ -462,6 +462,14 @@ void two_link_integrate_f(const float y[TWO_LINK_NX], const float xr[TWO_LINK_NX
     if (fabsf(c[j]) < limit[j]) z[j] += dt * (y[j] - xr[j]);
 }
 
+void two_link_velocity_lowpass_f(float a, float w[TWO_LINK_N], float y[TWO_LINK_NX]) {
+  int j;
+  for (j = 0; j < TWO_LINK_N; ++j) {
+    w[j] = a * w[j] + (1.0f - a) * y[TWO_LINK_N + j];
+    y[TWO_LINK_N + j] = w[j];
+  }
+}
+
 #else
 typedef int two_link_f_needs_TWO_LINK_FLOAT; /* ISO C: a file declares something */
 #endif /* TWO_LINK_FLOAT */
