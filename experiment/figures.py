@@ -509,21 +509,31 @@ def fig_tradeoff(robust: Mapping, path, *, measured: Mapping | None = None, titl
     """The trade-off of the family ``method = "robust"`` searched: for every candidate (design.json
     ``robust_design.candidates``) its predicted RMSE q on the nominal plant of the designed loop against its
     predicted worst RMSE q over the set (the worse joint of each, log scales), one colour per integral
-    ratio; the chosen gains ringed, and, with ``measured`` (``{"nominal": [...], "worst": [...]}`` per joint,
-    the preset's RMSE after settling and the worst over the set), the chosen gains as measured."""
+    ratio and, when the search tried several, one marker per cutoff of the controller's own velocity
+    low-pass; the chosen gains ringed, and, with ``measured`` (``{"nominal": [...], "worst": [...]}`` per
+    joint, the preset's RMSE after settling and the worst over the set), the chosen gains as measured."""
     cands = [c for c in robust.get("candidates") or [] if "predicted_nominal_rmse_q" in c]
     fig, ax = plt.subplots(figsize=(6.4, 4.6), constrained_layout=True)
     betas = sorted({c["integral"] for c in cands})
+    cutoffs = sorted({float(c.get("velocity_lowpass_hz") or 0.0) for c in cands})
     cmap = plt.get_cmap("viridis", max(len(betas), 1))
+    markers = "o^sDv<>"
     for i, b in enumerate(betas):
-        pts = [(max(c["predicted_nominal_rmse_q"]), c["score"]) for c in cands if c["integral"] == b]
-        ax.plot(*zip(*pts), "o", ms=5, color=cmap(i), alpha=0.8,
-                label=f"integral ratio {b:g}" if b else "no integral action")
+        for j, f in enumerate(cutoffs):
+            pts = [(max(c["predicted_nominal_rmse_q"]), c["score"]) for c in cands
+                   if c["integral"] == b and float(c.get("velocity_lowpass_hz") or 0.0) == f]
+            if not pts:
+                continue
+            label = f"integral ratio {b:g}" if b else "no integral action"
+            if len(cutoffs) > 1:
+                label += f", low-pass {f:g} Hz" if f else ", no low-pass"
+            ax.plot(*zip(*pts), markers[j % len(markers)], ms=5, color=cmap(i), alpha=0.8, label=label)
     ch = robust.get("chosen_candidate")
     if ch and "predicted_nominal_rmse_q" in ch:
+        lp = float(ch.get("velocity_lowpass_hz") or 0.0)
         ax.plot(max(ch["predicted_nominal_rmse_q"]), ch["score"], "o", ms=13, mfc="none", mec="k", mew=1.5,
                 label=f"chosen: omega {', '.join(f'{w:g}' for w in ch['omega'])}, damping {ch['damping']:g}, "
-                      f"integral {ch['integral']:g} (predicted)")
+                      f"integral {ch['integral']:g}" + (f", low-pass {lp:g} Hz" if lp else "") + " (predicted)")
     if measured:
         ax.plot(max(measured["nominal"]), max(measured["worst"]), "*", ms=14, color="tab:red",
                 label="chosen, measured (preset; worst over the set's members)")
@@ -532,6 +542,6 @@ def fig_tradeoff(robust: Mapping, path, *, measured: Mapping | None = None, titl
     ax.set_xlabel("RMSE q on the nominal plant, designed loop [rad] (worse joint)")
     ax.set_ylabel("worst RMSE q over the set [rad] (worse joint)")
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=6 if len(cutoffs) > 1 else 7, loc="lower right" if len(cutoffs) > 1 else "upper left")
     ax.set_title(title or "the robust design's family: nominal against worst case", fontsize=9)
     return _save(fig, path)

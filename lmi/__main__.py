@@ -45,7 +45,9 @@ def summary(d: dict) -> str:
     if impl:
         lp = impl["loop"]
         lines.append(f"  loop as implemented ([design].implemented_loop): delay {lp['delay_steps']}, velocity "
-                     f"{lp['velocity']}, filter {lp['velocity_filter_hz']:g} Hz, {impl['pairs']} frozen vertex loops, "
+                     f"{lp['velocity']}, filter {lp['velocity_filter_hz']:g} Hz"
+                     + (f", the controller's own low-pass {lp['velocity_lowpass_hz']:g} Hz" if lp.get("velocity_lowpass_hz") else "")
+                     + f", {impl['pairs']} frozen vertex loops, "
                      f"one Lyapunov matrix: decay {impl['rho']:g} per sample, l2 gain <= "
                      + ("(not proved)" if impl["gamma"] is None else
                         f"{impl['gamma']:.4g} from w [N m] to {impl.get('performance_output', 'e_q')}")
@@ -55,7 +57,9 @@ def summary(d: dict) -> str:
     if rd:
         ch = rd["chosen"]
         lines.append(f"  robust design (method = \"robust\"): omega {', '.join(f'{w:g}' for w in ch['omega'])} 1/s, "
-                     f"damping {ch['damping'][0]:g}, integral ratio {(ch.get('integral') or [0])[0]:g}, from {len(rd['candidates'])} candidates ({rd['time']:.1f} s)")
+                     f"damping {ch['damping'][0]:g}, integral ratio {(ch.get('integral') or [0])[0]:g}"
+                     + (f", velocity low-pass {ch['velocity_lowpass_hz']:g} Hz" if ch.get("velocity_lowpass_hz") else "")
+                     + f", from {len(rd['candidates'])} candidates ({rd['time']:.1f} s)")
     st = d.get("set_certificate")
     if st:
         lines.append(set_line(st))

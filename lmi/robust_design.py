@@ -406,6 +406,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
            integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
            torque_rate: Sequence[float] | None = None, load: Sequence[float] | None = None,
            nominal_counts: int | None = None, lyapunov: tuple = (False, 1), lowpass: Sequence[float] = (0.0,),
+           accept: Callable[[tuple, tuple, tuple | None], str | None] | None = None,
            log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
@@ -455,6 +456,11 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     lowpass : sequence of float
         The cutoffs (Hz, 0 = none) of the controller's own low-pass on the velocity estimate tried
         (``[design].velocity_lowpass_hz``): every candidate is searched on each, the loop with that low-pass.
+    accept : callable or None
+        ``accept(omega, zeta, beta)``: None when the gains pass the checks the caller runs after the search
+        (the lmi stage: Theorem 1 for the ideal loop and the sampled check), else why not; asked before
+        each set certificate, and a refused candidate gives way to the next (no back-off: a lower ω does
+        not attenuate better).
     log : callable
         Receives one progress line per candidate.
 
@@ -501,6 +507,13 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
             beta = None if c["integral"] == 0 else (c["integral"],) * n
             S, chain = sets[c["velocity_lowpass_hz"]], chains[c["velocity_lowpass_hz"]]
             for step in range(BACKOFF + 1):
+                refused = accept(omega, zeta, beta) if accept is not None else None
+                if refused is not None:
+                    c.setdefault("tries", []).append({"omega": list(omega), "holds": False, "reason": refused,
+                                                      "refused_by": "accept"})
+                    log(f"lmi: robust design: omega {', '.join(f'{w:g}' for w in omega)}, damping {zeta[0]:g}, "
+                        f"integral ratio {c['integral']:g}: {refused.split('. To relax')[0]}; the next candidate")
+                    break
                 cert = certify_over_set(ar, record or empty, chain, S.gains(omega, zeta, beta), polytope=polytope,
                                         rho=rho, label="robust", centre=False, lyapunov=lyapunov, log=log)
                 c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
@@ -547,6 +560,14 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                 break
         if not restart:
             break
+    by_accept = sum(1 for c in ranked if c.get("tries") and c["tries"][-1].get("refused_by") == "accept")
+    if by_accept:
+        raise DesignError(f"method = \"robust\": no candidate passed: {by_accept} of {len(ranked)} failed the checks "
+                          "of the ideal loop (Theorem 1 at [design].zeta and alpha, the sampled check)"
+                          + ("" if by_accept == len(ranked) else ", the set certificate refused the others")
+                          + f" (last: {ranked[-1]['tries'][-1]['reason'].split('. To relax')[0]}); set "
+                          "[design].zeta = \"minimize\" (the ideal loop's attenuation is then reported, not "
+                          "required), lower [design].alpha, or raise [design].implemented_rho", where="[design].method")
     raise DesignError("method = \"robust\": the set certificate refused every candidate after "
                       f"{BACKOFF} back-off steps (last: {ranked[-1]['tries'][-1]['reason']}); lower "
                       "[design].robust.margin or raise [design].implemented_rho", where="[design].method")

@@ -523,6 +523,8 @@ def certified_loop(opts: DesignOptions, implemented: Mapping | None = None) -> d
             "summary": (f"also every frozen vertex loop as implemented: ZOH at dt = {lp['dt']:g} s, "
                         f"{lp['delay_steps']} period(s) of delay, velocity {lp['velocity']}"
                         + (f" through a {lp['velocity_filter_hz']:g} Hz low-pass" if lp["velocity_filter_hz"] else "")
+                        + (f", then the controller's own {lp['velocity_lowpass_hz']:g} Hz low-pass"
+                           if lp.get("velocity_lowpass_hz") else "")
                         + f", one Lyapunov matrix, decay {implemented['rho']:g} per sample"
                         + (f", l2 gain from w to {implemented['performance_output']} <= {implemented['gamma']:.4g}"
                            if implemented["gamma"] is not None else "")),
@@ -609,20 +611,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         size_guard(premises[0], dataclasses.replace(opts, scheduled_gain=(one, one, True, None)))
         opts, robust = _robust_gains(model, opts, premises)
         laps.lap("robust_design")
-    ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)
-    distinct = distinct_pairs(ar, opts, fixed)
-    est = size_guard(ar, opts, distinct)
-    laps.lap("size_guard")
-    prob = _Problem(ar, opts, fixed, distinct)
-    laps.lap("lmi_assembly")
-    x, info = _solved(prob, opts, est)
-    laps.lap("solve")
-    vals, centring = _central_values(prob, opts, x, laps)
-    Cz = opts.cz_matrix(ar["n"])
-    cert = _certified(ar, opts, prob, vals, Cz, info["status"], pset["used"])
-    laps.lap("certificate")
-    samp = _sampled_checked(ar, opts, vals, Cz)
-    laps.lap("sampled_check")
+    ar, pset, fixed, refined, prob, info, vals, centring, Cz, cert, samp, est = _ideal_checks(model, ar, opts, laps)
     K = integral_gains(ar, opts)
     G = loop_gains(vals["F"], K)   # the gains the implemented loop runs (with the integral gains)
     impl = _implemented_certificate(ar, opts, G)
@@ -803,6 +792,21 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
     freq = preset.get("disturbance_frequency", scenario.get("disturbance_frequency",
                                                             default_disturbance_frequency(ar2["n"])))
     per = lambda v: [float(v)] * ar2["n"] if not isinstance(v, list) else [float(x) for x in v]  # noqa: E731
+
+    base = _arrays(model)
+
+    def ideal_loop(omega, zeta, beta) -> str | None:
+        """What the rest of the stage proves first for the candidate (Theorem 1 for the ideal loop at the
+        file's ζ and α, the sampled check): None when it holds, else why not (the search then tries the
+        next candidate instead of ending with exit 3 after its set certificate)."""
+        cand = dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta),
+                                   velocity_lowpass=(0.0,))
+        try:
+            _ideal_checks(model, dict(base), cand)
+        except DesignError as exc:
+            return f"the ideal loop (Theorem 1, the sampled check): {exc}"
+        return None
+
     omega, zeta, beta, record = choose(ar2, unc or None, opts.implemented_sensing(), opts.implemented_rho,
                                        polytope=pset["used"] == "polytope", margin=margins, damping=dampings,
                                        counts=counts, torque_limit=limit,
@@ -811,9 +815,32 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
                                        torque_rate=None if rate is None else (rate * ar2["n"] if len(rate) == 1 else rate),
                                        load=static_load(model, model.get("uncertainty")), lyapunov=opts.set_lyapunov,
                                        nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"),
-                                       lowpass=opts.velocity_lowpass, log=say)
+                                       lowpass=opts.velocity_lowpass, accept=ideal_loop, log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta),
                                velocity_lowpass=(record["chosen"]["velocity_lowpass_hz"],)), record
+
+
+def _ideal_checks(model: Mapping[str, Any], ar: dict, opts: DesignOptions, laps: "_Laps | None" = None) -> tuple:
+    """The design's proofs of the ideal loop, in order: the premise set and the gains, the size guard,
+    Theorem 1's LMIs solved, their certificate, the sampled check. Returns ``(ar, premise set, fixed
+    gains, refinement record, problem, solver info, values, C_z, certificate, sampled check)``;
+    DesignError (exit 3) where one fails."""
+    laps = laps or _Laps()
+    ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)
+    distinct = distinct_pairs(ar, opts, fixed)
+    est = size_guard(ar, opts, distinct)
+    laps.lap("size_guard")
+    prob = _Problem(ar, opts, fixed, distinct)
+    laps.lap("lmi_assembly")
+    x, info = _solved(prob, opts, est)
+    laps.lap("solve")
+    vals, centring = _central_values(prob, opts, x, laps)
+    Cz = opts.cz_matrix(ar["n"])
+    cert = _certified(ar, opts, prob, vals, Cz, info["status"], pset["used"])
+    laps.lap("certificate")
+    samp = _sampled_checked(ar, opts, vals, Cz)
+    laps.lap("sampled_check")
+    return ar, pset, fixed, refined, prob, info, vals, centring, Cz, cert, samp, est
 
 
 def _design_options(model: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> tuple[dict, DesignOptions]:

@@ -86,12 +86,53 @@ def test_the_choice_is_the_least_score_certified_and_rounded(chosen):
     assert all(w == float(f"{w:.3g}") for w in omega) and zeta[0] in (0.6, 0.8)
 
 
-@pytest.mark.parametrize("beta", [None, 0.3])
-def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model, beta):
+@pytest.mark.slow
+def test_a_candidate_the_later_checks_refuse_gives_way_to_the_next(chosen):
+    """``accept`` (the lmi stage's ideal-loop checks) is asked before the set certificate: the candidate it
+    refuses is recorded with why, and the search goes on to the next one by score, not to exit 3."""
+    from lmi.robust_design import choose
+
+    (omega, zeta, beta, rec), _, (ar, record, sensing) = chosen
+    asked = []
+
+    def accept(om, z, b):
+        asked.append(list(om))
+        return "refused here" if list(om) == list(omega) else None
+
+    om2, _, _, rec2 = choose(ar, record, sensing, 0.995, polytope=False, damping=(0.6, 0.8), integral=(0.0, 0.3),
+                             accept=accept)
+    assert list(omega) in asked and list(om2) != list(omega) and rec2["set_certificate"]["holds"]
+    refused = [t for c in rec2["candidates"] for t in c.get("tries", []) if t.get("refused_by") == "accept"]
+    assert refused == [{"omega": list(omega), "holds": False, "reason": "refused here", "refused_by": "accept"}]
+    assert rec2["chosen_candidate"]["score"] >= rec["chosen_candidate"]["score"]
+
+
+def test_when_the_later_checks_refuse_every_candidate_the_error_says_which_and_what_to_relax(two_link_model):
+    """Every candidate refused by ``accept``: exit 3 naming the ideal-loop checks and [design].zeta, after
+    asking each candidate once (no set certificate, no back-off)."""
+    from lmi.options import parse_design
+    from lmi.robust_design import choose
+    from lmi.synthesis import _arrays, premise_set
+    from tsfuzzy.errors import DesignError
+
+    model = json.loads((two_link_model / "model.json").read_text())
+    ar = _arrays(model)
+    opts = parse_design(model["design"], model["scenario"], 2)
+    ar, _ = premise_set(model, ar, opts)
+    asked = []
+    with pytest.raises(DesignError) as exc:
+        choose(ar, None, opts.implemented_sensing(), 0.995, polytope=False, damping=(0.6,), integral=(0.0, 0.3),
+               accept=lambda om, z, b: asked.append(om) or "not attenuated enough")
+    assert exc.value.exit_code == 3 and "[design].zeta" in str(exc.value) and "not attenuated enough" in str(exc.value)
+    assert len(asked) == len(set(asked)) == 6    # 2 integral ratios x 3 margins, each asked once
+
+
+@pytest.mark.parametrize("beta, lowpass", [(None, 0.0), (0.3, 0.0), (0.3, 100.0)])
+def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model, beta, lowpass):
     """_Set.noise_rms against the loop simulated step by step from its definition (ZOH plant, rounding
-    as uniform noise of ±Δ/2 on the measured angles, difference, filter, integral of the measured angle
-    error, one period of delay): the RMS command agrees to 3 %, and it scales with Δ as a linear model
-    must."""
+    as uniform noise of ±Δ/2 on the measured angles, difference, filter, the controller's own low-pass,
+    integral of the measured angle error, one period of delay): the RMS command agrees to 3 %, and it
+    scales with Δ as a linear model must."""
     from lmi.implemented import Chain
     from lmi.robust_design import _Set
     from lmi.sampled import zoh
@@ -100,7 +141,8 @@ def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model, bet
     model = json.loads((two_link_model / "model.json").read_text())
     ar = _arrays(model)
     ar["E_lmi"] = ar["E"]
-    sensing = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1, "dt": 0.001}
+    sensing = {"velocity": "difference", "velocity_filter_hz": 200.0, "delay_steps": 1, "dt": 0.001,
+               "velocity_lowpass_hz": lowpass}
     S = _Set(ar, None, sensing, False)
     S.A, S.E = [np.asarray(ar["A"])[:1]], [np.asarray(ar["E"])[:1]]     # one frozen loop: pair (0, 0)
     omega, zeta, counts = (150.0, 150.0), (0.6, 0.6), 65536
@@ -112,12 +154,13 @@ def test_the_rounding_model_matches_a_simulation_of_the_loop(two_link_model, bet
     Phi, Gam = zoh(np.asarray(ar["A"])[0], np.asarray(ar["B"]), np.asarray(ar["E"])[0], 0.001)
     rng = np.random.default_rng(1)
     step = 2 * np.pi / counts
-    e, q_prev, v_prev, u_prev, z = np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
+    e, q_prev, v_prev, u_prev, z, w = np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
     us = []
     for k in range(60000):
         q = e[:2] + rng.uniform(-step / 2, step / 2, 2)      # the measured angle error
         ve = chain.pole * v_prev + (1 - chain.pole) * (q - q_prev) / 0.001
-        u = -F @ np.concatenate([q, ve] + ([z] if beta is not None else []))
+        w = chain.lowpass * w + (1 - chain.lowpass) * ve     # the controller's own low-pass (none: w = ve)
+        u = -F @ np.concatenate([q, w] + ([z] if beta is not None else []))
         e = Phi @ e + Gam @ u_prev                           # the command of the previous sample acts now
         q_prev, v_prev, u_prev, z = q, ve, u, z + 0.001 * q
         if k >= 5000:
