@@ -28,7 +28,8 @@ for all. For every ζ of ``robust.damping`` and β of ``robust.integral``:
 With several cutoffs of the controller's own velocity low-pass (``[design].velocity_lowpass_hz``, a list),
 steps 1–3 run on the loops with each, and the candidates of all of them are ranked together: a low-pass
 lowers the rounding's command (so the rounding caps of step 2 bind later) at the price of phase, which
-lowers the edge.
+lowers the edge. So when the list has 0 and no candidate without a low-pass had a joint lowered for the
+encoder, the other cutoffs are not searched (design.json ``robust_design.lowpass_not_searched``).
 
 The candidate with the least score whose gains the set certificate accepts (tried in order of score; the
 ω is lowered by 10 % up to :data:`BACKOFF` times when the LMIs refuse it) is the design. Without
@@ -490,12 +491,19 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     empty = {"vertices": [], "parameters": {}, "tied": [], "sensing": {}}
     widened, asked = [], 0
     for attempt in range(SCREEN_WIDEN + 1):
-        candidates = [{**c, "velocity_lowpass_hz": f} for f, S in sets.items() for z in damping for beta in integral
-                      for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
-                                           quantization_torque, disturbance,
-                                           lambda line, f=f: log(line if len(sets) == 1 else
-                                                                 line.replace("robust design, ", f"robust design, low-pass {f:g} Hz, ", 1)),
-                                           torque_rate, load, nominals[f])]
+        candidates, skipped = [], None
+        for f, S in sorted(sets.items()):   # no low-pass (0) first
+            if f and candidates and not any(c.get("quantization", {}).get("capped_joints") for c in candidates):
+                skipped = sorted(g for g in sets if g)
+                log(f"lmi: robust design: without a low-pass no joint is lowered for the encoder, so the low-pass "
+                    f"cutoffs {', '.join(f'{g:g}' for g in skipped)} Hz are not searched (they would cost phase only)")
+                break
+            candidates += [{**c, "velocity_lowpass_hz": f} for z in damping for beta in integral
+                           for c in _candidates(S, z, beta, rho, grid, nyquist, margins, counts, torque_limit,
+                                                quantization_torque, disturbance,
+                                                lambda line, f=f: log(line if len(sets) == 1 else line.replace(
+                                                    "robust design, ", f"robust design, low-pass {f:g} Hz, ", 1)),
+                                                torque_rate, load, nominals[f])]
         ranked = sorted((c for c in candidates if "omega" in c), key=lambda c: c["score"])
         if not ranked:
             raise DesignError("method = \"robust\": no damping of [design].robust.damping gives gains whose every "
@@ -529,7 +537,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                     return omega, zeta, beta, {
                         "candidates": candidates, "chosen": chosen, "chosen_candidate": c,
                         "set_certificate": cert, "time": time.perf_counter() - t0,
-                        "screen": _screen_record(S, widened),
+                        "screen": _screen_record(S, widened), "lowpass_not_searched": skipped,
                         "rounding_torque_caps": (None if torque_limit is None else
                                                  _torque_caps(torque_limit, quantization_torque, load)),
                         "static_load": None if load is None else [float(v) for v in load],
