@@ -51,3 +51,36 @@ def test_measure_is_the_certified_chain_bit_for_bit(two_link_build, tmp_path):
         lib.two_link_measure(arr(*qk), st, y)
         got.append(list(y))
     assert np.array_equal(np.array(got), _python_chain(q, pole, dt))
+
+
+def test_the_designs_lowpass_is_the_certified_one_bit_for_bit(two_link_build, tmp_path):
+    """<name>_velocity_lowpass and <NAME>_VELOCITY_LOWPASS_POLE: a design whose certified loop has the
+    controller's own low-pass (here 60 Hz, written into design.json) gets the certificate's pole in the
+    header, and the C recurrence equals the Python twin's (harness/simulate.py) bit for bit."""
+    import json
+
+    from lmi.implemented import Chain
+    from tests.conftest import _codegen
+
+    design, _, _ = two_link_build
+    loop = {**design["certified_loop"]["implemented"], "velocity_lowpass_hz": 60.0}
+    lowpassed = {**design, "certified_loop": {**design["certified_loop"], "implemented": loop}}
+    (tmp_path / "design.json").write_text(json.dumps(lowpassed))
+    folder = _codegen(tmp_path / "design.json", tmp_path / "c")
+    header = (folder / "two_link.h").read_text()
+    b = float(header.split("#define TWO_LINK_VELOCITY_LOWPASS_POLE ")[1].split()[0])
+    assert b == Chain.of(loop, loop["dt"]).lowpass == math.exp(-2.0 * math.pi * 60.0 * loop["dt"])
+    lib = ctypes.CDLL(str(compile_shared(folder, "two_link")))
+    lib.two_link_velocity_lowpass.argtypes = [ctypes.c_double, ctypes.POINTER(ctypes.c_double),
+                                              ctypes.POINTER(ctypes.c_double)]
+    rng = np.random.default_rng(6)
+    v = rng.normal(size=(300, 2))
+    w, y = (ctypes.c_double * 2)(*v[0]), (ctypes.c_double * 4)()
+    lp, got, want = v[0].copy(), [list(v[0])], [v[0].copy()]
+    for vk in v[1:]:
+        y[2], y[3] = vk
+        lib.two_link_velocity_lowpass(b, w, y)
+        got.append([y[2], y[3]])
+        lp = b * lp + (1.0 - b) * vk            # harness/simulate.py's low-pass
+        want.append(lp.copy())
+    assert np.array_equal(np.array(got), np.array(want))
