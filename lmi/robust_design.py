@@ -55,7 +55,8 @@ from .loop_certificate import inertia_scheduled
 from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral
 from .set_certificate import certify_over_set, plant_sets, set_chains
 
-BACKOFF = 6          # at most this many 10 % steps down when the set certificate refuses the gains
+BACKOFF = 3          # at most this many 10 % steps down when the set certificate refuses the gains (on the
+#                      new arm of docs/results.md §4 none of 7 steps helped, and each costs a certificate)
 SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
 SCREEN_LIMIT = 4000  # frozen loops of the set above which the search screens a subset of vertex pairs (_Set._screen)
 SCREEN_PAIRS = 8     # the vertex pairs each probe keeps
@@ -288,6 +289,38 @@ def _edge_of(S: _Set, zeta: tuple, b: tuple | None, rho: float, grid: np.ndarray
 
 
 QUIET_STEP, QUIET_STEPS = 0.7, 20   # the downward steps of ω (to 0.7²⁰ ≈ 8e-4 of it) before the bisection
+ROOT_TOL, ROOT_STEPS = 1e-6, 40     # the root of the rounding's cap: width of the log bracket, most steps
+
+
+def _largest_quiet(ratio: Callable[[float], float], lo: float, hi: float) -> float:
+    """The largest factor f in [lo, hi] with ``ratio(f)`` ≤ 1 (the rounding's RMS over its cap, growing
+    with f; ``ratio(lo)`` ≤ 1 < ``ratio(hi)``), to a relative :data:`ROOT_TOL`: regula falsi on
+    (log f, log ratio) with the Illinois halving, bisection where the secant leaves the bracket or a value
+    is not finite. Returns the quiet end of the last bracket."""
+    a, b = math.log(lo), math.log(hi)
+    ga, gb = math.log(max(ratio(lo), 1e-300)), math.log(ratio(hi))
+    side = 0
+    for _ in range(ROOT_STEPS):
+        if b - a <= ROOT_TOL:
+            break
+        c = b - gb * (b - a) / (gb - ga) if math.isfinite(ga) and math.isfinite(gb) and gb != ga else 0.5 * (a + b)
+        if not a < c < b:
+            c = 0.5 * (a + b)
+        r = ratio(math.exp(c))
+        gc = math.log(r) if r > 0 else -math.inf
+        if gc <= 0:
+            a, ga = c, gc
+            if gc >= -ROOT_TOL:   # at the cap to that precision, from below
+                break
+            if side == -1:
+                gb *= 0.5
+            side = -1
+        else:
+            b, gb = c, gc
+            if side == 1:
+                ga *= 0.5
+            side = 1
+    return math.exp(a)
 
 
 def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, caps: Sequence[float],
@@ -297,13 +330,17 @@ def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, ca
     None when no ω down to :data:`QUIET_STEP` ** :data:`QUIET_STEPS` of it is quiet enough (with every
     loop of the set decaying)."""
     omega, capped = list(omega), []
+
+    def om_at(f, j):
+        om = list(omega)
+        om[j] = f * omega[j]
+        return om
+
     for j in range(S.n):
         cap = float(caps[j])
 
         def quiet(f, j=j):
-            om = list(omega)
-            om[j] = f * omega[j]
-            return S.noise_rms(tuple(om), zeta, counts, b)[which][j] <= cap
+            return S.noise_rms(tuple(om_at(f, j)), zeta, counts, b)[which][j] <= cap
         if not quiet(1.0):
             # the rounding's command grows with ω where the loops decay, and a loop that does not decay (ω too
             # low for an arm that gravity destabilizes) has none: step down to the first quiet ω, then bisect up
@@ -315,7 +352,8 @@ def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, ca
                 hi = QUIET_STEP ** k
             if lo is None:
                 return None, capped + [j + 1]
-            omega[j] *= _edge(quiet, lo, hi)
+            omega[j] *= _largest_quiet(lambda f, j=j: S.noise_rms(tuple(om_at(f, j)), zeta, counts, b)[which][j] / cap,
+                                       lo, hi)
             capped.append(j + 1)
     return omega, capped
 

@@ -574,6 +574,7 @@ int toy_plant_step(const double x[2], const double u[1], const double w[1], cons
                    double x_next[2]);
 void toy_velocity_estimate(const double q[1], double a, double dt, double state[2], double y[2]);
 void toy_measure_init(const double q[1], double state[2]);
+void toy_velocity_lowpass(double a, double w[1], double y[2]);
 #endif
 """
 TOY_C = """#include <math.h>
@@ -633,6 +634,7 @@ void toy_velocity_estimate(const double q[1], double a, double dt, double state[
   state[1] = y[1] = a * state[1] + (1.0 - a) * v; state[0] = y[0] = q[0];
 }
 void toy_measure_init(const double q[1], double state[2]) { state[0] = q[0]; state[1] = 0.0; }
+void toy_velocity_lowpass(double a, double w[1], double y[2]) { w[0] = a * w[0] + (1.0 - a) * y[1]; y[1] = w[0]; }
 """
 
 

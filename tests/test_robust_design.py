@@ -185,3 +185,20 @@ def test_the_stationary_covariance_solves_the_lyapunov_equation():
         np.testing.assert_allclose(x, a @ x @ a.T + q, rtol=0, atol=1e-9 * np.abs(x).max())
         np.testing.assert_allclose(x, sla.solve_discrete_lyapunov(a, q), rtol=0, atol=1e-7 * np.abs(x).max())
         assert np.array_equal(x, x.T) and np.linalg.eigvalsh(x).min() >= -1e-9 * np.abs(x).max()
+
+
+@pytest.mark.parametrize("root, power", [(0.37, 3.0), (0.9, 1.0), (0.012, 6.0)])
+def test_the_largest_quiet_factor_is_the_root_from_below(root, power):
+    """lmi.robust_design._largest_quiet: on a ratio growing like f^p (and infinite above the bracket's top,
+    as a loop's rounding without a bound), the largest f with ratio ≤ 1, to 1e-6 relative, never above it."""
+    from lmi.robust_design import _largest_quiet
+
+    calls = []
+
+    def ratio(f):
+        calls.append(f)
+        return (f / root) ** power if f < 0.95 else float("inf")
+
+    f = _largest_quiet(ratio, root * 0.7 ** 3, 1.0)
+    assert ratio(f) <= 1.0 and f == pytest.approx(root, rel=1e-6)
+    assert len(calls) < 30
