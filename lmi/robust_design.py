@@ -55,8 +55,9 @@ from .loop_certificate import inertia_scheduled
 from .options import ROBUST_DEFAULTS as DEFAULTS  # margin, damping, quantization_torque, integral
 from .set_certificate import certify_over_set, plant_sets, set_chains
 
-BACKOFF = 3          # at most this many 10 % steps down when the set certificate refuses the gains (on the
-#                      new arm of docs/results.md §4 none of 7 steps helped, and each costs a certificate)
+BACKOFF = 1          # at most this many 10 % steps down when the set certificate refuses the gains: the
+#                      margins below (robust.margin) are the same gains further down, and on the new arm of
+#                      docs/results.md §4 none of 7 steps helped while each cost a set certificate (~18 s)
 SCAN = 48            # geometric scan points of the common ω between 1 s⁻¹ and the Nyquist rate
 SCREEN_LIMIT = 4000  # frozen loops of the set above which the search screens a subset of vertex pairs (_Set._screen)
 SCREEN_PAIRS = 8     # the vertex pairs each probe keeps
