@@ -316,6 +316,7 @@ def _header(design: dict, fns: Functions, sizes: dict) -> str:
         *_split_header(name, fns.integral),
         *_integrate_header(name),
         *_lowpass_header(name),
+        *_lowpass_pole_header(name, design),
         *_measure_header(name, _implemented_loop(design)),
     ]
     ri = fns.reference_info
@@ -689,23 +690,30 @@ def _measure_header(name: str, loop: dict | None) -> list[str]:
             f" * {name}_measure(q, state, y) = {name}_velocity_estimate(q, {N}_MEASURE_POLE, {N}_MEASURE_DT, state, y). */",
             f"#define {N}_MEASURE_DT {_c_double(loop['dt'])}",
             f"#define {N}_MEASURE_POLE {_c_double(_pole(loop))}",
-            f"/* The controller's own low-pass of the certified loop (0 = none): after {name}_measure, call",
-            f" * {name}_velocity_lowpass({N}_VELOCITY_LOWPASS_POLE, w, y)"
-            + (f" ({loop['velocity_lowpass_hz']:g} Hz)." if loop.get("velocity_lowpass_hz") else "; this design has none.")
-            + " */",
-            f"#define {N}_VELOCITY_LOWPASS_POLE {_c_double(_pole(loop, lowpass=True))}",
             f"void {name}_measure(const double q[{N}_N], double state[{N}_NX], double y[{N}_NX]);", "",
         ]
     return L
 
 
-def _pole(loop: dict, lowpass: bool = False) -> float:
-    """The filter pole of the certified loop (with ``lowpass``: of the controller's own low-pass), as the
-    certificate itself computed it (lmi.implemented.Chain)."""
+def _pole(loop: dict) -> float:
+    """The filter pole of the certified loop, as the certificate itself computed it (lmi.implemented.Chain)."""
     from lmi.implemented import Chain
 
-    chain = Chain.of(loop, float(loop["dt"]))
-    return chain.lowpass if lowpass else chain.pole
+    return Chain.of(loop, float(loop["dt"])).pole
+
+
+def _lowpass_pole_header(name: str, design: dict) -> list[str]:
+    """``<NAME>_VELOCITY_LOWPASS_POLE``, with a certified implemented loop: the pole of the design's own
+    low-pass exactly as its certificate recorded it (0 = none)."""
+    loop = (design.get("certified_loop") or {}).get("implemented")
+    if not loop:
+        return []
+    N = name.upper()
+    hz = float(loop.get("velocity_lowpass_hz") or 0.0)
+    return [f"/* The design's own velocity low-pass, in its certified loop (0 = none): call",
+            f" * {name}_velocity_lowpass({N}_VELOCITY_LOWPASS_POLE, w, y) on the measurement before the controller"
+            + (f" ({hz:g} Hz). */" if hz else "; this design has none. */"),
+            f"#define {N}_VELOCITY_LOWPASS_POLE {_c_double(float(loop.get('velocity_lowpass_pole') or 0.0))}", ""]
 
 
 def _measure_source(name: str, loop: dict | None) -> list[str]:

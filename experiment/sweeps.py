@@ -51,13 +51,16 @@ def covered(point: Mapping[str, Any], certified: Mapping[str, Any]) -> bool:
     measurement errors) and says so."""
     s, dt = point["sensing"], float(point["dt"])
     ideal = (not s.get("delay_steps") and not s.get("encoder_counts") and s.get("velocity") == "exact"
-             and not s.get("velocity_filter_hz") and not any(s.get("noise_q") or []) and not any(s.get("noise_dq") or [])
+             and not s.get("velocity_filter_hz") and not s.get("velocity_lowpass_hz")
+             and not any(s.get("noise_q") or []) and not any(s.get("noise_dq") or [])
              and math.isclose(dt, float(certified.get("dt", -1)), rel_tol=1e-12))
     imp = certified.get("implemented")
     return bool(ideal or (imp and int(s.get("delay_steps") or 0) == int(imp["delay_steps"])
                           and (s.get("velocity") or "exact") == imp["velocity"]
                           and math.isclose(float(s.get("velocity_filter_hz") or 0.0), float(imp["velocity_filter_hz"]),
                                            rel_tol=1e-12, abs_tol=1e-12)
+                          and math.isclose(float(s.get("velocity_lowpass_hz") or 0.0),
+                                           float(imp.get("velocity_lowpass_hz") or 0.0), rel_tol=1e-12, abs_tol=1e-12)
                           and math.isclose(dt, float(imp["dt"]), rel_tol=1e-12)))
 
 

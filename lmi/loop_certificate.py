@@ -69,6 +69,9 @@ DOES_NOT_PROVE = [
     "from which no command reaches the limit, in the same frozen-vertex sense), "
     "the feedforward's one-period lag when, under a delay, it takes the sample's reference "
     "(delay_reference = \"sample\" or \"applied\": a disturbance), plant parameters other than the model's",
+    "the reference's share of the velocity filters: the robot's filter and the controller's own low-pass act on "
+    "the measured velocity, the loop model on its error, so the lag they give the reference's velocity "
+    "(about a/(1 − a) times its change per sample, per filter of pole a) is an input the model leaves out",
 ]
 
 

@@ -89,11 +89,14 @@ def velocity_error_bound(chain: Chain, step: float, acceleration: float, velocit
     * exact velocity through the filter: ``v_f,0 = q̇_0``; ``a^k |q̇_0 − q̇_k| + (1 − a) Σ a^i |q̇_k−i − q̇_k| ≤
       ā dt (1 − a) Σ_{i≥0} i a^i``: the lag ``ā dt a/(1 − a)``, no rounding, no start term.
     * exact velocity, no filter: 0.
+    * the controller's own low-pass (pole b, ``w_0 = v_m,0``) after any of these: the lag grows by
+      ``ā dt b/(1 − b)``, the rounding stays (a convex combination of the filter's), and with the difference
+      the start becomes ``v̄ (b^k + (1 − b) Σ_{i=1}^{k} b^{k−i} a^i)`` (nonincreasing in k).
 
     Parameters
     ----------
     chain : Chain
-        The implemented loop's chain (dt, difference or exact, the filter's pole a).
+        The implemented loop's chain (dt, difference or exact, the filter's pole a, the low-pass's b).
     step : float
         The encoder's step Δ = 2π/counts (rad), 0 for exact angles.
     acceleration : float
@@ -119,6 +122,14 @@ def velocity_error_bound(chain: Chain, step: float, acceleration: float, velocit
         st = a ** start * velocity
     else:
         lag, rnd, st = acceleration * dt * a / (1.0 - a), 0.0, 0.0
+    b = float(chain.lowpass)
+    if b:   # the controller's own low-pass after the filter: w_k = b w_k−1 + (1 − b) v_m,k, w_0 = v_m,0
+        # E_k = w_k − q̇_k = b (E_k−1 + q̇_k−1 − q̇_k) + (1 − b)(v_f,k − q̇_k): the lag grows by ā dt b/(1 − b), the
+        # rounding's part is a convex combination of the filter's (no larger), and the start, from
+        # |E_0| ≤ v̄ with the difference, is v̄ (b^k + (1 − b) Σ_{i=1..k} b^(k−i) a^i), nonincreasing in k
+        lag += acceleration * dt * b / (1.0 - b)
+        if chain.difference:
+            st = velocity * (b ** start + (1.0 - b) * sum(b ** (start - i) * a ** i for i in range(1, start + 1)))
     out = {"lag": float(pad_up(lag)), "rounding": float(pad_up(rnd)), "start": float(pad_up(st))}
     out["total"] = float(pad_up(out["lag"] + out["rounding"] + out["start"]))
     return out

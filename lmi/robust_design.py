@@ -401,7 +401,8 @@ def _candidates(S: _Set, z: float, beta: float, rho: float, grid: np.ndarray, ny
             out.append({"damping": float(z), "integral": float(beta), "margin": float(m),
                         "edge_omega": [float(w) for w in edge], "capped_joints": capped,
                         "verdict": (f"no omega of joint(s) {', '.join(map(str, capped))} keeps the encoder's rounding "
-                                    "within its cap with every loop of the set decaying")})
+                                    "within its cap with every loop of the set decaying" if capped else
+                                    "the loops of the set do not all decay at the kept omega")})
             continue
         rec = {"damping": float(z), "integral": float(beta), "margin": float(m),
                "edge_omega": [float(w) for w in edge], "omega": omega,
@@ -532,7 +533,9 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
     for attempt in range(SCREEN_WIDEN + 1):
         candidates, skipped = [], None
         for f, S in sorted(sets.items()):   # no low-pass (0) first
-            if f and candidates and not any(c.get("quantization", {}).get("capped_joints") for c in candidates):
+            capped = any(c.get("capped_joints") or (c.get("quantization") or {}).get("capped_joints")
+                         for c in candidates)   # the candidates so far: those without a low-pass
+            if f and 0.0 in sets and candidates and not capped:
                 skipped = sorted(g for g in sets if g)
                 log(f"lmi: robust design: without a low-pass no joint is lowered for the encoder, so the low-pass "
                     f"cutoffs {', '.join(f'{g:g}' for g in skipped)} Hz are not searched (they would cost phase only)")

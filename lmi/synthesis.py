@@ -823,7 +823,8 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
 def _ideal_checks(model: Mapping[str, Any], ar: dict, opts: DesignOptions, laps: "_Laps | None" = None) -> tuple:
     """The design's proofs of the ideal loop, in order: the premise set and the gains, the size guard,
     Theorem 1's LMIs solved, their certificate, the sampled check. Returns ``(ar, premise set, fixed
-    gains, refinement record, problem, solver info, values, C_z, certificate, sampled check)``;
+    gains, refinement record, problem, solver info, values, centring, C_z, certificate, sampled check,
+    size estimate)``;
     DesignError (exit 3) where one fails."""
     laps = laps or _Laps()
     ar, pset, fixed, refined = _premises_and_start(model, ar, opts, laps)

@@ -63,13 +63,15 @@ def test_the_designs_lowpass_is_the_certified_one_bit_for_bit(two_link_build, tm
     from tests.conftest import _codegen
 
     design, _, _ = two_link_build
-    loop = {**design["certified_loop"]["implemented"], "velocity_lowpass_hz": 60.0}
+    loop = dict(design["certified_loop"]["implemented"])
+    chain = Chain.of({**loop, "velocity_lowpass_hz": 60.0}, loop["dt"])   # as the certificate builds it
+    loop.update(velocity_lowpass_hz=60.0, velocity_lowpass_pole=chain.lowpass)
     lowpassed = {**design, "certified_loop": {**design["certified_loop"], "implemented": loop}}
     (tmp_path / "design.json").write_text(json.dumps(lowpassed))
     folder = _codegen(tmp_path / "design.json", tmp_path / "c")
     header = (folder / "two_link.h").read_text()
     b = float(header.split("#define TWO_LINK_VELOCITY_LOWPASS_POLE ")[1].split()[0])
-    assert b == Chain.of(loop, loop["dt"]).lowpass == math.exp(-2.0 * math.pi * 60.0 * loop["dt"])
+    assert b == chain.lowpass and b == pytest.approx(math.exp(-2.0 * math.pi * 60.0 * loop["dt"]), rel=1e-15)
     lib = ctypes.CDLL(str(compile_shared(folder, "two_link")))
     lib.two_link_velocity_lowpass.argtypes = [ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                               ctypes.POINTER(ctypes.c_double)]

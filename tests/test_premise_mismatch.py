@@ -130,6 +130,42 @@ def test_velocity_error_bound_is_reached_and_never_exceeded(pole):
     assert worst > 0.3 * b["total"]
 
 
+@pytest.mark.parametrize("lowpass", [0.7, 0.93])
+def test_the_controllers_lowpass_is_inside_the_velocity_bound(lowpass):
+    """With the controller's own low-pass after the filter (w_0 = v_m,0, w = b w + (1 − b) v_m): random
+    bang-bang accelerations, roundings and starts at ±v̄ never exceed the bound from sample ``start`` on,
+    and a constant acceleration reaches its lag to 0.1 %."""
+    dt, step, acc, vbar, start, pole = 1e-3, 2 * math.pi / 4096, 800.0, 4.0, 10, 0.2846095433360293
+    chain = Chain(dt=dt, difference=True, pole=pole, delay=1, lowpass=lowpass)
+    b = pm.velocity_error_bound(chain, step, acc, vbar, start)
+    plain = pm.velocity_error_bound(Chain(dt=dt, difference=True, pole=pole, delay=1), step, acc, vbar, start)
+    assert b["lag"] > plain["lag"] and b["rounding"] == plain["rounding"]
+
+    def lowpassed(qm):
+        w = _filter(qm, dt, pole)
+        for k in range(1, len(w)):
+            w[k] = lowpass * w[k - 1] + (1.0 - lowpass) * w[k]
+        return w
+
+    q, v = _exact_motion(np.full(3000, -acc), dt, 0.0, 2.0)
+    lag = (lowpassed(q) - v)[-1]
+    assert b["lag"] * 0.999 <= lag <= b["total"]
+    K = 400
+    rng = np.random.default_rng(4)
+    for trial in range(200):
+        v0 = vbar * rng.choice([-1.0, 1.0, rng.uniform(-1, 1)])
+        a = acc * rng.choice([-1.0, 1.0], size=K) * (rng.random(K) < 0.9)
+        vel = v0
+        for k in range(K):
+            if abs(vel + a[k] * dt) > vbar:
+                a[k] = -a[k] if abs(vel - a[k] * dt) <= vbar else 0.0
+            vel += a[k] * dt
+        q, v = _exact_motion(a, dt, rng.uniform(-1, 1), v0)
+        nn = rng.uniform(-step / 2, step / 2, size=K + 1) if trial % 2 else step / 2 * rng.choice([-1.0, 1.0], K + 1)
+        e = np.abs(lowpassed(q + nn) - v)[start:]
+        assert np.all(e <= b["total"]), (trial, e.max(), b)
+
+
 def test_exact_velocity_through_the_filter():
     """Exact velocity with a filter: only the lag ā dt a/(1 − a), reached by a constant acceleration."""
     dt, acc, a = 1e-3, 500.0, 0.5

@@ -25,6 +25,12 @@ def test_the_default_with_a_set_and_no_gains_is_robust_on_the_first_preset():
                                                                   "velocity_filter_hz": 200.0}}}}
     o = parse_design({}, scenario, 2, has_set=True)
     assert o.method == "robust" and o.implemented_loop[0] == "realistic" and o.robust == ((0.8, 0.6, 0.45), (0.2, 0.3, 0.5, 0.7), 0.3, (0.0, 0.5, 1.0, 2.0), None)
+    assert o.velocity_lowpass == (0.0, 50.0, 100.0) and "velocity_lowpass_hz" not in o.implemented_sensing()
+    assert parse_design({"velocity_lowpass_hz": [0, 80]}, scenario, 2, has_set=True).velocity_lowpass == (0.0, 80.0)
+    assert parse_design({"velocity_lowpass_hz": 0}, scenario, 2, has_set=True).implemented_sensing()[
+        "velocity_lowpass_hz"] == 0.0
+    with pytest.raises(ModelError, match=r"\[design\]\.velocity_lowpass_hz\[1\]"):   # above 500 Hz at 1 ms
+        parse_design({"velocity_lowpass_hz": [0, 600]}, scenario, 2, has_set=True)
     assert parse_design({}, scenario, 2).method == "theorem1"
     assert parse_design({"fixed_gain": PD, "method": "certify"}, scenario, 2, has_set=True).method == "certify"
     with pytest.raises(ModelError, match=r"\[design\].fixed_gain"):   # gains given: not robust, and theorem1 reads none
@@ -125,6 +131,29 @@ def test_when_the_later_checks_refuse_every_candidate_the_error_says_which_and_w
                accept=lambda om, z, b: asked.append(om) or "not attenuated enough")
     assert exc.value.exit_code == 3 and "[design].zeta" in str(exc.value) and "not attenuated enough" in str(exc.value)
     assert len(asked) == len(set(asked)) == 6    # 2 integral ratios x 3 margins, each asked once
+
+
+def test_the_lowpass_cutoffs_are_searched_where_the_rounding_binds(two_link_model):
+    """With no joint lowered for the encoder (no encoder here), a list with 0 searches no other cutoff and
+    says so; a list without 0 searches every cutoff; each candidate carries its cutoff, and the chosen
+    one's set certificate is for the loop with that low-pass."""
+    from lmi.options import parse_design
+    from lmi.robust_design import choose
+    from lmi.synthesis import _arrays, premise_set
+
+    model = json.loads((two_link_model / "model.json").read_text())
+    ar = _arrays(model)
+    opts = parse_design(model["design"], model["scenario"], 2)
+    ar, _ = premise_set(model, ar, opts)
+    kw = dict(polytope=False, damping=(0.6,), integral=(0.3,))
+    _, _, _, rec = choose(ar, None, opts.implemented_sensing(), 0.995, lowpass=(0.0, 100.0), **kw)
+    assert rec["lowpass_not_searched"] == [100.0]
+    assert {c["velocity_lowpass_hz"] for c in rec["candidates"]} == {0.0}
+    _, _, _, rec = choose(ar, None, opts.implemented_sensing(), 0.995, lowpass=(50.0, 100.0), **kw)
+    assert rec["lowpass_not_searched"] is None
+    assert {c["velocity_lowpass_hz"] for c in rec["candidates"]} == {50.0, 100.0}
+    for d in rec["set_certificate"]["per_delay"].values():
+        assert d["loop"]["velocity_lowpass_hz"] == pytest.approx(rec["chosen"]["velocity_lowpass_hz"], rel=1e-12)
 
 
 @pytest.mark.parametrize("beta, lowpass", [(None, 0.0), (0.3, 0.0), (0.3, 100.0)])
