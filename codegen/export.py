@@ -711,8 +711,8 @@ def _lowpass_pole_header(name: str, design: dict) -> list[str]:
     N = name.upper()
     hz = float(loop.get("velocity_lowpass_hz") or 0.0)
     return [f"/* The design's own velocity low-pass, in its certified loop (0 = none): call",
-            f" * {name}_velocity_lowpass({N}_VELOCITY_LOWPASS_POLE, w, y) on the measurement before the controller"
-            + (f" ({hz:g} Hz). */" if hz else "; this design has none. */"),
+            f" * {name}_velocity_lowpass({N}_VELOCITY_LOWPASS_POLE, w, y) on the measurement before the",
+            " * controller" + (f" ({hz:g} Hz). */" if hz else "; this design has none. */"),
             f"#define {N}_VELOCITY_LOWPASS_POLE {_c_double(float(loop.get('velocity_lowpass_pole') or 0.0))}", ""]
 
 

@@ -205,6 +205,11 @@ void two_link_integrate(const double y[TWO_LINK_NX], const double xr[TWO_LINK_NX
  * y [in,out] the measurement [q_m; v_m] (rad, rad/s), NX entries; its velocity becomes w. */
 void two_link_velocity_lowpass(double a, double w[TWO_LINK_N], double y[TWO_LINK_NX]);
 
+/* The design's own velocity low-pass, in its certified loop (0 = none): call
+ * two_link_velocity_lowpass(TWO_LINK_VELOCITY_LOWPASS_POLE, w, y) on the measurement before the
+ * controller; this design has none. */
+#define TWO_LINK_VELOCITY_LOWPASS_POLE 0.0
+
 /* Velocity estimate by backward difference through a first-order low-pass, one sample:
  *   v = (q - q_prev) / dt,   vf = a vf_prev + (1 - a) v,   y = [q; vf]
  * q     [in]     measured angles (rad), N entries (the encoder reading)
@@ -226,9 +231,6 @@ void two_link_measure_init(const double q[TWO_LINK_N], double state[TWO_LINK_NX]
  * two_link_measure(q, state, y) = two_link_velocity_estimate(q, TWO_LINK_MEASURE_POLE, TWO_LINK_MEASURE_DT, state, y). */
 #define TWO_LINK_MEASURE_DT 0.001
 #define TWO_LINK_MEASURE_POLE 0.2846095433360293
-/* The controller's own low-pass of the certified loop (0 = none): after two_link_measure, call
- * two_link_velocity_lowpass(TWO_LINK_VELOCITY_LOWPASS_POLE, w, y); this design has none. */
-#define TWO_LINK_VELOCITY_LOWPASS_POLE 0.0
 void two_link_measure(const double q[TWO_LINK_N], double state[TWO_LINK_NX], double y[TWO_LINK_NX]);
 
 /* Reference trajectory ([scenario.reference]):
