@@ -266,8 +266,9 @@ def certified_region(ar: Mapping[str, Any], gains, chain: Chain, certificate: Ma
         if chain.lowpass:   # the controller's low-pass starts at the first estimate, as the filter does
             s_r[at["w_prev"]] = -dq0
     else:                   # exact velocity: the filter and the low-pass start at the first one, e_dq(0)
-        for block in ("v_prev",) * bool(chain.pole) + ("w_prev",) * bool(chain.lowpass):
-            S[at[block], n:] = np.eye(n)
+        for block in ("v_prev", "w_prev"):
+            if block in at:
+                S[at[block], n:] = np.eye(n)
     warm = cold = 0.0   # without a delay the cold start is the warm one
     for k in range(len(E_v)):
         T, _ = similarity(k)

@@ -161,6 +161,10 @@ class _Set:
         var = step * step / 12.0
         worst_u, worst_r, worst_q = np.zeros(n), np.zeros(n), np.zeros(n)
         noise_inputs: dict = {}
+
+        def diag(M):   # the worst RMS over the loops per joint; a loop that does not decay has no bound (inf)
+            return np.nan_to_num(np.sqrt(np.maximum(np.diagonal(M, axis1=-2, axis2=-1), 0.0)), nan=np.inf).max(axis=0)
+
         for Acl, K, (_, Bcal, _, H, _, chains) in self.closed(omega, zeta, beta):
             for chain in chains:
                 if chain not in noise_inputs:
@@ -174,8 +178,6 @@ class _Set:
             Su = KH @ X @ KHt + var * KHn @ KHnt
             C1 = KH @ Acl @ X @ KHt + var * KH @ Nn @ KHnt
             Sr = (2.0 * Su - C1 - np.swapaxes(C1, -1, -2)) / chains[0].dt ** 2
-            diag = lambda M: np.nan_to_num(np.sqrt(np.maximum(np.diagonal(M, axis1=-2, axis2=-1), 0.0)),  # noqa: E731
-                                           nan=np.inf).max(axis=0)   # a loop that does not decay: no bound
             worst_u, worst_r = np.maximum(worst_u, diag(Su)), np.maximum(worst_r, diag(Sr))
             worst_q = np.maximum(worst_q, diag(X[:, :n, :n]))
         return (worst_u, worst_r, worst_q) if angle else (worst_u, worst_r)
@@ -331,30 +333,23 @@ def _quieted(S: _Set, omega: list, zeta: tuple, b: tuple | None, counts: int, ca
     None when no ω down to :data:`QUIET_STEP` ** :data:`QUIET_STEPS` of it is quiet enough (with every
     loop of the set decaying)."""
     omega, capped = list(omega), []
-
-    def om_at(f, j):
-        om = list(omega)
-        om[j] = f * omega[j]
-        return om
-
     for j in range(S.n):
-        cap = float(caps[j])
-
-        def quiet(f, j=j):
-            return S.noise_rms(tuple(om_at(f, j)), zeta, counts, b)[which][j] <= cap
-        if not quiet(1.0):
+        def ratio(f, j=j):   # the rounding's RMS over joint j's cap, joint j's ω scaled by f
+            om = list(omega)
+            om[j] = f * omega[j]
+            return S.noise_rms(tuple(om), zeta, counts, b)[which][j] / float(caps[j])
+        if ratio(1.0) > 1.0:
             # the rounding's command grows with ω where the loops decay, and a loop that does not decay (ω too
             # low for an arm that gravity destabilizes) has none: step down to the first quiet ω, then bisect up
             lo, hi = None, 1.0
             for k in range(1, QUIET_STEPS + 1):
-                if quiet(QUIET_STEP ** k):
+                if ratio(QUIET_STEP ** k) <= 1.0:
                     lo = QUIET_STEP ** k
                     break
                 hi = QUIET_STEP ** k
             if lo is None:
                 return None, capped + [j + 1]
-            omega[j] *= _largest_quiet(lambda f, j=j: S.noise_rms(tuple(om_at(f, j)), zeta, counts, b)[which][j] / cap,
-                                       lo, hi)
+            omega[j] *= _largest_quiet(ratio, lo, hi)
             capped.append(j + 1)
     return omega, capped
 

@@ -90,6 +90,22 @@ def _exact_motion(acc, dt, q0, v0):
     return np.array(q), np.array(v)
 
 
+def _random_motion(rng, trial, dt, step, acc, vbar, K=400):
+    """``(q, v, rounding)``: a bang-bang motion of K periods (|q̈| = ā on 90 % of them) from a start at ±v̄ or
+    inside, kept within |q̇| ≤ v̄ as the bound assumes, and a rounding sequence in [−Δ/2, Δ/2] (uniform on odd
+    trials, ±Δ/2 on even ones)."""
+    v0 = vbar * rng.choice([-1.0, 1.0, rng.uniform(-1, 1)])
+    a = acc * rng.choice([-1.0, 1.0], size=K) * (rng.random(K) < 0.9)
+    vel = v0
+    for k in range(K):
+        if abs(vel + a[k] * dt) > vbar:
+            a[k] = -a[k] if abs(vel - a[k] * dt) <= vbar else 0.0
+        vel += a[k] * dt
+    q, v = _exact_motion(a, dt, rng.uniform(-1, 1), v0)
+    nn = rng.uniform(-step / 2, step / 2, size=K + 1) if trial % 2 else step / 2 * rng.choice([-1.0, 1.0], K + 1)
+    return q, v, nn
+
+
 # ---------------------------------------------------------------------------------------------------
 # the velocity estimate
 # ---------------------------------------------------------------------------------------------------
@@ -110,20 +126,10 @@ def test_velocity_error_bound_is_reached_and_never_exceeded(pole):
     err = _filter(q + n, dt, pole)[-1] - v[-1]
     assert err <= b["total"]
     assert err >= 0.999 * (b["lag"] + b["rounding"])
-    K = 400
     rng = np.random.default_rng(3)
     worst = 0.0
     for trial in range(300):
-        v0 = vbar * rng.choice([-1.0, 1.0, rng.uniform(-1, 1)])
-        a = acc * rng.choice([-1.0, 1.0], size=K) * (rng.random(K) < 0.9)
-        # keep |q̇| <= v̄ as the bound assumes
-        vel = v0
-        for k in range(K):
-            if abs(vel + a[k] * dt) > vbar:
-                a[k] = -a[k] if abs(vel - a[k] * dt) <= vbar else 0.0
-            vel += a[k] * dt
-        q, v = _exact_motion(a, dt, rng.uniform(-1, 1), v0)
-        nn = rng.uniform(-step / 2, step / 2, size=K + 1) if trial % 2 else step / 2 * rng.choice([-1.0, 1.0], K + 1)
+        q, v, nn = _random_motion(rng, trial, dt, step, acc, vbar)
         e = np.abs(_filter(q + nn, dt, pole) - v)[start:]
         assert np.all(e <= b["total"]), (trial, e.max(), b)
         worst = max(worst, e.max())
@@ -150,18 +156,9 @@ def test_the_controllers_lowpass_is_inside_the_velocity_bound(lowpass):
     q, v = _exact_motion(np.full(3000, -acc), dt, 0.0, 2.0)
     lag = (lowpassed(q) - v)[-1]
     assert b["lag"] * 0.999 <= lag <= b["total"]
-    K = 400
     rng = np.random.default_rng(4)
     for trial in range(200):
-        v0 = vbar * rng.choice([-1.0, 1.0, rng.uniform(-1, 1)])
-        a = acc * rng.choice([-1.0, 1.0], size=K) * (rng.random(K) < 0.9)
-        vel = v0
-        for k in range(K):
-            if abs(vel + a[k] * dt) > vbar:
-                a[k] = -a[k] if abs(vel - a[k] * dt) <= vbar else 0.0
-            vel += a[k] * dt
-        q, v = _exact_motion(a, dt, rng.uniform(-1, 1), v0)
-        nn = rng.uniform(-step / 2, step / 2, size=K + 1) if trial % 2 else step / 2 * rng.choice([-1.0, 1.0], K + 1)
+        q, v, nn = _random_motion(rng, trial, dt, step, acc, vbar)
         e = np.abs(lowpassed(q + nn) - v)[start:]
         assert np.all(e <= b["total"]), (trial, e.max(), b)
 
