@@ -31,7 +31,7 @@ from . import sweeps
 from .analysis import path_analysis, vertex_analysis
 from .cases import (BASELINES, MC_AMPLITUDE, MC_NOISE, MC_SPREAD, ROBUST_FACTORS, Case, hinf_cases, mc_params,
                     monte_carlo_cases, robustness_cases, robustness_groups, run_cases, summarize_mc)
-from .executor import shared_executor
+from .executor import run_batch, shared_executor
 from .seed import SEED_TAB1
 from .set_cases import RUNS as SET_RUNS, SET_TUNED, covered, set_cases, set_targets, summarize_set, tuning_members
 from .report import render_report
@@ -542,8 +542,8 @@ def _set_monte_carlo(run: _Run, presets: Mapping[str, dict], tuning: Mapping, ru
                      workers=run.workers, label="over the set (baselines tuned over the set)", scheduler=run.scheduler)
     merged = [{**r, "controllers": {**r["controllers"], **{f"{k}_set": v for k, v in r2["controllers"].items()}}}
               for r, r2 in zip(res, res2)]
-    certs = {"ts_pdc": run.design.get("set_certificate"), **_baseline_set_certificates(run.design, gains, ""),
-             **_baseline_set_certificates(run.design, set_gains, "_set")}
+    certs = {"ts_pdc": run.design.get("set_certificate"),
+             **_baseline_set_certificates(run, {"": gains, "_set": set_gains})}
     summary = summarize_set(cases, merged, certs)
     summary["targets"] = set_targets(summary)
     run.timings["over_set"] = time.perf_counter() - t0
@@ -574,41 +574,55 @@ def _set_tuning(run: _Run, record: Mapping, preset: Mapping) -> dict:
     return out
 
 
-def _baseline_set_certificates(design: Mapping, gains: Mapping, suffix: str) -> dict:
-    """The set certificate of each baseline at ``gains`` (for the loop of ``[design].implemented_loop``):
+def _baseline_set_certificates(run: _Run, gains_by_suffix: Mapping[str, Mapping]) -> dict:
+    """The set certificate of each baseline at each set of gains (for the loop of ``[design].implemented_loop``):
     the PD and the PID as constant-gain PDCs on the measured error ``[e_q; ê_v]`` (and its integral), computed
     torque with and without integral action as the inertia-scheduled PDC ``M_k [Kp, Kd, (Ki)] + (A_i)₂`` (its
     exact cancellation of the model's A premises, read in the T-S model). ``None`` entries over the E polytope or
-    without that loop; keys ``<controller><suffix>``."""
-    from lmi.set_certificate import certify_over_set
-
+    without that loop; keys ``<controller><suffix>``. The certificates are independent: one batch on the
+    run's executor (:func:`_baseline_certificate`)."""
+    design = run.design
     opts = design.get("design_options") or {}
     loop = opts.get("implemented_loop")
     rows = {"pd": ("pd_kp", "pd_kd"), "pid": ("pid_kp", "pid_kd", "pid_ki"),
             "computed_torque": ("ct_kp", "ct_kd"), "ct_pid": ("ctpid_kp", "ctpid_kd", "ctpid_ki")}
     out: dict[str, Any] = {}
-    for ctl, keys in rows.items():
-        if not all(k in gains for k in keys):
-            continue
-        if (design.get("premise_set") or {}).get("used") == "polytope" or not loop:
+    jobs = []
+    for suffix, gains in gains_by_suffix.items():
+        for ctl, keys in rows.items():
+            if not all(k in gains for k in keys):
+                continue
             out[ctl + suffix] = None
-            continue
-        diag = [np.diag(gains[k]) for k in keys]
-        A, E = np.asarray(design["A_vertices"], float), np.asarray(design["E_vertices"], float)
-        n = int(design["n"])
-        if ctl in ("pd", "pid"):
-            F = np.hstack(diag)
-        else:   # M_k [Kp, Kd, (Ki)] plus the actuated rows of A_i on [e_q; e_v]
-            M = E[:, n:, n:]
-            FE = np.concatenate([M @ d for d in diag], axis=2)
-            F = np.broadcast_to(FE[None], (len(A),) + FE.shape).copy()
-            F[..., :2 * n] += A[:, None, n:, :]
-        ar = {"A": design["A_vertices"], "E_lmi": design["E_vertices"], "B": design["B"], "D": design["D"]}
-        sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
-        out[ctl + suffix] = certify_over_set(ar, design["uncertainty"], sensing, F, polytope=False,
-                                             rho=float(opts.get("implemented_rho", LOOP_RHO)),
-                                             label=f"{ctl}{suffix}", centre=False)
+            if (design.get("premise_set") or {}).get("used") == "polytope" or not loop:
+                continue
+            diag = [np.diag(gains[k]) for k in keys]
+            A, E = np.asarray(design["A_vertices"], float), np.asarray(design["E_vertices"], float)
+            n = int(design["n"])
+            if ctl in ("pd", "pid"):
+                F = np.hstack(diag)
+            else:   # M_k [Kp, Kd, (Ki)] plus the actuated rows of A_i on [e_q; e_v]
+                M = E[:, n:, n:]
+                FE = np.concatenate([M @ d for d in diag], axis=2)
+                F = np.broadcast_to(FE[None], (len(A),) + FE.shape).copy()
+                F[..., :2 * n] += A[:, None, n:, :]
+            jobs.append((ctl + suffix, F))
+    if jobs:
+        context = ({"A": design["A_vertices"], "E_lmi": design["E_vertices"], "B": design["B"], "D": design["D"]},
+                   design["uncertainty"], {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")},
+                   float(opts.get("implemented_rho", LOOP_RHO)))
+        certs = run_batch(_baseline_certificate, context, jobs, workers=run.workers, scheduler=run.scheduler)
+        out.update({label: cert for (label, _), cert in zip(jobs, certs)})
     return out
+
+
+def _baseline_certificate(context: tuple, job: tuple) -> dict | None:
+    """One task of :func:`_baseline_set_certificates`: ``job = (label, F)`` certified over the set of ``context
+    = (arrays, uncertainty, sensing, rho)``."""
+    from lmi.set_certificate import certify_over_set
+
+    ar, uncertainty, sensing, rho = context
+    label, F = job
+    return certify_over_set(ar, uncertainty, sensing, F, polytope=False, rho=rho, label=label, centre=False)
 
 
 def _brief(cert: Mapping | None) -> dict | None:

@@ -86,6 +86,7 @@ class _Set:
         self.B, self.D = np.asarray(ar["B"], float), np.asarray(ar["D"], float)
         self.n = self.B.shape[1]
         self._mats: dict = {}
+        self._failed: dict = {}   # per flavour (integral or not): (group, loop) that last failed decays()
         self.loops = len(self.A) * len(self.chains) * len(self.A[0]) * len(self.E[0])
         self.pairs = None if self.loops <= SCREEN_LIMIT else self._screen()
 
@@ -111,7 +112,7 @@ class _Set:
         new = [tuple(int(x) for x in p) for p in pairs if tuple(int(x) for x in p) not in have]
         if new:
             self.pairs = np.array(sorted(have | set(new)))
-            self._mats = {}
+            self._mats, self._failed = {}, {}
         return len(new)
 
     def gains(self, omega, zeta, beta=None) -> np.ndarray:
@@ -149,6 +150,23 @@ class _Set:
     def radius(self, omega, zeta, beta=None) -> float:
         return max(float(np.max(np.abs(np.linalg.eigvals(Acl)))) for Acl, _, _ in self.closed(omega, zeta, beta))
 
+    def decays(self, omega, zeta, rho: float, beta=None) -> bool:
+        """``radius(omega, zeta, beta) < rho``, answered sooner when it is False: the loop that last failed
+        the test is looked at first (one eigenvalue problem when it fails again, as it mostly does on an
+        edge's bisection), then every loop, group by group."""
+        closed, flavour = self.closed(omega, zeta, beta), beta is not None
+        if flavour in self._failed:
+            g, j = self._failed[flavour]
+            if not np.max(np.abs(np.linalg.eigvals(closed[g][0][j]))) < rho:
+                return False
+        for g, (Acl, _, _) in enumerate(closed):
+            r = np.max(np.abs(np.linalg.eigvals(Acl)), axis=-1)
+            j = int(np.argmax(r))   # a NaN counts as the largest, and fails the test below
+            if not r[j] < rho:
+                self._failed[flavour] = (g, j)
+                return False
+        return True
+
     def noise_rms(self, omega, zeta, counts: int, beta=None, *, angle: bool = False):
         """The steady-state RMS command and RMS command rate per joint (N·m, N·m/s) that the encoder's
         rounding alone causes, worst over the set's frozen loops: the rounding as white noise of
@@ -175,9 +193,10 @@ class _Set:
             X = stationary_covariance(Acl, var * Nn @ np.swapaxes(Nn, -1, -2))
             KH, KHn = K @ H, K @ Hn
             KHt, KHnt = np.swapaxes(KH, -1, -2), np.swapaxes(KHn, -1, -2)
-            Su = KH @ X @ KHt + var * KHn @ KHnt
-            C1 = KH @ Acl @ X @ KHt + var * KH @ Nn @ KHnt
-            Sr = (2.0 * Su - C1 - np.swapaxes(C1, -1, -2)) / chains[0].dt ** 2
+            with np.errstate(over="ignore", invalid="ignore"):   # a loop that does not decay: X is inf, so NaN here
+                Su = KH @ X @ KHt + var * KHn @ KHnt
+                C1 = KH @ Acl @ X @ KHt + var * KH @ Nn @ KHnt
+                Sr = (2.0 * Su - C1 - np.swapaxes(C1, -1, -2)) / chains[0].dt ** 2
             worst_u, worst_r = np.maximum(worst_u, diag(Su)), np.maximum(worst_r, diag(Sr))
             worst_q = np.maximum(worst_q, diag(X[:, :n, :n]))
         return (worst_u, worst_r, worst_q) if angle else (worst_u, worst_r)
@@ -274,20 +293,20 @@ def _edge_of(S: _Set, zeta: tuple, b: tuple | None, rho: float, grid: np.ndarray
     """The edge bandwidth per joint for (ζ, β): the largest common ω whose every frozen loop of the set
     decays at ρ, then each joint's own (module docstring); None when no ω of the scan decays."""
     n = S.n
-    decays = [S.radius((w,) * n, zeta, b) < rho for w in grid]
-    if not any(decays):
+    ok = lambda w: S.decays((w,) * n, zeta, rho, b)   # noqa: E731
+    i0 = next((i for i, w in enumerate(grid) if ok(float(w))), None)   # the lowest bandwidth that decays
+    if i0 is None:
         return None
-    i0 = decays.index(True)           # the lowest bandwidth that decays: the run of decaying ones from it
-    i1 = next((i for i in range(i0, len(grid)) if not decays[i]), len(grid))
-    common = (float(grid[-1]) if i1 == len(grid) else
-              _edge(lambda w: S.radius((w,) * n, zeta, b) < rho, float(grid[i1 - 1]), float(grid[i1])))
+    # the run of decaying bandwidths from it ends at the first that does not (scanned no further)
+    i1 = next((i for i in range(i0 + 1, len(grid)) if not ok(float(grid[i]))), len(grid))
+    common = float(grid[-1]) if i1 == len(grid) else _edge(ok, float(grid[i1 - 1]), float(grid[i1]))
     edge = [common] * n
     for j in range(n):   # each joint alone, the others at the edge
-        def ok(w, j=j):
+        def joint_ok(w, j=j):
             om = list(edge)
             om[j] = w
-            return S.radius(tuple(om), zeta, b) < rho
-        edge[j] = _edge(ok, edge[j], min(3.0 * edge[j], nyquist))
+            return S.decays(tuple(om), zeta, rho, b)
+        edge[j] = _edge(joint_ok, edge[j], min(3.0 * edge[j], nyquist))
     return edge
 
 
@@ -442,7 +461,7 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
            integral: Sequence[float] = DEFAULTS["integral"], disturbance: tuple | None = None,
            torque_rate: Sequence[float] | None = None, load: Sequence[float] | None = None,
            nominal_counts: int | None = None, lyapunov: tuple = (False, 1), lowpass: Sequence[float] = (0.0,),
-           accept: Callable[[tuple, tuple, tuple | None], str | None] | None = None,
+           accept: Callable[[tuple, tuple, tuple | None], str | None] | None = None, workers: int = 1,
            log: Callable[[str], None] = lambda s: None) -> tuple[tuple, tuple, tuple | None, dict]:
     """The robust design: ``(omega per joint, damping per joint, integral ratio per joint or None, record)``
     (see the module docstring).
@@ -497,6 +516,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
         (the lmi stage: Theorem 1 for the ideal loop and the sampled check), else why not; asked before
         each set certificate, and a refused candidate gives way to the next (no back-off: a lower ω does
         not attenuate better).
+    workers : int
+        Processes for each set certificate (its delays side by side; the same verdicts).
     log : callable
         Receives one progress line per candidate.
 
@@ -560,7 +581,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                         f"integral ratio {c['integral']:g}: {refused.split('. To relax')[0]}; the next candidate")
                     break
                 cert = certify_over_set(ar, record or empty, chain, S.gains(omega, zeta, beta), polytope=polytope,
-                                        rho=rho, label="robust", centre=False, lyapunov=lyapunov, log=log)
+                                        rho=rho, label="robust", centre=False, lyapunov=lyapunov, verdict_only=True,
+                                        workers=workers, log=log)
                 c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
                                                   "reason": cert.get("reason")})
                 asked += 1

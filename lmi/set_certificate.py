@@ -18,6 +18,8 @@ filter that stay what they are, and no longer a payload or a cutoff that changes
 """
 from __future__ import annotations
 
+import os
+import time
 from typing import Any, Mapping
 
 from tsfuzzy.sensing import filter_hz, filter_range
@@ -36,6 +38,13 @@ DOES_NOT_COVER = (
     "parameters), encoder quantization, and what the implemented-loop certificate itself leaves out "
     "(the time-varying blend, saturation)"
 )
+
+POLL = 0.05   # seconds between looks at the delays' processes (workers > 1)
+
+
+def local_workers() -> int:
+    """The cores this process may run on: the processes a certificate over several delays uses at most."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 PER_PART_DOES_NOT_COVER = (
     "a plant parameter or a filter cutoff that changes while the arm moves (one Lyapunov matrix per plant "
@@ -73,7 +82,8 @@ def plant_sets(ar: Mapping[str, Any], record: Mapping[str, Any] | None, polytope
 
 def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, sensing: Mapping[str, Any] | None,
                      gains, *, polytope: bool, rho: float, label: str = "design", centre: bool = True,
-                     keep_p: bool = False, lyapunov: tuple = (False, 1), log=None) -> dict | None:
+                     keep_p: bool = False, lyapunov: tuple = (False, 1), verdict_only: bool = False,
+                     workers: int = 1, log=None) -> dict | None:
     """The certificate over the set, or ``None`` when the model declares no ``[uncertainty]``.
 
     Parameters
@@ -99,6 +109,14 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         ``(per_plant, filter_segments)`` of ``[design].set_lyapunov``: ``(False, 1)`` is one matrix per
         delay; otherwise one per plant (when ``per_plant``) and per piece of the filter range, each
         delay's record merged by :func:`merged` (``parts`` lists the pieces).
+    verdict_only : bool
+        Certify the longest delay first and stop at the first delay refused: ``per_delay`` then has the
+        delays certified up to it (a search needs the verdict, not every delay's record). When every
+        delay holds the result is the same as without it.
+    workers : int
+        With more than one and more than one delay, each delay's certificate runs in its own process (at
+        most this many at once; the result is the same, and ``log`` is then not called: the workers print
+        their progress lines themselves).
     log : callable, optional
         Receives a progress line per round of a certificate over many loops (constraint generation).
 
@@ -128,25 +146,21 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
                    reason="the set extends the loop of [design].implemented_loop, which the design does not set")
         return out
     A_sets, E_sets = plant_sets(ar, record, polytope)
-    per = {}
-    for delay, chains in set_chains(sensing, record, segments).items():
-        say = None if log is None else (lambda m, d=delay: log(f"{m}, delay {d}"))
-        if not split:
-            per[str(delay)] = certify_set(A_sets, E_sets, ar["B"], ar["D"], gains, chains, rho, E_schedule=ar["E_lmi"],
-                                          label=label, centre=centre, keep_p=keep_p, log=say)
-            continue
-        parts = []
-        for vs, cs in _pieces(len(A_sets), len(chains), per_plant):
-            piece = (f"plant {vs[0]}, " if per_plant else "") + f"filter {filter_hz(chains[cs[0]].pole, chains[cs[0]].dt):g}" + (
-                f"-{filter_hz(chains[cs[-1]].pole, chains[cs[-1]].dt):g} Hz" if len(cs) > 1 else " Hz")
-            part = certify_set([A_sets[v] for v in vs], [E_sets[v] for v in vs], ar["B"], ar["D"], gains,
-                               [chains[j] for j in cs], rho, E_schedule=ar["E_lmi"], label=label, centre=centre,
-                               keep_p=keep_p, log=None if say is None else (lambda m, p=piece: say(f"{m}, {p}")))
-            parts.append((vs, cs, part))
-            if not part["holds"]:
-                break   # a refused piece refuses the delay: the rest would not change the verdict
-        per[str(delay)] = merged(parts, [filter_hz(c.pole, c.dt) for c in chains], len(A_sets))
-    out["per_delay"] = per
+    by_delay = set_chains(sensing, record, segments)
+    order = sorted(by_delay, reverse=True) if verdict_only else list(by_delay)
+    arrays = {k: ar[k] for k in ("B", "D", "E_lmi")}
+    jobs = {d: (A_sets, E_sets, arrays, gains, by_delay[d], rho, label, centre, keep_p, per_plant, split)
+            for d in order}
+    if workers > 1 and len(order) > 1:
+        per = _in_parallel(jobs, order, verdict_only, log is not None, workers)
+    else:
+        per = {}
+        for delay in order:
+            say = None if log is None else (lambda m, d=delay: log(f"{m}, delay {d}"))
+            per[str(delay)] = _one_delay(*jobs[delay], say)
+            if verdict_only and not per[str(delay)]["holds"]:
+                break   # a refused delay refuses the set: the rest would not change the verdict
+    out["per_delay"] = {str(d): per[str(d)] for d in by_delay if str(d) in per}   # the set's order of delays
     out["holds"] = all(c["holds"] for c in per.values())
     if not out["holds"]:
         bad = [(d, c) for d, c in per.items() if not c["holds"]]
@@ -156,6 +170,58 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         out["reason"] = (f"delay {d}: {c['reason']}; worst loop: plant {plants[v] or 'nominal'}, filter "
                          f"{c['loop']['velocity_filter_hz'][ch]:g} Hz, vertex pair [{i}, {k}]")
     return out
+
+
+def _one_delay(A_sets, E_sets, arrays, gains, chains, rho, label, centre, keep_p, per_plant, split, say) -> dict:
+    """One delay's certificate over the set's plants and ``chains``: one Lyapunov matrix, or (``split``) one per
+    piece of :func:`_pieces`, merged (:func:`merged`; the pieces after a refused one are not computed)."""
+    B, D, E_schedule = arrays["B"], arrays["D"], arrays["E_lmi"]
+    if not split:
+        return certify_set(A_sets, E_sets, B, D, gains, chains, rho, E_schedule=E_schedule, label=label,
+                           centre=centre, keep_p=keep_p, log=say)
+    parts = []
+    for vs, cs in _pieces(len(A_sets), len(chains), per_plant):
+        piece = (f"plant {vs[0]}, " if per_plant else "") + f"filter {filter_hz(chains[cs[0]].pole, chains[cs[0]].dt):g}" + (
+            f"-{filter_hz(chains[cs[-1]].pole, chains[cs[-1]].dt):g} Hz" if len(cs) > 1 else " Hz")
+        part = certify_set([A_sets[v] for v in vs], [E_sets[v] for v in vs], B, D, gains, [chains[j] for j in cs], rho,
+                           E_schedule=E_schedule, label=label, centre=centre, keep_p=keep_p,
+                           log=None if say is None else (lambda m, p=piece: say(f"{m}, {p}")))
+        parts.append((vs, cs, part))
+        if not part["holds"]:
+            break   # a refused piece refuses the delay: the rest would not change the verdict
+    return merged(parts, [filter_hz(c.pole, c.dt) for c in chains], len(A_sets))
+
+
+def _delay_task(job: tuple, delay: int, talk: bool) -> dict:
+    """:func:`_one_delay` in a worker process; its progress lines printed there (:func:`tsfuzzy.cli.say`)."""
+    from tsfuzzy.cli import say
+
+    return _one_delay(*job, (lambda m: say(f"{m}, delay {delay}")) if talk else None)
+
+
+def _in_parallel(jobs: dict, order: list, verdict_only: bool, talk: bool, workers: int) -> dict:
+    """Every delay's certificate, each in its own spawned process (at most ``workers`` at once), by delay
+    (str), exactly what the delays one after the other in ``order`` give: with ``verdict_only`` the
+    delays up to the first that refuses, returned as soon as those are known (the other processes are
+    stopped). Each certificate is a pure function of its job, whichever process computes it."""
+    import multiprocessing as mp
+
+    done: dict = {}
+    with mp.get_context("spawn").Pool(min(workers, len(order))) as pool:   # leaving it terminates the workers
+        pending = {d: pool.apply_async(_delay_task, (jobs[d], d, talk)) for d in order}
+        while True:
+            for d in [d for d in pending if pending[d].ready()]:
+                done[d] = pending.pop(d).get()
+            known = []
+            for d in order:
+                if d not in done:
+                    break
+                known.append(d)
+                if verdict_only and not done[d]["holds"]:
+                    return {str(k): done[k] for k in known}
+            if len(known) == len(order):
+                return {str(k): done[k] for k in known}
+            time.sleep(POLL)
 
 
 def _pieces(plants: int, chains: int, per_plant: bool) -> list[tuple[list[int], list[int]]]:

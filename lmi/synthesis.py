@@ -27,7 +27,7 @@ from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff, lmi_block
 from .implemented import loop_gains
 from .options import DesignOptions, parse_design, set_arguments
-from .set_certificate import certify_over_set
+from .set_certificate import certify_over_set, local_workers
 from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
 
@@ -623,7 +623,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         # not used downstream; certify_over_set(..., centre=True) gives the centred P)
         over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), G,
                                     polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False,
-                                    lyapunov=opts.set_lyapunov, log=say)
+                                    lyapunov=opts.set_lyapunov, workers=local_workers(), log=say)
     laps.lap("set_certificate")
     rounding = _rounding(model, ar, opts, pset, G)
     laps.lap("quantization_bound")
@@ -815,7 +815,8 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
                                        torque_rate=None if rate is None else (rate * ar2["n"] if len(rate) == 1 else rate),
                                        load=static_load(model, model.get("uncertainty")), lyapunov=opts.set_lyapunov,
                                        nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"),
-                                       lowpass=opts.velocity_lowpass, accept=ideal_loop, log=say)
+                                       lowpass=opts.velocity_lowpass, accept=ideal_loop, workers=local_workers(),
+                                       log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta),
                                velocity_lowpass=(record["chosen"]["velocity_lowpass_hz"],)), record
 

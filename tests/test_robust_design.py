@@ -84,6 +84,20 @@ def test_the_reported_edge_is_an_edge_and_the_gains_keep_the_margin(chosen):
 
 
 @pytest.mark.slow
+def test_the_quick_decay_test_answers_as_the_spectral_radius(chosen):
+    """``_Set.decays`` (the edge's test: the loop that last failed first) gives ``radius < rho`` for every
+    gain, in an order that moves the failing loop around: across the edge, with and without integral action."""
+    (_, _, _, rec), S, _ = chosen
+    rng = np.random.default_rng(7)
+    for c in rec["candidates"][:4]:
+        edge, z = np.array(c["edge_omega"]), (c["damping"],) * 2
+        b = (c["integral"],) * 2 if c["integral"] else None
+        for factor in rng.uniform(0.5, 1.6, size=(12, 2)):
+            omega = tuple(factor * edge)
+            assert S.decays(omega, z, 0.995, b) == (S.radius(omega, z, b) < 0.995)
+
+
+@pytest.mark.slow
 def test_the_choice_is_the_least_score_certified_and_rounded(chosen):
     (omega, zeta, beta, rec), S, (ar, record, sensing) = chosen
     tried = [c for c in rec["candidates"] if c.get("tries")]

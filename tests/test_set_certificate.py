@@ -76,6 +76,50 @@ def test_gains_searched_on_the_nominal_preset_are_refused_at_delay_1_by_a_loop_t
     assert st["plants"][v] == {"m2": 0.8, "I2": 0.8}
 
 
+def test_a_search_gets_the_verdict_from_the_longest_delay_first(shipped):
+    """``verdict_only`` certifies the longest delay first and stops at its refusal: the same verdict and the
+    same record of that delay as the full certificate of that delay alone, and no other delay computed."""
+    from lmi.loop_certificate import inertia_scheduled
+    from lmi.set_certificate import certify_over_set
+
+    old = inertia_scheduled(shipped["A_vertices"], shipped["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
+    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
+    loop = shipped["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    both = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [0, 1]}}
+    one = {**both, "sensing": {**both["sensing"], "delay_steps": [1]}}
+    quick = certify_over_set(ar, both, sensing, old, polytope=False, rho=0.995, centre=False, verdict_only=True)
+    full = certify_over_set(ar, one, sensing, old, polytope=False, rho=0.995, centre=False)
+    assert list(quick["per_delay"]) == ["1"] and not quick["holds"] and quick["reason"] == full["reason"]
+    a, b = quick["per_delay"]["1"], full["per_delay"]["1"]
+    assert a["worst_radius_pair"] == b["worst_radius_pair"] and a["worst_radius"] == b["worst_radius"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("verdict_only", [True, False])
+def test_the_delays_side_by_side_give_what_they_give_one_after_the_other(shipped, verdict_only):
+    """``workers = 2`` runs each delay in its own process: the record is the one of ``workers = 1`` (times
+    aside), also when the search stops at the first refusal."""
+    from lmi.loop_certificate import inertia_scheduled
+    from lmi.set_certificate import certify_over_set
+
+    old = inertia_scheduled(shipped["A_vertices"], shipped["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
+    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
+    loop = shipped["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [0, 1]}}
+
+    def untimed(x):
+        if isinstance(x, dict):
+            return {k: untimed(v) for k, v in x.items() if k != "time"}
+        return [untimed(v) for v in x] if isinstance(x, list) else x
+
+    one, two = (certify_over_set(ar, record, sensing, old, polytope=False, rho=0.995, centre=False,
+                                 verdict_only=verdict_only, workers=w) for w in (1, 2))
+    assert untimed(one) == untimed(two) and not two["holds"]
+    assert list(two["per_delay"]) == (["1"] if verdict_only else ["0", "1"])
+
+
 @pytest.mark.slow
 def test_a_certified_delay_decreases_along_every_loop_of_the_set(shipped):
     """Delay 0 is certified for the shipped gains with their integral action (design.json says so, without
