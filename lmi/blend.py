@@ -21,6 +21,7 @@ rounding errors are below 1e-13 relative at these sizes).
 """
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import time
@@ -537,13 +538,26 @@ def s_procedure(P, W, loops: Sequence[np.ndarray], rho: float, delta: float, mu:
     δ|W^{1/2}ξ|``: with d = Δξ, ``ρ²ξᵀPξ − (Āξ + d)ᵀP(Āξ + d) − μ(δ²ξᵀWξ − dᵀWd) > 0`` for (ξ, d) ≠ 0 is
     the Schur complement of the last block (P ≻ 0). Affine in Ā, so the vertices prove the hull."""
     P, W = np.asarray(P, float), np.asarray(W, float)
+    return _s_stack(P, W, _p_times(P, loops), rho, delta, mu)
+
+
+def _p_times(P: np.ndarray, loops: Sequence[np.ndarray]) -> np.ndarray:
+    """``PĀ`` of every loop (what :func:`_s_stack` needs of the loops: the same for every δ and μ)."""
+    return np.array([P @ A for A in loops])
+
+
+def _s_stack(P: np.ndarray, W: np.ndarray, PA: np.ndarray, rho: float, delta: float, mu: float) -> np.ndarray:
+    """:func:`s_procedure`'s stack from the products ``PA`` (:func:`_p_times`)."""
     N = len(P)
-    Z = np.zeros((N, N))
-    out = []
-    for A in loops:
-        PA = P @ A
-        out.append(np.block([[rho ** 2 * P - mu * delta ** 2 * W, Z, PA.T], [Z, mu * W, P], [PA, P, P]]))
-    return np.array(out)
+    out = np.zeros((len(PA), 3 * N, 3 * N))
+    out[:, :N, :N] = rho ** 2 * P - mu * delta ** 2 * W
+    out[:, N:2 * N, N:2 * N] = mu * W
+    out[:, N:2 * N, 2 * N:] = P
+    out[:, 2 * N:, N:2 * N] = P
+    out[:, 2 * N:, 2 * N:] = P
+    out[:, 2 * N:, :N] = PA
+    out[:, :N, 2 * N:] = np.swapaxes(PA, 1, 2)
+    return out
 
 
 def _least(S: np.ndarray) -> float:
@@ -562,10 +576,12 @@ def proves(P, W, loops, rho: float, delta: float, mu: float) -> bool:
 def best_mu(P, W, loops, rho, delta) -> tuple[float, float]:
     """The multiplier with the largest least normalised eigenvalue (golden section on log μ, :data:`GOLDEN`
     steps over 24 e-folds either side of trace P / trace W)."""
+    P, W = np.asarray(P, float), np.asarray(W, float)
     centre = math.log(float(np.trace(P) / np.trace(W)))
     a, b = centre - 24.0, centre + 24.0
     g = (math.sqrt(5.0) - 1.0) / 2.0
-    f = lambda lm: _least(s_procedure(P, W, loops, rho, delta, math.exp(lm)))  # noqa: E731
+    PA = _p_times(P, loops)
+    f = lambda lm: _least(_s_stack(P, W, PA, rho, delta, math.exp(lm)))  # noqa: E731
     x1, x2 = b - g * (b - a), a + g * (b - a)
     f1, f2 = f(x1), f(x2)
     for _ in range(GOLDEN):
@@ -580,11 +596,24 @@ def best_mu(P, W, loops, rho, delta) -> tuple[float, float]:
     return (math.exp(x1), f1) if f1 >= f2 else (math.exp(x2), f2)
 
 
+_TOLERANCES: dict = {}   # tolerance()'s answers in this process, by the bytes of its arguments (a pure function)
+
+
 def tolerance(P, W, loops, rho: float, upper: float = 1.0) -> dict:
     """The largest δ for which the S-procedure proves decay ρ for every ``Ā + Δ``, Ā in the hull of
     ``loops`` and ``|W^{1/2}Δξ| ≤ δ|W^{1/2}ξ|``: bisection on log δ in [1e-12 upper, upper] to 0.1 %
     (each δ with its best μ, :func:`best_mu`, and proved by :func:`proves`). Returns ``{"delta", "mu"}``
-    of the largest δ proved; δ = 0 and μ None when not even 1e-12 · upper is."""
+    of the largest δ proved; δ = 0 and μ None when not even 1e-12 · upper is. Remembered within the
+    process (the blend and the measured premises ask for the same ones)."""
+    P, W, loops = np.asarray(P, float), np.asarray(W, float), np.asarray(loops, float)
+    key = hashlib.sha256(b"".join(np.ascontiguousarray(x).tobytes() for x in (P, W, loops))
+                         + repr((loops.shape, float(rho), float(upper))).encode()).hexdigest()
+    if key not in _TOLERANCES:
+        _TOLERANCES[key] = _bisected_tolerance(P, W, loops, rho, upper)
+    return dict(_TOLERANCES[key])
+
+
+def _bisected_tolerance(P, W, loops, rho: float, upper: float) -> dict:
     lo, hi = 1e-12 * upper, upper
     mu_lo = best_mu(P, W, loops, rho, lo)[0]
     if not proves(P, W, loops, rho, lo, mu_lo):
@@ -602,6 +631,27 @@ def tolerance(P, W, loops, rho: float, upper: float = 1.0) -> dict:
     return {"delta": lo, "mu": mu_lo}
 
 
+def p_tolerances(P, loops, rhos: Sequence[float]) -> dict:
+    """``{"scaled": [...], "P": [...]}``: per ρ of ``rhos``, ``{"rho", "delta", "mu"}``, the tolerance of the
+    uncertainty in the certificate's scaled coordinates (W = I, :func:`tolerance`) and in the norm of P (W =
+    P: the closed form :func:`p_norm_tolerance` lowered by 0.1 % and proved; the bisection below it when that
+    proof fails)."""
+    P = np.asarray(P, float)
+    out: dict = {"scaled": [], "P": []}
+    for rho in rhos:
+        t = tolerance(P, np.eye(len(P)), loops, rho)
+        out["scaled"].append({"rho": rho, "delta": t["delta"], "mu": t["mu"]})
+        top = p_norm_tolerance(P, loops, rho)
+        d = top * (1.0 - 1e-3)
+        mu = best_mu(P, P, loops, rho, d)[0] if top > 0 else None
+        if top > 0 and proves(P, P, loops, rho, d, mu):
+            t = {"delta": d, "mu": mu}
+        else:
+            t = tolerance(P, P, loops, rho, upper=top) if top > 0 else {"delta": 0.0, "mu": None}
+        out["P"].append({"rho": rho, "delta": t["delta"], "mu": t["mu"]})
+    return out
+
+
 def p_norm_tolerance(P, loops, rho: float) -> float:
     """``ρ − max_j ‖Lᵀ Ā_j L⁻ᵀ‖₂`` (``P = L Lᵀ``), padded down: the exact tolerance of the uncertainty
     ``|Lᵀ Δ ξ| ≤ δ |Lᵀ ξ|`` (the S-procedure with W = P is lossless: ``‖Â + Δ̂‖ ≤ ‖Â‖ + δ``, attained)."""
@@ -613,13 +663,12 @@ def p_norm_tolerance(P, loops, rho: float) -> float:
 
 def norm_in(beta: np.ndarray, scale: np.ndarray, n: int, Lt: np.ndarray | None = None) -> float:
     """An upper bound of ‖V Δ V⁻¹‖₂ from a block majorant ``beta`` of Δ (unscaled loop coordinates): in the
-    certificate's scaled coordinates ``ξ = diag(scale) ξ̃`` (scale constant on each block), and, given
-    ``Lt = Lᵀ`` (``P = L Lᵀ`` in those coordinates), in the norm of P: ``‖ |Lᵀ| β_s |L⁻ᵀ| ‖₂``, with the
-    block norms of Lᵀ and L⁻ᵀ."""
-    sb = np.asarray(scale, float)[::n]
-    if not np.array_equal(np.repeat(sb, n), np.asarray(scale, float)):
-        raise DesignError("the certificate's scale is not constant on each joint block", where="implemented_certificate")
-    bs = beta * sb[None, :] / sb[:, None]          # exact: powers of two
+    certificate's scaled coordinates ``ξ = diag(scale) ξ̃`` (``S⁻¹ Δ S``, each block (i, j) at most
+    ``β_ij max s_j / min s_i``: exact when the scale is constant on each block), and, given ``Lt = Lᵀ``
+    (``P = L Lᵀ`` in those coordinates), in the norm of P: ``‖ |Lᵀ| β_s |L⁻ᵀ| ‖₂``, with the block norms of
+    Lᵀ and L⁻ᵀ."""
+    blocks = np.asarray(scale, float).reshape(-1, n)
+    bs = beta * blocks.max(axis=1)[None, :] / blocks.min(axis=1)[:, None]   # powers of two: exact
     if Lt is not None:
         bs = _blocks(Lt, n) @ bs @ _blocks(np.linalg.inv(Lt), n)
     return norm_up(bs)
@@ -761,16 +810,7 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
         "P": {"interp": norm_in(b_int, scale, n, Lt), "rate": norm_in(b_rate, scale, n, Lt),
               "total": norm_in(b_int + b_rate, scale, n, Lt), "W": P},
     }
-    tol = {}
-    for key, v in norms.items():
-        tol[key] = []
-        for rho in rhos:
-            if key == "P":   # known in closed form; the bisection below it proves it
-                top = p_norm_tolerance(P, hull_s, rho)
-                t = tolerance(P, v["W"], hull_s, rho, upper=top) if top > 0 else {"delta": 0.0, "mu": None}
-            else:
-                t = tolerance(P, v["W"], hull_s, rho)
-            tol[key].append({"rho": rho, "delta": t["delta"], "mu": t["mu"]})
+    tol = p_tolerances(P, hull_s, rhos)
     seen = sampled_distance(s, design, chain, split, hull_s, scale, Lt)
     t3 = time.perf_counter()
     holds, best_ratio, verdict = False, math.inf, None

@@ -37,9 +37,8 @@ import numpy as np
 
 from tsfuzzy.errors import DesignError, ModelError
 
-from .blend import (PAD, check_design, floor3, norm_up, sup_inv_M, pad_up, interpolation_bound, norm_in,
-                    p_norm_tolerance, premise_rates, proves, rate_bound, structure, tolerance)
-from .blend import best_mu
+from .blend import (PAD, best_mu, check_design, floor3, norm_up, sup_inv_M, pad_up, interpolation_bound, norm_in,
+                    p_tolerances, premise_rates, proves, rate_bound, structure)
 from .implemented import Chain, has_integral, layout, loop_gains, loop_matrices
 from .loop_certificate import REL_TOL, follows_inertia, certified_loops
 from .rounding import ceil_significant
@@ -236,14 +235,12 @@ def gain_mismatch_bound(s, G, dz: Sequence[float], H: np.ndarray, scale: np.ndar
     z' any premise of the box: the blend writes the command in the coordinates of the next sample) in the
     certificate's scaled coordinates (``S⁻¹ Δ S``, S = diag(scale)) and in the norm of P there (``‖Lᵀ S⁻¹ΔS
     L⁻ᵀ‖``, P = L Lᵀ): ``m̄/s_u Σ_p dz_p max ‖∂_pF H S‖`` and ``‖(Lᵀ)_{:,u}‖ m̄/s_u Σ_p dz_p max ‖∂_pF H S
-    L⁻ᵀ‖``, m̄ ≥ ‖M⁻¹‖ over the box. H reads no delayed command, so the coordinates' change of the command's
-    column does not enter."""
+    L⁻ᵀ‖``, m̄ ≥ ‖M⁻¹‖ over the box, s_u the least scale of the command's rows. H reads no delayed command, so
+    the coordinates' change of the command's column does not enter."""
     dz = np.asarray(dz, float)
     D = gain_derivatives(s, G)
     Sd = np.diag(np.asarray(scale, float))
-    su = float(np.asarray(scale, float)[u_block][0])
-    if not np.all(np.asarray(scale, float)[u_block] == su):
-        raise DesignError("the certificate's scale is not constant on the command's block", where="implemented_certificate")
+    su = float(np.min(np.asarray(scale, float)[u_block]))   # ‖S_u⁻¹‖ = 1 / min s_u
     Lt = np.linalg.cholesky(P).T
     Lti = np.linalg.inv(Lt)
     m = sup_inv_M(s, s.E_box)
@@ -403,20 +400,7 @@ def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = No
     loops, _, _ = certified_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], G, chain)
     hull_s = np.array([A for _, A, _ in loops]) * scale[None, None, :] / scale[None, :, None]
     W = {"scaled": np.eye(len(P)), "P": P}
-    tol = {}
-    for key in W:
-        tol[key] = []
-        for rho in rhos:
-            if key == "P":   # lossless there: the closed form, lowered by 0.1 % and proved (else bisection)
-                top = p_norm_tolerance(P, hull_s, rho)
-                d = top * (1.0 - 1e-3)
-                if top > 0 and proves(P, P, hull_s, rho, d, best_mu(P, P, hull_s, rho, d)[0]):
-                    t = {"delta": d}
-                else:
-                    t = tolerance(P, W[key], hull_s, rho, upper=top) if top > 0 else {"delta": 0.0, "mu": None}
-            else:
-                t = tolerance(P, W[key], hull_s, rho)
-            tol[key].append({"rho": rho, "delta": t["delta"]})
+    tol = {k: [{"rho": t["rho"], "delta": t["delta"]} for t in v] for k, v in p_tolerances(P, hull_s, rhos).items()}
 
     def verdict(bounds: Mapping[str, float]) -> tuple[bool, float, dict | None]:
         holds, best, how = False, math.inf, None

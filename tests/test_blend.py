@@ -217,3 +217,24 @@ def test_majorant_exponential_is_above_the_exponential():
         h = 1e-3
         fd = (expm(Y - h * B + h * h * C / 2) - 2 * expm(Y) + expm(Y + h * B + h * h * C / 2)) / h ** 2
         assert np.all(np.abs(fd) <= bl._second_derivative_exp(np.abs(Y), np.abs(B), np.abs(C)) + 1e-5)
+
+
+@pytest.mark.parametrize("constant", [True, False])
+def test_the_scaled_norm_bound_holds_for_any_diagonal_scale(constant):
+    """``norm_in`` bounds ‖S⁻¹ΔS‖ and ‖Lᵀ S⁻¹ΔS L⁻ᵀ‖ for every Δ with the block majorant β, whether the
+    certificate's scale (powers of two) is constant on each joint block or, as on an arm whose joints differ,
+    not."""
+    rng = np.random.default_rng(11)
+    n, blocks = 2, 5
+    N = n * blocks
+    for _ in range(50):
+        exps = rng.integers(-6, 7, size=blocks if constant else N)
+        scale = np.exp2(np.repeat(exps, n) if constant else exps).astype(float)
+        D = rng.standard_normal((N, N)) * np.exp2(rng.integers(-3, 4, size=(N, N)))
+        beta = bl._blocks(D, n)
+        S = np.diag(scale)
+        Ds = np.linalg.inv(S) @ D @ S
+        R = rng.standard_normal((N, N))
+        Lt = np.linalg.cholesky(R @ R.T + N * np.eye(N)).T
+        assert np.linalg.norm(Ds, 2) <= bl.norm_in(beta, scale, n)
+        assert np.linalg.norm(Lt @ Ds @ np.linalg.inv(Lt), 2) <= bl.norm_in(beta, scale, n, Lt)
