@@ -158,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     if not isinstance(model, dict):
         raise ModelError("not a JSON object", where=str(path))
     from .options import in_file
+    from .set_certificate import local_workers
     from .synthesis import design  # imports cvxpy: after the cheap checks
     # errors name the model file like every other stage: `<file>: [design].alpha: …` (model.json's
     # model_file, the path modelgen was given; this model.json when it has none)
@@ -165,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = parse_overrides(args.set, "[design]")
     try:
         warn_deprecated(model, overrides, model_file)
-        d = design(model, overrides)
+        d = design(model, overrides, workers=local_workers())
     except ToolchainError as exc:  # exit 2 or 3: located in the model file when it names a [design] key
         raise in_file(exc, model_file) from None
     dest = atomic_write_json(Path(args.out) / "design.json", d)

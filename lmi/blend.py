@@ -15,7 +15,8 @@ whole argument, what it assumes and the two-link numbers: docs/lmi.md, "The samp
 The bound works with *block-norm majorants*: for a matrix X cut into n×n blocks (n joints), a nonnegative
 matrix ``x`` with ``‖X_IJ‖₂ ≤ x_IJ``. Products and exponentials of majorants majorise the products and
 exponentials of the matrices (every term of the power series is a product of blocks), and for diagonal
-coordinates constant on each block ``‖S⁻¹XS‖₂ ≤ ‖[x_IJ s_J/s_I]‖₂``. Every floating-point norm,
+coordinates ``‖S⁻¹XS‖₂ ≤ ‖[x_IJ max s_J / min s_I]‖₂`` (the largest scale of block J over the least of
+block I; ``s_J / s_I`` where the scale is constant on each block). Every floating-point norm,
 eigenvalue and exponential that enters a bound is padded upward by the relative :data:`PAD` (their
 rounding errors are below 1e-13 relative at these sizes).
 """
@@ -607,7 +608,7 @@ def tolerance(P, W, loops, rho: float, upper: float = 1.0) -> dict:
     process (the blend and the measured premises ask for the same ones)."""
     P, W, loops = np.asarray(P, float), np.asarray(W, float), np.asarray(loops, float)
     key = hashlib.sha256(b"".join(np.ascontiguousarray(x).tobytes() for x in (P, W, loops))
-                         + repr((loops.shape, float(rho), float(upper))).encode()).hexdigest()
+                         + repr((P.shape, W.shape, loops.shape, float(rho), float(upper))).encode()).hexdigest()
     if key not in _TOLERANCES:
         _TOLERANCES[key] = _bisected_tolerance(P, W, loops, rho, upper)
     return dict(_TOLERANCES[key])
@@ -753,9 +754,11 @@ def blend_bound(model: Mapping, design: Mapping, *, split: Sequence[int] | None 
     -------
     dict
         JSON-ready: ``delta_interp`` and ``delta_rate`` (upper bounds of ‖Δ‖, in the certificate's scaled
-        coordinates and in the norm of P), the tolerance of P in both (per ρ; bisection on δ, each proved by the S-procedure), ``holds`` (for the first ρ
-        that the bound meets in either norm, else false), ``ratio`` (bound / tolerance, the smallest),
-        the premise rates, ``covers``, ``assumes`` and ``time``. Reported numbers are rounded up to 3
+        coordinates and in the norm of P), the tolerance of P in both (per ρ; :func:`p_tolerances`:
+        bisection on δ in the scaled coordinates, the closed form lowered by 0.1 % in the norm of P, each
+        proved by the S-procedure), ``holds`` (for the first ρ that the bound meets in either norm, else
+        false), ``ratio`` (bound / tolerance, the smallest), the premise rates, ``covers``, ``assumes``
+        and ``time``. Reported numbers are rounded up to 3
         significant digits (the tolerances rounded down).
 
     Raises

@@ -161,7 +161,7 @@ class _Set:
                 return False
         for g, (Acl, _, _) in enumerate(closed):
             r = np.max(np.abs(np.linalg.eigvals(Acl)), axis=-1)
-            j = int(np.argmax(r))   # a NaN counts as the largest, and fails the test below
+            j = int(np.argmax(r))
             if not r[j] < rho:
                 self._failed[flavour] = (g, j)
                 return False
@@ -581,7 +581,8 @@ def choose(ar: Mapping, record: Mapping | None, sensing: Mapping, rho: float, *,
                         f"integral ratio {c['integral']:g}: {refused.split('. To relax')[0]}; the next candidate")
                     break
                 cert = certify_over_set(ar, record or empty, chain, S.gains(omega, zeta, beta), polytope=polytope,
-                                        rho=rho, label="robust", centre=False, lyapunov=lyapunov, verdict_only=True,
+                                        rho=rho, label="robust", centre=False, lyapunov=lyapunov,
+                                        verdict_only=S.pairs is None,   # a screened search widens from every delay
                                         workers=workers, log=log)
                 c.setdefault("tries", []).append({"omega": list(omega), "holds": cert["holds"],
                                                   "reason": cert.get("reason")})

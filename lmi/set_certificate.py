@@ -19,7 +19,6 @@ filter that stay what they are, and no longer a payload or a cutoff that changes
 from __future__ import annotations
 
 import os
-import time
 from typing import Any, Mapping
 
 from tsfuzzy.sensing import filter_hz, filter_range
@@ -39,17 +38,16 @@ DOES_NOT_COVER = (
     "(the time-varying blend, saturation)"
 )
 
-POLL = 0.05   # seconds between looks at the delays' processes (workers > 1)
-
-
-def local_workers() -> int:
-    """The cores this process may run on: the processes a certificate over several delays uses at most."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
-
 PER_PART_DOES_NOT_COVER = (
     "a plant parameter or a filter cutoff that changes while the arm moves (one Lyapunov matrix per plant "
     "and per piece of the filter range: each proves its own constant member)"
 )
+
+
+def local_workers() -> int:
+    """The cores this process may run on: the processes a certificate over several delays uses at most
+    (the lmi command's ``workers``)."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 def set_chains(sensing: Mapping[str, Any], record: Mapping[str, Any], segments: int = 1) -> dict[int, list[Chain]]:
@@ -114,9 +112,10 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
         delays certified up to it (a search needs the verdict, not every delay's record). When every
         delay holds the result is the same as without it.
     workers : int
-        With more than one and more than one delay, each delay's certificate runs in its own process (at
-        most this many at once; the result is the same, and ``log`` is then not called: the workers print
-        their progress lines themselves).
+        With more than one and more than one delay, each delay's certificate runs in its own spawned
+        process (at most this many at once; not from a daemonic process): the result is the same, and
+        ``log`` is then not called, the workers print their progress lines themselves
+        (:func:`tsfuzzy.cli.say`).
     log : callable, optional
         Receives a progress line per round of a certificate over many loops (constraint generation).
 
@@ -151,7 +150,9 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
     arrays = {k: ar[k] for k in ("B", "D", "E_lmi")}
     jobs = {d: (A_sets, E_sets, arrays, gains, by_delay[d], rho, label, centre, keep_p, per_plant, split)
             for d in order}
-    if workers > 1 and len(order) > 1:
+    import multiprocessing as mp
+
+    if workers > 1 and len(order) > 1 and not mp.current_process().daemon:   # a daemon may not start processes
         per = _in_parallel(jobs, order, verdict_only, log is not None, workers)
     else:
         per = {}
@@ -199,29 +200,76 @@ def _delay_task(job: tuple, delay: int, talk: bool) -> dict:
     return _one_delay(*job, (lambda m: say(f"{m}, delay {delay}")) if talk else None)
 
 
+def _child(conn, job: tuple, delay: int, talk: bool) -> None:
+    """A delay's process: sends ``("ok", record)`` or ``("error", exception)`` (one that does not pickle as a
+    RuntimeError with its traceback) and ends."""
+    import pickle
+    import traceback
+
+    try:
+        out = ("ok", _delay_task(job, delay, talk))
+    except BaseException as exc:  # noqa: BLE001 (the parent raises it)
+        try:
+            pickle.loads(pickle.dumps(exc))
+            out = ("error", exc)
+        except Exception:  # noqa: BLE001
+            out = ("error", RuntimeError(f"the certificate of delay {delay} failed:\n{traceback.format_exc()}"))
+    conn.send(out)
+    conn.close()
+
+
 def _in_parallel(jobs: dict, order: list, verdict_only: bool, talk: bool, workers: int) -> dict:
     """Every delay's certificate, each in its own spawned process (at most ``workers`` at once), by delay
-    (str), exactly what the delays one after the other in ``order`` give: with ``verdict_only`` the
-    delays up to the first that refuses, returned as soon as those are known (the other processes are
-    stopped). Each certificate is a pure function of its job, whichever process computes it."""
+    (str), read in ``order``: exactly what the delays one after the other give, a worker's error included
+    (raised here; a process that ends without a result is a RuntimeError). With ``verdict_only``, the delays
+    up to the first that refuses: the processes still running are then stopped. Each certificate is a pure
+    function of its job, whichever process computes it."""
     import multiprocessing as mp
+    from multiprocessing.connection import wait
 
-    done: dict = {}
-    with mp.get_context("spawn").Pool(min(workers, len(order))) as pool:   # leaving it terminates the workers
-        pending = {d: pool.apply_async(_delay_task, (jobs[d], d, talk)) for d in order}
-        while True:
-            for d in [d for d in pending if pending[d].ready()]:
-                done[d] = pending.pop(d).get()
-            known = []
-            for d in order:
-                if d not in done:
-                    break
-                known.append(d)
-                if verdict_only and not done[d]["holds"]:
-                    return {str(k): done[k] for k in known}
-            if len(known) == len(order):
-                return {str(k): done[k] for k in known}
-            time.sleep(POLL)
+    ctx = mp.get_context("spawn")
+    waiting, running, results, per = list(order), {}, {}, {}
+
+    def start() -> None:
+        while waiting and len(running) < workers:
+            d = waiting.pop(0)
+            receive, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_child, args=(send, jobs[d], d, talk), daemon=True)
+            proc.start()
+            send.close()
+            running[d] = (proc, receive)
+
+    try:
+        start()
+        for d in order:
+            while d not in results:
+                wait([c for _, c in running.values()] + [p.sentinel for p, _ in running.values()])
+                for dd, (proc, receive) in list(running.items()):
+                    alive = proc.is_alive()   # before the poll: a process that has ended has sent all it will
+                    if not receive.poll() and alive:
+                        continue
+                    try:
+                        results[dd] = receive.recv()   # a process that ended without sending leaves end-of-file
+                    except EOFError:
+                        proc.join()
+                        raise RuntimeError(f"the certificate of delay {dd} ended without a result "
+                                           f"(exit code {proc.exitcode})") from None
+                    proc.join()
+                    receive.close()
+                    del running[dd]
+                start()
+            kind, value = results[d]
+            if kind == "error":
+                raise value
+            per[str(d)] = value
+            if verdict_only and not value["holds"]:
+                break
+    finally:
+        for proc, receive in running.values():
+            proc.terminate()
+            proc.join()
+            receive.close()
+    return per
 
 
 def _pieces(plants: int, chains: int, per_plant: bool) -> list[tuple[list[int], list[int]]]:

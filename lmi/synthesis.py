@@ -27,7 +27,7 @@ from . import center, certificate, conic, sampled, theorem1
 from .affine import Aff, lmi_block
 from .implemented import loop_gains
 from .options import DesignOptions, parse_design, set_arguments
-from .set_certificate import certify_over_set, local_workers
+from .set_certificate import certify_over_set
 from .rounding import ceil_significant, round_matrix
 from tsfuzzy.vertices import affinity_defect, interpolate, normalized
 
@@ -591,12 +591,15 @@ class _Laps:
         self._last = now
 
 
-def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict:
+def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None, *, workers: int = 1) -> dict:
     """Solve, certify and check a design for ``model`` (a model.json value). Pure: returns a new dict.
 
-    ``overrides`` replaces keys of ``model["design"]`` (same validation). Raises ModelError (exit 2) for
-    bad input and DesignError (exit 3) when the LMIs are infeasible, the solver fails, the certificate
-    does not hold or the sampled loop is not stable with margin.
+    ``overrides`` replaces keys of ``model["design"]`` (same validation). ``workers`` > 1 runs the delays of
+    each certificate over the set side by side in spawned processes (the same result; the command line
+    uses every core, a caller's script then needs the ``if __name__ == "__main__"`` guard that spawning
+    asks for). Raises ModelError (exit 2) for bad input and DesignError (exit 3) when the LMIs are
+    infeasible, the solver fails, the certificate does not hold or the sampled loop is not stable with
+    margin.
     """
     ar, opts = _design_options(model, overrides)
     laps = _Laps()
@@ -609,7 +612,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         one = (1.0,) * ar["n"]
         premises = premise_set(model, ar, opts)
         size_guard(premises[0], dataclasses.replace(opts, scheduled_gain=(one, one, True, None)))
-        opts, robust = _robust_gains(model, opts, premises)
+        opts, robust = _robust_gains(model, opts, premises, workers)
         laps.lap("robust_design")
     ar, pset, fixed, refined, prob, info, vals, centring, Cz, cert, samp, est = _ideal_checks(model, ar, opts, laps)
     K = integral_gains(ar, opts)
@@ -623,7 +626,7 @@ def design(model: Mapping[str, Any], overrides: Mapping[str, Any] | None = None)
         # not used downstream; certify_over_set(..., centre=True) gives the centred P)
         over_set = certify_over_set(ar, model.get("uncertainty"), opts.implemented_sensing(), G,
                                     polytope=pset["used"] == "polytope", rho=opts.implemented_rho, centre=False,
-                                    lyapunov=opts.set_lyapunov, workers=local_workers(), log=say)
+                                    lyapunov=opts.set_lyapunov, workers=workers, log=say)
     laps.lap("set_certificate")
     rounding = _rounding(model, ar, opts, pset, G)
     laps.lap("quantization_bound")
@@ -770,7 +773,8 @@ def _coarsest_encoder(model: Mapping[str, Any], opts: DesignOptions) -> int | No
     return int(counts) if counts else None
 
 
-def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple[dict, dict]) -> tuple[DesignOptions, dict]:
+def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple[dict, dict],
+                  workers: int = 1) -> tuple[DesignOptions, dict]:
     """``method = "robust"``: the inertia-scheduled gains :func:`lmi.robust_design.choose` picks over the set
     of ``[uncertainty]``; the options from here on are those of ``scheduled`` with them."""
     import dataclasses
@@ -815,7 +819,7 @@ def _robust_gains(model: Mapping[str, Any], opts: DesignOptions, premises: tuple
                                        torque_rate=None if rate is None else (rate * ar2["n"] if len(rate) == 1 else rate),
                                        load=static_load(model, model.get("uncertainty")), lyapunov=opts.set_lyapunov,
                                        nominal_counts=(preset.get("sensing") or {}).get("encoder_counts"),
-                                       lowpass=opts.velocity_lowpass, accept=ideal_loop, workers=local_workers(),
+                                       lowpass=opts.velocity_lowpass, accept=ideal_loop, workers=workers,
                                        log=say)
     return dataclasses.replace(opts, scheduled_gain=(tuple(omega), tuple(zeta), True, beta),
                                velocity_lowpass=(record["chosen"]["velocity_lowpass_hz"],)), record

@@ -7,6 +7,8 @@ whose spectral radius, computed independently, is at least ρ; design.json recor
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -76,48 +78,69 @@ def test_gains_searched_on_the_nominal_preset_are_refused_at_delay_1_by_a_loop_t
     assert st["plants"][v] == {"m2": 0.8, "I2": 0.8}
 
 
+def _set_problem(design, delays):
+    """``(arrays, sensing, record)`` of ``certify_over_set`` for the design's set with these delays."""
+    ar = {"A": design["A_vertices"], "E_lmi": design["E_vertices"], "B": design["B"], "D": design["D"]}
+    loop = design["design_options"]["implemented_loop"]
+    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
+    return ar, sensing, {**design["uncertainty"], "sensing": {**design["uncertainty"]["sensing"], "delay_steps": delays}}
+
+
+def _release_06_gains(design):
+    """The gains 0.6 shipped (an inertia-scheduled PD searched on the nominal preset): refused over the set."""
+    from lmi.loop_certificate import inertia_scheduled
+
+    return inertia_scheduled(design["A_vertices"], design["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
+
+
+def _untimed(record) -> str:
+    """The record as JSON (key order kept) without its run times."""
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k != "time"}
+        return [strip(v) for v in x] if isinstance(x, list) else x
+    return json.dumps(strip(record))
+
+
 def test_a_search_gets_the_verdict_from_the_longest_delay_first(shipped):
     """``verdict_only`` certifies the longest delay first and stops at its refusal: the same verdict and the
     same record of that delay as the full certificate of that delay alone, and no other delay computed."""
-    from lmi.loop_certificate import inertia_scheduled
     from lmi.set_certificate import certify_over_set
 
-    old = inertia_scheduled(shipped["A_vertices"], shipped["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
-    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
-    loop = shipped["design_options"]["implemented_loop"]
-    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
-    both = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [0, 1]}}
-    one = {**both, "sensing": {**both["sensing"], "delay_steps": [1]}}
+    ar, sensing, both = _set_problem(shipped, [0, 1])
+    one = _set_problem(shipped, [1])[2]
+    old = _release_06_gains(shipped)
     quick = certify_over_set(ar, both, sensing, old, polytope=False, rho=0.995, centre=False, verdict_only=True)
     full = certify_over_set(ar, one, sensing, old, polytope=False, rho=0.995, centre=False)
     assert list(quick["per_delay"]) == ["1"] and not quick["holds"] and quick["reason"] == full["reason"]
-    a, b = quick["per_delay"]["1"], full["per_delay"]["1"]
-    assert a["worst_radius_pair"] == b["worst_radius_pair"] and a["worst_radius"] == b["worst_radius"]
+    assert _untimed(quick["per_delay"]["1"]) == _untimed(full["per_delay"]["1"])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("verdict_only", [True, False])
 def test_the_delays_side_by_side_give_what_they_give_one_after_the_other(shipped, verdict_only):
     """``workers = 2`` runs each delay in its own process: the record is the one of ``workers = 1`` (times
-    aside), also when the search stops at the first refusal."""
-    from lmi.loop_certificate import inertia_scheduled
+    aside, key order included), also when the search stops at the first refusal."""
     from lmi.set_certificate import certify_over_set
 
-    old = inertia_scheduled(shipped["A_vertices"], shipped["E_vertices"], [220.0, 300.0], [0.552632, 0.55])
-    ar = {"A": shipped["A_vertices"], "E_lmi": shipped["E_vertices"], "B": shipped["B"], "D": shipped["D"]}
-    loop = shipped["design_options"]["implemented_loop"]
-    sensing = {k: loop[k] for k in ("delay_steps", "velocity", "velocity_filter_hz", "dt")}
-    record = {**shipped["uncertainty"], "sensing": {**shipped["uncertainty"]["sensing"], "delay_steps": [0, 1]}}
-
-    def untimed(x):
-        if isinstance(x, dict):
-            return {k: untimed(v) for k, v in x.items() if k != "time"}
-        return [untimed(v) for v in x] if isinstance(x, list) else x
-
-    one, two = (certify_over_set(ar, record, sensing, old, polytope=False, rho=0.995, centre=False,
-                                 verdict_only=verdict_only, workers=w) for w in (1, 2))
-    assert untimed(one) == untimed(two) and not two["holds"]
+    ar, sensing, record = _set_problem(shipped, [0, 1])
+    one, two = (certify_over_set(ar, record, sensing, _release_06_gains(shipped), polytope=False, rho=0.995,
+                                 centre=False, verdict_only=verdict_only, workers=w) for w in (1, 2))
+    assert _untimed(one) == _untimed(two) and not two["holds"]
     assert list(two["per_delay"]) == (["1"] if verdict_only else ["0", "1"])
+
+
+@pytest.mark.slow
+def test_when_every_delay_holds_the_quick_verdict_is_the_whole_certificate(shipped):
+    """The search's certificate (``verdict_only``, the delays side by side) of the shipped gains is design.json's
+    ``set_certificate``, every delay with its γ, in the set's order (times and label aside)."""
+    from lmi.set_certificate import certify_over_set
+
+    ar, sensing, record = _set_problem(shipped, shipped["uncertainty"]["sensing"]["delay_steps"])
+    got = certify_over_set(ar, record, sensing, _loop_gains(shipped), polytope=False, rho=0.995, centre=False,
+                           label=shipped["set_certificate"]["per_delay"]["0"]["label"], verdict_only=True, workers=2)
+    assert got["holds"] and list(got["per_delay"]) == ["0", "1"]
+    assert _untimed(got) == _untimed(shipped["set_certificate"])
 
 
 @pytest.mark.slow
@@ -232,3 +255,32 @@ def test_a_refused_piece_refuses_the_delay_and_names_a_loop_of_the_whole_set(shi
     Acl = closed_loop(A[i], E[k], shipped["B"], shipped["D"], old[i][k],
                       _chain(shipped, 1, c["loop"]["velocity_filter_hz"][ch]))
     assert max(abs(np.linalg.eigvals(Acl))) >= c["rho"]
+
+
+class _ExitOnArrival:
+    """Unpickled in a delay's process, it ends that process at once (exit code 3), before any result."""
+
+    def __reduce__(self):
+        import os
+
+        return (os._exit, (3,))
+
+
+def test_a_delay_process_that_fails_or_dies_is_an_error_not_a_hang(shipped):
+    """The delays side by side (``_in_parallel``): an exception in a delay's process is raised here as the
+    same exception the delay raises in this process, and a process that ends without a result is a
+    RuntimeError naming its delay; neither waits for ever."""
+    from lmi.set_certificate import _in_parallel, _one_delay, plant_sets, set_chains
+
+    ar, sensing, record = _set_problem(shipped, [0, 1])
+    A_sets, E_sets = plant_sets(ar, record, False)
+    chains = set_chains(sensing, record)
+    arrays = {k: ar[k] for k in ("B", "D", "E_lmi")}
+    bad = (A_sets, E_sets, arrays, np.zeros((1, 1)), chains[1], 0.995, "bad", False, False, False, False)
+    with pytest.raises(Exception) as here:
+        _one_delay(*bad, None)
+    with pytest.raises(type(here.value)):
+        _in_parallel({1: bad, 0: bad}, [1, 0], False, False, 2)
+    dies = (_ExitOnArrival(),) + bad[1:]
+    with pytest.raises(RuntimeError, match="delay 1 ended without a result"):
+        _in_parallel({1: dies, 0: bad}, [1, 0], True, False, 2)
