@@ -9,6 +9,7 @@ certificate is exercised by the pipeline).
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -95,6 +96,44 @@ def test_the_quick_decay_test_answers_as_the_spectral_radius(chosen):
         for factor in rng.uniform(0.5, 1.6, size=(12, 2)):
             omega = tuple(factor * edge)
             assert S.decays(omega, z, 0.995, b) == (S.radius(omega, z, b) < 0.995)
+
+
+@pytest.mark.slow
+def test_the_lazy_edge_is_the_edge_of_the_whole_scan(chosen):
+    """``_edge_of`` stops its scan past the edge and uses the quick test; the edge is the one of the plain
+    rule, written out here with the spectral radius at every scan point: the first run of decaying
+    bandwidths from the lowest, bisected at its end, then each joint alone."""
+    from lmi.robust_design import BISECT, SCAN, _edge_of
+
+    (_, _, _, rec), S, (_, _, sensing) = chosen
+    nyquist = math.pi / float(sensing["dt"])
+    grid = np.geomspace(1.0, nyquist, SCAN)
+
+    def bisect(ok, lo, hi):
+        a, b = math.log(lo), math.log(hi)
+        if ok(hi):
+            return hi
+        for _ in range(BISECT):
+            m = 0.5 * (a + b)
+            a, b = (m, b) if ok(math.exp(m)) else (a, m)
+        return math.exp(a)
+
+    for c in rec["candidates"][:6]:
+        z = (c["damping"],) * 2
+        b = (c["integral"],) * 2 if c["integral"] else None
+        decays = [S.radius((w, w), z, b) < 0.995 for w in grid]
+        i0 = decays.index(True)
+        i1 = next((i for i in range(i0, len(grid)) if not decays[i]), len(grid))
+        common = float(grid[-1]) if i1 == len(grid) else bisect(
+            lambda w: S.radius((w, w), z, b) < 0.995, float(grid[i1 - 1]), float(grid[i1]))
+        edge = [common, common]
+        for j in range(2):
+            def ok(w, j=j):
+                om = list(edge)
+                om[j] = w
+                return S.radius(tuple(om), z, b) < 0.995
+            edge[j] = bisect(ok, edge[j], min(3.0 * edge[j], nyquist))
+        assert _edge_of(S, z, b, 0.995, grid, nyquist) == edge == c["edge_omega"]
 
 
 @pytest.mark.slow
