@@ -588,6 +588,8 @@ def _baseline_set_certificates(run: _Run, gains_by_suffix: Mapping[str, Mapping]
             "computed_torque": ("ct_kp", "ct_kd"), "ct_pid": ("ctpid_kp", "ctpid_kd", "ctpid_ki")}
     out: dict[str, Any] = {}
     jobs = []
+    A, E = np.asarray(design["A_vertices"], float), np.asarray(design["E_vertices"], float)
+    n = int(design["n"])
     for suffix, gains in gains_by_suffix.items():
         for ctl, keys in rows.items():
             if not all(k in gains for k in keys):
@@ -596,8 +598,6 @@ def _baseline_set_certificates(run: _Run, gains_by_suffix: Mapping[str, Mapping]
             if (design.get("premise_set") or {}).get("used") == "polytope" or not loop:
                 continue
             diag = [np.diag(gains[k]) for k in keys]
-            A, E = np.asarray(design["A_vertices"], float), np.asarray(design["E_vertices"], float)
-            n = int(design["n"])
             if ctl in ("pd", "pid"):
                 F = np.hstack(diag)
             else:   # M_k [Kp, Kd, (Ki)] plus the actuated rows of A_i on [e_q; e_v]

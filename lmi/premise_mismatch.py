@@ -400,7 +400,7 @@ def premise_mismatch(model: Mapping, design: Mapping, *, counts: int | None = No
     loops, _, _ = certified_loops(design["A_vertices"], design["E_vertices"], design["B"], design["D"], G, chain)
     hull_s = np.array([A for _, A, _ in loops]) * scale[None, None, :] / scale[None, :, None]
     W = {"scaled": np.eye(len(P)), "P": P}
-    tol = {k: [{"rho": t["rho"], "delta": t["delta"]} for t in v] for k, v in p_tolerances(P, hull_s, rhos).items()}
+    tol = p_tolerances(P, hull_s, rhos)
 
     def verdict(bounds: Mapping[str, float]) -> tuple[bool, float, dict | None]:
         holds, best, how = False, math.inf, None

@@ -18,6 +18,7 @@ filter that stay what they are, and no longer a payload or a cutoff that changes
 """
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 from typing import Any, Mapping
 
@@ -150,8 +151,6 @@ def certify_over_set(ar: Mapping[str, Any], record: Mapping[str, Any] | None, se
     arrays = {k: ar[k] for k in ("B", "D", "E_lmi")}
     jobs = {d: (A_sets, E_sets, arrays, gains, by_delay[d], rho, label, centre, keep_p, per_plant, split)
             for d in order}
-    import multiprocessing as mp
-
     if workers > 1 and len(order) > 1 and not mp.current_process().daemon:   # a daemon may not start processes
         per = _in_parallel(jobs, order, verdict_only, log is not None, workers)
     else:
@@ -193,21 +192,17 @@ def _one_delay(A_sets, E_sets, arrays, gains, chains, rho, label, centre, keep_p
     return merged(parts, [filter_hz(c.pole, c.dt) for c in chains], len(A_sets))
 
 
-def _delay_task(job: tuple, delay: int, talk: bool) -> dict:
-    """:func:`_one_delay` in a worker process; its progress lines printed there (:func:`tsfuzzy.cli.say`)."""
-    from tsfuzzy.cli import say
-
-    return _one_delay(*job, (lambda m: say(f"{m}, delay {delay}")) if talk else None)
-
-
 def _child(conn, job: tuple, delay: int, talk: bool) -> None:
-    """A delay's process: sends ``("ok", record)`` or ``("error", exception)`` (one that does not pickle as a
-    RuntimeError with its traceback) and ends."""
+    """A delay's process: :func:`_one_delay` of ``job`` (its progress lines printed here, by
+    :func:`tsfuzzy.cli.say`), sent as ``("ok", record)`` or ``("error", exception)`` (one that does not
+    pickle as a RuntimeError with its traceback)."""
     import pickle
     import traceback
 
+    from tsfuzzy.cli import say
+
     try:
-        out = ("ok", _delay_task(job, delay, talk))
+        out = ("ok", _one_delay(*job, (lambda m: say(f"{m}, delay {delay}")) if talk else None))
     except BaseException as exc:  # noqa: BLE001 (the parent raises it)
         try:
             pickle.loads(pickle.dumps(exc))
@@ -224,7 +219,6 @@ def _in_parallel(jobs: dict, order: list, verdict_only: bool, talk: bool, worker
     (raised here; a process that ends without a result is a RuntimeError). With ``verdict_only``, the delays
     up to the first that refuses: the processes still running are then stopped. Each certificate is a pure
     function of its job, whichever process computes it."""
-    import multiprocessing as mp
     from multiprocessing.connection import wait
 
     ctx = mp.get_context("spawn")

@@ -102,21 +102,12 @@ def test_the_quick_decay_test_answers_as_the_spectral_radius(chosen):
 def test_the_lazy_edge_is_the_edge_of_the_whole_scan(chosen):
     """``_edge_of`` stops its scan past the edge and uses the quick test; the edge is the one of the plain
     rule, written out here with the spectral radius at every scan point: the first run of decaying
-    bandwidths from the lowest, bisected at its end, then each joint alone."""
-    from lmi.robust_design import BISECT, SCAN, _edge_of
+    bandwidths from the lowest, bisected at its end (the same bisection, ``_edge``), then each joint alone."""
+    from lmi.robust_design import SCAN, _edge as bisect, _edge_of
 
     (_, _, _, rec), S, (_, _, sensing) = chosen
     nyquist = math.pi / float(sensing["dt"])
     grid = np.geomspace(1.0, nyquist, SCAN)
-
-    def bisect(ok, lo, hi):
-        a, b = math.log(lo), math.log(hi)
-        if ok(hi):
-            return hi
-        for _ in range(BISECT):
-            m = 0.5 * (a + b)
-            a, b = (m, b) if ok(math.exp(m)) else (a, m)
-        return math.exp(a)
 
     for c in rec["candidates"][:6]:
         z = (c["damping"],) * 2
